@@ -1,0 +1,76 @@
+"""Helpers shared by the benchmarks: where the test data is, and reading it."""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from stream_cari.model.layouts import IBUG_LEFT_EYE_OUTER, IBUG_RIGHT_EYE_OUTER
+from stream_cari.types import FaceBox
+
+SHARED_ENV = "STREAM_CARI_SHARED"
+REPO_ROOT = Path(__file__).resolve().parent.parent
+RESULTS_DIR = REPO_ROOT / "benchmarks" / "results"
+
+
+def shared_dir() -> Path:
+    """The test-data folder: ``$STREAM_CARI_SHARED``, default ``../shared`` beside the repo."""
+    return Path(os.environ.get(SHARED_ENV, REPO_ROOT.parent / "shared"))
+
+
+def read_pts(path: Path, one_based: bool) -> np.ndarray:
+    """Points of an iBUG ``.pts`` file, shape (N, 2), float64, 0-based pixel coordinates."""
+    body = path.read_text().split("{", 1)[1].split("}", 1)[0]
+    points = np.array(body.split(), dtype=np.float64).reshape(-1, 2)
+    return points - 1.0 if one_based else points
+
+
+@dataclass(frozen=True)
+class AnnotatedFace:
+    name: str
+    image: np.ndarray
+    points: np.ndarray
+    manual: bool
+    source: str
+
+    @property
+    def eye_distance(self) -> float:
+        return float(np.linalg.norm(self.points[IBUG_RIGHT_EYE_OUTER] - self.points[IBUG_LEFT_EYE_OUTER]))
+
+
+def annotated_faces() -> list[AnnotatedFace]:
+    """Every face in ``shared/faces/index.json``; empty when the folder is absent."""
+    folder = shared_dir() / "faces"
+    if not (folder / "index.json").is_file():
+        return []
+    faces = []
+    for entry in json.loads((folder / "index.json").read_text()):
+        faces.append(AnnotatedFace(
+            name=entry["name"],
+            image=cv2.imread(str(folder / entry["image"]), cv2.IMREAD_COLOR),
+            points=read_pts(folder / entry["points"], entry["one_based_coords"]),
+            manual=entry["annotation"].startswith("manual"),
+            source=entry["source"].split()[0],
+        ))
+    return faces
+
+
+def detection_for(face: AnnotatedFace, boxes: list[FaceBox]) -> FaceBox | None:
+    """The detection whose centre is nearest the annotation's, if it covers it."""
+    centre = face.points.mean(axis=0)
+    covering = [b for b in boxes if b.x <= centre[0] <= b.x + b.width and b.y <= centre[1] <= b.y + b.height]
+    if not covering:
+        return None
+    return min(covering, key=lambda b: np.hypot(b.x + b.width / 2 - centre[0], b.y + b.height / 2 - centre[1]))
+
+
+def write_json(name: str, data: dict) -> Path:
+    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
+    path = RESULTS_DIR / name
+    path.write_text(json.dumps(data, indent=1))
+    return path

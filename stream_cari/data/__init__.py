@@ -1,0 +1,1 @@
+"""Packaged data files (landmark maps)."""

@@ -1,0 +1,1 @@
+"""Model fitting and temporal filtering (numpy/scipy only)."""

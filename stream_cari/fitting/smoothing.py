@@ -1,0 +1,80 @@
+"""Causal smoothing of landmark tracks: the One Euro filter (Casiez et al., CHI 2012).
+
+An exponential low-pass whose cut-off rises with speed: steady when still,
+little lag when moving. Per sample, with sampling interval Δt,
+
+    α(f) = 1 / (1 + 1 / (2π f Δt))
+    ẋ̂_i = α(f_d) (x_i − x̂_{i−1}) / Δt + (1 − α(f_d)) ẋ̂_{i−1}
+    f_c = f_min + β |ẋ̂_i|
+    x̂_i = α(f_c) x_i + (1 − α(f_c)) x̂_{i−1}
+
+Here x is a whole point set and |ẋ̂| its mean point speed divided by the face
+scale (outer-eye-corner distance): one cut-off for the whole face keeps its
+shape coherent while it moves, and β is in face sizes per second whatever the
+face's size in the frame. Only past samples are used: no look-ahead.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stream_cari.config import SmoothingConfig
+
+
+def smoothing_factor(cutoff_hz: np.ndarray | float, dt_s: float) -> np.ndarray | float:
+    """α for an exponential low-pass with the given cut-off and sampling interval."""
+    tau = 1.0 / (2.0 * np.pi * cutoff_hz)
+    return 1.0 / (1.0 + tau / dt_s)
+
+
+class OneEuroFilter:
+    """One Euro filter over a fixed-shape array of points.
+
+    Parameters
+    ----------
+    config : SmoothingConfig
+    """
+
+    def __init__(self, config: SmoothingConfig = SmoothingConfig()) -> None:
+        self.config = config
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the history; the next sample passes through unchanged."""
+        self._value: np.ndarray | None = None
+        self._speed = 0.0
+        self._time: float | None = None
+
+    def __call__(self, points: np.ndarray, timestamp_s: float, scale: float) -> np.ndarray:
+        """Filter one sample.
+
+        Parameters
+        ----------
+        points : ndarray, shape (N, D)
+            Positions (any units, e.g. image pixels).
+        timestamp_s : float
+            Sample time; must not decrease. Equal times reuse a 1 ms interval.
+        scale : float
+            Face size in the units of ``points``, to express speed in face
+            sizes per second.
+
+        Returns
+        -------
+        ndarray, shape (N, D), float64
+        """
+        points = np.asarray(points, np.float64)
+        if self._value is None or self._value.shape != points.shape:
+            self._value, self._speed, self._time = points.copy(), 0.0, timestamp_s
+            return self._value.copy()
+        if timestamp_s < self._time:
+            raise ValueError(f"timestamp_s must not decrease: {timestamp_s} after {self._time}")
+        dt = max(timestamp_s - self._time, 1e-3)
+        self._time = timestamp_s
+        config = self.config
+        raw_speed = float(np.linalg.norm(points - self._value, axis=1).mean()) / (dt * max(scale, 1e-9))
+        alpha_d = smoothing_factor(config.derivative_cutoff_hz, dt)
+        self._speed = alpha_d * raw_speed + (1.0 - alpha_d) * self._speed
+        cutoff = config.min_cutoff_hz + config.beta * self._speed
+        alpha = smoothing_factor(cutoff, dt)
+        self._value = alpha * points + (1.0 - alpha) * self._value
+        return self._value.copy()

@@ -1,0 +1,1 @@
+"""Frame sources and sinks: cameras, video files (PyAV), images."""

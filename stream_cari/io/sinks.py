@@ -1,0 +1,310 @@
+"""Frame sinks: H.264 video file with the input's audio, PNG sequence, single image.
+
+Every sink writes under a temporary name beside the output and renames it into
+place only when closed successfully; :meth:`abort` (or an exception inside the
+``with`` block) removes the temporary file, so nothing half-written is ever
+left under the output's name.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import tempfile
+from fractions import Fraction
+from pathlib import Path
+
+import av
+import cv2
+import numpy as np
+
+from stream_cari.errors import OutputError
+
+log = logging.getLogger(__name__)
+
+VIDEO_SUFFIXES = {".mp4", ".mkv", ".mov"}
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp"}
+VIDEO_CODEC = "libx264"
+VIDEO_PIXEL_FORMAT = "yuv420p"
+#: x264 quality (constant rate factor): 18 is visually lossless, keeping
+#: landmark overlays crisp.
+VIDEO_CRF = "18"
+#: Audio codecs MP4/MKV/MOV can carry as they are; others are re-encoded to AAC.
+COPYABLE_AUDIO = {"aac", "mp3", "opus", "alac", "ac3", "eac3", "flac"}
+
+
+def _check_frame(image: np.ndarray, size: tuple[int, int]) -> None:
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f"image must be uint8 (H, W, 3) BGR, got {image.dtype} {image.shape}")
+    if (image.shape[1], image.shape[0]) != size:
+        raise ValueError(f"image must be {size[0]}x{size[1]}, got {image.shape[1]}x{image.shape[0]}")
+
+
+def publish(temp_path: Path, path: Path) -> None:
+    """Give a finished temporary file the usual permissions and move it to ``path``."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(temp_path, (0o777 if temp_path.is_dir() else 0o666) & ~umask)
+    os.replace(temp_path, path)
+
+
+def _writable_parent(path: Path) -> Path:
+    parent = path.resolve().parent
+    if not parent.is_dir():
+        raise OutputError(f"output {path}: folder {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise OutputError(f"output {path}: folder {parent} is not writable")
+    return parent
+
+
+class _AtomicSink:
+    """Shared temporary-then-rename behaviour; subclasses write to ``self.temp_path``."""
+
+    def __init__(self, path: Path, temp_suffix: str) -> None:
+        self.path = Path(path)
+        parent = _writable_parent(self.path)
+        handle, name = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=temp_suffix, dir=parent)
+        os.close(handle)
+        self.temp_path = Path(name)
+        self.frames_written = 0
+        self._closed = False
+
+    def _finish(self) -> None:
+        raise NotImplementedError
+
+    def _discard(self) -> None:
+        self.temp_path.unlink(missing_ok=True)
+
+    def close(self) -> None:
+        """Finish the file and move it to its name."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._finish()
+            publish(self.temp_path, self.path)
+        except OSError as exc:
+            self._discard()
+            raise OutputError(f"output {self.path}: could not be written ({exc})") from exc
+        except BaseException:
+            self._discard()
+            raise
+
+    def abort(self) -> None:
+        """Drop everything written; the output name is left untouched."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._abort_writer()
+        finally:
+            self._discard()
+
+    def _abort_writer(self) -> None:
+        return None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+class VideoFileSink(_AtomicSink):
+    """H.264 video through PyAV, at the input's frame rate, audio copied through.
+
+    Parameters
+    ----------
+    path : Path
+        ``.mp4``, ``.mkv`` or ``.mov``.
+    size : (int, int)
+        Frame width and height. H.264 in 4:2:0 needs even sizes: an odd edge
+        is padded by repeating the last row or column.
+    fps : float
+    audio_from : Path, optional
+        A media file whose first audio stream is copied into the output
+        (re-encoded to AAC when the container cannot carry its codec).
+    """
+
+    def __init__(self, path: Path, size: tuple[int, int], fps: float,
+                 audio_from: Path | None = None) -> None:
+        if Path(path).suffix.lower() not in VIDEO_SUFFIXES:
+            raise OutputError(f"output {path}: video outputs must end in {', '.join(sorted(VIDEO_SUFFIXES))}")
+        if fps <= 0:
+            raise OutputError(f"output {path}: frame rate must be > 0, got {fps}")
+        super().__init__(path, Path(path).suffix)
+        self.size = tuple(size)
+        self.fps = fps
+        self.audio_from = audio_from
+        self._pad = (self.size[0] % 2, self.size[1] % 2)
+        try:
+            self._container = av.open(str(self.temp_path), mode="w", format=self._format())
+            rate = Fraction(fps).limit_denominator(1001)
+            self._video = self._container.add_stream(VIDEO_CODEC, rate=rate)
+            self._video.width = self.size[0] + self._pad[0]
+            self._video.height = self.size[1] + self._pad[1]
+            self._video.pix_fmt = VIDEO_PIXEL_FORMAT
+            self._video.options = {"crf": VIDEO_CRF, "preset": "veryfast"}
+            self._video.codec_context.time_base = Fraction(1, 1) / rate
+            self._add_audio_stream()
+        except (av.FFmpegError, OSError) as exc:
+            self._discard()
+            raise OutputError(f"output {path}: cannot start the video encoder ({exc})") from exc
+
+    def _format(self) -> str:
+        return {".mp4": "mp4", ".mov": "mov", ".mkv": "matroska"}[self.path.suffix.lower()]
+
+    def write(self, image: np.ndarray) -> None:
+        """Append one BGR uint8 frame of the sink's size."""
+        _check_frame(image, self.size)
+        if any(self._pad):
+            image = cv2.copyMakeBorder(image, 0, self._pad[1], 0, self._pad[0], cv2.BORDER_REPLICATE)
+        frame = av.VideoFrame.from_ndarray(image, format="bgr24")
+        frame.pts = self.frames_written
+        try:
+            for packet in self._video.encode(frame):
+                self._container.mux(packet)
+        except (av.FFmpegError, OSError) as exc:
+            raise OutputError(f"output {self.path}: encoding failed ({exc})") from exc
+        self.frames_written += 1
+
+    def _add_audio_stream(self) -> None:
+        """Declare the output's audio stream now: FFmpeg needs every stream before the first packet."""
+        self._audio_source = self._audio_in = self._audio_out = None
+        if self.audio_from is None:
+            return
+        self._audio_source = av.open(str(self.audio_from))
+        if not self._audio_source.streams.audio:
+            self._audio_source.close()
+            self._audio_source = None
+            return
+        self._audio_in = self._audio_source.streams.audio[0]
+        if self._audio_in.codec_context.name in COPYABLE_AUDIO:
+            self._audio_out = self._container.add_stream_from_template(self._audio_in)
+        else:
+            self._audio_out = self._container.add_stream("aac", rate=self._audio_in.codec_context.sample_rate)
+
+    def _copy_audio(self) -> None:
+        """Mux the audio after the video: MP4, MKV and MOV do not need interleaving."""
+        if self._audio_out is None:
+            return
+        if self._audio_in.codec_context.name in COPYABLE_AUDIO:
+            for packet in self._audio_source.demux(self._audio_in):
+                if packet.dts is None:
+                    continue
+                packet.stream = self._audio_out
+                self._container.mux(packet)
+            return
+        resampler = av.AudioResampler(format="fltp", layout=self._audio_in.codec_context.layout,
+                                      rate=self._audio_in.codec_context.sample_rate)
+        for frame in self._audio_source.decode(self._audio_in):
+            for converted in resampler.resample(frame):
+                converted.pts = None
+                for packet in self._audio_out.encode(converted):
+                    self._container.mux(packet)
+        for packet in self._audio_out.encode(None):
+            self._container.mux(packet)
+
+    def _close_audio_source(self) -> None:
+        if self._audio_source is not None:
+            self._audio_source.close()
+
+    def _finish(self) -> None:
+        try:
+            for packet in self._video.encode(None):
+                self._container.mux(packet)
+            self._copy_audio()
+        except av.FFmpegError as exc:
+            self._container.close()
+            raise OSError(str(exc)) from exc
+        finally:
+            self._close_audio_source()
+        self._container.close()
+
+    def _abort_writer(self) -> None:
+        self._close_audio_source()
+        try:
+            self._container.close()
+        except (av.FFmpegError, OSError) as exc:
+            log.debug("closing an aborted video: %s", exc)
+
+
+class ImageFileSink(_AtomicSink):
+    """One picture (the first frame written; a second write is an error)."""
+
+    def __init__(self, path: Path, size: tuple[int, int]) -> None:
+        if Path(path).suffix.lower() not in IMAGE_SUFFIXES:
+            raise OutputError(f"output {path}: image outputs must end in {', '.join(sorted(IMAGE_SUFFIXES))}")
+        super().__init__(path, Path(path).suffix)
+        self.size = tuple(size)
+
+    def write(self, image: np.ndarray) -> None:
+        _check_frame(image, self.size)
+        if self.frames_written:
+            raise OutputError(f"output {self.path}: a single image cannot hold a second frame")
+        ok, encoded = cv2.imencode(self.path.suffix.lower(), image)
+        if not ok:
+            raise OutputError(f"output {self.path}: image encoding failed")
+        self.temp_path.write_bytes(encoded.tobytes())
+        self.frames_written = 1
+
+    def _finish(self) -> None:
+        if not self.frames_written:
+            raise OutputError(f"output {self.path}: no frame was written")
+
+
+class PngSequenceSink(_AtomicSink):
+    """Numbered PNG files ``frame_000000.png …`` in a folder, which appears whole on close."""
+
+    def __init__(self, folder: Path, size: tuple[int, int]) -> None:
+        self.path = Path(folder)
+        parent = _writable_parent(self.path)
+        if self.path.exists() and not self.path.is_dir():
+            raise OutputError(f"output {self.path}: exists and is not a folder")
+        self.temp_path = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", dir=parent))
+        self.size = tuple(size)
+        self.frames_written = 0
+        self._closed = False
+
+    def write(self, image: np.ndarray) -> None:
+        _check_frame(image, self.size)
+        target = self.temp_path / f"frame_{self.frames_written:06d}.png"
+        if not cv2.imwrite(str(target), image):
+            raise OutputError(f"output {self.path}: could not write {target.name}")
+        self.frames_written += 1
+
+    def _finish(self) -> None:
+        if self.path.exists():
+            shutil.rmtree(self.path)
+
+    def _discard(self) -> None:
+        shutil.rmtree(self.temp_path, ignore_errors=True)
+
+
+def open_sink(path: Path, size: tuple[int, int], fps: float, audio_from: Path | None = None,
+              single_frame: bool = False):
+    """The sink for an output path: by suffix a video or an image; no suffix, a PNG folder.
+
+    Raises
+    ------
+    OutputError
+        Unknown suffix, unwritable folder, or an image output for several frames.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix in VIDEO_SUFFIXES:
+        return VideoFileSink(path, size, fps, audio_from)
+    if suffix in IMAGE_SUFFIXES:
+        if not single_frame:
+            raise OutputError(f"output {path}: a single image cannot hold a video; "
+                              f"use .mp4 or a folder name for a PNG sequence")
+        return ImageFileSink(path, size)
+    if suffix:
+        raise OutputError(f"output {path}: unknown suffix {suffix!r} "
+                          f"(video: {', '.join(sorted(VIDEO_SUFFIXES))}; image: .png, .jpg; "
+                          f"no suffix: a folder of PNG frames)")
+    return PngSequenceSink(path, size)

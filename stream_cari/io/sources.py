@@ -1,0 +1,252 @@
+"""Frame sources: camera, video file, single image, folder of images.
+
+Every source is an iterable of :class:`~stream_cari.types.Frame` and a context
+manager. Timestamps are seconds, never decreasing: the container's
+presentation time for video files, a monotonic clock for cameras, ``index /
+fps`` for images.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import av
+import cv2
+import numpy as np
+
+from stream_cari.errors import InputError
+from stream_cari.types import Frame
+
+log = logging.getLogger(__name__)
+
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"}
+#: Frame rate given to image folders (and single images) when none is asked for.
+DEFAULT_IMAGE_FPS = 25.0
+
+
+def load_colour_image(path: Path) -> np.ndarray:
+    """Read an image file as BGR uint8, shape (H, W, 3).
+
+    Raises
+    ------
+    InputError
+        When the file is not a readable image, or is grayscale or has an
+        alpha channel (stream-cari needs colour for the skin model and does
+        not guess what a transparent background should be).
+    """
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise InputError(f"input {path}: not a readable image")
+    channels = 1 if image.ndim == 2 else image.shape[2]
+    if channels != 3:
+        kind = {1: "grayscale", 2: "grayscale with alpha", 4: "4-channel (with alpha)"}.get(
+            channels, f"{channels}-channel")
+        raise InputError(f"input {path}: {kind} image; a 3-channel colour image is required")
+    if image.dtype != np.uint8:
+        raise InputError(f"input {path}: {image.dtype} pixels; 8-bit colour is required")
+    return image
+
+
+class ImageSource:
+    """A single image as a one-frame source."""
+
+    is_still = True
+
+    def __init__(self, path: Path, fps: float = DEFAULT_IMAGE_FPS) -> None:
+        self.path = Path(path)
+        self.image = load_colour_image(self.path)
+        self.fps = fps
+        self.size = (self.image.shape[1], self.image.shape[0])
+        self.audio_path: Path | None = None
+        self.frames_decoded = 0
+
+    def __iter__(self) -> Iterator[Frame]:
+        self.frames_decoded = 1
+        yield Frame(self.image, 0, 0.0)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        return None
+
+
+class ImageFolderSource:
+    """The images of a folder, in file-name order, as a video at ``fps``."""
+
+    is_still = False
+
+    def __init__(self, folder: Path, fps: float = DEFAULT_IMAGE_FPS) -> None:
+        self.path = Path(folder)
+        self.files = sorted(p for p in self.path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if not self.files:
+            raise InputError(f"input {self.path}: folder holds no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
+        first = load_colour_image(self.files[0])
+        self.size = (first.shape[1], first.shape[0])
+        self.fps = fps
+        self.audio_path: Path | None = None
+        self.frames_decoded = 0
+
+    def __iter__(self) -> Iterator[Frame]:
+        for index, path in enumerate(self.files):
+            image = load_colour_image(path)
+            if (image.shape[1], image.shape[0]) != self.size:
+                raise InputError(
+                    f"input {path}: size {image.shape[1]}x{image.shape[0]} differs from the "
+                    f"folder's first image ({self.size[0]}x{self.size[1]})")
+            self.frames_decoded = index + 1
+            yield Frame(image, index, index / self.fps)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        return None
+
+
+class VideoFileSource:
+    """A video file decoded by PyAV (FFmpeg).
+
+    Attributes
+    ----------
+    fps : float
+        The video stream's average frame rate.
+    size : (int, int)
+        Width and height.
+    frames_in_header : int
+        What the container claims (0 when unknown).
+    frames_decoded : int
+        How many frames the iteration has produced so far; after a full pass,
+        compare with ``frames_in_header`` to spot a damaged file.
+    audio_path : Path or None
+        This file, when it has an audio stream (sinks copy it through).
+    """
+
+    is_still = False
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        try:
+            self._container = av.open(str(self.path))
+        except (av.FFmpegError, UnicodeDecodeError) as exc:
+            raise InputError(f"input {self.path}: not a readable video ({exc})") from exc
+        if not self._container.streams.video:
+            self._container.close()
+            raise InputError(f"input {self.path}: holds no video stream")
+        self._stream = self._container.streams.video[0]
+        self._stream.thread_type = "AUTO"
+        rate = self._stream.average_rate or self._stream.guessed_rate
+        self.fps = float(rate) if rate else DEFAULT_IMAGE_FPS
+        codec = self._stream.codec_context
+        self.size = (int(codec.width), int(codec.height))
+        if self.size[0] <= 0 or self.size[1] <= 0:
+            self._container.close()
+            raise InputError(f"input {self.path}: video stream has no picture size")
+        self.frames_in_header = int(self._stream.frames or 0)
+        self.audio_path = self.path if self._container.streams.audio else None
+        self.frames_decoded = 0
+        self.decode_error: str | None = None
+
+    def __iter__(self) -> Iterator[Frame]:
+        previous = -np.inf
+        frames = self._container.decode(self._stream)
+        while True:
+            try:
+                frame = next(frames)
+            except StopIteration:
+                return
+            except av.FFmpegError as exc:
+                # A damaged stream ends here; the caller reports how far it got.
+                self.decode_error = str(exc)
+                log.warning("input %s: decoding stopped after %d frames: %s",
+                            self.path, self.frames_decoded, exc)
+                return
+            timestamp = float(frame.time) if frame.time is not None else self.frames_decoded / self.fps
+            # Containers may carry reordered or repeated stamps: keep them monotonic.
+            timestamp = max(timestamp, previous)
+            previous = timestamp
+            image = frame.to_ndarray(format="bgr24")
+            yield Frame(image, self.frames_decoded, timestamp)
+            self.frames_decoded += 1
+
+    def close(self) -> None:
+        self._container.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class CameraSource:
+    """A camera through OpenCV's capture backends, timestamps from a monotonic clock."""
+
+    is_still = False
+
+    def __init__(self, index: int) -> None:
+        self.index = index
+        self.path = Path(f"camera:{index}")
+        self._capture = cv2.VideoCapture(index)
+        if not self._capture.isOpened():
+            self._capture.release()
+            raise InputError(f"camera {index}: cannot be opened (no such device, or it is busy)")
+        ok, first = self._capture.read()
+        if not ok:
+            self._capture.release()
+            raise InputError(f"camera {index}: opened but delivers no frames")
+        self._first = first
+        self.size = (first.shape[1], first.shape[0])
+        fps = self._capture.get(cv2.CAP_PROP_FPS)
+        self.fps = float(fps) if fps and fps > 0 else 30.0
+        self.audio_path: Path | None = None
+        self.frames_decoded = 0
+        self._start = time.monotonic()
+
+    def __iter__(self) -> Iterator[Frame]:
+        image = self._first
+        while image is not None:
+            yield Frame(image, self.frames_decoded, time.monotonic() - self._start)
+            self.frames_decoded += 1
+            ok, image = self._capture.read()
+            if not ok:
+                log.warning("camera %d stopped delivering frames after %d", self.index, self.frames_decoded)
+                return
+
+    def close(self) -> None:
+        self._capture.release()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def open_source(spec: str | Path | None = None, camera: int | None = None):
+    """Open a frame source: ``camera`` index, or an image, folder or video path.
+
+    Raises
+    ------
+    InputError
+        Naming the input and what is wrong with it.
+    """
+    if camera is not None:
+        if camera < 0:
+            raise InputError(f"camera index must be >= 0, got {camera}")
+        return CameraSource(camera)
+    if spec is None:
+        raise InputError("no input given: pass a file or folder, or --camera N")
+    path = Path(spec)
+    if not path.exists():
+        raise InputError(f"input {path}: no such file or folder")
+    if path.is_dir():
+        return ImageFolderSource(path)
+    if path.stat().st_size == 0:
+        raise InputError(f"input {path}: file is empty")
+    if path.suffix.lower() in IMAGE_SUFFIXES:
+        return ImageSource(path)
+    return VideoFileSource(path)

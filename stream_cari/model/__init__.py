@@ -1,0 +1,1 @@
+"""Face models and landmark layouts (numpy only)."""

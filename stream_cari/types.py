@@ -1,0 +1,128 @@
+"""Small frozen records that flow between the stages of one frame.
+
+Coordinate frames used throughout:
+
+* **image pixels** — x to the right, y down, origin at the top-left corner of
+  the top-left pixel (OpenCV's convention); a pixel centre is at ``i + 0.5``.
+* **mesh depth** — the face-mesh network's relative z, in the same pixel units
+  as x and y, smaller towards the camera, zero near the face's centre plane.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One decoded picture.
+
+    Attributes
+    ----------
+    image : ndarray, shape (H, W, 3), uint8
+        BGR pixels.
+    index : int
+        0-based position in the source, counting every decoded frame.
+    timestamp_s : float
+        Presentation time in seconds; from the container when it has one,
+        otherwise from a monotonic clock (camera) or ``index / fps``. Never
+        decreases within one source.
+    """
+
+    image: np.ndarray
+    index: int
+    timestamp_s: float
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """``(width, height)`` in pixels."""
+        return int(self.image.shape[1]), int(self.image.shape[0])
+
+
+@dataclass(frozen=True)
+class FaceBox:
+    """A detected face in image pixels.
+
+    Attributes
+    ----------
+    x, y, width, height : float
+        Axis-aligned box, top-left corner and size, image pixels.
+    score : float
+        Detector confidence in [0, 1].
+    keypoints : ndarray, shape (K, 2), float32
+        Detector key points in image pixels. BlazeFace gives K = 6 (right eye,
+        left eye, nose tip, mouth, right ear, left ear — "right" is the
+        subject's right, on the image's left); the Haar cascade gives K = 0.
+    """
+
+    x: float
+    y: float
+    width: float
+    height: float
+    score: float
+    keypoints: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32))
+
+    @property
+    def area(self) -> float:
+        return self.width * self.height
+
+    def as_list(self) -> list[float]:
+        """``[x, y, w, h]`` as plain floats (for JSON)."""
+        return [float(self.x), float(self.y), float(self.width), float(self.height)]
+
+
+@dataclass(frozen=True)
+class TrackedFace:
+    """Landmarks of one face in one frame.
+
+    Attributes
+    ----------
+    mesh468 : ndarray, shape (468, 3), float32
+        Face-mesh points: x, y in image pixels, z relative depth (see module
+        docstring).
+    ibug68 : ndarray, shape (68, 2), float32
+        iBUG/Multi-PIE 68-point layout in image pixels, derived from the mesh.
+    sparse60 : ndarray, shape (60, 2), float32
+        The paper's 60-point sparse layout: ``ibug68`` without points 60–67
+        (the inner lip), in image pixels.
+    box : FaceBox
+        Tight box around the landmarks (or the detection that started the track).
+    presence : float
+        The landmark network's face-presence probability in [0, 1].
+    track_id : int
+        Changes whenever tracking was lost and a new face was acquired, so
+        per-person state (smoothing, identity) knows when to reset.
+    """
+
+    mesh468: np.ndarray
+    ibug68: np.ndarray
+    sparse60: np.ndarray
+    box: FaceBox
+    presence: float
+    track_id: int
+
+
+@dataclass(frozen=True)
+class FaceResult:
+    """What the tracker found in one frame: a face, or the reason for none.
+
+    A frame without a face is a normal value, not an exception: ``bool(result)``
+    is False and ``reason`` says why ("no face detected", …).
+
+    Attributes
+    ----------
+    face : TrackedFace or None
+    detected : bool
+        True when the detector ran on this frame (tracking had been lost).
+    reason : str
+        Empty when a face was found.
+    """
+
+    face: TrackedFace | None
+    detected: bool
+    reason: str = ""
+
+    def __bool__(self) -> bool:
+        return self.face is not None

@@ -1,0 +1,1 @@
+"""Perception with OpenCV: face detection, landmarks, tracking."""

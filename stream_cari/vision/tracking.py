@@ -1,0 +1,142 @@
+"""Face tracking: detect once, then follow the landmarks from frame to frame.
+
+As in MediaPipe's face-mesh graph, the detector runs only when there is no
+track; afterwards each frame's crop comes from the previous frame's landmarks,
+and the track is dropped when the network's face-presence score falls below
+the threshold. Stills run the network twice: once on the detector's crop, once
+on the crop the first landmarks give, which is upright and tight.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from stream_cari.config import DetectorConfig, TrackerConfig
+from stream_cari.model.layouts import LandmarkLayout
+from stream_cari.types import FaceBox, FaceResult, TrackedFace
+from stream_cari.vision.detect import FaceDetector, choose_face
+from stream_cari.vision.landmarks import (
+    MESH_LEFT_EYE_CORNER,
+    MESH_RIGHT_EYE_CORNER,
+    FaceMeshNetwork,
+    FaceRoi,
+    eye_line_angle,
+)
+
+#: The detector's box is tight around eyes, nose and mouth; MediaPipe enlarges
+#: it by this factor for the landmark crop.
+DETECTION_ROI_SCALE = 1.5
+
+
+def roi_from_detection(face: FaceBox) -> FaceRoi:
+    """The landmark network's crop for a fresh detection."""
+    if len(face.keypoints) >= 2:
+        angle = eye_line_angle(face.keypoints[0], face.keypoints[1])
+    else:
+        angle = 0.0
+    return FaceRoi(face.x + face.width / 2.0, face.y + face.height / 2.0,
+                   max(face.width, face.height) * DETECTION_ROI_SCALE, angle)
+
+
+def roi_from_mesh(mesh_xy: np.ndarray, scale: float) -> FaceRoi:
+    """The next crop from this frame's mesh points (image pixels, shape (468, 2))."""
+    angle = eye_line_angle(mesh_xy[MESH_RIGHT_EYE_CORNER], mesh_xy[MESH_LEFT_EYE_CORNER])
+    return FaceRoi.around(mesh_xy, angle, scale)
+
+
+def box_around(points_xy: np.ndarray, score: float) -> FaceBox:
+    """Axis-aligned box of points (image pixels)."""
+    low, high = points_xy.min(axis=0), points_xy.max(axis=0)
+    return FaceBox(float(low[0]), float(low[1]), float(high[0] - low[0]),
+                   float(high[1] - low[1]), float(score))
+
+
+class FaceTracker:
+    """Follows one face through a video (or finds it in a still).
+
+    Parameters
+    ----------
+    detector_config, tracker_config : configs
+    detector, mesh_network, layout : optional prebuilt parts (shared between
+        trackers to load each network once).
+    """
+
+    def __init__(self, detector_config: DetectorConfig = DetectorConfig(),
+                 tracker_config: TrackerConfig = TrackerConfig(),
+                 detector: FaceDetector | None = None,
+                 mesh_network: FaceMeshNetwork | None = None,
+                 layout: LandmarkLayout | None = None) -> None:
+        self.detector_config = detector_config
+        self.tracker_config = tracker_config
+        self.detector = detector or FaceDetector(detector_config)
+        self.mesh_network = mesh_network or FaceMeshNetwork()
+        self.layout = layout or LandmarkLayout.load()
+        self._roi: FaceRoi | None = None
+        self._track_id = -1
+        self.detections_run = 0
+        #: Milliseconds spent in the detector and the landmark network on the last frame.
+        self.last_detect_ms = 0.0
+        self.last_landmarks_ms = 0.0
+
+    def reset(self) -> None:
+        """Forget the current track; the next frame runs the detector."""
+        self._roi = None
+
+    def track(self, image_bgr: np.ndarray) -> FaceResult:
+        """Landmarks in the next video frame (BGR uint8, shape (H, W, 3))."""
+        self.last_detect_ms = self.last_landmarks_ms = 0.0
+        if self._roi is not None:
+            return self._follow(image_bgr, detected=False)
+        face = self._detect(image_bgr)
+        if face is None:
+            return FaceResult(None, True, "no face detected")
+        return self.start_from(image_bgr, face)
+
+    def _detect(self, image_bgr: np.ndarray) -> FaceBox | None:
+        self.detections_run += 1
+        start = time.perf_counter()
+        faces = self.detector.detect(image_bgr)
+        self.last_detect_ms = (time.perf_counter() - start) * 1e3
+        return choose_face(faces, self.detector_config.face_index)
+
+    def start_from(self, image_bgr: np.ndarray, face: FaceBox) -> FaceResult:
+        """Start a new track on a given detection."""
+        self._track_id += 1
+        self._roi = roi_from_detection(face)
+        return self._follow(image_bgr, detected=True)
+
+    def _follow(self, image_bgr: np.ndarray, detected: bool) -> FaceResult:
+        start = time.perf_counter()
+        try:
+            return self._landmarks(image_bgr, detected)
+        finally:
+            self.last_landmarks_ms = (time.perf_counter() - start) * 1e3
+
+    def _landmarks(self, image_bgr: np.ndarray, detected: bool) -> FaceResult:
+        mesh, presence = self.mesh_network.run(image_bgr, self._roi)
+        if presence < self.tracker_config.presence_threshold:
+            self._roi = None
+            return FaceResult(None, detected, f"face lost (presence {presence:.2f})")
+        if detected:
+            # A detection crop is loose and only roughly upright: one more pass
+            # on the crop the landmarks give, so a fresh track starts accurate.
+            mesh, presence = self.mesh_network.run(
+                image_bgr, roi_from_mesh(mesh[:, :2], self.tracker_config.roi_scale))
+        self._roi = roi_from_mesh(mesh[:, :2], self.tracker_config.roi_scale)
+        ibug68 = self.layout.ibug68(mesh)
+        face = TrackedFace(
+            mesh468=mesh,
+            ibug68=ibug68,
+            sparse60=self.layout.sparse60(ibug68),
+            box=box_around(ibug68, presence),
+            presence=presence,
+            track_id=self._track_id,
+        )
+        return FaceResult(face, detected)
+
+    def find(self, image_bgr: np.ndarray) -> FaceResult:
+        """Landmarks in a still image: a fresh detection, then refinement."""
+        self.reset()
+        return self.track(image_bgr)
