@@ -74,7 +74,10 @@ class SmoothingConfig:
     """One Euro filter on landmark positions (Casiez et al., CHI 2012).
 
     Speeds are measured in face sizes (outer-eye-corner distances) per
-    second, so the same parameters work for a small and a large face.
+    second, so the same parameters work for a small and a large face. The
+    defaults come from a sweep with ``benchmarks/tracking_jitter.py``: still-
+    head jitter about a third of the raw network's, tracking error on motion
+    within 0.25 % of the eye distance of the raw network's.
 
     Attributes
     ----------
@@ -88,8 +91,8 @@ class SmoothingConfig:
     """
 
     enabled: bool = True
-    min_cutoff_hz: float = 0.6
-    beta: float = 4.0
+    min_cutoff_hz: float = 0.5
+    beta: float = 15.0
     derivative_cutoff_hz: float = 1.0
 
     def __post_init__(self) -> None:

@@ -1,0 +1,33 @@
+# Quick start: `make demo` (set up, then run the main job on the embedded clip)
+# and `make test` (set up, then run the test suite).
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.stream-cari-installed
+DEMO_INPUT ?= recordings/astronaut.mp4
+
+.PHONY: setup demo test bench recordings clean
+
+$(STAMP): pyproject.toml scripts/setup.sh
+	VENV=$(VENV) bash scripts/setup.sh
+	touch $@
+
+setup: $(STAMP)
+
+demo: setup
+	mkdir -p out
+	$(BIN)/stream-cari process $(DEMO_INPUT) -o out/demo.mp4 --report out/demo_report.json
+
+test: setup
+	$(BIN)/python -m pytest
+
+bench: setup
+	$(BIN)/python -m benchmarks.landmark_accuracy
+	$(BIN)/python -m benchmarks.tracking_jitter
+	$(BIN)/python -m benchmarks.stage_timing
+
+recordings: setup
+	$(BIN)/python -m pip install -q -e ".[recordings]"
+	$(BIN)/python recordings/make_recordings.py
+
+clean:
+	rm -rf out benchmarks/results .pytest_cache

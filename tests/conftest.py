@@ -1,0 +1,46 @@
+"""Shared fixtures: where the test data is, and skips with reasons when it is absent."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+RECORDINGS = REPO_ROOT / "recordings"
+
+
+def shared_dir() -> Path:
+    return Path(os.environ.get("STREAM_CARI_SHARED", REPO_ROOT.parent / "shared"))
+
+
+@pytest.fixture(scope="session")
+def shared() -> Path:
+    folder = shared_dir()
+    if not (folder / "recordings").is_dir():
+        pytest.skip(f"test data folder {folder} is absent (set STREAM_CARI_SHARED)")
+    return folder
+
+
+@pytest.fixture(scope="session")
+def face_model_available() -> None:
+    from stream_cari import assets
+    from stream_cari.errors import AssetNotFoundError
+
+    try:
+        assets.find_face_model_folder()
+    except AssetNotFoundError as exc:
+        pytest.skip(f"ICT Face Model not available: {str(exc).splitlines()[0]}")
+
+
+@pytest.fixture(scope="session")
+def tracker():
+    from stream_cari.vision.tracking import FaceTracker
+
+    return FaceTracker()
+
+
+@pytest.fixture(scope="session")
+def astronaut_clip() -> Path:
+    return RECORDINGS / "astronaut.mp4"

@@ -1,0 +1,96 @@
+import json
+import subprocess
+import sys
+
+import av
+import cv2
+import numpy as np
+import pytest
+
+from media import read_back
+from stream_cari.cli import main
+
+
+def test_landmarks_json_layout(tmp_path, astronaut_clip):
+    out = tmp_path / "lm.json"
+    assert main(["landmarks", str(astronaut_clip), "--json", str(out), "--max-frames", "8"]) == 0
+    data = json.loads(out.read_text())
+    assert len(data["frames"]) == 8
+    first = data["frames"][0]
+    assert first["index"] == 0 and first["timestamp_s"] == 0.0
+    face = first["faces"][0]
+    assert set(face) == {"box", "score", "ibug68", "sparse60", "mesh468"}
+    assert np.array(face["ibug68"]).shape == (68, 2)
+    assert np.array(face["sparse60"]).shape == (60, 2)
+    assert np.array(face["mesh468"]).shape == (468, 3)
+    assert len(face["box"]) == 4 and 0.5 < face["score"] <= 1.0
+    np.testing.assert_allclose(face["sparse60"], face["ibug68"][:60])
+
+
+def test_landmarks_on_an_image_and_a_blank_image(tmp_path, astronaut_clip):
+    with av.open(str(astronaut_clip)) as container:
+        image = next(container.decode(video=0)).to_ndarray(format="bgr24")
+    cv2.imwrite(str(tmp_path / "face.png"), image)
+    cv2.imwrite(str(tmp_path / "blank.png"), np.zeros((120, 160, 3), np.uint8))
+    for name, faces in (("face", 1), ("blank", 0)):
+        out = tmp_path / f"{name}.json"
+        assert main(["landmarks", str(tmp_path / f"{name}.png"), "--json", str(out), "--no-smooth"]) == 0
+        data = json.loads(out.read_text())
+        assert len(data["frames"]) == 1 and len(data["frames"][0]["faces"]) == faces
+
+
+def test_process_keeps_every_frame_and_the_audio(tmp_path, astronaut_clip):
+    out = tmp_path / "drawn.mp4"
+    report = tmp_path / "report.json"
+    assert main(["process", str(astronaut_clip), "-o", str(out), "--report", str(report)]) == 0
+    assert read_back(out) == {"frames": 150, "size": (640, 480), "audio": ["aac"]}
+    summary = json.loads(report.read_text())
+    assert summary["frames_in"] == summary["frames_out"] == summary["frames_with_face"] == 150
+    assert summary["detections"] == 1
+
+
+@pytest.mark.parametrize("make_input, message", [
+    (lambda d: d / "missing.mp4", "no such file"),
+    (lambda d: (d / "text.mp4").write_text("hello") and d / "text.mp4", "not a readable video"),
+    (lambda d: cv2.imwrite(str(d / "g.png"), np.zeros((9, 9), np.uint8)) and d / "g.png", "grayscale"),
+])
+def test_bad_input_is_one_line_exit_2_and_no_output(tmp_path, capsys, make_input, message):
+    source = make_input(tmp_path)
+    out = tmp_path / "out" / "result.mp4"
+    out.parent.mkdir()
+    assert main(["process", str(source), "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0] and str(source) in err[0]
+    assert list(out.parent.iterdir()) == []
+
+
+def test_zero_frame_video_fails_without_output(tmp_path, capsys):
+    empty = tmp_path / "zero.mp4"
+    with av.open(str(empty), "w") as container:
+        stream = container.add_stream("libx264", rate=25)
+        stream.width, stream.height, stream.pix_fmt = 32, 32, "yuv420p"
+        container.start_encoding()
+    assert empty.stat().st_size > 0
+    out = tmp_path / "out.mp4"
+    assert main(["process", str(empty), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "zero.mp4" in err and "no video stream" in err
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["zero.mp4"]
+
+
+def test_missing_camera_is_an_error(tmp_path, capsys):
+    assert main(["process", "--camera", "97", "-o", str(tmp_path / "cam.mp4")]) == 2
+    assert "camera 97" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_broken_file_processes_what_decodes(shared, tmp_path, capsys):
+    out = tmp_path / "obama.mp4"
+    assert main(["process", str(shared / "recordings" / "obama.mp4"), "-o", str(out)]) == 0
+    assert read_back(out)["frames"] == 55 and read_back(out)["audio"] == ["aac"]
+    assert "claims 158 frames; 55 decoded" in capsys.readouterr().err
+
+
+def test_python_dash_m_entry_point():
+    done = subprocess.run([sys.executable, "-m", "stream_cari", "--version"], capture_output=True, text=True)
+    assert done.returncode == 0 and done.stdout.startswith("stream-cari ")

@@ -1,0 +1,74 @@
+import numpy as np
+
+from stream_cari.types import FaceBox
+from stream_cari.vision.detect import (
+    blazeface_anchors,
+    choose_face,
+    decode_blazeface,
+    weighted_nms,
+)
+
+
+def test_anchor_grid_of_the_short_range_model():
+    anchors = blazeface_anchors()
+    assert anchors.shape == (896, 2)
+    np.testing.assert_allclose(anchors[0], [0.5 / 16, 0.5 / 16])
+    np.testing.assert_allclose(anchors[1], anchors[0])  # two anchors per 16×16 cell
+    np.testing.assert_allclose(anchors[512], [0.5 / 8, 0.5 / 8])
+    np.testing.assert_allclose(anchors[-1], [7.5 / 8, 7.5 / 8])
+
+
+def test_decode_places_a_box_relative_to_its_anchor():
+    anchors = blazeface_anchors()
+    regressors = np.zeros((896, 16), np.float32)
+    logits = np.full(896, -10.0, np.float32)
+    regressors[600] = [12.8, -6.4, 32.0, 64.0] + [0.0] * 12  # input pixels (128 per unit)
+    logits[600] = 3.0
+    boxes, keypoints, scores = decode_blazeface(regressors, logits, anchors, 0.5)
+    assert boxes.shape == (1, 4) and keypoints.shape == (1, 6, 2)
+    centre = anchors[600] + [0.1, -0.05]
+    np.testing.assert_allclose(boxes[0], [centre[0] - 0.125, centre[1] - 0.25, centre[0] + 0.125, centre[1] + 0.25],
+                               atol=1e-6)
+    np.testing.assert_allclose(keypoints[0], np.repeat(anchors[600][None], 6, axis=0), atol=1e-6)
+    assert scores[0] == np.float32(1 / (1 + np.exp(-3.0)))
+
+
+def test_weighted_nms_merges_overlaps_and_keeps_separate_faces():
+    boxes = np.array([[0.1, 0.1, 0.3, 0.3], [0.12, 0.1, 0.32, 0.3], [0.6, 0.6, 0.8, 0.8]], np.float32)
+    keypoints = np.zeros((3, 6, 2), np.float32)
+    scores = np.array([0.9, 0.9, 0.7], np.float32)
+    merged = weighted_nms(boxes, keypoints, scores, 0.3)
+    assert len(merged) == 2
+    np.testing.assert_allclose(merged[0][0], [0.11, 0.1, 0.31, 0.3], atol=1e-6)
+    assert merged[1][2] == np.float32(0.7)
+
+
+def test_choose_face_largest_or_by_position():
+    left = FaceBox(10, 10, 50, 50, 0.9)
+    right = FaceBox(300, 10, 80, 80, 0.9)
+    assert choose_face([left, right], None) is right
+    assert choose_face([right, left], 0) is left
+    assert choose_face([left], 3) is None
+    assert choose_face([], None) is None
+
+
+def test_a_blank_frame_has_no_face_and_raises_nothing(tracker):
+    for value in (0, 128, 255):
+        result = tracker.find(np.full((480, 640, 3), value, np.uint8))
+        assert not result
+        assert result.face is None and result.reason == "no face detected"
+
+
+def test_real_face_is_found_and_tracked(tracker, astronaut_clip):
+    from stream_cari.io.sources import open_source
+
+    with open_source(astronaut_clip) as source:
+        frames = [frame for _, frame in zip(range(5), source)]
+    tracker.reset()
+    results = [tracker.track(frame.image) for frame in frames]
+    assert all(results)
+    assert [r.detected for r in results] == [True, False, False, False, False]
+    assert len({r.face.track_id for r in results}) == 1
+    face = results[0].face
+    assert face.mesh468.shape == (468, 3) and face.ibug68.shape == (68, 2) and face.sparse60.shape == (60, 2)
+    assert face.presence > 0.9

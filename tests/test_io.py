@@ -1,0 +1,144 @@
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from media import read_back, synthetic_frames, write_wav
+from stream_cari.errors import InputError, OutputError
+from stream_cari.io.sinks import VideoFileSink, open_sink
+from stream_cari.io.sources import VideoFileSource, open_source
+
+
+def test_video_written_and_read_back_keeps_count_size_and_audio(tmp_path):
+    wav = write_wav(tmp_path / "tone.wav", 1.0)
+    frames = synthetic_frames(25, (64, 48))
+    out = tmp_path / "out.mp4"
+    with VideoFileSink(out, (64, 48), 25.0, audio_from=wav) as sink:
+        for frame in frames:
+            sink.write(frame)
+    info = read_back(out)
+    assert info == {"frames": 25, "size": (64, 48), "audio": ["aac"]}
+    with open_source(out) as source:
+        decoded = list(source)
+    assert [f.index for f in decoded] == list(range(25))
+    times = [f.timestamp_s for f in decoded]
+    assert times == sorted(times) and times[1] == pytest.approx(1 / 25)
+    assert abs(int(decoded[10].image[40, 60, 1]) - (10 * 37) % 256) <= 3
+
+
+def test_audio_stream_is_copied_without_reencoding(tmp_path):
+    wav = write_wav(tmp_path / "tone.wav", 1.0)
+    first = tmp_path / "first.mp4"
+    with VideoFileSink(first, (32, 32), 10.0, audio_from=wav) as sink:
+        for frame in synthetic_frames(10, (32, 32)):
+            sink.write(frame)
+    second = tmp_path / "second.mp4"
+    with VideoFileSink(second, (32, 32), 10.0, audio_from=first) as sink:
+        for frame in synthetic_frames(10, (32, 32)):
+            sink.write(frame)
+    assert read_back(second)["audio"] == ["aac"]
+
+
+def test_odd_sizes_are_padded_to_even(tmp_path):
+    out = tmp_path / "odd.mp4"
+    with VideoFileSink(out, (33, 17), 10.0) as sink:
+        for frame in synthetic_frames(3, (33, 17)):
+            sink.write(frame)
+    assert read_back(out) == {"frames": 3, "size": (34, 18), "audio": []}
+
+
+def test_failure_inside_the_block_leaves_nothing(tmp_path):
+    out = tmp_path / "broken.mp4"
+    with pytest.raises(RuntimeError):
+        with VideoFileSink(out, (32, 32), 10.0) as sink:
+            sink.write(synthetic_frames(1, (32, 32))[0])
+            raise RuntimeError("boom")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_wrong_frame_is_rejected_by_the_sink(tmp_path):
+    with VideoFileSink(tmp_path / "x.mp4", (32, 32), 10.0) as sink:
+        with pytest.raises(ValueError, match="32x32"):
+            sink.write(np.zeros((16, 16, 3), np.uint8))
+        sink.abort()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_png_sequence_and_single_image(tmp_path):
+    frames = synthetic_frames(3, (20, 10))
+    with open_sink(tmp_path / "frames", (20, 10), 10.0) as sink:
+        for frame in frames:
+            sink.write(frame)
+    assert sorted(p.name for p in (tmp_path / "frames").iterdir()) == [
+        "frame_000000.png", "frame_000001.png", "frame_000002.png"]
+    np.testing.assert_array_equal(cv2.imread(str(tmp_path / "frames" / "frame_000002.png")), frames[2])
+    with open_sink(tmp_path / "one.png", (20, 10), 10.0, single_frame=True) as sink:
+        sink.write(frames[1])
+    np.testing.assert_array_equal(cv2.imread(str(tmp_path / "one.png")), frames[1])
+    with pytest.raises(OutputError, match="single image"):
+        open_sink(tmp_path / "two.png", (20, 10), 10.0, single_frame=False)
+
+
+def test_unwritable_or_missing_output_folder(tmp_path):
+    with pytest.raises(OutputError, match="does not exist"):
+        open_sink(tmp_path / "nope" / "x.mp4", (16, 16), 10.0)
+    with pytest.raises(OutputError, match="unknown suffix"):
+        open_sink(tmp_path / "x.avi2", (16, 16), 10.0)
+    if os.geteuid() != 0:
+        locked = tmp_path / "locked"
+        locked.mkdir(mode=0o500)
+        with pytest.raises(OutputError, match="not writable"):
+            open_sink(locked / "x.mp4", (16, 16), 10.0)
+
+
+def test_bad_inputs_give_specific_errors(tmp_path):
+    with pytest.raises(InputError, match="no such file"):
+        open_source(tmp_path / "missing.mp4")
+    text = tmp_path / "notes.mp4"
+    text.write_text("this is not a video\n")
+    with pytest.raises(InputError, match="not a readable video"):
+        open_source(text)
+    empty = tmp_path / "empty.mp4"
+    empty.write_bytes(b"")
+    with pytest.raises(InputError, match="empty"):
+        open_source(empty)
+    gray = tmp_path / "gray.png"
+    cv2.imwrite(str(gray), np.zeros((8, 8), np.uint8))
+    with pytest.raises(InputError, match="grayscale"):
+        open_source(gray)
+    rgba = tmp_path / "rgba.png"
+    cv2.imwrite(str(rgba), np.zeros((8, 8, 4), np.uint8))
+    with pytest.raises(InputError, match="4-channel"):
+        open_source(rgba)
+    (tmp_path / "no_images").mkdir()
+    with pytest.raises(InputError, match="no images"):
+        open_source(tmp_path / "no_images")
+    with pytest.raises(InputError, match="camera 97"):
+        open_source(camera=97)
+
+
+def test_truncated_video_is_refused(tmp_path, astronaut_clip):
+    data = astronaut_clip.read_bytes()
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(data[: len(data) // 3])
+    try:
+        source = VideoFileSource(cut)
+    except InputError as exc:
+        assert "cut.mp4" in str(exc)
+        return
+    with source:
+        frames = sum(1 for _ in source)
+    assert frames < source.frames_in_header
+
+
+def test_image_folder_source(tmp_path):
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    for i, frame in enumerate(synthetic_frames(3, (16, 8))):
+        cv2.imwrite(str(folder / f"{i:03d}.png"), frame)
+    with open_source(folder) as source:
+        frames = list(source)
+    assert [f.index for f in frames] == [0, 1, 2] and frames[2].timestamp_s == pytest.approx(2 / 25)
+    assert Path(source.path) == folder

@@ -1,0 +1,40 @@
+"""Landmarks on the embedded clips against their exactly known motion."""
+
+import json
+
+import numpy as np
+import pytest
+
+from benchmarks.tracking_jitter import load_motion, measure, reference_from, track_clip
+from conftest import RECORDINGS
+from stream_cari.config import SmoothingConfig, TrackingConfig
+from stream_cari.pipeline import LandmarkStage
+
+#: Stated bounds for the embedded clips (640×480, eye distance ≈ 70–110 px):
+#: the benchmark measures about 1.4 px mean and 3 px p95 (smoothed).
+MAX_MEAN_ERROR_PX = 3.0
+MAX_P95_ERROR_PX = 6.0
+MAX_SMOOTHED_JITTER_PCT = 0.3
+
+
+@pytest.mark.parametrize("clip", ["astronaut", "grace_hopper"])
+def test_landmarks_follow_the_known_motion(tracker, clip):
+    path = RECORDINGS / f"{clip}.mp4"
+    motion = load_motion(path)
+    raw = track_clip(path, LandmarkStage(TrackingConfig(smoothing=SmoothingConfig(enabled=False)), tracker))
+    smoothed = track_clip(path, LandmarkStage(TrackingConfig(), tracker))
+    reference = reference_from(raw, motion)
+    raw_figures, smooth_figures = measure(raw, reference, motion), measure(smoothed, reference, motion)
+    assert smooth_figures["frames_without_face"] == 0
+    assert smooth_figures["tracking_error_px"] < MAX_MEAN_ERROR_PX
+    assert smooth_figures["tracking_error_p95_px"] < MAX_P95_ERROR_PX
+    assert smooth_figures["jitter_pct_eye"] < MAX_SMOOTHED_JITTER_PCT
+    assert smooth_figures["jitter_pct_eye"] < 0.5 * raw_figures["jitter_pct_eye"]
+
+
+def test_sidecar_matches_its_clip():
+    for sidecar in RECORDINGS.glob("*.motion.json"):
+        data = json.loads(sidecar.read_text())
+        assert len(data["portrait_to_frame"]) == data["frames"]
+        assert np.array(data["portrait_to_frame"]).shape[1:] == (2, 3)
+        assert (RECORDINGS / data["clip"]).is_file()
