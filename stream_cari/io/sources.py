@@ -50,7 +50,23 @@ def load_colour_image(path: Path) -> np.ndarray:
     return image
 
 
-class ImageSource:
+class FrameSource:
+    """Base of every source: iterable of frames, closed by ``with``."""
+
+    is_still = False
+    audio_path: Path | None = None
+
+    def close(self) -> None:
+        """Release the device or file; nothing to do for images held in memory."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class ImageSource(FrameSource):
     """A single image as a one-frame source."""
 
     is_still = True
@@ -67,17 +83,10 @@ class ImageSource:
         self.frames_decoded = 1
         yield Frame(self.image, 0, 0.0)
 
-    def __enter__(self):
-        return self
 
-    def __exit__(self, *exc) -> None:
-        return None
-
-
-class ImageFolderSource:
+class ImageFolderSource(FrameSource):
     """The images of a folder, in file-name order, as a video at ``fps``."""
 
-    is_still = False
 
     def __init__(self, folder: Path, fps: float = DEFAULT_IMAGE_FPS) -> None:
         self.path = Path(folder)
@@ -100,14 +109,8 @@ class ImageFolderSource:
             self.frames_decoded = index + 1
             yield Frame(image, index, index / self.fps)
 
-    def __enter__(self):
-        return self
 
-    def __exit__(self, *exc) -> None:
-        return None
-
-
-class VideoFileSource:
+class VideoFileSource(FrameSource):
     """A video file decoded by PyAV (FFmpeg).
 
     Attributes
@@ -124,8 +127,6 @@ class VideoFileSource:
     audio_path : Path or None
         This file, when it has an audio stream (sinks copy it through).
     """
-
-    is_still = False
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
@@ -175,17 +176,10 @@ class VideoFileSource:
     def close(self) -> None:
         self._container.close()
 
-    def __enter__(self):
-        return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-class CameraSource:
+class CameraSource(FrameSource):
     """A camera through OpenCV's capture backends, timestamps from a monotonic clock."""
 
-    is_still = False
 
     def __init__(self, index: int) -> None:
         self.index = index
@@ -218,12 +212,6 @@ class CameraSource:
 
     def close(self) -> None:
         self._capture.release()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
 
 def open_source(spec: str | Path | None = None, camera: int | None = None):
