@@ -7,7 +7,6 @@ with per-stage timings and a report of what went in and out.
 from __future__ import annotations
 
 import json
-import logging
 import os
 import tempfile
 import time
@@ -26,8 +25,6 @@ from stream_cari.io.sources import open_source
 from stream_cari.model.layouts import IBUG_LEFT_EYE_OUTER, IBUG_RIGHT_EYE_OUTER
 from stream_cari.types import FaceResult, Frame, TrackedFace
 from stream_cari.vision.tracking import FaceTracker, box_around
-
-log = logging.getLogger(__name__)
 
 STAGES = ("decode", "detect", "landmarks", "smoothing", "draw", "encode")
 

@@ -160,9 +160,10 @@ class VideoFileSource(FrameSource):
             except StopIteration:
                 return
             except av.FFmpegError as exc:
-                # A damaged stream ends here; the caller reports how far it got.
+                # A damaged stream ends here; the caller reports how far it got
+                # (run_landmarks puts it in the report the CLI prints).
                 self.decode_error = str(exc)
-                log.warning("input %s: decoding stopped after %d frames: %s",
+                log.debug("input %s: decoding stopped after %d frames: %s",
                             self.path, self.frames_decoded, exc)
                 return
             timestamp = float(frame.time) if frame.time is not None else self.frames_decoded / self.fps
