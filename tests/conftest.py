@@ -2,17 +2,13 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
+from benchmarks.common import REPO_ROOT, shared_dir
+
 RECORDINGS = REPO_ROOT / "recordings"
-
-
-def shared_dir() -> Path:
-    return Path(os.environ.get("STREAM_CARI_SHARED", REPO_ROOT.parent / "shared"))
 
 
 @pytest.fixture(scope="session")

@@ -76,7 +76,6 @@ class ImageSource(FrameSource):
         self.image = load_colour_image(self.path)
         self.fps = fps
         self.size = (self.image.shape[1], self.image.shape[0])
-        self.audio_path: Path | None = None
         self.frames_decoded = 0
 
     def __iter__(self) -> Iterator[Frame]:
@@ -87,7 +86,6 @@ class ImageSource(FrameSource):
 class ImageFolderSource(FrameSource):
     """The images of a folder, in file-name order, as a video at ``fps``."""
 
-
     def __init__(self, folder: Path, fps: float = DEFAULT_IMAGE_FPS) -> None:
         self.path = Path(folder)
         self.files = sorted(p for p in self.path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
@@ -96,7 +94,6 @@ class ImageFolderSource(FrameSource):
         first = load_colour_image(self.files[0])
         self.size = (first.shape[1], first.shape[0])
         self.fps = fps
-        self.audio_path: Path | None = None
         self.frames_decoded = 0
 
     def __iter__(self) -> Iterator[Frame]:
@@ -164,7 +161,7 @@ class VideoFileSource(FrameSource):
                 # (run_landmarks puts it in the report the CLI prints).
                 self.decode_error = str(exc)
                 log.debug("input %s: decoding stopped after %d frames: %s",
-                            self.path, self.frames_decoded, exc)
+                          self.path, self.frames_decoded, exc)
                 return
             timestamp = float(frame.time) if frame.time is not None else self.frames_decoded / self.fps
             # Containers may carry reordered or repeated stamps: keep them monotonic.
@@ -181,7 +178,6 @@ class VideoFileSource(FrameSource):
 class CameraSource(FrameSource):
     """A camera through OpenCV's capture backends, timestamps from a monotonic clock."""
 
-
     def __init__(self, index: int) -> None:
         self.index = index
         self.path = Path(f"camera:{index}")
@@ -197,7 +193,6 @@ class CameraSource(FrameSource):
         self.size = (first.shape[1], first.shape[0])
         fps = self._capture.get(cv2.CAP_PROP_FPS)
         self.fps = float(fps) if fps and fps > 0 else 30.0
-        self.audio_path: Path | None = None
         self.frames_decoded = 0
         self._start = time.monotonic()
 
