@@ -110,3 +110,81 @@ class TrackingConfig:
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
+
+
+IDENTITY_METHODS = ("map", "paper")
+DENSE_SOURCES = ("model", "tps")
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Fitting the sparse morphable model to one frame's landmarks.
+
+    Attributes
+    ----------
+    identity_method : {"map", "paper"}
+        ``"map"``: the MAP identity under the N(0, 1) prior on ICT's modes (one
+        regularised solve). ``"paper"``: eq. 4–6, least squares over 200 sample
+        faces, solved with the pseudo-inverse because its normal matrix is
+        singular (kept for comparison).
+    iterations : int
+        Rounds of pose → contour → expression → identity.
+    landmark_sigma_cm : float
+        Expected landmark error, in model centimetres: weighs the landmarks
+        against the prior. 1 px at a 300 px wide face is 0.05 cm; face-mesh
+        landmarks mapped to iBUG are off by about 0.3 cm. The default sits
+        between: the synthetic benchmark is best at 0.1, real landmarks' bias
+        should not be read as identity.
+    expression_prior : float
+        Weight of ``|expression|²`` against the landmark term (σ-scaled). It
+        keeps blendshapes that move the landmarks by a millimetre or two at
+        zero, so they do not soak up identity; large ones (jaw, smile, blink)
+        are barely affected. 20 is the best of a sweep on the synthetic
+        benchmark.
+    fit_expression : bool
+        Solve the bounded expression weights; off fits a neutral face.
+    identity_limit : float
+        Identity coefficients are clipped to ±this many standard deviations,
+        a guard for wild landmarks (the prior alone keeps them near ±3).
+    robust_threshold : float
+        Huber threshold in robust standard deviations of the reprojection
+        error: landmarks further off are down-weighted.
+    forgetting : float
+        Per-frame decay of the identity evidence accumulated over a video, in
+        (0, 1]; 0.97 keeps about 33 frames' worth.
+    paper_samples : int
+        Sample faces of the paper's raw SMM (eq. 1).
+    dense_source : {"model", "tps"}
+        Which dense mesh feeds the caricature: ``"model"`` the full ICT
+        reconstruction from the fitted coefficients (default: the better one
+        in ``benchmarks/fit_synthetic.py``), ``"tps"`` the GFM warped to the
+        fitted sparse face (the paper's).
+    """
+
+    identity_method: str = "map"
+    iterations: int = 2
+    landmark_sigma_cm: float = 0.15
+    expression_prior: float = 20.0
+    fit_expression: bool = True
+    identity_limit: float = 4.0
+    robust_threshold: float = 2.5
+    forgetting: float = 0.97
+    paper_samples: int = 200
+    dense_source: str = "model"
+
+    def __post_init__(self) -> None:
+        if self.identity_method not in IDENTITY_METHODS:
+            raise InputError(f"identity_method must be one of {IDENTITY_METHODS}, got {self.identity_method!r}")
+        if self.dense_source not in DENSE_SOURCES:
+            raise InputError(f"dense_source must be one of {DENSE_SOURCES}, got {self.dense_source!r}")
+        if self.iterations < 1:
+            raise InputError(f"fit iterations must be >= 1, got {self.iterations}")
+        for name in ("landmark_sigma_cm", "identity_limit", "robust_threshold"):
+            if getattr(self, name) <= 0.0:
+                raise InputError(f"fit {name} must be > 0, got {getattr(self, name)}")
+        if self.expression_prior < 0.0:
+            raise InputError(f"fit expression_prior must be >= 0, got {self.expression_prior}")
+        if not 0.0 < self.forgetting <= 1.0:
+            raise InputError(f"fit forgetting must be in (0, 1], got {self.forgetting}")
+        if self.paper_samples < 1:
+            raise InputError(f"fit paper_samples must be >= 1, got {self.paper_samples}")

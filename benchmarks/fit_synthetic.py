@@ -1,0 +1,213 @@
+"""The SMM fit on synthetic ground truth, and the cached TPS against a naive re-solve.
+
+(a) Random ICT faces — identity ~ N(0, 1) on all 100 modes, three random
+    blendshapes at weights U(0, 0.7), yaw U(±40°), pitch U(±20°), roll U(±10°),
+    20 px/cm (a face about 300 px wide) — projected with the silhouette
+    contour, plus 0, 1 or 2 px Gaussian landmark noise, then fitted. Errors
+    after a similarity alignment of the dense face region (the camera's scale
+    and the model's size are not separable from one view):
+    dense face-region vertex error (mm) of the ICT reconstruction ("model")
+    and of the GFM warped onto the fitted sparse face ("tps"), sparse-60
+    error (mm), rotation error (degrees), for the MAP fit and the paper's
+    eq. 6.
+(b) TPS: per-frame dense warp cached (one product) against a naive re-solve
+    (build and solve the system, build the evaluation matrix) and against
+    scipy's RBFInterpolator (linear kernel, degree 1: the same spline), as
+    ratios measured in one run, and their largest difference.
+(c) Per-stage milliseconds of the fit.
+
+    python -m benchmarks.fit_synthetic [--cases N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from scipy.interpolate import RBFInterpolator
+from threadpoolctl import threadpool_limits
+
+from benchmarks.common import write_json
+from stream_cari.assets import load_face_model
+from stream_cari.config import FitConfig
+from stream_cari.fitting.camera import Pose, estimate_pose, rotation_from_euler
+from stream_cari.fitting.morphable import MorphableFitter
+from stream_cari.model.sparse import SparseModel, face_region_vertices
+from stream_cari.warp.dense import DenseFaceBuilder
+from stream_cari.warp.tps import ThinPlateSpline
+
+SCALE_PX_PER_CM = 20.0
+IMAGE_CENTRE = np.array([320.0, 240.0])
+NOISE_PX = (0.0, 1.0, 2.0)
+
+
+def similarity_aligned(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """``source`` moved by the least-squares similarity onto ``target`` (Umeyama 1991)."""
+    source_mean, target_mean = source.mean(0), target.mean(0)
+    a, b = source - source_mean, target - target_mean
+    u, singular, vt = np.linalg.svd(a.T @ b)
+    fix = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    rotation = (u @ fix @ vt).T
+    scale = float((singular * np.diag(fix)).sum() / (a ** 2).sum())
+    return scale * a @ rotation.T + target_mean
+
+
+def aligned_error_mm(estimate: np.ndarray, truth: np.ndarray) -> float:
+    return float(np.linalg.norm(similarity_aligned(estimate, truth) - truth, axis=1).mean() * 10.0)
+
+
+def rotation_error_deg(estimate: np.ndarray, truth: np.ndarray) -> float:
+    cosine = (np.trace(estimate.T @ truth) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
+
+
+def random_case(rng: np.random.Generator, model: SparseModel):
+    identity = rng.standard_normal(model.identity_count)
+    expression = np.zeros(model.expression_count)
+    expression[rng.choice(model.expression_count, 3, replace=False)] = rng.uniform(0.0, 0.7, 3)
+    rotation = rotation_from_euler(rng.uniform(-40, 40), rng.uniform(-20, 20), rng.uniform(-10, 10))
+    return identity, expression, Pose(rotation, IMAGE_CENTRE + rng.uniform(-40, 40, 2), SCALE_PX_PER_CM)
+
+
+def time_ms(function, repeats: int) -> float:
+    function()
+    start = time.perf_counter()
+    for _ in range(repeats):
+        function()
+    return (time.perf_counter() - start) / repeats * 1e3
+
+
+def fit_accuracy(face_model, sparse_model, builder, region, cases: int) -> dict:
+    fitters = {"map": MorphableFitter(sparse_model),
+               "paper": MorphableFitter(sparse_model, FitConfig(identity_method="paper"))}
+    results = {}
+    for noise in NOISE_PX:
+        rng = np.random.default_rng(7)
+        rows = {method: {"model_mm": [], "tps_mm": [], "sparse_mm": [], "rotation_deg": [], "reprojection_px": []}
+                for method in fitters}
+        for _ in range(cases):
+            identity, expression, pose = random_case(rng, sparse_model)
+            truth = builder.from_model(identity, expression)[region]
+            truth_sparse = fitters["map"].shape(identity, expression, sparse_model.sparse_rows)
+            landmarks = fitters["map"].project_landmarks(pose, identity, expression)
+            landmarks = landmarks + rng.normal(0.0, noise, landmarks.shape)
+            for method, fitter in fitters.items():
+                fit = fitter.fit(landmarks, accumulate=False)
+                row = rows[method]
+                row["model_mm"].append(aligned_error_mm(builder.from_model(fit.identity, fit.expression)[region], truth))
+                row["tps_mm"].append(aligned_error_mm(builder.from_sparse(fit.sparse60)[region], truth))
+                row["sparse_mm"].append(aligned_error_mm(fit.sparse60, truth_sparse))
+                row["rotation_deg"].append(rotation_error_deg(fit.pose.rotation, pose.rotation))
+                row["reprojection_px"].append(fit.reprojection_px)
+        results[f"noise_{noise:g}px"] = {
+            method: {key: float(np.mean(values)) for key, values in row.items()} for method, row in rows.items()}
+    return results
+
+
+def sigma_sweep(sparse_model, builder, region, cases: int) -> dict:
+    """The MAP fit's dense error at 1 px for a few landmark σ (the default is a compromise)."""
+    sweep = {}
+    for sigma in (0.1, 0.15, 0.2, 0.3):
+        fitter = MorphableFitter(sparse_model, FitConfig(landmark_sigma_cm=sigma))
+        rng = np.random.default_rng(7)
+        errors = []
+        for _ in range(cases):
+            identity, expression, pose = random_case(rng, sparse_model)
+            landmarks = fitter.project_landmarks(pose, identity, expression) + rng.normal(0.0, 1.0, (60, 2))
+            fit = fitter.fit(landmarks, accumulate=False)
+            errors.append(aligned_error_mm(builder.from_model(fit.identity, fit.expression)[region],
+                                           builder.from_model(identity, expression)[region]))
+        sweep[f"{sigma:g}"] = float(np.mean(errors))
+    return sweep
+
+
+def tps_speed(face_model, builder) -> dict:
+    anchors = face_model.neutral[builder.sparse_ids].astype(np.float64)
+    dense = face_model.neutral.astype(np.float64)
+    targets = anchors + np.random.default_rng(3).normal(0.0, 0.3, anchors.shape)
+    cached = builder.tps
+
+    def naive():
+        return ThinPlateSpline(anchors).warp(dense, targets)
+
+    def scipy_rbf():
+        return RBFInterpolator(anchors, targets, kernel="linear", degree=1)(dense)
+
+    cached_ms = time_ms(lambda: cached.warp_points(targets), 200)
+    naive_ms = time_ms(naive, 30)
+    rbf_ms = time_ms(scipy_rbf, 10)
+    warped = cached.warp_points(targets)
+    return {"vertices": int(dense.shape[0]), "cached_ms": cached_ms, "naive_ms": naive_ms, "scipy_rbf_ms": rbf_ms,
+            "naive_over_cached": naive_ms / cached_ms, "scipy_rbf_over_cached": rbf_ms / cached_ms,
+            "max_difference_naive_cm": float(np.abs(warped - naive()).max()),
+            "max_difference_scipy_cm": float(np.abs(warped - scipy_rbf()).max()),
+            "max_anchor_error_cm": float(np.abs(warped[builder.sparse_ids] - targets).max())}
+
+
+def stage_times(sparse_model, builder) -> dict:
+    rng = np.random.default_rng(11)
+    identity, expression, pose = random_case(rng, sparse_model)
+    fitter = MorphableFitter(sparse_model)
+    landmarks = fitter.project_landmarks(pose, identity, expression) + rng.normal(0.0, 1.0, (60, 2))
+    fit = fitter.fit(landmarks, accumulate=False)
+    shape = fitter.shape(fit.identity, fit.expression)
+    rows = fitter.silhouette_rows(fit.pose, shape)
+    weights = np.ones(60)
+
+    def video_frame():
+        # Consecutive frames of one person: identity evidence accumulates, β seeds the QP.
+        return fitter.fit(landmarks + rng.normal(0.0, 0.3, landmarks.shape))
+
+    timings = {
+        "photo_fit_ms": time_ms(lambda: MorphableFitter(sparse_model).fit(landmarks, accumulate=False), 30),
+        "video_fit_ms": time_ms(video_frame, 100),
+        "pose_ms": time_ms(lambda: estimate_pose(landmarks, shape[rows], weights), 300),
+        "silhouette_ms": time_ms(lambda: fitter.silhouette_rows(fit.pose, shape), 300),
+        "gauss_newton_step_ms": time_ms(lambda: fitter._gauss_newton_step(landmarks, weights, fit.pose, rows, shape[rows],
+                                                                          fit.identity, fit.expression), 100),
+        "dense_model_ms": time_ms(lambda: builder.from_model(fit.identity, fit.expression), 50),
+        "dense_tps_ms": time_ms(lambda: builder.from_sparse(fit.sparse60), 100),
+        "iterations": FitConfig().iterations,
+    }
+    for iterations in (1, 2, 3, 4):
+        quick = MorphableFitter(sparse_model, FitConfig(iterations=iterations))
+        timings[f"video_fit_{iterations}_iterations_ms"] = time_ms(
+            lambda: quick.fit(landmarks + rng.normal(0.0, 0.3, landmarks.shape)), 100)
+    return timings
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cases", type=int, default=60, help="synthetic faces per noise level")
+    args = parser.parse_args()
+    face_model = load_face_model()
+    sparse_model = SparseModel.from_face_model(face_model)
+    builder = DenseFaceBuilder(face_model)
+    region = face_region_vertices(face_model)
+    # As the pipeline runs: BLAS on one thread (see pyproject.toml).
+    with threadpool_limits(limits=1, user_api="blas"):
+        report = {"cases": args.cases, "scale_px_per_cm": SCALE_PX_PER_CM, "region_vertices": int(region.size),
+                  "accuracy": fit_accuracy(face_model, sparse_model, builder, region, args.cases),
+                  "map_sigma_sweep_1px_model_mm": sigma_sweep(sparse_model, builder, region, args.cases),
+                  "tps": tps_speed(face_model, builder), "stages": stage_times(sparse_model, builder)}
+    print(f"(a) synthetic fit, {args.cases} faces per noise level, errors after similarity alignment")
+    print(f"{'noise':>6} {'method':>6} {'model mm':>9} {'tps mm':>7} {'sparse mm':>9} {'rot deg':>8} {'reproj px':>9}")
+    for noise, methods in report["accuracy"].items():
+        for method, row in methods.items():
+            print(f"{noise:>6} {method:>6} {row['model_mm']:9.2f} {row['tps_mm']:7.2f} {row['sparse_mm']:9.2f} "
+                  f"{row['rotation_deg']:8.2f} {row['reprojection_px']:9.2f}")
+    print("MAP dense error at 1 px by landmark sigma (cm):", {k: round(v, 3) for k, v in
+                                                              report["map_sigma_sweep_1px_model_mm"].items()})
+    tps = report["tps"]
+    print(f"(b) TPS over {tps['vertices']} vertices: cached {tps['cached_ms']:.3f} ms, naive {tps['naive_ms']:.2f} ms "
+          f"({tps['naive_over_cached']:.1f}x), scipy RBF {tps['scipy_rbf_ms']:.2f} ms "
+          f"({tps['scipy_rbf_over_cached']:.1f}x); max difference {tps['max_difference_naive_cm']:.2e} cm "
+          f"(scipy {tps['max_difference_scipy_cm']:.2e}); anchors {tps['max_anchor_error_cm']:.2e} cm")
+    print("(c) stage ms:", {k: round(v, 3) for k, v in report["stages"].items()})
+    print(f"wrote {write_json('fit_synthetic.json', report)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,163 @@
+"""Scaled-orthographic camera: pose from 2D–3D correspondences.
+
+The paper aligns its sparse face to the photo with a scale c and an offset d
+(eq. 4), assuming a frontal face. For video we add the rotation: the weak-
+perspective camera
+
+    x = s Π R X + t,   Π = [[1, 0, 0], [0, −1, 0]]
+
+maps model points X (cm, y up) to image pixels (y down); s is in pixels per
+centimetre, t in pixels. The pose is found as in eos's
+``estimate_orthographic_projection_linear``: one linear least-squares solve
+for the 2×4 affine camera, then the nearest rotation by SVD with the
+determinant fixed to +1, then scale and translation again for that rotation.
+
+Pure numpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Model y points up, image y down.
+FLIP_Y = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A scaled-orthographic camera.
+
+    Attributes
+    ----------
+    rotation : ndarray, shape (3, 3), float64
+        Model space to camera space (x right, y up, z towards the viewer);
+        orthonormal, determinant +1.
+    translation : ndarray, shape (2,), float64
+        Image position (pixels, y down) of the model origin.
+    scale : float
+        Pixels per centimetre (the weak-perspective scale of the frame).
+    """
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    scale: float
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """Image positions of model points; (N, 3) cm → (N, 2) pixels, y down."""
+        return self.scale * (np.asarray(points, np.float64) @ self.rotation.T) @ FLIP_Y.T + self.translation
+
+    def projection_matrix(self) -> np.ndarray:
+        """``s Π R``, shape (2, 3): the linear part of :meth:`project`."""
+        return self.scale * FLIP_Y @ self.rotation
+
+    def euler_degrees(self) -> tuple[float, float, float]:
+        """Yaw (about y), pitch (about x) and roll (about z), degrees.
+
+        Decomposes ``rotation = Ry(yaw) · Rx(pitch) · Rz(roll)``. A positive yaw
+        turns the face towards the subject's left (image right).
+        """
+        r = self.rotation
+        pitch = np.arcsin(np.clip(-r[1, 2], -1.0, 1.0))
+        yaw = np.arctan2(r[0, 2], r[2, 2])
+        roll = np.arctan2(r[1, 0], r[1, 1])
+        return float(np.degrees(yaw)), float(np.degrees(pitch)), float(np.degrees(roll))
+
+    def as_json(self) -> dict:
+        yaw, pitch, roll = self.euler_degrees()
+        return {"rotation": np.round(self.rotation, 6).tolist(),
+                "translation": np.round(self.translation, 3).tolist(),
+                "scale": round(float(self.scale), 6),
+                "yaw_pitch_roll_deg": [round(yaw, 3), round(pitch, 3), round(roll, 3)]}
+
+
+def rotation_from_euler(yaw_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:
+    """``Ry(yaw) · Rx(pitch) · Rz(roll)``, shape (3, 3); the inverse of :meth:`Pose.euler_degrees`."""
+    y, p, r = np.radians([yaw_deg, pitch_deg, roll_deg])
+    ry = np.array([[np.cos(y), 0, np.sin(y)], [0, 1, 0], [-np.sin(y), 0, np.cos(y)]])
+    rx = np.array([[1, 0, 0], [0, np.cos(p), -np.sin(p)], [0, np.sin(p), np.cos(p)]])
+    rz = np.array([[np.cos(r), -np.sin(r), 0], [np.sin(r), np.cos(r), 0], [0, 0, 1]])
+    return ry @ rx @ rz
+
+
+def rotation_from_vector(rotation_vector: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula: the rotation by |ω| radians about ω; shape (3,) → (3, 3)."""
+    angle = float(np.linalg.norm(rotation_vector))
+    if angle < 1e-12:
+        return np.eye(3)
+    kx, ky, kz = np.asarray(rotation_vector, np.float64) / angle
+    cross = np.array([[0.0, -kz, ky], [kz, 0.0, -kx], [-ky, kx, 0.0]])
+    return np.eye(3) + np.sin(angle) * cross + (1.0 - np.cos(angle)) * cross @ cross
+
+
+def nearest_rotation(matrix: np.ndarray) -> np.ndarray:
+    """The rotation closest to ``matrix`` in Frobenius norm (SVD, determinant +1)."""
+    u, _, vt = np.linalg.svd(matrix)
+    fix = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    return u @ fix @ vt
+
+
+def estimate_pose(image_points: np.ndarray, model_points: np.ndarray,
+                  weights: np.ndarray | None = None) -> Pose:
+    """Scaled-orthographic pose from 2D–3D point pairs (linear; no iteration).
+
+    Parameters
+    ----------
+    image_points : ndarray, shape (N, 2)
+        Pixels, y down.
+    model_points : ndarray, shape (N, 3)
+        Model space, cm. N ≥ 4, not all coplanar for a unique rotation.
+    weights : ndarray, shape (N,), optional
+        Non-negative per-point weights (0 drops a point).
+
+    Returns
+    -------
+    Pose
+    """
+    image_points = np.asarray(image_points, np.float64)
+    model_points = np.asarray(model_points, np.float64)
+    if image_points.ndim != 2 or image_points.shape[1] != 2:
+        raise ValueError(f"image_points must have shape (N, 2), got {image_points.shape}")
+    if model_points.shape != (image_points.shape[0], 3):
+        raise ValueError(f"model_points must have shape ({image_points.shape[0]}, 3), got {model_points.shape}")
+    count = image_points.shape[0]
+    root_w = np.sqrt(np.ones(count) if weights is None else np.asarray(weights, np.float64))
+    if np.count_nonzero(root_w) < 4:
+        raise ValueError(f"need at least 4 points with non-zero weight, got {np.count_nonzero(root_w)}")
+    # Affine camera rows a1, a2 (each 4 values) from [X 1] a = (x, −y): a (2N × 8) problem
+    # that splits into two (N × 4) solves with the same matrix.
+    homogeneous = np.hstack([model_points, np.ones((count, 1))]) * root_w[:, None]
+    targets = (image_points * np.array([1.0, -1.0])) * root_w[:, None]
+    # Normal equations (4 × 4): far cheaper than an SVD-based lstsq for 60 points.
+    affine = np.linalg.solve(homogeneous.T @ homogeneous, homogeneous.T @ targets)
+    row1, row2 = affine[:3, 0], affine[:3, 1]
+    norm1, norm2 = np.linalg.norm(row1), np.linalg.norm(row2)
+    if norm1 == 0.0 or norm2 == 0.0:
+        raise ValueError("degenerate correspondences: the points do not span the image")
+    row1, row2 = row1 / norm1, row2 / norm2
+    rotation = nearest_rotation(np.vstack([row1, row2, np.cross(row1, row2)]))
+    return refine_scale_translation(image_points, model_points, rotation, root_w ** 2)
+
+
+def refine_scale_translation(image_points: np.ndarray, model_points: np.ndarray, rotation: np.ndarray,
+                             weights: np.ndarray) -> Pose:
+    """Least-squares scale and translation for a fixed rotation.
+
+    Parameters
+    ----------
+    image_points : ndarray, shape (N, 2)
+    model_points : ndarray, shape (N, 3)
+    rotation : ndarray, shape (3, 3)
+    weights : ndarray, shape (N,)
+    """
+    rotated = (model_points @ rotation.T) @ FLIP_Y.T
+    total = weights.sum()
+    mean_rotated = (weights[:, None] * rotated).sum(0) / total
+    mean_image = (weights[:, None] * image_points).sum(0) / total
+    centred_r, centred_i = rotated - mean_rotated, image_points - mean_image
+    denominator = float((weights[:, None] * centred_r ** 2).sum())
+    scale = float((weights[:, None] * centred_r * centred_i).sum()) / denominator if denominator > 0 else 0.0
+    if scale <= 0.0:
+        raise ValueError("degenerate correspondences: no positive scale fits the points")
+    return Pose(rotation=rotation, translation=mean_image - scale * mean_rotated, scale=scale)

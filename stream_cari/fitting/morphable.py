@@ -1,0 +1,370 @@
+"""Fitting the sparse morphable model to 2D landmarks: pose, identity, expression.
+
+The paper (section 2.1) writes a sparse face as a combination of N sample
+faces, S_new = S a (eq. 1), projects it orthographically (eq. 2), aligns scale
+and offset (eq. 4) and solves the least squares (eq. 5) by the normal
+equations a = (SᵀS)⁻¹ Sᵀ y (eq. 6). With N = 200 samples and 60 points × 2
+coordinates = 120 equations, SᵀS is 200 × 200 with rank at most 120:
+singular, so eq. 6 has no unique solution (the test suite shows the rank).
+
+We fit ICT's PCA modes instead, each one standard deviation, with their
+N(0, 1) prior: the MAP estimate minimises
+
+    |A α − r|² / σ² + |α|²,   A = s Π R B  (2·60 × 100),
+
+one regularised solve (AᵀA/σ² + I) α = Aᵀr/σ², as eos's
+``fit_shape_to_landmarks_linear``. Residuals are divided by the camera scale
+first, so σ is in model centimetres whatever the face's size in the frame.
+Expression weights β ∈ [0, 1] (blendshapes C, ridge γ) are solved jointly with
+α: one box-constrained quadratic program in (α, β),
+
+    min |A α + C β − r|²/σ² + |α|² + γ|β|²,   0 ≤ β ≤ 1,
+
+because solving them in turn lets the first absorb what belongs to the other
+(a wide mouth read as a smile). Pose comes from the scaled-orthographic solve
+of :mod:`stream_cari.fitting.camera`; pose and shape are alternated a few
+times, re-choosing the silhouette vertex of each cheek contour point for the
+current pose. Landmarks far off (Huber) are down-weighted and
+missing ones (NaN) dropped, so wild input gives a bounded, finite fit.
+
+Over a video the identity is one person's: :class:`MorphableFitter` keeps the
+normal equations of past frames (decayed by a forgetting factor) and adds
+each frame's, so the identity settles while pose and expression follow the
+(causally smoothed) landmarks of each frame.
+
+Pure numpy/scipy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from scipy.linalg import cho_factor, cho_solve
+
+from stream_cari.config import FitConfig
+from stream_cari.fitting.camera import Pose, estimate_pose, nearest_rotation, rotation_from_vector
+from stream_cari.fitting.qp import solve_box_qp
+from stream_cari.model.sparse import SLIDING_CONTOUR, SPARSE_POINT_COUNT, SparseModel
+
+#: A fit needs at least this many usable landmarks (a pose has 6 degrees of freedom).
+MIN_LANDMARKS = 8
+#: Floor (pixels) of the robust error scale, so a perfect fit does not
+#: down-weight every landmark for sub-pixel residuals.
+ROBUST_SCALE_FLOOR_PX = 1.0
+#: The MAD of a normal distribution is 0.6745 σ.
+MAD_TO_SIGMA = 1.4826
+#: Iteratively re-weighted pose solves before the shape is touched.
+ROBUST_POSE_ROUNDS = 3
+#: Pose increments of a Gauss–Newton step: rotation (3), relative scale (1), translation (2).
+POSE_PARAMETERS = 6
+#: A vanishing ridge on the pose increments, so the solve stays defined with few landmarks.
+POSE_RIDGE = 1e-9
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """One frame's fit, or the reason there is none (``bool(result)`` is False).
+
+    Attributes
+    ----------
+    pose : Pose or None
+    identity : ndarray, shape (100,), float64
+        ICT identity coefficients (standard deviations).
+    expression : ndarray, shape (E,), float64
+        Blendshape weights in [0, 1], in ``SparseModel.expression_names`` order.
+    sparse60 : ndarray, shape (60, 3), float64
+        The fitted sparse face S_p at the 60 fixed sparse vertices, model space, cm.
+    ibug68 : ndarray, shape (68, 3), float64
+        The fitted model at ICT's 68 landmark vertices, model space, cm.
+    contour_rows : ndarray, shape (60,), int64
+        Model rows matched to the 60 landmarks (the silhouette choice).
+    reprojection_px : float
+        Mean distance between the landmarks used and the projected fit.
+    weights : ndarray, shape (60,), float64
+        Final per-landmark weights (0: missing; below 1: down-weighted).
+    reason : str
+        Why there is no fit; empty otherwise.
+    """
+
+    pose: Pose | None
+    identity: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    expression: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    sparse60: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    ibug68: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    contour_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    reprojection_px: float = float("nan")
+    weights: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    reason: str = ""
+
+    def __bool__(self) -> bool:
+        return self.pose is not None
+
+
+def projected_basis(basis: np.ndarray, pose: Pose) -> np.ndarray:
+    """Each mode's image displacement per unit coefficient, in model cm.
+
+    Parameters
+    ----------
+    basis : ndarray, shape (n, 3, K)
+        Modes at n model rows, coefficient axis last.
+    pose : Pose
+
+    Returns
+    -------
+    ndarray, shape (2n, K)
+        Rows ordered (x0, y0, x1, y1, …); divided by the pose scale, so in cm.
+    """
+    linear = pose.projection_matrix() / pose.scale
+    return np.matmul(linear, basis).reshape(-1, basis.shape[2])
+
+
+class MorphableFitter:
+    """Fits the SMM frame after frame, accumulating identity evidence.
+
+    Parameters
+    ----------
+    model : SparseModel
+    config : FitConfig
+    """
+
+    def __init__(self, model: SparseModel, config: FitConfig = FitConfig()) -> None:
+        self.model = model
+        self.config = config
+        # Coefficient axis last and contiguous: a shape at any rows is one matrix product.
+        self._identity = np.ascontiguousarray(model.identity.transpose(1, 2, 0))
+        self._expression = np.ascontiguousarray(model.expression.transpose(1, 2, 0))
+        self._candidates = np.concatenate(model.candidate_rows)
+        self._candidate_splits = np.cumsum([c.size for c in model.candidate_rows])[:-1]
+        self._contour_side = np.sign(model.mean[SLIDING_CONTOUR, 0])
+        identity_count, expression_count = model.identity_count, model.expression_count
+        self._expression_lower, self._expression_upper = np.zeros(expression_count), np.ones(expression_count)
+        self._normal = np.zeros((identity_count, identity_count))
+        self._rhs = np.zeros(identity_count)
+        self.reset()
+        if config.identity_method == "paper":
+            # The paper's sample faces as coefficient vectors: S_i = mean + B c_i.
+            self._sample_coefficients = np.random.default_rng(0).standard_normal(
+                (config.paper_samples, identity_count))
+
+    def reset(self) -> None:
+        """Forget the accumulated identity (the tracked person changed)."""
+        self._normal[:] = 0.0
+        self._rhs[:] = 0.0
+        self.frames_accumulated = 0
+        # Seeds the expression QP's active set only; the optimum does not depend on it.
+        self._last_expression = np.zeros(self.model.expression_count)
+
+    @property
+    def identity_estimate(self) -> np.ndarray:
+        """The identity the accumulated evidence alone gives; shape (100,)."""
+        return np.clip(np.linalg.solve(self._normal + np.eye(self._rhs.size), self._rhs),
+                       -self.config.identity_limit, self.config.identity_limit)
+
+    def shape(self, identity: np.ndarray, expression: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """Model shape at ``rows`` (default: every row of the SMM); shape (n, 3), cm."""
+        if rows is None:
+            return self.model.mean + self._identity @ identity + self._expression @ expression
+        return self.model.mean[rows] + self._identity[rows] @ identity + self._expression[rows] @ expression
+
+    def silhouette_rows(self, pose: Pose, shape: np.ndarray) -> np.ndarray:
+        """Model rows for the 60 landmarks, each sliding contour point on the silhouette.
+
+        For a contour point on the subject's right (left) cheek the silhouette
+        is the candidate furthest towards the face's right (left) in the image.
+
+        Parameters
+        ----------
+        pose : Pose
+        shape : ndarray, shape (R, 3)
+            The face at every SMM row (:meth:`shape` with no rows), cm.
+
+        Returns
+        -------
+        ndarray, shape (60,), int64
+        """
+        rows = self.model.sparse_rows.copy()
+        in_camera = shape[self._candidates] @ pose.rotation[:2].T
+        # The face's own left in the (y-up) camera plane, so roll does not matter.
+        outward = in_camera @ pose.rotation[:2, 0]
+        for point, side, candidates, scores in zip(SLIDING_CONTOUR, self._contour_side, self.model.candidate_rows,
+                                                   np.split(outward, self._candidate_splits)):
+            rows[point] = candidates[int(np.argmax(side * scores))]
+        return rows
+
+    def project_landmarks(self, pose: Pose, identity: np.ndarray, expression: np.ndarray) -> np.ndarray:
+        """The forward model: where the 60 landmarks of a face fall in the image.
+
+        Contour points sit on the silhouette for this pose, as a landmark
+        detector marks them. Shape (60, 2), pixels, y down.
+        """
+        shape = self.shape(identity, expression)
+        return pose.project(shape[self.silhouette_rows(pose, shape)])
+
+    def fit(self, points: np.ndarray, accumulate: bool = True) -> FitResult:
+        """Fit one frame's 60 sparse landmarks.
+
+        Parameters
+        ----------
+        points : ndarray, shape (60, 2)
+            Image pixels, y down, in the sparse-60 layout; NaN rows are missing.
+        accumulate : bool
+            Add this frame's identity evidence to the running sum (video); a
+            single photo fit leaves it out.
+
+        Returns
+        -------
+        FitResult
+            Falsy, with a reason, when too few landmarks are usable.
+        """
+        points = np.asarray(points, np.float64)
+        if points.shape != (SPARSE_POINT_COUNT, 2):
+            raise ValueError(f"points must have shape ({SPARSE_POINT_COUNT}, 2), got {points.shape}")
+        valid = np.all(np.isfinite(points), axis=1)
+        if np.count_nonzero(valid) < MIN_LANDMARKS:
+            return FitResult(pose=None, reason=f"only {np.count_nonzero(valid)} usable landmarks "
+                                               f"(need {MIN_LANDMARKS})")
+        model, config = self.model, self.config
+        targets = np.where(valid[:, None], points, 0.0)
+        weights = valid.astype(np.float64)
+        if self.frames_accumulated:
+            identity, expression = self.identity_estimate, self._last_expression
+        else:
+            identity, expression = np.zeros(model.identity_count), np.zeros(model.expression_count)
+        rows = model.sparse_rows.copy()
+        shape = self.shape(identity, expression)
+        try:
+            # Down-weight wild landmarks before they shape anything: re-weighted pose solves.
+            for _ in range(ROBUST_POSE_ROUNDS):
+                pose = estimate_pose(targets, shape[rows], weights)
+                weights = self._robust_weights(targets, valid, pose, shape[rows])
+            for _ in range(config.iterations):
+                rows = self.silhouette_rows(pose, shape)
+                if config.identity_method == "paper":
+                    pose = estimate_pose(targets, shape[rows], weights)
+                    identity, expression = self._paper_step(targets, weights, pose, rows, identity, expression)
+                else:
+                    pose, identity, expression = self._gauss_newton_step(targets, weights, pose, rows, shape[rows],
+                                                                         identity, expression)
+                shape = self.shape(identity, expression)
+                weights = self._robust_weights(targets, valid, pose, shape[rows])
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            return FitResult(pose=None, reason=f"the fit failed: {exc}")
+        self._last_expression = expression
+        if accumulate and config.identity_method == "map":
+            normal, rhs = self._identity_evidence(targets, weights, pose, rows, expression)
+            self._normal = config.forgetting * self._normal + normal
+            self._rhs = config.forgetting * self._rhs + rhs
+            self.frames_accumulated += 1
+        error = np.linalg.norm(pose.project(shape[rows]) - targets, axis=1)[valid]
+        return FitResult(pose=pose, identity=identity, expression=expression,
+                         sparse60=shape[model.sparse_rows], ibug68=shape[model.landmark_rows],
+                         contour_rows=rows, reprojection_px=float(error.mean()), weights=weights)
+
+    def _designs(self, targets, weights, pose, rows):
+        """√w-weighted residual to the mean face and the identity and expression designs, in cm."""
+        root_w = np.repeat(np.sqrt(weights), 2)
+        residual = root_w * ((targets - pose.project(self.model.mean[rows])) / pose.scale).reshape(-1)
+        identity_design = root_w[:, None] * projected_basis(self._identity[rows], pose)
+        expression_design = root_w[:, None] * projected_basis(self._expression[rows], pose)
+        return root_w, residual, identity_design, expression_design
+
+    def _gauss_newton_step(self, targets, weights, pose, rows, current, identity, expression):
+        """One joint Gauss–Newton step in pose, identity and expression (MAP).
+
+        Linearised about the current pose and shape X₀, the landmarks are
+
+            (x − t − sΠR X̄)/s ≈ ΠR B α + ΠR C β + δ ΠR X₀ + Π(ω × R X₀) + Δt/s,
+
+        linear in the rotation increment ω, the relative scale change δ, the
+        translation change Δt and the (absolute) coefficients α, β. Solving
+        them together avoids the slow zig-zag of alternating pose and shape
+        (scale and face size pull on each other). The unbounded block (pose,
+        α) is eliminated by its Schur complement, leaving a box QP in β.
+        """
+        config = self.config
+        root_w, residual, identity_design, expression_design = self._designs(targets, weights, pose, rows)
+        camera = current @ pose.rotation.T
+        vx, vy, vz = camera.T
+        zeros, ones = np.zeros_like(vx), np.ones_like(vx)
+        # Image-plane (y down) derivative of each landmark by ω₀, ω₁, ω₂ (Π(e_k × v)), δ (Πv), Δt/s.
+        pose_design = np.stack([
+            np.stack([zeros, vz, -vy, vx, ones, zeros], axis=1),
+            np.stack([vz, zeros, -vx, -vy, zeros, ones], axis=1),
+        ], axis=1)
+        pose_design = root_w[:, None] * pose_design.reshape(-1, POSE_PARAMETERS)
+        free_design = np.hstack([pose_design, identity_design])
+        inverse_variance = 1.0 / config.landmark_sigma_cm ** 2
+        count = identity.size
+        free_hessian = inverse_variance * free_design.T @ free_design
+        free_hessian[POSE_PARAMETERS:, POSE_PARAMETERS:] += config.forgetting * self._normal + np.eye(count)
+        free_hessian[np.arange(POSE_PARAMETERS), np.arange(POSE_PARAMETERS)] += POSE_RIDGE
+        free_linear = inverse_variance * free_design.T @ residual
+        free_linear[POSE_PARAMETERS:] += config.forgetting * self._rhs
+        factor = cho_factor(free_hessian, check_finite=False)
+        if config.fit_expression:
+            cross = inverse_variance * free_design.T @ expression_design
+            coupling = cho_solve(factor, cross, check_finite=False)
+            expression_hessian = (inverse_variance * expression_design.T @ expression_design
+                                  + config.expression_prior * np.eye(expression.size) - cross.T @ coupling)
+            expression_linear = inverse_variance * expression_design.T @ residual - coupling.T @ free_linear
+            expression = solve_box_qp(expression_hessian, expression_linear, self._expression_lower,
+                                      self._expression_upper, start=expression)
+            free_linear = free_linear - cross @ expression
+        solution = cho_solve(factor, free_linear, check_finite=False)
+        omega, delta, shift = solution[:3], solution[3], solution[4:POSE_PARAMETERS]
+        identity = np.clip(solution[POSE_PARAMETERS:], -config.identity_limit, config.identity_limit)
+        rotation = nearest_rotation(rotation_from_vector(omega) @ pose.rotation)
+        return Pose(rotation, pose.translation + pose.scale * shift, pose.scale * (1.0 + delta)), identity, expression
+
+    def _identity_evidence(self, targets, weights, pose, rows, expression):
+        """This frame's identity normal equations AᵀWA/σ², AᵀW(r − Cβ)/σ² at the final pose."""
+        _, residual, identity_design, expression_design = self._designs(targets, weights, pose, rows)
+        inverse_variance = 1.0 / self.config.landmark_sigma_cm ** 2
+        return (inverse_variance * identity_design.T @ identity_design,
+                inverse_variance * identity_design.T @ (residual - expression_design @ expression))
+
+    def _paper_step(self, targets, weights, pose, rows, identity, expression):
+        """Expression, then identity by the paper's eq. 5–6, for a fixed pose."""
+        config = self.config
+        root_w, residual, identity_design, expression_design = self._designs(targets, weights, pose, rows)
+        if config.fit_expression:
+            expression = self._solve_expression(expression_design, residual - identity_design @ identity,
+                                                1.0 / config.landmark_sigma_cm ** 2, expression)
+        identity = self._solve_identity_paper(identity_design, residual - expression_design @ expression,
+                                              root_w, pose, rows)
+        return identity, expression
+
+    def _solve_expression(self, design, residual, inverse_variance, start) -> np.ndarray:
+        """Bounded ridge least squares for β ∈ [0, 1] alone (the paper mode's step)."""
+        count = design.shape[1]
+        hessian = inverse_variance * design.T @ design + self.config.expression_prior * np.eye(count)
+        return solve_box_qp(hessian, inverse_variance * design.T @ residual,
+                            self._expression_lower, self._expression_upper, start=start)
+
+    def _solve_identity_paper(self, identity_design, residual, root_w, pose, rows) -> np.ndarray:
+        """Eq. 5–6 over the sample faces, with the pseudo-inverse for the singular SᵀS.
+
+        The solution a combines whole sample faces, mean included, so its
+        mean weight Σa acts as a scale; we return the equivalent identity
+        coefficients Cᵀa / Σa and let the camera scale absorb Σa.
+        """
+        samples = self._sample_coefficients
+        mean_projected = root_w * projected_basis(self.model.mean[rows][:, :, None], pose)[:, 0]
+        # Columns: each sample face projected without translation (eq. 2), in cm.
+        design = mean_projected[:, None] + identity_design @ samples.T
+        # residual is the landmarks minus the projected mean: add the mean back for S a.
+        combination = np.linalg.pinv(design) @ (residual + mean_projected)
+        mean_weight = combination.sum()
+        if abs(mean_weight) < 1e-6:
+            raise ValueError("the paper's solution gives the mean face no weight")
+        return np.clip(samples.T @ combination / mean_weight, -self.config.identity_limit, self.config.identity_limit)
+
+    def _robust_weights(self, targets, valid, pose, shape) -> np.ndarray:
+        """Huber weights from the reprojection error; 0 for missing landmarks."""
+        error = np.linalg.norm(pose.project(shape) - targets, axis=1)
+        scale = max(MAD_TO_SIGMA * float(np.median(error[valid])), ROBUST_SCALE_FLOOR_PX)
+        threshold = self.config.robust_threshold * scale
+        weights = np.minimum(1.0, threshold / np.maximum(error, 1e-12))
+        return np.where(valid, weights, 0.0)

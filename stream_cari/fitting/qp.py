@@ -1,0 +1,115 @@
+"""A small box-constrained convex quadratic program.
+
+    minimise ½ xᵀ H x − gᵀ x   subject to   lower ≤ x ≤ upper
+
+with H symmetric positive definite (a fit's normal matrix plus its prior).
+Solved by the primal–dual active-set method (Hintermüller, Ito & Kunisch,
+SIAM J. Optim. 2002): guess which variables sit at a bound from the current
+point and gradient, solve the equality-constrained problem on the rest, and
+repeat until the guess stops changing — a semismooth Newton method that for
+the fit's ~50 variables ends in two to five linear solves. When it has not
+settled after ``MAX_STEPS`` it falls back to projected Newton steps with
+backtracking, which always decrease the objective. ``scipy.optimize.
+lsq_linear`` (BVLS) gives the same answer many times slower; the tests compare
+the two.
+
+Pure numpy/scipy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve
+
+MAX_STEPS = 12
+MAX_FALLBACK_STEPS = 30
+MAX_BACKTRACKS = 30
+#: KKT tolerance on the gradient, relative to the Hessian's diagonal.
+GRADIENT_TOLERANCE = 1e-10
+
+
+def _solve_with_bounds(hessian, linear, x, at_bound):
+    """x with the ``at_bound`` entries kept and the others minimising the objective."""
+    free = ~at_bound
+    result = x.copy()
+    if np.any(free):
+        rhs = linear[free] - hessian[np.ix_(free, at_bound)] @ x[at_bound]
+        result[free] = cho_solve(cho_factor(hessian[np.ix_(free, free)], check_finite=False), rhs, check_finite=False)
+    return result
+
+
+def _objective(hessian, linear, x) -> float:
+    return 0.5 * float(x @ hessian @ x) - float(linear @ x)
+
+
+def solve_box_qp(hessian: np.ndarray, linear: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                 start: np.ndarray | None = None) -> np.ndarray:
+    """Minimise ``½ xᵀHx − linear·x`` within the box.
+
+    Parameters
+    ----------
+    hessian : ndarray, shape (n, n)
+        Symmetric positive definite.
+    linear : ndarray, shape (n,)
+    lower, upper : ndarray, shape (n,)
+        Bounds with ``lower <= upper``; ``-inf``/``inf`` for free variables.
+    start : ndarray, shape (n,), optional
+        A guess (a previous frame's answer); it only seeds the active set.
+
+    Returns
+    -------
+    ndarray, shape (n,), float64
+        The minimiser, inside the box.
+    """
+    hessian = np.asarray(hessian, np.float64)
+    linear = np.asarray(linear, np.float64)
+    n = linear.size
+    if hessian.shape != (n, n):
+        raise ValueError(f"hessian must have shape ({n}, {n}), got {hessian.shape}")
+    if lower.shape != (n,) or upper.shape != (n,):
+        raise ValueError(f"lower and upper must have shape ({n},), got {lower.shape} and {upper.shape}")
+    if np.any(lower > upper):
+        raise ValueError("lower must be <= upper everywhere")
+    diagonal = np.diag(hessian).copy()
+    tolerance = GRADIENT_TOLERANCE * max(float(diagonal.max()), 1.0)
+    x = np.clip(start if start is not None else np.zeros(n), lower, upper)
+    at_lower = at_upper = np.zeros(n, bool)
+    for step in range(MAX_STEPS):
+        gradient = hessian @ x - linear
+        # Predict the active sets from x and the multiplier estimate (the gradient).
+        new_lower = gradient - diagonal * (x - lower) > 0
+        new_upper = gradient + diagonal * (upper - x) < 0
+        settled = np.array_equal(new_lower, at_lower) and np.array_equal(new_upper, at_upper)
+        if step > 0 and settled:
+            return x
+        at_lower, at_upper = new_lower, new_upper & ~new_lower
+        x = np.where(at_lower, lower, np.where(at_upper, upper, x))
+        x = _solve_with_bounds(hessian, linear, x, at_lower | at_upper)
+    if np.all((x >= lower) & (x <= upper)):
+        gradient = hessian @ x - linear
+        kkt = np.where(x <= lower, np.minimum(gradient, 0), np.where(x >= upper, np.maximum(gradient, 0), gradient))
+        if np.max(np.abs(kkt)) <= tolerance:
+            return x
+    return _projected_newton(hessian, linear, lower, upper, np.clip(x, lower, upper))
+
+
+def _projected_newton(hessian, linear, lower, upper, x):
+    """Projected Newton with backtracking (Bertsekas 1982): slower, always descends."""
+    value = _objective(hessian, linear, x)
+    for _ in range(MAX_FALLBACK_STEPS):
+        gradient = hessian @ x - linear
+        held = ((x <= lower) & (gradient > 0)) | ((x >= upper) & (gradient < 0))
+        direction = _solve_with_bounds(hessian, linear, x, held) - x
+        step = 1.0
+        for _ in range(MAX_BACKTRACKS):
+            candidate = np.clip(x + step * direction, lower, upper)
+            candidate_value = _objective(hessian, linear, candidate)
+            if candidate_value <= value:
+                break
+            step *= 0.5
+        else:
+            return x
+        if np.max(np.abs(candidate - x)) <= 1e-12:
+            return candidate
+        x, value = candidate, candidate_value
+    return x

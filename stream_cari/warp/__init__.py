@@ -1,0 +1,1 @@
+"""Pure numpy/scipy geometry: thin-plate splines, texture, caricature."""

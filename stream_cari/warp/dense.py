@@ -1,0 +1,63 @@
+"""The person's dense face from a fit: two ways, one choice.
+
+* ``"tps"`` — the paper's (section 2.2): the GFM thin-plate-warped so that its
+  60 sparse vertices land on the fitted sparse face S_p. One product with the
+  cached TPS map.
+* ``"model"`` — the full ICT reconstruction from the fitted coefficients,
+  neutral + B α + C β, which also carries what 60 points cannot: the
+  shape between landmarks, the forehead, the back of the head.
+
+``benchmarks/fit_synthetic.py`` measures both against ground truth; the
+default (``FitConfig.dense_source``) is the better one there.
+
+Pure numpy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stream_cari.config import DENSE_SOURCES
+from stream_cari.model.face_model import FaceModel
+from stream_cari.model.sparse import sparse_vertex_ids
+from stream_cari.warp.tps import ThinPlateSpline
+
+
+class DenseFaceBuilder:
+    """Builds dense meshes of the kept ICT vertices from fits.
+
+    Parameters
+    ----------
+    model : FaceModel
+    tps : ThinPlateSpline, optional
+        A prebuilt spline from the GFM's sparse vertices to all its vertices
+        (building one takes ~50 ms; share it between builders).
+    """
+
+    def __init__(self, model: FaceModel, tps: ThinPlateSpline | None = None) -> None:
+        self.model = model
+        self.sparse_ids = sparse_vertex_ids(model)
+        self.tps = tps or ThinPlateSpline(model.neutral[self.sparse_ids], model.neutral)
+        vertex_count = model.vertex_count
+        # (K, V·3) views: a reconstruction is a vector–matrix product over contiguous rows.
+        self._identity = model.identity_basis.reshape(model.identity_basis.shape[0], vertex_count * 3)
+        self._expression = model.expression_basis.reshape(model.expression_basis.shape[0], vertex_count * 3)
+        self._neutral = model.neutral.reshape(-1)
+
+    def from_model(self, identity: np.ndarray, expression: np.ndarray) -> np.ndarray:
+        """neutral + B α + C β at every kept vertex; shape (V, 3), float32, model cm."""
+        flat = (self._neutral + identity.astype(np.float32) @ self._identity
+                + expression.astype(np.float32) @ self._expression)
+        return flat.reshape(-1, 3)
+
+    def from_sparse(self, sparse60: np.ndarray) -> np.ndarray:
+        """The GFM TPS-warped onto a sparse face; (60, 3) cm → (V, 3) float32."""
+        return self.tps.warp_points(sparse60).astype(np.float32)
+
+    def build(self, source: str, identity: np.ndarray, expression: np.ndarray, sparse60: np.ndarray) -> np.ndarray:
+        """The dense face by ``source`` (``"model"`` or ``"tps"``); shape (V, 3), float32."""
+        if source == "model":
+            return self.from_model(identity, expression)
+        if source == "tps":
+            return self.from_sparse(sparse60)
+        raise ValueError(f"source must be one of {DENSE_SOURCES}, got {source!r}")
