@@ -24,6 +24,7 @@ bench: setup
 	$(BIN)/python -m benchmarks.landmark_accuracy
 	$(BIN)/python -m benchmarks.tracking_jitter
 	$(BIN)/python -m benchmarks.stage_timing
+	$(BIN)/python -m benchmarks.fit_synthetic
 
 recordings: setup
 	$(BIN)/python -m pip install -q -e ".[recordings]"

@@ -19,7 +19,11 @@ def test_landmarks_json_layout(tmp_path, astronaut_clip):
     first = data["frames"][0]
     assert first["index"] == 0 and first["timestamp_s"] == 0.0
     face = first["faces"][0]
-    assert set(face) == {"box", "score", "ibug68", "sparse60", "mesh468"}
+    assert set(face) == {"box", "score", "ibug68", "sparse60", "mesh468", "pose", "expression", "reprojection_px"}
+    rotation = np.array(face["pose"]["rotation"])
+    np.testing.assert_allclose(rotation @ rotation.T, np.eye(3), atol=1e-5)
+    assert len(face["pose"]["translation"]) == 2 and face["pose"]["scale"] > 0
+    assert len(face["expression"]) == 53 and all(0 <= w <= 1 for w in face["expression"].values())
     assert np.array(face["ibug68"]).shape == (68, 2)
     assert np.array(face["sparse60"]).shape == (60, 2)
     assert np.array(face["mesh468"]).shape == (468, 3)

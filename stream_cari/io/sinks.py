@@ -58,6 +58,29 @@ def _writable_parent(path: Path) -> Path:
     return parent
 
 
+def write_file_atomic(path: Path, payload: bytes) -> None:
+    """Write ``payload`` under a temporary name beside ``path``, then rename it into place.
+
+    Raises
+    ------
+    OutputError
+        Missing or read-only folder, or a failed write (a full disk); the
+        temporary file is removed and nothing appears under ``path``.
+    """
+    path = Path(path)
+    parent = _writable_parent(path)
+    temp_name = None
+    try:
+        handle, temp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=parent)
+        with os.fdopen(handle, "wb") as out:
+            out.write(payload)
+        publish(Path(temp_name), path)
+    except OSError as exc:
+        if temp_name is not None:
+            Path(temp_name).unlink(missing_ok=True)
+        raise OutputError(f"output {path}: could not be written ({exc})") from exc
+
+
 class _AtomicSink:
     """Shared temporary-then-rename behaviour; subclasses write to ``self.temp_path``."""
 
