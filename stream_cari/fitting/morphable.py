@@ -56,7 +56,7 @@ ROBUST_SCALE_FLOOR_PX = 1.0
 #: The MAD of a normal distribution is 0.6745 σ.
 MAD_TO_SIGMA = 1.4826
 #: Iteratively re-weighted pose solves before the shape is touched.
-ROBUST_POSE_ROUNDS = 3
+ROBUST_POSE_ROUNDS = 2
 #: Pose increments of a Gauss–Newton step: rotation (3), relative scale (1), translation (2).
 POSE_PARAMETERS = 6
 #: A vanishing ridge on the pose increments, so the solve stays defined with few landmarks.
@@ -245,17 +245,16 @@ class MorphableFitter:
                     pose = estimate_pose(targets, shape[rows], weights)
                     identity, expression = self._paper_step(targets, weights, pose, rows, identity, expression)
                 else:
-                    pose, identity, expression = self._gauss_newton_step(targets, weights, pose, rows, shape[rows],
-                                                                         identity, expression)
+                    pose, identity, expression, evidence = self._gauss_newton_step(
+                        targets, weights, pose, rows, shape[rows], identity, expression)
                 shape = self.shape(identity, expression)
                 weights = self._robust_weights(targets, valid, pose, shape[rows])
         except (ValueError, np.linalg.LinAlgError) as exc:
             return FitResult(pose=None, reason=f"the fit failed: {exc}")
         self._last_expression = expression
         if accumulate and config.identity_method == "map":
-            normal, rhs = self._identity_evidence(targets, weights, pose, rows, expression)
-            self._normal = config.forgetting * self._normal + normal
-            self._rhs = config.forgetting * self._rhs + rhs
+            self._normal = config.forgetting * self._normal + evidence[0]
+            self._rhs = config.forgetting * self._rhs + evidence[1]
             self.frames_accumulated += 1
         error = np.linalg.norm(pose.project(shape[rows]) - targets, axis=1)[valid]
         return FitResult(pose=pose, identity=identity, expression=expression,
@@ -282,6 +281,9 @@ class MorphableFitter:
         them together avoids the slow zig-zag of alternating pose and shape
         (scale and face size pull on each other). The unbounded block (pose,
         α) is eliminated by its Schur complement, leaving a box QP in β.
+
+        Returns the new pose, identity and expression, and this frame's
+        identity evidence (AᵀWA/σ², AᵀW(r − J Δpose − Cβ)/σ²) for the running sum.
         """
         config = self.config
         root_w, residual, identity_design, expression_design = self._designs(targets, weights, pose, rows)
@@ -298,6 +300,7 @@ class MorphableFitter:
         inverse_variance = 1.0 / config.landmark_sigma_cm ** 2
         count = identity.size
         free_hessian = inverse_variance * free_design.T @ free_design
+        identity_normal = free_hessian[POSE_PARAMETERS:, POSE_PARAMETERS:].copy()
         free_hessian[POSE_PARAMETERS:, POSE_PARAMETERS:] += config.forgetting * self._normal + np.eye(count)
         free_hessian[np.arange(POSE_PARAMETERS), np.arange(POSE_PARAMETERS)] += POSE_RIDGE
         free_linear = inverse_variance * free_design.T @ residual
@@ -316,14 +319,10 @@ class MorphableFitter:
         omega, delta, shift = solution[:3], solution[3], solution[4:POSE_PARAMETERS]
         identity = np.clip(solution[POSE_PARAMETERS:], -config.identity_limit, config.identity_limit)
         rotation = nearest_rotation(rotation_from_vector(omega) @ pose.rotation)
-        return Pose(rotation, pose.translation + pose.scale * shift, pose.scale * (1.0 + delta)), identity, expression
-
-    def _identity_evidence(self, targets, weights, pose, rows, expression):
-        """This frame's identity normal equations AᵀWA/σ², AᵀW(r − Cβ)/σ² at the final pose."""
-        _, residual, identity_design, expression_design = self._designs(targets, weights, pose, rows)
-        inverse_variance = 1.0 / self.config.landmark_sigma_cm ** 2
-        return (inverse_variance * identity_design.T @ identity_design,
-                inverse_variance * identity_design.T @ (residual - expression_design @ expression))
+        explained = residual - pose_design @ solution[:POSE_PARAMETERS] - expression_design @ expression
+        evidence = (identity_normal, inverse_variance * identity_design.T @ explained)
+        new_pose = Pose(rotation, pose.translation + pose.scale * shift, pose.scale * (1.0 + delta))
+        return new_pose, identity, expression, evidence
 
     def _paper_step(self, targets, weights, pose, rows, identity, expression):
         """Expression, then identity by the paper's eq. 5–6, for a fixed pose."""
