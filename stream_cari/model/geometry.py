@@ -1,0 +1,121 @@
+"""Mesh geometry the renderer needs: vertex normals per frame, distances to a part's border.
+
+Pure numpy/scipy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra
+
+from stream_cari.model.face_model import FaceModel
+
+
+class VertexNormals:
+    """Area-weighted vertex normals for one topology.
+
+    The triangle-to-vertex incidence is a sparse matrix built once, so a
+    frame's normals are a cross product per triangle and one sparse product.
+
+    Parameters
+    ----------
+    triangles : ndarray, shape (F, 3), int
+        Counter-clockwise seen from outside.
+    vertex_count : int
+    """
+
+    def __init__(self, triangles: np.ndarray, vertex_count: int) -> None:
+        self.triangles = np.asarray(triangles, np.int64)
+        self._corners = [np.ascontiguousarray(self.triangles[:, k]) for k in range(3)]
+        rows = self.triangles.reshape(-1)
+        columns = np.repeat(np.arange(self.triangles.shape[0]), 3)
+        self._incidence = csr_matrix(coo_matrix((np.ones(rows.size, np.float32), (rows, columns)),
+                                                shape=(vertex_count, self.triangles.shape[0])))
+
+    def __call__(self, vertices: np.ndarray) -> np.ndarray:
+        """Unit normals, shape (V, 3), float32; zero for vertices in no triangle."""
+        # Per coordinate: gathering 1-D columns is several times faster than (F, 3, 3) fancy indexing.
+        x, y, z = np.asarray(vertices, np.float32).T.copy()
+        first, second, third = self._corners
+        ax, ay, az = x[second] - x[first], y[second] - y[first], z[second] - z[first]
+        bx, by, bz = x[third] - x[first], y[third] - y[first], z[third] - z[first]
+        # The cross product's length is twice the area: larger triangles weigh more.
+        face_normals = np.column_stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])
+        normals = self._incidence @ face_normals
+        length = np.linalg.norm(normals, axis=1, keepdims=True)
+        return (normals / np.maximum(length, 1e-12)).astype(np.float32)
+
+
+def border_distance(model: FaceModel, triangles: np.ndarray) -> np.ndarray:
+    """Distance along the mesh (cm) from each vertex to the outer border of a triangle subset.
+
+    Parameters
+    ----------
+    model : FaceModel
+    triangles : ndarray, shape (F, 3), int
+        The drawn subset. Its open edges (used by one triangle) form loops;
+        the longest is the outer border — the others are holes such as the
+        eyes and the mouth, which must not fade.
+
+    Returns
+    -------
+    ndarray, shape (V,), float32
+        0 on the border, growing inwards along the edges of the neutral mesh;
+        ``inf`` for vertices the subset does not reach.
+    """
+    edges = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
+    unique, counts = np.unique(edges, axis=0, return_counts=True)
+    lengths = np.linalg.norm(model.neutral[unique[:, 0]] - model.neutral[unique[:, 1]], axis=1)
+    shape = (model.vertex_count,) * 2
+    open_edges = counts == 1
+    if not np.any(open_edges):
+        return np.full(model.vertex_count, np.inf, np.float32)
+    loops = coo_matrix((lengths[open_edges], tuple(unique[open_edges].T)), shape=shape).tocsr()
+    _, loop_of = connected_components(loops, directed=False)
+    border_vertices = np.unique(unique[open_edges])
+    loop_length = np.bincount(loop_of[unique[open_edges, 0]], weights=lengths[open_edges])
+    outer = border_vertices[loop_of[border_vertices] == np.argmax(loop_length)]
+    graph = coo_matrix((lengths, tuple(unique.T)), shape=shape).tocsr()
+    distance = dijkstra(graph, directed=False, indices=outer, min_only=True)
+    return distance.astype(np.float32)
+
+
+#: Overlay mode stops this far (cm) below the chin: the neck below belongs to the frame
+#: (collars, scarves), and the face's outline there is the jaw.
+OVERLAY_BELOW_CHIN_CM = 1.5
+
+
+def overlay_region(model: FaceModel, feather_cm: float) -> tuple[np.ndarray, np.ndarray]:
+    """What overlay mode draws and how its border fades.
+
+    The face part down to just below the chin, the eyeballs and the mouth
+    socket; not the back of the head, nor the neck.
+
+    Parameters
+    ----------
+    model : FaceModel
+    feather_cm : float
+        Width of the fade-in from the border, along the surface; 0 for a hard edge.
+
+    Returns
+    -------
+    seam : ndarray, shape (V,), float32
+        Opacity per vertex in [0, 1] (smoothstep of the distance to the border).
+    triangles : ndarray, shape (F,), bool
+        The triangles overlay mode draws.
+    """
+    chin_y = float(model.neutral[model.landmark_vertex_ids[8], 1])
+    start, stop = model.part_ranges["face"]
+    in_face = (model.triangles >= start) & (model.triangles < stop)
+    low = model.neutral[model.triangles, 1] < chin_y - OVERLAY_BELOW_CHIN_CM
+    face_triangles = np.all(in_face, axis=1) & ~np.any(low, axis=1)
+    neck_start, neck_stop = model.part_ranges["head_and_neck"]
+    in_neck = np.any((model.triangles >= neck_start) & (model.triangles < neck_stop), axis=1)
+    triangles = face_triangles | (~np.any(in_face, axis=1) & ~in_neck)
+    distance = border_distance(model, model.triangles[face_triangles])
+    seam = np.ones(model.vertex_count, np.float32)
+    if feather_cm > 0.0:
+        ramp = np.clip(distance[start:stop] / feather_cm, 0.0, 1.0)
+        seam[start:stop] = ramp * ramp * (3.0 - 2.0 * ramp)
+    return seam, triangles

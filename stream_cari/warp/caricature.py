@@ -1,0 +1,143 @@
+"""Exaggeration of the sparse face: the paper's section 3 (eq. 13–16, figure 6).
+
+With S_a the mean sparse face (the GFM's 60 sparse vertices) and S_p the
+person's fitted sparse face, both (60, 3) in model cm:
+
+* **Global structure** (eq. 13–15). D = S_p − S_a; per axis, a threshold T of
+  20 % of the largest |D| on that axis; coordinates whose difference passes
+  it are pushed out, S_g = S_a + b D, the others stay at S_p. The equations
+  as printed test D > T (only positive differences are exaggerated); the
+  symmetric |D| > T is the default, the printed form is ``threshold="positive"``.
+* **Local shape** (figure 6). Per organ (brows, eyes, nose, mouth, jaw), the
+  mean organ is first moved so its centroid sits on the person's, then the
+  same rule with the organ's own thresholds: the organ's shape is
+  exaggerated, not its position.
+* **Blend** (eq. 16). S_c = (1 − w) S_g + w S_l.
+
+Here b = 1 + strength, so strength 0 gives S_c = S_p exactly. Per-organ
+weights scale the strength of that organ's points, in both steps.
+
+Pure numpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from stream_cari.model.sparse import ORGANS, SPARSE_POINT_COUNT
+
+#: The paper's threshold: 20 % of the largest difference on each axis.
+THRESHOLD_FRACTION = 0.2
+THRESHOLD_RULES = ("symmetric", "positive")
+#: Presets of the local weight w (eq. 16).
+STYLES = {"global": 0.0, "local": 1.0, "balanced": 0.5}
+
+
+def default_organ_weights() -> dict[str, float]:
+    return {name: 1.0 for name in ORGANS}
+
+
+@dataclass(frozen=True)
+class CaricatureParams:
+    """How to exaggerate.
+
+    Attributes
+    ----------
+    strength : float
+        b − 1 of eq. 13–15: 0 leaves the face as fitted, 1 doubles its
+        difference from the mean. Must be ≥ 0.
+    local_weight : float
+        w of eq. 16 in [0, 1]: 0 global structure only, 1 local shape only.
+    threshold : {"symmetric", "positive"}
+        ``|D| > T`` (default) or the printed ``D > T``.
+    organ_weights : dict of str to float
+        Multiplies the strength per organ (keys of ``ORGANS``), each ≥ 0.
+    identity_only : bool
+        Exaggerate the neutral face only and add the expression back, so a
+        smile stays the person's smile (default); False exaggerates the
+        expressive face as fitted.
+    """
+
+    strength: float = 1.0
+    local_weight: float = STYLES["balanced"]
+    threshold: str = "symmetric"
+    organ_weights: dict[str, float] = field(default_factory=default_organ_weights)
+    identity_only: bool = True
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.strength) or self.strength < 0.0:
+            raise ValueError(f"strength must be a finite number >= 0, got {self.strength}")
+        if not 0.0 <= self.local_weight <= 1.0:
+            raise ValueError(f"local_weight must be in [0, 1], got {self.local_weight}")
+        if self.threshold not in THRESHOLD_RULES:
+            raise ValueError(f"threshold must be one of {THRESHOLD_RULES}, got {self.threshold!r}")
+        unknown = set(self.organ_weights) - set(ORGANS)
+        if unknown:
+            raise ValueError(f"organ_weights has unknown organs {sorted(unknown)}; known: {sorted(ORGANS)}")
+        negative = {k: v for k, v in self.organ_weights.items() if not v >= 0.0}
+        if negative:
+            raise ValueError(f"organ_weights must be >= 0, got {negative}")
+
+    @staticmethod
+    def from_style(style: str, **overrides) -> "CaricatureParams":
+        """A preset (``global``, ``local``, ``balanced``) with optional overrides."""
+        if style not in STYLES:
+            raise ValueError(f"style must be one of {tuple(STYLES)}, got {style!r}")
+        return CaricatureParams(local_weight=STYLES[style], **overrides)
+
+    def point_strengths(self) -> np.ndarray:
+        """Strength per sparse point, shape (60,): ``strength × organ weight``."""
+        strengths = np.full(SPARSE_POINT_COUNT, self.strength)
+        for name, points in ORGANS.items():
+            strengths[points] *= self.organ_weights.get(name, 1.0)
+        return strengths
+
+
+def exaggerate_difference(mean: np.ndarray, person: np.ndarray, strengths: np.ndarray, threshold: str) -> np.ndarray:
+    """Eq. 13–15 on one point set: push coordinates whose difference passes the threshold.
+
+    Parameters
+    ----------
+    mean, person : ndarray, shape (n, 3)
+        S_a and S_p (or an organ of each, centroid-aligned), cm.
+    strengths : ndarray, shape (n,)
+        b − 1 per point.
+    threshold : {"symmetric", "positive"}
+
+    Returns
+    -------
+    ndarray, shape (n, 3)
+        S_a + b D where the difference passes, S_p elsewhere.
+    """
+    difference = person - mean
+    limit = THRESHOLD_FRACTION * np.abs(difference).max(axis=0)
+    passes = np.abs(difference) > limit if threshold == "symmetric" else difference > limit
+    exaggerated = mean + (1.0 + strengths[:, None]) * difference
+    return np.where(passes, exaggerated, person)
+
+
+def caricature_sparse(mean: np.ndarray, person: np.ndarray, params: CaricatureParams) -> np.ndarray:
+    """S_c from S_a and S_p (eq. 13–16); shape (60, 3), cm.
+
+    Parameters
+    ----------
+    mean : ndarray, shape (60, 3)
+        S_a.
+    person : ndarray, shape (60, 3)
+        S_p.
+    params : CaricatureParams
+    """
+    mean = np.asarray(mean, np.float64)
+    person = np.asarray(person, np.float64)
+    for name, points in (("mean", mean), ("person", person)):
+        if points.shape != (SPARSE_POINT_COUNT, 3):
+            raise ValueError(f"{name} must have shape ({SPARSE_POINT_COUNT}, 3), got {points.shape}")
+    strengths = params.point_strengths()
+    global_shape = exaggerate_difference(mean, person, strengths, params.threshold)
+    local_shape = person.copy()
+    for points in ORGANS.values():
+        organ_mean = mean[points] - mean[points].mean(axis=0) + person[points].mean(axis=0)
+        local_shape[points] = exaggerate_difference(organ_mean, person[points], strengths[points], params.threshold)
+    return (1.0 - params.local_weight) * global_shape + params.local_weight * local_shape
