@@ -13,7 +13,8 @@ import tempfile
 from pathlib import Path
 
 from benchmarks.common import REPO_ROOT, shared_dir, write_json
-from stream_cari.pipeline import STAGES, run_landmarks
+from stream_cari.jobs import run_landmarks
+from stream_cari.pipeline import STAGES
 
 
 def main(argv: list[str]) -> int:

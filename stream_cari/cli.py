@@ -1,23 +1,25 @@
 """Command-line interface: ``stream-cari COMMAND …`` (also ``python -m stream_cari``).
 
 The only module that prints to the terminal or exits the process. Errors that
-stream-cari raises on purpose become one line on stderr and exit status 2;
-an interrupted run exits 130.
+stream-cari raises on purpose become one line on stderr and exit status 2
+(argument errors too); an interrupted run exits 130.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 from pathlib import Path
 
 from stream_cari import __version__, assets
-from stream_cari.config import (DENSE_SOURCES, DETECTOR_KINDS, IDENTITY_METHODS, DetectorConfig, FitConfig,
-                                SmoothingConfig, TrackingConfig)
+from stream_cari.config import (AVATAR_CAMERAS, DENSE_SOURCES, DETECTOR_KINDS, IDENTITY_METHODS, RENDER_MODES,
+                                DetectorConfig, FitConfig, RenderConfig, SmoothingConfig, TrackingConfig)
 from stream_cari.errors import StreamCariError
-from stream_cari.pipeline import run_landmarks, run_photo
+from stream_cari.jobs import JobReport, run_landmarks, run_photo, run_process, write_json_atomic
+from stream_cari.model.sparse import ORGANS
+from stream_cari.pipeline import PipelineConfig
+from stream_cari.warp.caricature import STYLES, THRESHOLD_RULES, CaricatureParams
 
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
@@ -30,15 +32,56 @@ def _non_negative_int(text: str) -> int:
     return value
 
 
+def _non_negative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not value >= 0.0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def _unit_float(text: str) -> float:
+    value = _non_negative_float(text)
+    if value > 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text}")
+    return value
+
+
+def _organ_weight(text: str) -> tuple[str, float]:
+    name, _, weight = text.partition("=")
+    if name not in ORGANS or not weight:
+        raise argparse.ArgumentTypeError(f"expected ORGAN=WEIGHT with ORGAN one of {', '.join(ORGANS)}, got {text!r}")
+    return name, _non_negative_float(weight)
+
+
+def _background(text: str) -> tuple[tuple[int, int, int], str | None]:
+    """``#RRGGBB`` → a colour (as B, G, R); anything else is an image path."""
+    if text.startswith("#") and len(text) == 7:
+        try:
+            red, green, blue = (int(text[i:i + 2], 16) for i in (1, 3, 5))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a #RRGGBB colour: {text!r}") from None
+        return (blue, green, red), None
+    if not Path(text).is_file():
+        raise argparse.ArgumentTypeError(f"background must be #RRGGBB or an image file; {text} does not exist")
+    return RenderConfig().background_bgr, text
+
+
 def _add_input_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", nargs="?", help="video file, image, or folder of images")
     parser.add_argument("--camera", type=_non_negative_int, metavar="N", help="read camera N instead of a file")
+    _add_detection_arguments(parser)
+    parser.add_argument("--no-smooth", action="store_true", help="turn the One Euro landmark filter off")
+    parser.add_argument("--max-frames", type=_non_negative_int, metavar="N", help="stop after N frames")
+
+
+def _add_detection_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--detector", choices=DETECTOR_KINDS, default="blazeface",
                         help="face detector (default: blazeface, with haar as fallback)")
     parser.add_argument("--face", type=_non_negative_int, metavar="N",
-                        help="with several faces, track the N-th from the left (default: the largest)")
-    parser.add_argument("--no-smooth", action="store_true", help="turn the One Euro landmark filter off")
-    parser.add_argument("--max-frames", type=_non_negative_int, metavar="N", help="stop after N frames")
+                        help="with several faces, use the N-th from the left (default: the largest)")
 
 
 def _add_fit_arguments(parser: argparse.ArgumentParser) -> None:
@@ -46,6 +89,34 @@ def _add_fit_arguments(parser: argparse.ArgumentParser) -> None:
                         help="map: MAP under the identity prior (default); paper: the paper's eq. 6")
     parser.add_argument("--dense-source", choices=DENSE_SOURCES, default="model",
                         help="dense mesh: the ICT reconstruction (model, default) or the GFM warped by TPS")
+
+
+def _add_caricature_arguments(parser: argparse.ArgumentParser) -> None:
+    defaults = CaricatureParams()
+    group = parser.add_argument_group("caricature")
+    group.add_argument("--style", choices=tuple(STYLES), default="balanced",
+                       help="exaggerate the global structure, the organs' local shape, or both (default)")
+    group.add_argument("--strength", type=_non_negative_float, default=defaults.strength, metavar="B",
+                       help=f"how much further from the mean face: 0 = as fitted (default {defaults.strength})")
+    group.add_argument("--local-weight", type=_unit_float, metavar="W",
+                       help="blend weight of the local shape in [0, 1] (overrides --style)")
+    group.add_argument("--organ", type=_organ_weight, action="append", default=[], metavar="ORGAN=W",
+                       help=f"strength multiplier for one organ ({', '.join(ORGANS)}); repeatable")
+    group.add_argument("--threshold", choices=THRESHOLD_RULES, default=defaults.threshold,
+                       help="exaggerate differences beyond 20%% either way (symmetric, default) or only positive "
+                            "ones, as the paper's equations are printed")
+    group.add_argument("--exaggerate-expression", action="store_true",
+                       help="exaggerate the expressive face, not just the neutral one")
+    render = parser.add_argument_group("rendering")
+    render.add_argument("--mode", choices=RENDER_MODES, default="overlay",
+                        help="overlay: over the frame at the person's pose (default); avatar: the head alone")
+    render.add_argument("--cartoon", action="store_true", help="cel-shaded colours and an outline")
+    render.add_argument("--background", type=_background, metavar="#RRGGBB|IMAGE",
+                        help="avatar background colour or picture")
+    render.add_argument("--avatar-camera", choices=AVATAR_CAMERAS, default="follow",
+                        help="avatar: follow the person (default) or a fixed frontal view")
+    render.add_argument("--turntable", type=_non_negative_float, default=0.0, metavar="DEG",
+                        help="avatar: swing the head by up to DEG degrees to show it is 3D")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -56,24 +127,27 @@ def build_parser() -> argparse.ArgumentParser:
 
     landmarks = commands.add_parser("landmarks", help="track face landmarks; write JSON and/or a drawn video")
     _add_input_arguments(landmarks)
-    landmarks.add_argument("--json", type=Path, metavar="OUT.json", help="per-frame landmarks")
+    landmarks.add_argument("--json", type=Path, metavar="OUT.json", help="per-frame landmarks, pose, expression")
     landmarks.add_argument("--draw", type=Path, metavar="OUT.mp4", help="the input with landmarks drawn")
     _add_fit_arguments(landmarks)
 
-    process = commands.add_parser("process", help="process a video or image into an output video or image")
+    process = commands.add_parser("process", help="turn a video, image or camera into its caricature")
     _add_input_arguments(process)
     process.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.mp4",
-                         help="output video (.mp4/.mkv/.mov), image, or folder for PNG frames")
+                         help="output video (.mp4/.mkv/.mov, audio kept), image, or folder for PNG frames")
     process.add_argument("--report", type=Path, metavar="REPORT.json", help="counts and per-stage timings")
+    _add_fit_arguments(process)
+    _add_caricature_arguments(process)
 
-    photo = commands.add_parser("photo", help="fit the 3D face model to one photo; write the fit and the mesh")
+    photo = commands.add_parser("photo", help="fit and caricature one photo; write the fit, picture and mesh")
     photo.add_argument("image", type=Path, help="an image file")
     photo.add_argument("--json", type=Path, metavar="OUT.json", help="pose, identity, expression, 3D landmarks")
-    photo.add_argument("--mesh", type=Path, metavar="OUT.obj|OUT.glb", help="the dense fitted face with UVs")
-    photo.add_argument("--detector", choices=DETECTOR_KINDS, default="blazeface", help="face detector")
-    photo.add_argument("--face", type=_non_negative_int, metavar="N",
-                       help="with several faces, fit the N-th from the left (default: the largest)")
+    photo.add_argument("-o", "--output", type=Path, metavar="OUT.png", help="the caricature, drawn")
+    photo.add_argument("--mesh", type=Path, metavar="OUT.obj|OUT.glb",
+                       help="the caricature's textured mesh (--strength 0: the fitted face)")
+    _add_detection_arguments(photo)
     _add_fit_arguments(photo)
+    _add_caricature_arguments(photo)
 
     fetch = commands.add_parser("fetch-assets", help=f"download the ICT Face Model from {assets.ICT_REPOSITORY}")
     fetch.add_argument("--dest", type=Path, help="assets folder (default: the user cache)")
@@ -107,18 +181,44 @@ class Progress:
 
 def _tracking_config(args: argparse.Namespace) -> TrackingConfig:
     return TrackingConfig(detector=DetectorConfig(kind=args.detector, face_index=args.face),
-                          smoothing=SmoothingConfig(enabled=not args.no_smooth))
+                          smoothing=SmoothingConfig(enabled=not getattr(args, "no_smooth", False)))
 
 
 def _fit_config(args: argparse.Namespace) -> FitConfig:
     return FitConfig(identity_method=args.identity_method, dense_source=args.dense_source)
 
 
+def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:
+    organ_weights = CaricatureParams().organ_weights | dict(args.organ)
+    caricature = CaricatureParams.from_style(args.style, strength=args.strength, threshold=args.threshold,
+                                             organ_weights=organ_weights,
+                                             identity_only=not args.exaggerate_expression)
+    if args.local_weight is not None:
+        caricature = CaricatureParams(strength=caricature.strength, local_weight=args.local_weight,
+                                      threshold=caricature.threshold, organ_weights=organ_weights,
+                                      identity_only=caricature.identity_only)
+    colour, image = args.background if args.background else (RenderConfig().background_bgr, None)
+    render = RenderConfig(mode=args.mode, style="cartoon" if args.cartoon else "textured", background_bgr=colour,
+                          background_image=image, camera=args.avatar_camera, turntable_deg=args.turntable)
+    return PipelineConfig(tracking=_tracking_config(args), fit=_fit_config(args), caricature=caricature,
+                          render=render)
+
+
+def _finish(report: JobReport, report_path: Path | None) -> int:
+    summary = report.summary()
+    if report_path is not None:
+        write_json_atomic(report_path, summary)
+    for warning in report.warnings:
+        print(f"warning: {report.input}: {warning}", file=sys.stderr)
+    print(f"{report.input}: {report.frames_in} frames in, {report.frames_out} out, "
+          f"{report.frames_with_face} with a face, {summary['fps']:.1f} fps")
+    return 0
+
+
 def _run_photo(args: argparse.Namespace) -> int:
-    if args.json is None and args.mesh is None:
-        raise StreamCariError("photo: give --json OUT.json and/or --mesh OUT.obj|OUT.glb")
-    tracking = TrackingConfig(detector=DetectorConfig(kind=args.detector, face_index=args.face))
-    record = run_photo(args.image, config=tracking, fit_config=_fit_config(args), json_path=args.json,
+    if args.json is None and args.mesh is None and args.output is None:
+        raise StreamCariError("photo: give -o OUT.png, --json OUT.json and/or --mesh OUT.obj|OUT.glb")
+    record = run_photo(args.image, config=_pipeline_config(args), json_path=args.json, output_path=args.output,
                        mesh_path=args.mesh)
     yaw, pitch, roll = record["pose"]["yaw_pitch_roll_deg"]
     print(f"{record['input']}: face fitted, yaw {yaw:.1f}° pitch {pitch:.1f}° roll {roll:.1f}°, "
@@ -148,18 +248,12 @@ def _run(args: argparse.Namespace) -> int:
         report = run_landmarks(args.input, args.camera, config=_tracking_config(args), fit_config=_fit_config(args),
                                json_path=args.json, video_path=args.draw, max_frames=args.max_frames,
                                progress=progress)
-    else:
-        report = run_landmarks(args.input, args.camera, config=_tracking_config(args),
-                               video_path=args.output, max_frames=args.max_frames, progress=progress)
+        progress.finish()
+        return _finish(report, None)
+    report = run_process(args.input, args.camera, output_path=args.output, config=_pipeline_config(args),
+                         max_frames=args.max_frames, progress=progress)
     progress.finish()
-    summary = report.summary()
-    if getattr(args, "report", None) is not None:
-        args.report.write_text(json.dumps(summary, indent=1))
-    for warning in report.warnings:
-        print(f"warning: {report.input}: {warning}", file=sys.stderr)
-    print(f"{report.input}: {report.frames_in} frames in, {report.frames_out} out, "
-          f"{report.frames_with_face} with a face, {summary['fps']:.1f} fps")
-    return 0
+    return _finish(report, args.report)
 
 
 def main(argv: list[str] | None = None) -> int:

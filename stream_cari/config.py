@@ -188,3 +188,63 @@ class FitConfig:
             raise InputError(f"fit forgetting must be in (0, 1], got {self.forgetting}")
         if self.paper_samples < 1:
             raise InputError(f"fit paper_samples must be >= 1, got {self.paper_samples}")
+
+
+RENDER_MODES = ("overlay", "avatar")
+RENDER_STYLES = ("textured", "cartoon")
+AVATAR_CAMERAS = ("follow", "fixed")
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """How the caricature is drawn.
+
+    Attributes
+    ----------
+    mode : {"overlay", "avatar"}
+        ``overlay``: the caricature over the frame at the person's pose, its
+        border faded into the frame, the rest of the frame untouched (the
+        video-call look). ``avatar``: the textured head alone on a background.
+    style : {"textured", "cartoon"}
+        ``cartoon``: cel-shaded bands, flattened colours and an outline.
+    background_bgr : (int, int, int)
+        Avatar background colour (B, G, R).
+    background_image : str or None
+        Avatar background picture, scaled to the frame; overrides the colour.
+    camera : {"follow", "fixed"}
+        Avatar camera: where the person is (``follow``) or a centred, frontal
+        head (``fixed``).
+    turntable_deg : float
+        Avatar only: swing the head about the vertical axis by up to this many
+        degrees (0.25 Hz), to show it is 3D.
+    ambient : float
+        Share of light that does not depend on the surface direction. The
+        light comes from the camera, so a surface facing it shows the texture
+        unchanged; ambient sets how dark surfaces turned away become.
+    feather_cm : float
+        Overlay: how far in from the face's border the caricature fades in.
+    outline_cm : float
+        Cartoon outline width.
+    """
+
+    mode: str = "overlay"
+    style: str = "textured"
+    background_bgr: tuple[int, int, int] = (64, 56, 48)
+    background_image: str | None = None
+    camera: str = "follow"
+    turntable_deg: float = 0.0
+    ambient: float = 0.6
+    feather_cm: float = 1.5
+    outline_cm: float = 0.12
+
+    def __post_init__(self) -> None:
+        for name, allowed in (("mode", RENDER_MODES), ("style", RENDER_STYLES), ("camera", AVATAR_CAMERAS)):
+            if getattr(self, name) not in allowed:
+                raise InputError(f"render {name} must be one of {allowed}, got {getattr(self, name)!r}")
+        if len(self.background_bgr) != 3 or not all(0 <= c <= 255 for c in self.background_bgr):
+            raise InputError(f"background colour must be three values in 0–255, got {self.background_bgr}")
+        if not 0.0 <= self.ambient <= 1.0:
+            raise InputError(f"ambient must be in [0, 1], got {self.ambient}")
+        for name in ("feather_cm", "outline_cm", "turntable_deg"):
+            if getattr(self, name) < 0.0:
+                raise InputError(f"render {name} must be >= 0, got {getattr(self, name)}")

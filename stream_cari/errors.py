@@ -22,3 +22,7 @@ class InputError(StreamCariError, ValueError):
 
 class OutputError(StreamCariError, OSError):
     """An output cannot be written (unwritable folder, full disk, bad suffix)."""
+
+
+class RenderError(StreamCariError):
+    """OpenGL is unavailable, or a shader failed to compile (message names file and line)."""

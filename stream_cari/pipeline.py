@@ -1,42 +1,55 @@
-"""The one module that wires the stages together.
+"""The one module that wires the stages of a frame together.
 
-Today: source → face tracking → One Euro smoothing → SMM fit → (landmark
-drawing) → sink, with per-stage timings and a report of what went in and out;
-and the single-photo mode (landmarks → fit → JSON and dense mesh).
+    frame → landmarks (track, smooth) → SMM fit → dense fitted mesh → texture
+          → caricature mesh → render → frame out
 
-The fit runs BLAS on one thread: its products are small, and OpenBLAS's
-threads made them ten times slower on two cores.
+:class:`Pipeline` is the Python API (``stream-cari process`` and ``photo`` are
+thin layers over it, in :mod:`stream_cari.jobs`); the stages are small objects
+with a ``reset``. The fit runs BLAS on one thread: its products are small,
+and OpenBLAS's threads made them ten times slower on two cores.
 """
 
 from __future__ import annotations
 
-import json
 import time
-from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
-
 from threadpoolctl import ThreadpoolController
 
 from stream_cari.assets import load_face_model
-from stream_cari.config import FitConfig, TrackingConfig
-from stream_cari.errors import InputError
+from stream_cari.config import FitConfig, RenderConfig, TrackingConfig
+from stream_cari.fitting.camera import Pose, rotation_from_euler
 from stream_cari.fitting.morphable import FitResult, MorphableFitter
 from stream_cari.fitting.smoothing import OneEuroFilter
-from stream_cari.io.mesh import check_mesh_path, write_mesh
-from stream_cari.io.overlay import draw_landmarks
-from stream_cari.io.sinks import open_sink, write_file_atomic
-from stream_cari.io.sources import open_source
+from stream_cari.io.sources import load_colour_image, resize_image
+from stream_cari.model.atlas import build_atlas
 from stream_cari.model.face_model import FaceModel
+from stream_cari.model.geometry import VertexNormals, overlay_region
 from stream_cari.model.layouts import IBUG_LEFT_EYE_OUTER, IBUG_RIGHT_EYE_OUTER
-from stream_cari.model.sparse import SparseModel
-from stream_cari.types import FaceResult, Frame, TrackedFace
+from stream_cari.model.sparse import SparseModel, face_region_vertices
+from stream_cari.render.renderer import FaceRenderer
+from stream_cari.types import FaceResult, Frame, RenderedFrame, TrackedFace
 from stream_cari.vision.tracking import FaceTracker, box_around
+from stream_cari.warp.caricature import CaricatureParams, caricature_sparse
 from stream_cari.warp.dense import DenseFaceBuilder
+from stream_cari.warp.texture import FaceTexture
 
-STAGES = ("decode", "detect", "landmarks", "smoothing", "fit", "draw", "encode")
+#: Per-frame stages, in order, as the reports name them.
+STAGES = ("decode", "detect", "landmarks", "smoothing", "fit", "dense", "texture", "render", "readback", "draw",
+          "encode")
+#: Avatar with a fixed camera: the head fills this share of the frame's height.
+AVATAR_HEAD_FRACTION = 0.8
+#: The turntable swings at this rate.
+TURNTABLE_HZ = 0.25
+#: The frame is baked into the texture (two GL passes over the whole mesh, the costliest part of a
+#: frame on a software rasteriser) only when it may show something new: the head turned or the
+#: face moved by these amounts since the last bake, or this many frames went by; and never on two
+#: frames running. A still head's texture then costs nothing; a turning head's still fills in.
+BAKE_ROTATION_DEG = 2.0
+BAKE_EXPRESSION_CHANGE = 0.15
+BAKE_MAX_INTERVAL = 15
+BAKE_MIN_INTERVAL = 2
 
 
 class LandmarkStage:
@@ -125,222 +138,215 @@ class FitStage:
             self.last_fit_ms = (time.perf_counter() - start) * 1e3
 
 
-def fit_json(fit: FitResult, expression_names: tuple[str, ...]) -> dict:
-    """Per-face fit fields of the JSON outputs: pose and expression (or why there is none)."""
-    if not fit:
-        return {"pose": None, "expression": None, "fit_failure": fit.reason}
-    return {"pose": fit.pose.as_json(),
-            "expression": {name: round(float(w), 4) for name, w in zip(expression_names, fit.expression)},
-            "reprojection_px": round(fit.reprojection_px, 3)}
 
 
-@dataclass
-class JobReport:
-    """What a run read, wrote and how long each stage took."""
+class CaricatureStage:
+    """Dense meshes from a fit: the person's (for texturing) and the caricature (eq. 13–16, then TPS).
 
-    input: str
-    frames_in: int = 0
-    frames_out: int = 0
-    frames_with_face: int = 0
-    detections: int = 0
-    frames_in_header: int = 0
-    warnings: list[str] = field(default_factory=list)
-    stage_ms: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in STAGES})
-    wall_s: float = 0.0
+    The caricature mesh is the fitted dense mesh plus the TPS displacement,
+    anchored at the GFM's 60 sparse vertices, that moves the exaggerated face
+    S_p → S_c (one product with the cached map). With ``identity_only`` the
+    exaggeration is of the neutral face S_a + B α and the expression is added
+    back unchanged.
 
-    def summary(self) -> dict:
-        """JSON-ready figures: counts, per-stage median and p95 ms, fps."""
-        stages = {}
-        for name, values in self.stage_ms.items():
-            if values:
-                stages[name] = {"median_ms": float(np.median(values)), "p95_ms": float(np.percentile(values, 95)),
-                                "frames": len(values)}
-        return {"input": self.input, "frames_in": self.frames_in, "frames_out": self.frames_out,
-                "frames_with_face": self.frames_with_face, "detections": self.detections,
-                "frames_in_header": self.frames_in_header, "warnings": self.warnings, "stages": stages,
-                "wall_s": self.wall_s, "fps": self.frames_in / self.wall_s if self.wall_s > 0 else 0.0}
+    Parameters
+    ----------
+    sparse_model : SparseModel
+    builder : DenseFaceBuilder
+    dense_source : {"model", "tps"}
+    params : CaricatureParams
+    """
+
+    def __init__(self, sparse_model: SparseModel, builder: DenseFaceBuilder, dense_source: str,
+                 params: CaricatureParams = CaricatureParams()) -> None:
+        self.builder = builder
+        self.dense_source = dense_source
+        self.params = params
+        rows = sparse_model.sparse_rows
+        self.mean_sparse = sparse_model.mean[rows]
+        self._identity_sparse = np.ascontiguousarray(sparse_model.identity[:, rows].transpose(1, 2, 0))
+        self.last_sparse: np.ndarray | None = None
+
+    def __call__(self, fit: FitResult) -> tuple[np.ndarray, np.ndarray]:
+        """The fitted and the caricature dense meshes; each shape (V, 3), float32, model cm."""
+        fitted = self.builder.build(self.dense_source, fit.identity, fit.expression, fit.sparse60)
+        person = self.mean_sparse + self._identity_sparse @ fit.identity if self.params.identity_only else fit.sparse60
+        exaggerated = caricature_sparse(self.mean_sparse, person, self.params)
+        self.last_sparse = fit.sparse60 + (exaggerated - person)
+        caricature = fitted + self.builder.tps.warp_points(exaggerated - person).astype(np.float32)
+        return fitted, caricature
 
 
-def face_json(face: TrackedFace) -> dict:
-    """The per-face record of ``stream-cari landmarks --json``."""
-    return {"box": face.box.as_list(), "score": float(face.presence),
-            "ibug68": np.round(face.ibug68.astype(np.float64), 3).tolist(),
-            "sparse60": np.round(face.sparse60.astype(np.float64), 3).tolist(),
-            "mesh468": np.round(face.mesh468.astype(np.float64), 3).tolist()}
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Everything a :class:`Pipeline` needs; each part validates itself."""
+
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    fit: FitConfig = field(default_factory=FitConfig)
+    caricature: CaricatureParams = field(default_factory=CaricatureParams)
+    render: RenderConfig = field(default_factory=RenderConfig)
 
 
-def _timed_frames(source, report: JobReport) -> Iterator[Frame]:
-    frames = iter(source)
-    while True:
+class Pipeline:
+    """Frames in, caricature frames out: the stages of one video, with their state.
+
+    Parameters
+    ----------
+    config : PipelineConfig
+    face_model : FaceModel, optional
+        Default :func:`stream_cari.assets.load_face_model`.
+
+    Examples
+    --------
+    >>> from stream_cari.io.sources import open_source
+    >>> from stream_cari.pipeline import Pipeline, PipelineConfig
+    >>> with open_source("recordings/astronaut.mp4") as source, Pipeline() as pipeline:
+    ...     for frame in source:
+    ...         rendered = pipeline.process(frame)     # rendered.image: BGR caricature frame
+    """
+
+    def __init__(self, config: PipelineConfig = PipelineConfig(), face_model: FaceModel | None = None) -> None:
+        self.config = config
+        self.landmarks = LandmarkStage(config.tracking)
+        self.fit = FitStage(config.fit, face_model)
+        model = self.fit.face_model
+        self.caricature = CaricatureStage(self.fit.sparse_model, DenseFaceBuilder(model), config.fit.dense_source,
+                                          config.caricature)
+        seam, overlay_triangles = overlay_region(model, config.render.feather_cm)
+        self.atlas = build_atlas(model)
+        self.renderer = FaceRenderer(model, self.atlas, seam, overlay_triangles)
+        inner = np.zeros(model.vertex_count, np.float32)
+        inner[face_region_vertices(model)] = 1.0
+        self.texture = FaceTexture(self.renderer.atlas_mask(inner))
+        self.normals = VertexNormals(model.triangles, model.vertex_count)
+        head = model.neutral
+        self._head_centre_y = float(head[:, 1].min() + head[:, 1].max()) / 2.0
+        self._head_height = float(head[:, 1].max() - head[:, 1].min())
+        self._background = (load_colour_image(config.render.background_image)
+                            if config.render.background_image is not None else None)
+        self._track_id: int | None = None
+        self._last_avatar: np.ndarray | None = None
+        self._last_bake: tuple[np.ndarray, np.ndarray] | None = None
+        self._frames_since_bake = 0
+        #: The last frame's face, fit and caricature mesh (V, 3, cm), for callers that want more than pixels.
+        self.last_face: TrackedFace | None = None
+        self.last_fit: FitResult | None = None
+        self.last_caricature: np.ndarray | None = None
+
+    def __enter__(self) -> "Pipeline":
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Release the GL context."""
+        self.renderer.release()
+
+    def reset(self) -> None:
+        """Forget the tracked person: landmarks, identity, texture, last avatar."""
+        self.landmarks.reset()
+        self.fit.reset()
+        self.texture.reset()
+        self._track_id = None
+        self._last_avatar = None
+        self._last_bake = None
+        self.last_face = self.last_fit = self.last_caricature = None
+
+    def set_caricature(self, params: CaricatureParams) -> None:
+        """Change the exaggeration from the next frame on."""
+        self.caricature.params = params
+        self.config = replace(self.config, caricature=params)
+
+    def set_render(self, settings: RenderConfig) -> None:
+        """Change mode, style or background from the next frame on (the feather width stays)."""
+        self._background = load_colour_image(settings.background_image) if settings.background_image else None
+        self.config = replace(self.config, render=settings)
+
+    def process(self, frame: Frame) -> RenderedFrame:
+        """One frame through every stage.
+
+        Returns
+        -------
+        RenderedFrame
+            The caricature frame; without a face, the input unchanged (overlay)
+            or the last avatar frame (avatar).
+        """
+        timings: dict[str, float] = {}
+        result = self.landmarks(frame)
+        timings["landmarks"] = self.landmarks.tracker.last_landmarks_ms
+        timings["smoothing"] = self.landmarks.last_smoothing_ms
+        if result.detected:
+            timings["detect"] = self.landmarks.tracker.last_detect_ms
+        fit = self.fit(result.face)
+        timings["fit"] = self.fit.last_fit_ms
+        self.last_face, self.last_fit = result.face, fit
+        if not fit:
+            return RenderedFrame(self._without_face(frame), frame.index, frame.timestamp_s, False, timings,
+                                 result.reason or fit.reason)
+        if result.face.track_id != self._track_id:
+            self.texture.reset()
+            self._last_bake = None
+            self._track_id = result.face.track_id
         start = time.perf_counter()
-        frame = next(frames, None)
-        if frame is None:
-            return
-        report.stage_ms["decode"].append((time.perf_counter() - start) * 1e3)
-        yield frame
+        fitted, caricature = self.caricature(fit)
+        self.last_caricature = caricature
+        timings["dense"] = (time.perf_counter() - start) * 1e3
+        start = time.perf_counter()
+        if self._bake_due(fit):
+            self.texture.update(self.renderer.bake(frame.image, fitted, self.normals(fitted), fit.pose))
+            self._last_bake = (fit.pose.rotation, fit.expression)
+            self._frames_since_bake = 0
+        else:
+            self._frames_since_bake += 1
+        atlas = self.texture.texture()
+        timings["texture"] = (time.perf_counter() - start) * 1e3
+        settings = self.config.render
+        image = self.renderer.render(caricature, self.normals(caricature), self._draw_pose(fit.pose, frame), atlas,
+                                     settings, frame_bgr=frame.image, background_bgr=self._background_for(frame),
+                                     frame_size=frame.size)
+        timings["render"] = self.renderer.last_draw_ms
+        timings["readback"] = self.renderer.last_readback_ms
+        if settings.mode == "avatar":
+            self._last_avatar = image
+        return RenderedFrame(image, frame.index, frame.timestamp_s, True, timings)
 
+    def _bake_due(self, fit: FitResult) -> bool:
+        if self._last_bake is None or self._frames_since_bake + 1 >= BAKE_MAX_INTERVAL:
+            return True
+        if self._frames_since_bake + 1 < BAKE_MIN_INTERVAL:
+            return False
+        rotation, expression = self._last_bake
+        cosine = (np.trace(rotation.T @ fit.pose.rotation) - 1.0) / 2.0
+        turned = np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))) >= BAKE_ROTATION_DEG
+        return bool(turned or np.abs(fit.expression - expression).max() >= BAKE_EXPRESSION_CHANGE)
 
-def write_json_atomic(path: Path, data: dict) -> None:
-    """Write JSON under a temporary name and rename it into place."""
-    write_file_atomic(path, json.dumps(data).encode())
+    def _background_for(self, frame: Frame) -> np.ndarray | None:
+        if self._background is None:
+            return None
+        if self._background.shape[:2] != frame.image.shape[:2]:
+            self._background = resize_image(self._background, frame.size)
+        return self._background
 
+    def _without_face(self, frame: Frame) -> np.ndarray:
+        if self.config.render.mode == "overlay":
+            return frame.image
+        if self._last_avatar is not None and self._last_avatar.shape == frame.image.shape:
+            return self._last_avatar
+        background = self._background_for(frame)
+        if background is not None:
+            return background
+        return np.broadcast_to(np.array(self.config.render.background_bgr, np.uint8), frame.image.shape).copy()
 
-def run_landmarks(input_path: str | Path | None = None, camera: int | None = None, *,
-                  config: TrackingConfig = TrackingConfig(), fit_config: FitConfig = FitConfig(),
-                  json_path: Path | None = None,
-                  video_path: Path | None = None, max_frames: int | None = None,
-                  progress: Callable[[int, int, float], None] | None = None) -> JobReport:
-    """Track landmarks through an input; write JSON and/or a video with them drawn.
-
-    Parameters
-    ----------
-    input_path, camera
-        The source (see :func:`stream_cari.io.sources.open_source`).
-    config : TrackingConfig
-    fit_config : FitConfig
-        The SMM fit behind the JSON's per-frame pose and expression.
-    json_path : Path, optional
-        Per-frame landmarks, pose and expression in the documented JSON layout.
-    video_path : Path, optional
-        The input with the landmarks drawn; audio copied through.
-    max_frames : int, optional
-        Stop after this many frames (cameras run until stopped otherwise).
-    progress : callable, optional
-        Called as ``progress(frames_done, frames_expected, elapsed_s)``.
-
-    Returns
-    -------
-    JobReport
-
-    Raises
-    ------
-    InputError
-        Bad input, or an input that yields no frame; no output is left behind.
-    OutputError
-        An output that cannot be written; no partial file is left behind.
-    """
-    source = open_source(input_path, camera)
-    report = JobReport(input=str(source.path), frames_in_header=getattr(source, "frames_in_header", 0))
-    stage = LandmarkStage(config)
-    fit_stage = FitStage(fit_config) if json_path is not None else None
-    frames_json = []
-    started = time.perf_counter()
-    with source:
-        sink = None
-        if video_path is not None:
-            sink = open_sink(video_path, source.size, source.fps, audio_from=source.audio_path,
-                             single_frame=source.is_still)
-        try:
-            for frame in _timed_frames(source, report):
-                result = stage(frame)
-                report.frames_in += 1
-                report.detections += int(result.detected)
-                report.frames_with_face += int(bool(result))
-                report.stage_ms["landmarks"].append(stage.tracker.last_landmarks_ms)
-                report.stage_ms["smoothing"].append(stage.last_smoothing_ms)
-                if result.detected:
-                    report.stage_ms["detect"].append(stage.tracker.last_detect_ms)
-                if fit_stage is not None:
-                    fit = fit_stage(result.face)
-                    report.stage_ms["fit"].append(fit_stage.last_fit_ms)
-                    faces = [face_json(result.face) | fit_json(fit, fit_stage.sparse_model.expression_names)
-                             ] if result else []
-                    frames_json.append({"index": frame.index, "timestamp_s": frame.timestamp_s, "faces": faces})
-                if sink is not None:
-                    start = time.perf_counter()
-                    drawn = draw_landmarks(frame.image, result.face)
-                    report.stage_ms["draw"].append((time.perf_counter() - start) * 1e3)
-                    start = time.perf_counter()
-                    sink.write(drawn)
-                    report.stage_ms["encode"].append((time.perf_counter() - start) * 1e3)
-                    report.frames_out += 1
-                if progress is not None:
-                    progress(report.frames_in, report.frames_in_header, time.perf_counter() - started)
-                if max_frames is not None and report.frames_in >= max_frames:
-                    break
-            if report.frames_in == 0:
-                raise InputError(f"input {source.path}: no frame could be decoded")
-            if sink is not None:
-                sink.close()
-        except BaseException:
-            if sink is not None:
-                sink.abort()
-            raise
-    decode_error = getattr(source, "decode_error", None)
-    if decode_error:
-        report.warnings.append(f"decoding stopped after {report.frames_in} frames: {decode_error}")
-    if max_frames is None and report.frames_in_header and report.frames_in != report.frames_in_header:
-        report.warnings.append(f"the container claims {report.frames_in_header} frames; "
-                               f"{report.frames_in} decoded and processed")
-    if json_path is not None:
-        write_json_atomic(json_path, {"input": str(source.path), "fps": source.fps, "frames": frames_json})
-    report.wall_s = time.perf_counter() - started
-    return report
-
-
-def photo_json(source_path: Path, size: tuple[int, int], face: TrackedFace, fit: FitResult,
-               expression_names: tuple[str, ...], dense_source: str) -> dict:
-    """The record of ``stream-cari photo --json``."""
-    def rounded(array: np.ndarray, digits: int) -> list:
-        return np.round(np.asarray(array, np.float64), digits).tolist()
-
-    return {"input": str(source_path), "image_size": list(size), "box": face.box.as_list(),
-            "landmarks_ibug68_px": rounded(face.ibug68, 3),
-            "pose": fit.pose.as_json(), "identity": rounded(fit.identity, 5),
-            "expression": {name: round(float(w), 5) for name, w in zip(expression_names, fit.expression)},
-            "sparse60_3d_cm": rounded(fit.sparse60, 5), "ibug68_3d_cm": rounded(fit.ibug68, 5),
-            "reprojection_px": round(fit.reprojection_px, 4), "dense_source": dense_source}
-
-
-def run_photo(image_path: str | Path, *, config: TrackingConfig = TrackingConfig(),
-              fit_config: FitConfig = FitConfig(), json_path: Path | None = None,
-              mesh_path: Path | None = None) -> dict:
-    """The paper's single-photo mode: landmarks → SMM fit → JSON and the dense fitted mesh.
-
-    Parameters
-    ----------
-    image_path : str or Path
-        One image file.
-    config : TrackingConfig
-    fit_config : FitConfig
-        ``dense_source`` picks the mesh written to ``mesh_path``.
-    json_path : Path, optional
-        The fit (see :func:`photo_json`).
-    mesh_path : Path, optional
-        ``.obj`` or ``.glb``: the dense fitted face with UVs, in metres.
-
-    Returns
-    -------
-    dict
-        The JSON record.
-
-    Raises
-    ------
-    InputError
-        Not an image, an unreadable image, or no face in it.
-    OutputError
-        An output that cannot be written; nothing is left under its name.
-    """
-    check_mesh_path(mesh_path)
-    source = open_source(image_path)
-    with source:
-        if not source.is_still:
-            raise InputError(f"input {source.path}: photo takes one image; use `stream-cari landmarks` for video")
-        frame = next(iter(source))
-    stage = LandmarkStage(config)
-    fit_stage = FitStage(fit_config)
-    result = stage(frame)
-    if not result:
-        raise InputError(f"input {source.path}: no face found ({result.reason})")
-    fit = fit_stage(result.face, accumulate=False)
-    if not fit:
-        raise InputError(f"input {source.path}: the face model could not be fitted ({fit.reason})")
-    record = photo_json(source.path, frame.size, result.face, fit, fit_stage.sparse_model.expression_names,
-                        fit_config.dense_source)
-    if mesh_path is not None:
-        model = fit_stage.face_model
-        dense = DenseFaceBuilder(model).build(fit_config.dense_source, fit.identity, fit.expression, fit.sparse60)
-        write_mesh(mesh_path, dense, model.triangles, model.triangle_uvs, model.uvs)
-    if json_path is not None:
-        write_json_atomic(json_path, record)
-    return record
+    def _draw_pose(self, pose: Pose, frame: Frame) -> Pose:
+        """The camera: the person's pose (overlay, avatar following), or a centred frontal head."""
+        settings = self.config.render
+        if settings.mode == "overlay":
+            return pose
+        turn = rotation_from_euler(settings.turntable_deg * np.sin(2 * np.pi * TURNTABLE_HZ * frame.timestamp_s),
+                                   0.0, 0.0)
+        if settings.camera == "follow":
+            return Pose(pose.rotation @ turn, pose.translation, pose.scale)
+        width, height = frame.size
+        scale = AVATAR_HEAD_FRACTION * height / self._head_height
+        return Pose(turn, np.array([width / 2.0, height / 2.0 + scale * self._head_centre_y]), scale)

@@ -126,3 +126,31 @@ class FaceResult:
 
     def __bool__(self) -> bool:
         return self.face is not None
+
+
+@dataclass(frozen=True)
+class RenderedFrame:
+    """One output frame and what it took.
+
+    Attributes
+    ----------
+    image : ndarray, shape (H, W, 3), uint8
+        BGR pixels, the input's size.
+    index : int
+        The input frame's index.
+    timestamp_s : float
+        The input frame's timestamp.
+    has_face : bool
+        False when no face was found (the image is then the input, or the last avatar).
+    stage_ms : dict of str to float
+        Milliseconds per stage for this frame (names as in ``pipeline.STAGES``).
+    reason : str
+        Why there is no face; empty otherwise.
+    """
+
+    image: np.ndarray
+    index: int
+    timestamp_s: float
+    has_face: bool
+    stage_ms: dict[str, float] = field(default_factory=dict)
+    reason: str = ""

@@ -89,3 +89,17 @@ def test_photo_bad_input(case, tmp_path, astronaut_clip, capsys, face_model_avai
     expected = {"blank": "no face", "video": "one image", "suffix": "unknown format", "nothing": "--json"}[case]
     assert expected in message
     assert list(tmp_path.iterdir()) == [blank]
+
+
+def test_photo_picture_and_textured_meshes(face_image, tmp_path):
+    picture, glb, obj = tmp_path / "cari.png", tmp_path / "cari.glb", tmp_path / "cari.obj"
+    assert main(["photo", str(face_image), "-o", str(picture), "--mesh", str(glb), "--strength", "1.5"]) == 0
+    assert main(["photo", str(face_image), "--mesh", str(obj)]) == 0
+    drawn, original = cv2.imread(str(picture)), cv2.imread(str(face_image))
+    assert drawn.shape == original.shape and np.abs(drawn.astype(int) - original).mean() > 0.5
+    mesh = trimesh.load(glb, force="mesh", process=False)
+    image = mesh.visual.material.baseColorTexture
+    assert image is not None and image.size == (768, 512)
+    assert {p.name for p in tmp_path.iterdir()} >= {"cari.obj", "cari.mtl", "cari_texture.png", "cari.png"}
+    assert "map_Kd cari_texture.png" in (tmp_path / "cari.mtl").read_text()
+    assert (tmp_path / "cari.obj").read_text().splitlines()[1] == "mtllib cari.mtl"

@@ -1,4 +1,4 @@
-"""Writing a textured-ready face mesh: Wavefront OBJ (our own writer) or binary glTF (trimesh).
+"""Writing a textured face mesh: Wavefront OBJ (our own writer) or binary glTF (trimesh).
 
 Both files are in metres (glTF's unit, and what Blender assumes for OBJ),
 +y up, +z out of the face — ICT's model space scaled from centimetres. Texture
@@ -11,42 +11,27 @@ from __future__ import annotations
 import io
 from pathlib import Path
 
+import cv2
 import numpy as np
+import PIL.Image
 import trimesh
 
 from stream_cari.errors import OutputError
 from stream_cari.io.sinks import write_file_atomic
+from stream_cari.model.atlas import split_seams
 
 MESH_SUFFIXES = (".obj", ".glb")
 CM_TO_M = 0.01
+MATERIAL_NAME = "face"
 
 
-def split_seams(triangles: np.ndarray, triangle_uvs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One vertex per distinct (position, texture coordinate) pair, as glTF needs.
-
-    Parameters
-    ----------
-    triangles, triangle_uvs : ndarray, shape (F, 3), int
-        Position ids and texture-coordinate ids of each corner.
-
-    Returns
-    -------
-    vertex_ids : ndarray, shape (N,), int64
-        Position id of each new vertex.
-    uv_ids : ndarray, shape (N,), int64
-        Texture-coordinate id of each new vertex.
-    faces : ndarray, shape (F, 3), int64
-        Triangles over the new vertices.
-    """
-    corners = np.stack([triangles.reshape(-1), triangle_uvs.reshape(-1)], axis=1).astype(np.int64)
-    pairs, inverse = np.unique(corners, axis=0, return_inverse=True)
-    return pairs[:, 0], pairs[:, 1], inverse.reshape(-1, 3)
-
-
-def obj_text(vertices_m: np.ndarray, uvs: np.ndarray, triangles: np.ndarray, triangle_uvs: np.ndarray) -> str:
-    """An OBJ file's text: ``v``, ``vt`` and ``f v/vt`` records (1-based)."""
+def obj_text(vertices_m: np.ndarray, uvs: np.ndarray, triangles: np.ndarray, triangle_uvs: np.ndarray,
+             material_library: str | None = None) -> str:
+    """An OBJ file's text: ``v``, ``vt`` and ``f v/vt`` records (1-based), optionally with a material."""
     out = io.StringIO()
     out.write("# stream-cari face mesh; metres, +y up, +z out of the face\n")
+    if material_library is not None:
+        out.write(f"mtllib {material_library}\nusemtl {MATERIAL_NAME}\n")
     np.savetxt(out, vertices_m, fmt="v %.6f %.6f %.6f")
     np.savetxt(out, uvs, fmt="vt %.6f %.6f")
     corners = np.stack([triangles + 1, triangle_uvs + 1], axis=2).reshape(-1, 6)
@@ -61,7 +46,7 @@ def check_mesh_path(path: Path | None) -> None:
 
 
 def write_mesh(path: Path, vertices_cm: np.ndarray, triangles: np.ndarray, triangle_uvs: np.ndarray,
-               uvs: np.ndarray) -> None:
+               uvs: np.ndarray, texture_rgb: np.ndarray | None = None) -> None:
     """Write a mesh as ``.obj`` or ``.glb``, chosen by the suffix.
 
     Parameters
@@ -72,6 +57,9 @@ def write_mesh(path: Path, vertices_cm: np.ndarray, triangles: np.ndarray, trian
     triangles, triangle_uvs : ndarray, shape (F, 3), int
     uvs : ndarray, shape (T, 2)
         Texture coordinates, (0, 0) at the bottom-left.
+    texture_rgb : ndarray, shape (H, W, 3), uint8, optional
+        The texture, bottom row first (GL order). Embedded in a ``.glb``;
+        beside an ``.obj`` as ``NAME.mtl`` and ``NAME_texture.png``.
 
     Raises
     ------
@@ -82,11 +70,23 @@ def write_mesh(path: Path, vertices_cm: np.ndarray, triangles: np.ndarray, trian
     path = Path(path)
     check_mesh_path(path)
     vertices_m = np.asarray(vertices_cm, np.float64) * CM_TO_M
+    # Image files hold the top row first.
+    picture = None if texture_rgb is None else np.ascontiguousarray(texture_rgb[::-1])
     if path.suffix.lower() == ".obj":
-        payload = obj_text(vertices_m, uvs, triangles, triangle_uvs).encode()
+        library = None
+        if picture is not None:
+            image_name, library = f"{path.stem}_texture.png", f"{path.stem}.mtl"
+            encoded, png = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
+            if not encoded:
+                raise OutputError(f"mesh {path}: the texture could not be encoded")
+            write_file_atomic(path.with_name(image_name), png.tobytes())
+            material = f"newmtl {MATERIAL_NAME}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nmap_Kd {image_name}\n"
+            write_file_atomic(path.with_name(library), material.encode())
+        payload = obj_text(vertices_m, uvs, triangles, triangle_uvs, library).encode()
     else:
         vertex_ids, uv_ids, faces = split_seams(triangles, triangle_uvs)
+        image = None if picture is None else PIL.Image.fromarray(picture)
         mesh = trimesh.Trimesh(vertices_m[vertex_ids], faces, process=False,
-                               visual=trimesh.visual.TextureVisuals(uv=uvs[uv_ids]))
+                               visual=trimesh.visual.TextureVisuals(uv=uvs[uv_ids], image=image))
         payload = mesh.export(file_type="glb")
     write_file_atomic(path, payload)

@@ -50,6 +50,11 @@ def load_colour_image(path: Path) -> np.ndarray:
     return image
 
 
+def resize_image(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """``image`` scaled to ``size`` = (width, height), ignoring its aspect ratio (a background)."""
+    return cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+
+
 class FrameSource:
     """Base of every source: iterable of frames, closed by ``with``."""
 

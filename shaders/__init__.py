@@ -1,0 +1,1 @@
+"""GLSL sources of the renderer, installed as package data (see README.md here)."""

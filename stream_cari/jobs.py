@@ -1,0 +1,319 @@
+"""File and camera jobs over the pipeline: what ``stream-cari landmarks``, ``process`` and ``photo`` run.
+
+Each job opens its source and sinks, drives frames through the stages,
+records per-stage timings in a :class:`JobReport`, and writes every output
+under a temporary name that is renamed only when it is complete.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import defaultdict
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from stream_cari.config import FitConfig, TrackingConfig
+from stream_cari.errors import InputError
+from stream_cari.fitting.morphable import FitResult
+from stream_cari.io.mesh import check_mesh_path, write_mesh
+from stream_cari.io.overlay import draw_landmarks
+from stream_cari.io.sinks import open_sink, write_file_atomic
+from stream_cari.io.sources import open_source
+from stream_cari.pipeline import STAGES, FitStage, LandmarkStage, Pipeline, PipelineConfig
+from stream_cari.types import Frame, TrackedFace
+
+Progress = Callable[[int, int, float], None]
+
+
+@dataclass
+class JobReport:
+    """What a run read, wrote and how long each stage took."""
+
+    input: str
+    frames_in: int = 0
+    frames_out: int = 0
+    frames_with_face: int = 0
+    detections: int = 0
+    frames_in_header: int = 0
+    warnings: list[str] = field(default_factory=list)
+    stage_ms: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
+    wall_s: float = 0.0
+
+    def summary(self) -> dict:
+        """JSON-ready figures: counts, per-stage median and p95 ms (in pipeline order), fps."""
+        stages = {}
+        for name in [*STAGES, *sorted(set(self.stage_ms) - set(STAGES))]:
+            values = self.stage_ms.get(name)
+            if values:
+                stages[name] = {"median_ms": float(np.median(values)), "p95_ms": float(np.percentile(values, 95)),
+                                "frames": len(values)}
+        return {"input": self.input, "frames_in": self.frames_in, "frames_out": self.frames_out,
+                "frames_with_face": self.frames_with_face, "detections": self.detections,
+                "frames_in_header": self.frames_in_header, "warnings": self.warnings, "stages": stages,
+                "wall_s": self.wall_s, "fps": self.frames_in / self.wall_s if self.wall_s > 0 else 0.0}
+
+
+def face_json(face: TrackedFace) -> dict:
+    """The per-face landmark record of ``stream-cari landmarks --json``."""
+    return {"box": face.box.as_list(), "score": float(face.presence),
+            "ibug68": np.round(face.ibug68.astype(np.float64), 3).tolist(),
+            "sparse60": np.round(face.sparse60.astype(np.float64), 3).tolist(),
+            "mesh468": np.round(face.mesh468.astype(np.float64), 3).tolist()}
+
+
+def fit_json(fit: FitResult, expression_names: tuple[str, ...]) -> dict:
+    """Per-face fit fields of the JSON outputs: pose and expression (or why there is none)."""
+    if not fit:
+        return {"pose": None, "expression": None, "fit_failure": fit.reason}
+    return {"pose": fit.pose.as_json(),
+            "expression": {name: round(float(w), 4) for name, w in zip(expression_names, fit.expression)},
+            "reprojection_px": round(fit.reprojection_px, 3)}
+
+
+def photo_json(source_path: Path, size: tuple[int, int], face: TrackedFace, fit: FitResult,
+               expression_names: tuple[str, ...], dense_source: str) -> dict:
+    """The record of ``stream-cari photo --json``."""
+    def rounded(array: np.ndarray, digits: int) -> list:
+        return np.round(np.asarray(array, np.float64), digits).tolist()
+
+    return {"input": str(source_path), "image_size": list(size), "box": face.box.as_list(),
+            "landmarks_ibug68_px": rounded(face.ibug68, 3),
+            "pose": fit.pose.as_json(), "identity": rounded(fit.identity, 5),
+            "expression": {name: round(float(w), 5) for name, w in zip(expression_names, fit.expression)},
+            "sparse60_3d_cm": rounded(fit.sparse60, 5), "ibug68_3d_cm": rounded(fit.ibug68, 5),
+            "reprojection_px": round(fit.reprojection_px, 4), "dense_source": dense_source}
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    """Write JSON under a temporary name and rename it into place."""
+    write_file_atomic(path, json.dumps(data).encode())
+
+
+def _timed_frames(source, report: JobReport) -> Iterator[Frame]:
+    frames = iter(source)
+    while True:
+        start = time.perf_counter()
+        frame = next(frames, None)
+        if frame is None:
+            return
+        report.stage_ms["decode"].append((time.perf_counter() - start) * 1e3)
+        yield frame
+
+
+def _drive(source, report: JobReport, handle: Callable[[Frame], np.ndarray | None], video_path: Path | None,
+           max_frames: int | None, progress: Progress | None) -> None:
+    """Every frame of ``source`` through ``handle``; its images to ``video_path`` with the audio kept.
+
+    Nothing is left under ``video_path`` when anything fails; a source that
+    yields no frame is an :class:`InputError`; a container that claims more
+    frames than decode is reported as a warning.
+    """
+    started = time.perf_counter()
+    with source:
+        sink = None
+        if video_path is not None:
+            sink = open_sink(video_path, source.size, source.fps, audio_from=source.audio_path,
+                             single_frame=source.is_still)
+        try:
+            for frame in _timed_frames(source, report):
+                image = handle(frame)
+                report.frames_in += 1
+                if sink is not None and image is not None:
+                    start = time.perf_counter()
+                    sink.write(image)
+                    report.stage_ms["encode"].append((time.perf_counter() - start) * 1e3)
+                    report.frames_out += 1
+                if progress is not None:
+                    progress(report.frames_in, report.frames_in_header, time.perf_counter() - started)
+                if max_frames is not None and report.frames_in >= max_frames:
+                    break
+            if report.frames_in == 0:
+                raise InputError(f"input {source.path}: no frame could be decoded")
+            if sink is not None:
+                sink.close()
+        except BaseException:
+            if sink is not None:
+                sink.abort()
+            raise
+    decode_error = getattr(source, "decode_error", None)
+    if decode_error:
+        report.warnings.append(f"decoding stopped after {report.frames_in} frames: {decode_error}")
+    if max_frames is None and report.frames_in_header and report.frames_in != report.frames_in_header:
+        report.warnings.append(f"the container claims {report.frames_in_header} frames; "
+                               f"{report.frames_in} decoded and processed")
+    report.wall_s = time.perf_counter() - started
+
+
+def _report_for(source) -> JobReport:
+    return JobReport(input=str(source.path), frames_in_header=getattr(source, "frames_in_header", 0))
+
+
+def run_landmarks(input_path: str | Path | None = None, camera: int | None = None, *,
+                  config: TrackingConfig = TrackingConfig(), fit_config: FitConfig = FitConfig(),
+                  json_path: Path | None = None, video_path: Path | None = None, max_frames: int | None = None,
+                  progress: Progress | None = None) -> JobReport:
+    """Track landmarks through an input; write JSON (with the fit) and/or a video with them drawn.
+
+    Parameters
+    ----------
+    input_path, camera
+        The source (see :func:`stream_cari.io.sources.open_source`).
+    config : TrackingConfig
+    fit_config : FitConfig
+        The SMM fit behind the JSON's per-frame pose and expression.
+    json_path : Path, optional
+        Per-frame landmarks, pose and expression in the documented JSON layout.
+    video_path : Path, optional
+        The input with the landmarks drawn; audio copied through.
+    max_frames : int, optional
+        Stop after this many frames (cameras run until stopped otherwise).
+    progress : callable, optional
+        Called as ``progress(frames_done, frames_expected, elapsed_s)``.
+
+    Returns
+    -------
+    JobReport
+
+    Raises
+    ------
+    InputError
+        Bad input, or an input that yields no frame; no output is left behind.
+    OutputError
+        An output that cannot be written; no partial file is left behind.
+    """
+    source = open_source(input_path, camera)
+    report = _report_for(source)
+    stage = LandmarkStage(config)
+    fit_stage = FitStage(fit_config) if json_path is not None else None
+    frames_json = []
+
+    def handle(frame: Frame) -> np.ndarray | None:
+        result = stage(frame)
+        report.detections += int(result.detected)
+        report.frames_with_face += int(bool(result))
+        report.stage_ms["landmarks"].append(stage.tracker.last_landmarks_ms)
+        report.stage_ms["smoothing"].append(stage.last_smoothing_ms)
+        if result.detected:
+            report.stage_ms["detect"].append(stage.tracker.last_detect_ms)
+        if fit_stage is not None:
+            fit = fit_stage(result.face)
+            report.stage_ms["fit"].append(fit_stage.last_fit_ms)
+            faces = [face_json(result.face) | fit_json(fit, fit_stage.sparse_model.expression_names)
+                     ] if result else []
+            frames_json.append({"index": frame.index, "timestamp_s": frame.timestamp_s, "faces": faces})
+        if video_path is None:
+            return None
+        start = time.perf_counter()
+        drawn = draw_landmarks(frame.image, result.face)
+        report.stage_ms["draw"].append((time.perf_counter() - start) * 1e3)
+        return drawn
+
+    _drive(source, report, handle, video_path, max_frames, progress)
+    if json_path is not None:
+        write_json_atomic(json_path, {"input": str(source.path), "fps": source.fps, "frames": frames_json})
+    return report
+
+
+def run_process(input_path: str | Path | None = None, camera: int | None = None, *, output_path: Path,
+                config: PipelineConfig = PipelineConfig(), max_frames: int | None = None,
+                progress: Progress | None = None) -> JobReport:
+    """Turn every frame of an input into its caricature; write the video (audio kept) or image.
+
+    Frames without a face pass through unchanged (overlay) or repeat the last
+    avatar (avatar): every decoded frame is written.
+
+    Parameters
+    ----------
+    input_path, camera
+        The source (see :func:`stream_cari.io.sources.open_source`).
+    output_path : Path
+        ``.mp4``/``.mkv``/``.mov``, an image, or a folder for PNG frames.
+    config : PipelineConfig
+    max_frames, progress
+        As for :func:`run_landmarks`.
+
+    Returns
+    -------
+    JobReport
+
+    Raises
+    ------
+    InputError, OutputError, RenderError
+        Nothing is left under ``output_path``.
+    """
+    source = open_source(input_path, camera)
+    report = _report_for(source)
+    with Pipeline(config) as pipeline:
+        def handle(frame: Frame) -> np.ndarray:
+            rendered = pipeline.process(frame)
+            report.frames_with_face += int(rendered.has_face)
+            report.detections += int("detect" in rendered.stage_ms)
+            for name, value in rendered.stage_ms.items():
+                report.stage_ms[name].append(value)
+            return rendered.image
+
+        _drive(source, report, handle, output_path, max_frames, progress)
+    return report
+
+
+def run_photo(image_path: str | Path, *, config: PipelineConfig = PipelineConfig(), json_path: Path | None = None,
+              output_path: Path | None = None, mesh_path: Path | None = None) -> dict:
+    """The paper's single-photo mode: fit, caricature, and any of JSON, picture and textured mesh.
+
+    Parameters
+    ----------
+    image_path : str or Path
+        One image file.
+    config : PipelineConfig
+    json_path : Path, optional
+        The fit (see :func:`photo_json`).
+    output_path : Path, optional
+        The caricature drawn as ``config.render`` says, as an image file.
+    mesh_path : Path, optional
+        ``.obj`` or ``.glb``: the caricature's dense mesh with its texture, in
+        metres (``strength`` 0 gives the fitted face itself).
+
+    Returns
+    -------
+    dict
+        The JSON record.
+
+    Raises
+    ------
+    InputError
+        Not an image, an unreadable image, or no face in it.
+    OutputError
+        An output that cannot be written; nothing is left under its name.
+    """
+    check_mesh_path(mesh_path)
+    source = open_source(image_path)
+    with source:
+        if not source.is_still:
+            raise InputError(f"input {source.path}: photo takes one image; use `stream-cari process` for video")
+        frame = next(iter(source))
+    with Pipeline(config) as pipeline:
+        rendered = pipeline.process(frame)
+        if not rendered.has_face:
+            raise InputError(f"input {source.path}: no face found ({rendered.reason})")
+        fit, face = pipeline.last_fit, pipeline.last_face
+        record = photo_json(source.path, frame.size, face, fit, pipeline.fit.sparse_model.expression_names,
+                            config.fit.dense_source)
+        if mesh_path is not None:
+            model, atlas = pipeline.fit.face_model, pipeline.atlas
+            write_mesh(mesh_path, pipeline.last_caricature, model.triangles, atlas.triangle_uvs, atlas.uvs,
+                       texture_rgb=pipeline.texture.texture())
+    if output_path is not None:
+        sink = open_sink(output_path, frame.size, source.fps, single_frame=True)
+        try:
+            sink.write(rendered.image)
+            sink.close()
+        except BaseException:
+            sink.abort()
+            raise
+    if json_path is not None:
+        write_json_atomic(json_path, record)
+    return record

@@ -1,0 +1,1 @@
+"""OpenGL rendering through moderngl: the only package that imports it."""

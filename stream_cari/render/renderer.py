@@ -1,0 +1,309 @@
+"""The face renderer: GL buffers made once per topology, per frame only positions, normals and textures.
+
+Two jobs per frame (see ``shaders/README.md`` for the conventions):
+
+* :meth:`FaceRenderer.bake` — the fitted mesh's depth from the camera, then
+  the mesh unrolled into the atlas, each texel sampling the frame where it is
+  visible; read back as colour + frontality for :class:`~stream_cari.warp.
+  texture.FaceTexture`.
+* :meth:`FaceRenderer.render` — the caricature, textured and lit, over the
+  frame (overlay) or alone on a background (avatar); read back as a BGR frame.
+"""
+
+from __future__ import annotations
+
+import time
+
+import moderngl
+import numpy as np
+
+from stream_cari.config import RenderConfig
+from stream_cari.fitting.camera import Pose
+from stream_cari.model.atlas import Atlas, split_seams
+from stream_cari.model.face_model import FaceModel
+from stream_cari.render.context import create_context
+from stream_cari.render.shaders import load_program
+
+#: Depth range of the orthographic camera: ±this many cm around the model origin.
+DEPTH_HALF_RANGE_CM = 30.0
+#: How far behind the visible surface (cm) a texel still counts as seen (depth precision, TPS smoothing).
+BAKE_DEPTH_TOLERANCE_CM = 0.4
+#: Light from the camera (camera space, towards the light): a surface facing the camera keeps its
+#: texture's colour exactly — the texture already holds the frame's shading — and surfaces the
+#: caricature turns away darken, which is what shows its new shape.
+LIGHT_DIRECTION = (0.0, 0.0, 1.0)
+
+
+def model_to_clip(pose: Pose, frame_size: tuple[int, int]) -> np.ndarray:
+    """The 4 × 4 matrix from model cm to clip space for a pose, in image order; float32.
+
+    x_ndc = 2x/W − 1, y_ndc = 2·row/H − 1 (so read-back rows come top first),
+    z_ndc = −(R X)_z / DEPTH_HALF_RANGE_CM (nearer is smaller).
+    """
+    width, height = frame_size
+    rotation, scale = pose.rotation, pose.scale
+    tx, ty = pose.translation
+    matrix = np.zeros((4, 4))
+    matrix[0, :3] = 2.0 * scale / width * rotation[0]
+    matrix[0, 3] = 2.0 * tx / width - 1.0
+    matrix[1, :3] = -2.0 * scale / height * rotation[1]
+    matrix[1, 3] = 2.0 * ty / height - 1.0
+    matrix[2, :3] = -rotation[2] / DEPTH_HALF_RANGE_CM
+    matrix[3, 3] = 1.0
+    return matrix.astype(np.float32)
+
+
+def _matrix_bytes(matrix: np.ndarray) -> bytes:
+    """GLSL matrices are column-major."""
+    return np.ascontiguousarray(matrix.T, dtype=np.float32).tobytes()
+
+
+class FaceRenderer:
+    """GL resources for one face topology and atlas.
+
+    Parameters
+    ----------
+    model : FaceModel
+    atlas : Atlas
+    overlay_seam : ndarray, shape (V,), float32
+        Overlay opacity per vertex in [0, 1]: 0 on the drawn face's border,
+        1 a feather's width inside (see ``stream_cari.model.geometry.border_distance``).
+    overlay_triangles : ndarray of bool, shape (F,)
+        Which triangles overlay mode draws (face, eyes, mouth; not the back of the head).
+    ctx : moderngl.Context, optional
+        Default: :func:`stream_cari.render.context.create_context`.
+    """
+
+    def __init__(self, model: FaceModel, atlas: Atlas, overlay_seam: np.ndarray, overlay_triangles: np.ndarray,
+                 ctx: moderngl.Context | None = None) -> None:
+        self._owns_context = ctx is None
+        self.ctx = ctx or create_context()
+        # Image-order rendering mirrors y, so outward-facing (counter-clockwise) triangles arrive clockwise.
+        self.ctx.front_face = "cw"
+        self.atlas_size = atlas.size
+        vertex_ids, uv_ids, faces = split_seams(model.triangles, atlas.triangle_uvs)
+        self._vertex_ids = vertex_ids
+        count = vertex_ids.size
+        ctx = self.ctx
+        self._position = ctx.buffer(reserve=count * 12, dynamic=True)
+        self._normal = ctx.buffer(reserve=count * 12, dynamic=True)
+        uv = ctx.buffer(atlas.uvs[uv_ids].astype("f4").tobytes())
+        overlay_seam_buffer = ctx.buffer(np.asarray(overlay_seam, "f4")[vertex_ids].tobytes())
+        opaque = ctx.buffer(np.ones(count, "f4").tobytes())
+        all_faces = ctx.buffer(faces.astype("i4").tobytes())
+        overlay_faces = ctx.buffer(faces[np.asarray(overlay_triangles, bool)].astype("i4").tobytes())
+
+        self._depth_program = load_program(ctx, "depth.vert", "depth.frag")
+        self._bake_program = load_program(ctx, "bake.vert", "bake.frag")
+        self._shade_program = load_program(ctx, "shade.vert", "shade.frag")
+        self._quad_program = load_program(ctx, "quad.vert", "quad.frag")
+        self._mask_program = load_program(ctx, "mask.vert", "mask.frag")
+        self._depth_vao = ctx.vertex_array(self._depth_program, [(self._position, "3f", "position")], all_faces)
+        self._bake_vao = ctx.vertex_array(self._bake_program, [
+            (self._position, "3f", "position"), (self._normal, "3f", "normal"), (uv, "2f", "atlas_uv")], all_faces)
+        shade_inputs = [(self._position, "3f", "position"), (self._normal, "3f", "normal"), (uv, "2f", "atlas_uv")]
+        self._shade_vaos = {
+            "overlay": ctx.vertex_array(self._shade_program, [*shade_inputs, (overlay_seam_buffer, "f", "seam")],
+                                        overlay_faces),
+            "avatar": ctx.vertex_array(self._shade_program, [*shade_inputs, (opaque, "f", "seam")], all_faces),
+        }
+        self._mask_uv = uv
+        self._all_faces = all_faces
+        corners = ctx.buffer(np.array([-1, -1, 1, -1, -1, 1, 1, 1], "f4").tobytes())
+        self._quad_vao = ctx.vertex_array(self._quad_program, [(corners, "2f", "corner")])
+
+        width, height = atlas.size
+        self._atlas_texture = ctx.texture((width, height), 3, alignment=1)
+        self._atlas_texture.filter = (moderngl.LINEAR, moderngl.LINEAR)
+        self._atlas_texture.repeat_x = self._atlas_texture.repeat_y = False
+        self._bake_target = ctx.framebuffer(color_attachments=[ctx.texture((width, height), 4)])
+        self._nearest = ctx.sampler(filter=(moderngl.NEAREST, moderngl.NEAREST), repeat_x=False, repeat_y=False)
+        self._linear = ctx.sampler(filter=(moderngl.LINEAR, moderngl.LINEAR), repeat_x=False, repeat_y=False)
+        self._frame_size: tuple[int, int] | None = None
+        #: Milliseconds of the last render's draw calls and of reading its pixels back.
+        self.last_draw_ms = 0.0
+        self.last_readback_ms = 0.0
+
+    # -- per-frame resources -------------------------------------------------------------------------
+
+    def _ensure_frame(self, size: tuple[int, int]) -> None:
+        if size == self._frame_size:
+            return
+        if self._frame_size is not None:
+            # Bind a framebuffer that stays: moderngl rebinds the current one after creating a new one,
+            # and rebinding a released framebuffer is a GL error.
+            self._bake_target.use()
+            for resource in (self._frame_texture, self._camera_depth, self._depth_target, self._output,
+                             self._output_colour, self._output_depth):
+                resource.release()
+        ctx = self.ctx
+        self._frame_texture = ctx.texture(size, 3, alignment=1)
+        self._frame_texture.swizzle = "BGR1"  # frames arrive as OpenCV's B, G, R; shaders see R, G, B
+        self._camera_depth = ctx.depth_texture(size)
+        self._camera_depth.compare_func = ""
+        self._camera_depth.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self._depth_target = ctx.framebuffer(depth_attachment=self._camera_depth)
+        self._output_colour = ctx.renderbuffer(size, 4)
+        self._output_depth = ctx.depth_renderbuffer(size)
+        self._output = ctx.framebuffer(color_attachments=[self._output_colour], depth_attachment=self._output_depth)
+        self._frame_size = size
+
+    def _upload_mesh(self, vertices: np.ndarray, normals: np.ndarray) -> None:
+        self._position.write(np.ascontiguousarray(vertices[self._vertex_ids], "f4"))
+        self._normal.write(np.ascontiguousarray(normals[self._vertex_ids], "f4"))
+
+    def _upload_frame(self, frame_bgr: np.ndarray) -> None:
+        height, width = frame_bgr.shape[:2]
+        self._ensure_frame((width, height))
+        self._frame_texture.write(np.ascontiguousarray(frame_bgr, np.uint8))
+
+    # -- the two passes ------------------------------------------------------------------------------
+
+    def bake(self, frame_bgr: np.ndarray, vertices: np.ndarray, normals: np.ndarray, pose: Pose) -> np.ndarray:
+        """What the frame shows of each atlas texel.
+
+        Parameters
+        ----------
+        frame_bgr : ndarray, shape (H, W, 3), uint8
+        vertices, normals : ndarray, shape (V, 3)
+            The fitted (not exaggerated) dense mesh, model cm, and its unit normals.
+        pose : Pose
+
+        Returns
+        -------
+        ndarray, shape (atlas H, atlas W, 4), uint8
+            R, G, B of the frame and 255 × frontality (0: not seen), bottom row first.
+        """
+        ctx = self.ctx
+        self._upload_frame(frame_bgr)
+        self._upload_mesh(vertices, normals)
+        transform = _matrix_bytes(model_to_clip(pose, self._frame_size))
+        self._depth_program["model_to_clip"].write(transform)
+        self._depth_target.use()
+        self._depth_target.clear(depth=1.0)
+        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
+        self._depth_vao.render(moderngl.TRIANGLES)
+
+        program = self._bake_program
+        program["model_to_clip"].write(transform)
+        program["rotation"].write(_matrix_bytes(pose.rotation))
+        program["depth_tolerance"].value = BAKE_DEPTH_TOLERANCE_CM / (2.0 * DEPTH_HALF_RANGE_CM)
+        program["frame"].value = 0
+        program["camera_depth"].value = 1
+        self._frame_texture.use(0)
+        self._linear.use(0)
+        self._camera_depth.use(1)
+        self._nearest.use(1)
+        self._bake_target.use()
+        self._bake_target.clear(0.0, 0.0, 0.0, 0.0)
+        ctx.disable(moderngl.DEPTH_TEST)
+        self._bake_vao.render(moderngl.TRIANGLES)
+        self._linear.clear(0)
+        self._nearest.clear(1)
+        width, height = self.atlas_size
+        return np.frombuffer(self._bake_target.read(components=4), np.uint8).reshape(height, width, 4)
+
+    def render(self, vertices: np.ndarray, normals: np.ndarray, pose: Pose, texture_rgb: np.ndarray,
+               settings: RenderConfig, frame_bgr: np.ndarray | None = None,
+               background_bgr: np.ndarray | None = None, frame_size: tuple[int, int] | None = None) -> np.ndarray:
+        """Draw the caricature.
+
+        Parameters
+        ----------
+        vertices, normals : ndarray, shape (V, 3)
+            The caricature mesh (model cm) and its unit normals.
+        pose : Pose
+            Where to draw it (the person's pose in overlay mode).
+        texture_rgb : ndarray, shape (atlas H, atlas W, 3), uint8
+            The atlas texture, bottom row first.
+        settings : RenderConfig
+        frame_bgr : ndarray, shape (H, W, 3), uint8, optional
+            Overlay: the frame to draw over (untouched outside the face).
+        background_bgr : ndarray, shape (H, W, 3), uint8, optional
+            Avatar: a background picture (else ``settings.background_bgr``).
+        frame_size : (int, int), optional
+            Output size when neither picture is given.
+
+        Returns
+        -------
+        ndarray, shape (H, W, 3), uint8
+            BGR, top row first.
+        """
+        started = time.perf_counter()
+        ctx = self.ctx
+        picture = frame_bgr if settings.mode == "overlay" else background_bgr
+        if picture is not None:
+            self._upload_frame(picture)
+        elif frame_size is not None:
+            self._ensure_frame(frame_size)
+        elif self._frame_size is None:
+            raise ValueError("render needs frame_bgr, background_bgr or frame_size to know the output size")
+        self._upload_mesh(vertices, normals)
+        self._atlas_texture.write(np.ascontiguousarray(texture_rgb, np.uint8))
+        self._output.use()
+        blue, green, red = (c / 255.0 for c in settings.background_bgr)
+        # The output holds B, G, R in its first three channels, as the frames do.
+        self._output.clear(blue, green, red, 1.0, depth=1.0)
+        ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE | moderngl.BLEND)
+        if picture is not None:
+            self._quad_program["image"].value = 0
+            self._quad_program["output_bgr"].value = True
+            self._frame_texture.use(0)
+            self._nearest.use(0)
+            self._quad_vao.render(moderngl.TRIANGLE_STRIP)
+            self._nearest.clear(0)
+
+        program = self._shade_program
+        program["model_to_clip"].write(_matrix_bytes(model_to_clip(pose, self._frame_size)))
+        program["rotation"].write(_matrix_bytes(pose.rotation))
+        program["light_direction"].value = LIGHT_DIRECTION
+        program["ambient"].value = settings.ambient
+        program["cartoon"].value = settings.style == "cartoon"
+        program["output_bgr"].value = True
+        program["atlas"].value = 0
+        self._atlas_texture.use(0)
+        ctx.enable(moderngl.DEPTH_TEST | moderngl.BLEND)
+        ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
+        vao = self._shade_vaos[settings.mode]
+        if settings.style == "cartoon" and settings.outline_cm > 0.0:
+            # Inverted hull: the mesh pushed out along its normals, only its back faces drawn, in black.
+            ctx.enable(moderngl.CULL_FACE)
+            ctx.cull_face = "front"
+            program["outline"].value = True
+            program["outline_width"].value = settings.outline_cm
+            vao.render(moderngl.TRIANGLES)
+            ctx.cull_face = "back"
+            ctx.disable(moderngl.CULL_FACE)
+        program["outline"].value = False
+        program["outline_width"].value = 0.0
+        vao.render(moderngl.TRIANGLES)
+        # GL runs asynchronously: finish() separates drawing time from the read-back's copy.
+        ctx.finish()
+        drawn = time.perf_counter()
+        width, height = self._frame_size
+        pixels = np.frombuffer(self._output.read(components=3, alignment=1), np.uint8).reshape(height, width, 3)
+        self.last_readback_ms = (time.perf_counter() - drawn) * 1e3
+        self.last_draw_ms = (drawn - started) * 1e3
+        return pixels
+
+    def atlas_mask(self, vertex_flags: np.ndarray) -> np.ndarray:
+        """Rasterise a per-vertex flag into the atlas; (V,) → (atlas H, atlas W) bool, bottom row first."""
+        ctx = self.ctx
+        flags = ctx.buffer(np.asarray(vertex_flags, "f4")[self._vertex_ids].tobytes())
+        vao = ctx.vertex_array(self._mask_program, [(self._mask_uv, "2f", "atlas_uv"), (flags, "f", "seam")],
+                               self._all_faces)
+        self._bake_target.use()
+        self._bake_target.clear(0.0, 0.0, 0.0, 0.0)
+        ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND | moderngl.CULL_FACE)
+        vao.render(moderngl.TRIANGLES)
+        width, height = self.atlas_size
+        red = np.frombuffer(self._bake_target.read(components=4), np.uint8).reshape(height, width, 4)[..., 0]
+        vao.release()
+        flags.release()
+        return red >= 255
+
+    def release(self) -> None:
+        """Free the GL context and everything in it (a context passed in stays the caller's)."""
+        if self._owns_context:
+            self.ctx.release()

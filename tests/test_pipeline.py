@@ -1,0 +1,127 @@
+"""The caricature end to end: the Python API and `stream-cari process` on the embedded clips."""
+
+import json
+
+import av
+import numpy as np
+import pytest
+
+from media import read_back
+from stream_cari.cli import main
+from stream_cari.config import RenderConfig
+from stream_cari.io.sources import open_source
+from stream_cari.warp.caricature import CaricatureParams, caricature_sparse
+
+
+@pytest.fixture(scope="module")
+def frames(astronaut_clip):
+    with open_source(astronaut_clip) as source:
+        return [frame for _, frame in zip(range(12), source)]
+
+
+@pytest.fixture(scope="module")
+def pipeline(face_model_available):
+    from stream_cari.pipeline import Pipeline
+
+    with Pipeline() as instance:
+        yield instance
+
+
+def test_caricature_sparse_points_equal_s_c(pipeline, frames):
+    pipeline.reset()
+    params = CaricatureParams(strength=1.5, identity_only=False)
+    pipeline.set_caricature(params)
+    rendered = pipeline.process(frames[0])
+    assert rendered.has_face
+    fit = pipeline.last_fit
+    expected = caricature_sparse(pipeline.caricature.mean_sparse, fit.sparse60, params)
+    ids = pipeline.caricature.builder.sparse_ids
+    np.testing.assert_allclose(pipeline.last_caricature[ids], expected, atol=1e-4)
+
+
+def test_identity_only_keeps_the_expression(pipeline, frames):
+    pipeline.reset()
+    pipeline.set_caricature(CaricatureParams(strength=1.5))
+    pipeline.process(frames[0])
+    fit, stage = pipeline.last_fit, pipeline.caricature
+    neutral = stage.mean_sparse + np.tensordot(fit.identity, pipeline.fit.sparse_model.identity[:, :60], axes=1)
+    exaggerated = caricature_sparse(stage.mean_sparse, neutral, stage.params)
+    ids = stage.builder.sparse_ids
+    # S_c of the neutral face plus this frame's expression offset, S_p − S_p(neutral).
+    np.testing.assert_allclose(pipeline.last_caricature[ids], exaggerated + fit.sparse60 - neutral, atol=1e-4)
+
+
+def test_strength_zero_reproduces_the_fitted_face(pipeline, frames):
+    pipeline.reset()
+    pipeline.set_caricature(CaricatureParams(strength=0.0))
+    pipeline.process(frames[0])
+    fit = pipeline.last_fit
+    fitted = pipeline.caricature.builder.build("model", fit.identity, fit.expression, fit.sparse60)
+    np.testing.assert_allclose(pipeline.last_caricature, fitted, atol=1e-5)
+    pipeline.set_caricature(CaricatureParams())
+
+
+def test_overlay_changes_the_face_and_nothing_far_from_it(pipeline, frames):
+    pipeline.reset()
+    for frame in frames[:3]:
+        rendered = pipeline.process(frame)
+    changed = np.any(rendered.image != frames[2].image, axis=2)
+    box = pipeline.last_face.box
+    x0, y0 = int(box.x - box.width), int(box.y - box.height)
+    x1, y1 = int(box.x + 2 * box.width), int(box.y + 2 * box.height)
+    inside = changed[max(y0, 0):y1, max(x0, 0):x1]
+    assert inside.mean() > 0.05, "the face region is redrawn"
+    outside = changed.copy()
+    outside[max(y0, 0):y1, max(x0, 0):x1] = False
+    assert not outside.any(), "pixels far from the face are untouched"
+
+
+def test_frame_without_a_face_passes_through_or_holds_the_avatar(pipeline, frames):
+    from stream_cari.types import Frame
+
+    blank = Frame(np.full_like(frames[0].image, 90), 99, 3.3)
+    pipeline.reset()
+    assert np.array_equal(pipeline.process(blank).image, blank.image)
+    pipeline.set_render(RenderConfig(mode="avatar"))
+    try:
+        avatar = pipeline.process(frames[0]).image
+        held = pipeline.process(blank)
+        assert not held.has_face and np.array_equal(held.image, avatar)
+    finally:
+        pipeline.set_render(RenderConfig())
+
+
+def test_process_writes_every_frame_with_audio_and_a_changed_face(tmp_path, astronaut_clip, face_model_available):
+    out, report = tmp_path / "caricature.mp4", tmp_path / "report.json"
+    assert main(["process", str(astronaut_clip), "-o", str(out), "--report", str(report)]) == 0
+    assert read_back(out) == {"frames": 150, "size": (640, 480), "audio": ["aac"]}
+    summary = json.loads(report.read_text())
+    assert summary["frames_in"] == summary["frames_out"] == summary["frames_with_face"] == 150
+    for stage in ("decode", "landmarks", "fit", "dense", "texture", "render", "readback", "encode"):
+        assert summary["stages"][stage]["median_ms"] > 0 and summary["stages"][stage]["p95_ms"] > 0
+    with av.open(str(astronaut_clip)) as original, av.open(str(out)) as written:
+        source = next(original.decode(video=0)).to_ndarray(format="bgr24").astype(int)
+        result = next(written.decode(video=0)).to_ndarray(format="bgr24").astype(int)
+    face_change = np.abs(result[100:300, 220:420] - source[100:300, 220:420]).mean()
+    top_change = np.abs(result[:40] - source[:40]).mean()  # the encoder's noise, twice over
+    assert top_change < 4 and face_change > 3 * top_change, "the face region changed, the rest did not"
+
+
+@pytest.mark.parametrize("flags", [["--mode", "avatar", "--cartoon", "--style", "local"],
+                                   ["--mode", "avatar", "--avatar-camera", "fixed", "--turntable", "30",
+                                    "--background", "#102030"]])
+def test_process_options(tmp_path, astronaut_clip, face_model_available, flags):
+    out = tmp_path / "avatar.mp4"
+    assert main(["process", str(astronaut_clip), "-o", str(out), "--max-frames", "10", *flags]) == 0
+    assert read_back(out)["frames"] == 10
+
+
+@pytest.mark.parametrize("flags, message", [(["--strength", "-1"], "--strength"), (["--style", "cubist"], "--style"),
+                                            (["--local-weight", "2"], "--local-weight"),
+                                            (["--organ", "ear=2"], "--organ")])
+def test_invalid_flag_values(tmp_path, astronaut_clip, capsys, flags, message):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["process", str(astronaut_clip), "-o", str(tmp_path / "x.mp4"), *flags])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())

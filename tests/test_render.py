@@ -1,0 +1,117 @@
+"""GL tests on tiny framebuffers: conventions, exact pass-through, visibility, shader errors."""
+
+import moderngl
+import numpy as np
+import pytest
+
+from stream_cari.config import RenderConfig
+from stream_cari.errors import RenderError
+from stream_cari.fitting.camera import Pose
+from stream_cari.render.renderer import model_to_clip
+from stream_cari.render.shaders import describe_compile_error, load_program, shader_source
+
+
+@pytest.fixture(scope="module")
+def ctx():
+    from stream_cari.render.context import create_context
+
+    context = create_context()
+    yield context
+    context.release()
+
+
+@pytest.fixture(scope="module")
+def face_model(face_model_available):
+    from stream_cari.assets import load_face_model
+
+    return load_face_model()
+
+
+@pytest.fixture(scope="module")
+def renderer(ctx, face_model):
+    from stream_cari.model.atlas import build_atlas
+    from stream_cari.model.geometry import overlay_region
+    from stream_cari.render.renderer import FaceRenderer
+
+    seam, triangles = overlay_region(face_model, 1.5)
+    return FaceRenderer(face_model, build_atlas(face_model), seam, triangles, ctx=ctx)
+
+
+@pytest.fixture(autouse=True)
+def no_gl_errors(request):
+    if "ctx" not in request.fixturenames:
+        yield
+        return
+    context = request.getfixturevalue("ctx")
+    assert context.error == "GL_NO_ERROR"
+    yield
+    assert context.error == "GL_NO_ERROR"
+
+
+def test_model_to_clip_pins_image_order():
+    # Identity pose, 2 px/cm, origin at pixel (8, 4) of a 16 × 8 frame: model +y (up) goes to smaller rows.
+    matrix = model_to_clip(Pose(np.eye(3), np.array([8.0, 4.0]), 2.0), (16, 8))
+    clip = matrix @ np.array([[0, 0, 0, 1], [1, 0, 0, 1], [0, 1, 0, 1], [0, 0, 3, 1]], float).T
+    np.testing.assert_allclose(clip[0], [0.0, 0.25, 0.0, 0.0])      # x: 2 px right of centre on 16 px
+    np.testing.assert_allclose(clip[1], [0.0, 0.0, -0.5, 0.0])      # y_ndc = 2·row/H − 1; row 4 − 2 = 2
+    assert clip[2, 3] < clip[2, 0], "nearer (larger z) is smaller depth"
+
+
+def test_shader_compile_errors_name_file_and_line(ctx):
+    broken = "#version 330\nout vec4 colour;\n\nvoid main() { colour = vec4(1.0) + undefined_name; }\n"
+    with pytest.raises(moderngl.Error) as caught:
+        ctx.program(vertex_shader=shader_source("quad.vert"), fragment_shader=broken)
+    message = describe_compile_error(str(caught.value), ("quad.vert", "broken.frag"))
+    assert message.startswith("shaders/broken.frag:4:") and "undefined_name" in message
+
+
+def test_missing_shader_is_a_render_error(ctx):
+    with pytest.raises(RenderError, match="shaders/nothing.vert"):
+        load_program(ctx, "nothing.vert", "quad.frag")
+
+
+def test_overlay_off_the_frame_copies_it_byte_for_byte(renderer, face_model):
+    frame = np.random.default_rng(0).integers(0, 256, (16, 16, 3), dtype=np.uint8)
+    far_away = Pose(np.eye(3), np.array([500.0, 500.0]), 1.0)
+    texture = np.full((*reversed(renderer.atlas_size), 3), 200, np.uint8)
+    normals = np.tile([0.0, 0.0, 1.0], (face_model.vertex_count, 1))
+    out = renderer.render(face_model.neutral, normals, far_away, texture, RenderConfig(), frame_bgr=frame)
+    np.testing.assert_array_equal(out, frame)
+
+
+def test_overlay_draws_the_face_where_the_pose_puts_it(renderer, face_model):
+    # A 32 × 16 frame; the face (about 18 cm wide) at 0.4 px/cm centred in the left half.
+    frame = np.zeros((16, 32, 3), np.uint8)
+    pose = Pose(np.eye(3), np.array([8.0, 8.0]), 0.4)
+    texture = np.zeros((*reversed(renderer.atlas_size), 3), np.uint8)
+    texture[..., 0] = 255  # red in RGB: the output is BGR
+    normals = np.tile([0.0, 0.0, 1.0], (face_model.vertex_count, 1))
+    out = renderer.render(face_model.neutral, normals, pose, texture, RenderConfig(feather_cm=0.0), frame_bgr=frame)
+    changed = out.any(axis=2)
+    assert changed[:, :16].sum() > 20 and not changed[:, 20:].any()
+    assert out[8, 8, 2] > 100 and out[8, 8, 0] == 0, "red lands in the R channel of a BGR frame"
+
+
+def test_bake_sees_the_front_not_the_back(renderer, face_model):
+    from stream_cari.model.geometry import VertexNormals
+
+    frame = np.full((64, 64, 3), (40, 120, 200), np.uint8)
+    pose = Pose(np.eye(3), np.array([32.0, 32.0]), 2.0)
+    normals = VertexNormals(face_model.triangles, face_model.vertex_count)(face_model.neutral)
+    observed = renderer.bake(frame, face_model.neutral, normals, pose)
+    assert observed.shape == (*reversed(renderer.atlas_size), 4)
+    seen = observed[..., 3] > 0
+    width, height = renderer.atlas_size
+    face_tile, head_tile = seen[:, : width * 2 // 3], seen[height // 2:, width * 2 // 3:]
+    assert face_tile.mean() > 0.2, "most of the face is seen from the front"
+    assert head_tile.mean() < face_tile.mean() / 3, "the back of the head is not"
+    np.testing.assert_array_equal(observed[seen][:, :3][0], (200, 120, 40)), "RGB of the BGR frame"
+
+
+def test_avatar_paints_the_background(renderer, face_model):
+    settings = RenderConfig(mode="avatar", background_bgr=(10, 20, 30))
+    texture = np.zeros((*reversed(renderer.atlas_size), 3), np.uint8)
+    normals = np.tile([0.0, 0.0, 1.0], (face_model.vertex_count, 1))
+    out = renderer.render(face_model.neutral, normals, Pose(np.eye(3), np.array([500.0, 0.0]), 1.0), texture,
+                          settings, frame_size=(16, 16))
+    assert (out == (10, 20, 30)).all()
