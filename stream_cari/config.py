@@ -128,7 +128,12 @@ class FitConfig:
         faces, solved with the pseudo-inverse because its normal matrix is
         singular (kept for comparison).
     iterations : int
-        Rounds of pose → contour → expression → identity.
+        Gauss–Newton rounds (contour, then pose, identity and expression
+        together) for a photo or the first frame of a track.
+    video_iterations : int
+        Rounds for later frames, which start from the previous frame's
+        identity and expression: on the embedded clips one round gives the
+        same pose accuracy and jitter as two or three.
     landmark_sigma_cm : float
         Expected landmark error, in model centimetres: weighs the landmarks
         against the prior. 1 px at a 300 px wide face is 0.05 cm; face-mesh
@@ -163,6 +168,7 @@ class FitConfig:
 
     identity_method: str = "map"
     iterations: int = 2
+    video_iterations: int = 1
     landmark_sigma_cm: float = 0.15
     expression_prior: float = 20.0
     fit_expression: bool = True
@@ -177,8 +183,8 @@ class FitConfig:
             raise InputError(f"identity_method must be one of {IDENTITY_METHODS}, got {self.identity_method!r}")
         if self.dense_source not in DENSE_SOURCES:
             raise InputError(f"dense_source must be one of {DENSE_SOURCES}, got {self.dense_source!r}")
-        if self.iterations < 1:
-            raise InputError(f"fit iterations must be >= 1, got {self.iterations}")
+        if self.iterations < 1 or self.video_iterations < 1:
+            raise InputError(f"fit iterations must be >= 1, got {self.iterations} and {self.video_iterations}")
         for name in ("landmark_sigma_cm", "identity_limit", "robust_threshold"):
             if getattr(self, name) <= 0.0:
                 raise InputError(f"fit {name} must be > 0, got {getattr(self, name)}")

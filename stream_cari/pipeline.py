@@ -25,7 +25,7 @@ from stream_cari.fitting.smoothing import OneEuroFilter
 from stream_cari.io.sources import load_colour_image, resize_image
 from stream_cari.model.atlas import build_atlas
 from stream_cari.model.face_model import FaceModel
-from stream_cari.model.geometry import VertexNormals, overlay_region
+from stream_cari.model.geometry import VertexNormals, facing_camera, overlay_region
 from stream_cari.model.layouts import IBUG_LEFT_EYE_OUTER, IBUG_RIGHT_EYE_OUTER
 from stream_cari.model.sparse import SparseModel, face_region_vertices
 from stream_cari.render.renderer import FaceRenderer
@@ -44,12 +44,12 @@ AVATAR_HEAD_FRACTION = 0.8
 TURNTABLE_HZ = 0.25
 #: The frame is baked into the texture (two GL passes over the whole mesh, the costliest part of a
 #: frame on a software rasteriser) only when it may show something new: the head turned or the
-#: face moved by these amounts since the last bake, or this many frames went by; and never on two
-#: frames running. A still head's texture then costs nothing; a turning head's still fills in.
+#: face moved by these amounts since the last bake, or this many frames went by; and at most one
+#: frame in three. A still head's texture then costs nothing; a turning head's still fills in.
 BAKE_ROTATION_DEG = 2.0
 BAKE_EXPRESSION_CHANGE = 0.15
 BAKE_MAX_INTERVAL = 15
-BAKE_MIN_INTERVAL = 2
+BAKE_MIN_INTERVAL = 3
 
 
 class LandmarkStage:
@@ -144,10 +144,10 @@ class CaricatureStage:
     """Dense meshes from a fit: the person's (for texturing) and the caricature (eq. 13–16, then TPS).
 
     The caricature mesh is the fitted dense mesh plus the TPS displacement,
-    anchored at the GFM's 60 sparse vertices, that moves the exaggerated face
-    S_p → S_c (one product with the cached map). With ``identity_only`` the
-    exaggeration is of the neutral face S_a + B α and the expression is added
-    back unchanged.
+    anchored at the GFM's 60 sparse vertices, that takes its sparse points to
+    S_c (one product with the cached map). With ``identity_only`` the
+    exaggeration is of the neutral face S_a + B α and the expression's offset
+    is added back unchanged.
 
     Parameters
     ----------
@@ -173,7 +173,9 @@ class CaricatureStage:
         person = self.mean_sparse + self._identity_sparse @ fit.identity if self.params.identity_only else fit.sparse60
         exaggerated = caricature_sparse(self.mean_sparse, person, self.params)
         self.last_sparse = fit.sparse60 + (exaggerated - person)
-        caricature = fitted + self.builder.tps.warp_points(exaggerated - person).astype(np.float32)
+        # Displace from where the dense mesh's anchors actually are, so they land on S_c exactly.
+        displacement = self.last_sparse - fitted[self.builder.sparse_ids]
+        caricature = fitted + self.builder.tps.warp_points(displacement).astype(np.float32)
         return fitted, caricature
 
 
@@ -222,12 +224,13 @@ class Pipeline:
         head = model.neutral
         self._head_centre_y = float(head[:, 1].min() + head[:, 1].max()) / 2.0
         self._head_height = float(head[:, 1].max() - head[:, 1].min())
-        self._background = (load_colour_image(config.render.background_image)
-                            if config.render.background_image is not None else None)
+        self._background: np.ndarray | None = None
+        self._background_picture = self._load_background(config.render)
         self._track_id: int | None = None
         self._last_avatar: np.ndarray | None = None
         self._last_bake: tuple[np.ndarray, np.ndarray] | None = None
         self._frames_since_bake = 0
+        self._uploaded_texture = -1
         #: The last frame's face, fit and caricature mesh (V, 3, cm), for callers that want more than pixels.
         self.last_face: TrackedFace | None = None
         self.last_fit: FitResult | None = None
@@ -260,7 +263,8 @@ class Pipeline:
 
     def set_render(self, settings: RenderConfig) -> None:
         """Change mode, style or background from the next frame on (the feather width stays)."""
-        self._background = load_colour_image(settings.background_image) if settings.background_image else None
+        self._background_picture = self._load_background(settings)
+        self._background = None
         self.config = replace(self.config, render=settings)
 
     def process(self, frame: Frame) -> RenderedFrame:
@@ -285,26 +289,34 @@ class Pipeline:
             return RenderedFrame(self._without_face(frame), frame.index, frame.timestamp_s, False, timings,
                                  result.reason or fit.reason)
         if result.face.track_id != self._track_id:
+            # A new person: their texture starts empty (filled from what the first bake sees).
             self.texture.reset()
             self._last_bake = None
             self._track_id = result.face.track_id
         start = time.perf_counter()
         fitted, caricature = self.caricature(fit)
         self.last_caricature = caricature
+        pose = self._draw_pose(fit.pose, frame)
+        normals, face_normals = self.normals.with_faces(caricature)
+        facing = facing_camera(face_normals, pose.rotation)
         timings["dense"] = (time.perf_counter() - start) * 1e3
         start = time.perf_counter()
         if self._bake_due(fit):
-            self.texture.update(self.renderer.bake(frame.image, fitted, self.normals(fitted), fit.pose))
+            fitted_normals, fitted_face_normals = self.normals.with_faces(fitted)
+            seen = facing_camera(fitted_face_normals, fit.pose.rotation)
+            self.texture.update(self.renderer.bake(frame.image, fitted, fitted_normals, fit.pose, seen))
             self._last_bake = (fit.pose.rotation, fit.expression)
             self._frames_since_bake = 0
         else:
             self._frames_since_bake += 1
         atlas = self.texture.texture()
+        if self.texture.version != self._uploaded_texture:
+            self.renderer.set_texture(atlas)
+            self._uploaded_texture = self.texture.version
         timings["texture"] = (time.perf_counter() - start) * 1e3
         settings = self.config.render
-        image = self.renderer.render(caricature, self.normals(caricature), self._draw_pose(fit.pose, frame), atlas,
-                                     settings, frame_bgr=frame.image, background_bgr=self._background_for(frame),
-                                     frame_size=frame.size)
+        base = frame.image if settings.mode == "overlay" else self._background_for(frame)
+        image = self.renderer.render(caricature, normals, pose, settings, base, facing)
         timings["render"] = self.renderer.last_draw_ms
         timings["readback"] = self.renderer.last_readback_ms
         if settings.mode == "avatar":
@@ -321,22 +333,28 @@ class Pipeline:
         turned = np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))) >= BAKE_ROTATION_DEG
         return bool(turned or np.abs(fit.expression - expression).max() >= BAKE_EXPRESSION_CHANGE)
 
-    def _background_for(self, frame: Frame) -> np.ndarray | None:
-        if self._background is None:
-            return None
-        if self._background.shape[:2] != frame.image.shape[:2]:
-            self._background = resize_image(self._background, frame.size)
+    def _background_for(self, frame: Frame) -> np.ndarray:
+        """The avatar's background at the frame's size: the picture, or the colour."""
+        shape = frame.image.shape
+        if self._background is None or self._background.shape != shape:
+            if self._background_picture is not None:
+                self._background = resize_image(self._background_picture, frame.size)
+            else:
+                colour = np.array(self.config.render.background_bgr, np.uint8)
+                self._background = np.broadcast_to(colour, shape).copy()
         return self._background
+
+    @staticmethod
+    def _load_background(settings: RenderConfig) -> np.ndarray | None:
+        """Read the avatar's background picture now, so a bad path fails before any frame."""
+        return load_colour_image(settings.background_image) if settings.background_image is not None else None
 
     def _without_face(self, frame: Frame) -> np.ndarray:
         if self.config.render.mode == "overlay":
             return frame.image
         if self._last_avatar is not None and self._last_avatar.shape == frame.image.shape:
             return self._last_avatar
-        background = self._background_for(frame)
-        if background is not None:
-            return background
-        return np.broadcast_to(np.array(self.config.render.background_bgr, np.uint8), frame.image.shape).copy()
+        return self._background_for(frame)
 
     def _draw_pose(self, pose: Pose, frame: Frame) -> Pose:
         """The camera: the person's pose (overlay, avatar following), or a centred frontal head."""

@@ -60,22 +60,22 @@ def test_model_to_clip_pins_image_order():
 def test_shader_compile_errors_name_file_and_line(ctx):
     broken = "#version 330\nout vec4 colour;\n\nvoid main() { colour = vec4(1.0) + undefined_name; }\n"
     with pytest.raises(moderngl.Error) as caught:
-        ctx.program(vertex_shader=shader_source("quad.vert"), fragment_shader=broken)
-    message = describe_compile_error(str(caught.value), ("quad.vert", "broken.frag"))
+        ctx.program(vertex_shader=shader_source("mask.vert"), fragment_shader=broken)
+    message = describe_compile_error(str(caught.value), ("mask.vert", "broken.frag"))
     assert message.startswith("shaders/broken.frag:4:") and "undefined_name" in message
 
 
 def test_missing_shader_is_a_render_error(ctx):
     with pytest.raises(RenderError, match="shaders/nothing.vert"):
-        load_program(ctx, "nothing.vert", "quad.frag")
+        load_program(ctx, "nothing.vert", "mask.frag")
 
 
 def test_overlay_off_the_frame_copies_it_byte_for_byte(renderer, face_model):
     frame = np.random.default_rng(0).integers(0, 256, (16, 16, 3), dtype=np.uint8)
     far_away = Pose(np.eye(3), np.array([500.0, 500.0]), 1.0)
-    texture = np.full((*reversed(renderer.atlas_size), 3), 200, np.uint8)
+    renderer.set_texture(np.full((*reversed(renderer.atlas_size), 3), 200, np.uint8))
     normals = np.tile([0.0, 0.0, 1.0], (face_model.vertex_count, 1))
-    out = renderer.render(face_model.neutral, normals, far_away, texture, RenderConfig(), frame_bgr=frame)
+    out = renderer.render(face_model.neutral, normals, far_away, RenderConfig(), frame)
     np.testing.assert_array_equal(out, frame)
 
 
@@ -86,7 +86,8 @@ def test_overlay_draws_the_face_where_the_pose_puts_it(renderer, face_model):
     texture = np.zeros((*reversed(renderer.atlas_size), 3), np.uint8)
     texture[..., 0] = 255  # red in RGB: the output is BGR
     normals = np.tile([0.0, 0.0, 1.0], (face_model.vertex_count, 1))
-    out = renderer.render(face_model.neutral, normals, pose, texture, RenderConfig(feather_cm=0.0), frame_bgr=frame)
+    renderer.set_texture(texture)
+    out = renderer.render(face_model.neutral, normals, pose, RenderConfig(feather_cm=0.0), frame)
     changed = out.any(axis=2)
     assert changed[:, :16].sum() > 20 and not changed[:, 20:].any()
     assert out[8, 8, 2] > 100 and out[8, 8, 0] == 0, "red lands in the R channel of a BGR frame"
@@ -108,10 +109,30 @@ def test_bake_sees_the_front_not_the_back(renderer, face_model):
     np.testing.assert_array_equal(observed[seen][:, :3][0], (200, 120, 40)), "RGB of the BGR frame"
 
 
-def test_avatar_paints_the_background(renderer, face_model):
-    settings = RenderConfig(mode="avatar", background_bgr=(10, 20, 30))
+def test_avatar_draws_the_whole_head_opaque(renderer, face_model):
+    background = np.full((24, 24, 3), (10, 20, 30), np.uint8)
     texture = np.zeros((*reversed(renderer.atlas_size), 3), np.uint8)
+    texture[..., 1] = 255
+    renderer.set_texture(texture)
     normals = np.tile([0.0, 0.0, 1.0], (face_model.vertex_count, 1))
-    out = renderer.render(face_model.neutral, normals, Pose(np.eye(3), np.array([500.0, 0.0]), 1.0), texture,
-                          settings, frame_size=(16, 16))
-    assert (out == (10, 20, 30)).all()
+    pose = Pose(np.eye(3), np.array([12.0, 12.0]), 0.6)
+    avatar = renderer.render(face_model.neutral, normals, pose, RenderConfig(mode="avatar"), background)
+    overlay = renderer.render(face_model.neutral, normals, pose, RenderConfig(mode="overlay"), background)
+    head = np.any(avatar != background, axis=2)
+    assert head.sum() > np.any(overlay != background, axis=2).sum(), "the avatar also draws the head and neck"
+    assert (avatar[head][:, 1] > 100).all() and (avatar[0, 0] == (10, 20, 30)).all()
+
+
+def test_composite_is_exact_at_the_extremes():
+    from stream_cari.render.renderer import composite
+
+    base = np.random.default_rng(1).integers(0, 256, (4, 4, 3), dtype=np.uint8)
+    layer = np.zeros((4, 4, 4), np.uint8)
+    layer[..., :3] = 77
+    layer[1, 1, 3], layer[2, 2, 3] = 255, 128
+    out = composite(base, layer, (0, 0, 4, 4))
+    assert (out[1, 1] == 77).all()
+    mask = np.ones((4, 4), bool)
+    mask[1, 1] = mask[2, 2] = False
+    np.testing.assert_array_equal(out[mask], base[mask])
+    np.testing.assert_allclose(out[2, 2], (77 * 128 + base[2, 2].astype(int) * 127) / 255, atol=1)

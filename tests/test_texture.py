@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from stream_cari.warp.texture import FILL_INTERVAL, FaceTexture, push_pull_fill
+from stream_cari.warp.texture import FILL_INTERVAL, REFRESH_INTERVAL, FaceTexture, push_pull_fill
 
 SKIN_RGB = (224, 172, 105)
 HAIR_RGB = (20, 90, 30)  # green: no skin model would call it skin
@@ -40,7 +40,8 @@ def test_still_view_keeps_a_still_texture():
     texture = FaceTexture(np.ones((8, 8), bool))
     texture.update(observation((8, 8), SKIN_RGB, 0.8))
     first = texture.texture().copy()
-    for step in range(FILL_INTERVAL - 1):
+    # Until the next slow refresh or fill is due, nothing moves.
+    for _ in range(min(FILL_INTERVAL, REFRESH_INTERVAL) - 2):
         texture.update(observation((8, 8), (SKIN_RGB[0] - 3, SKIN_RGB[1], SKIN_RGB[2]), 0.8))
         np.testing.assert_array_equal(texture.texture(), first)
 

@@ -239,7 +239,8 @@ class MorphableFitter:
             for _ in range(ROBUST_POSE_ROUNDS):
                 pose = estimate_pose(targets, shape[rows], weights)
                 weights = self._robust_weights(targets, valid, pose, shape[rows])
-            for _ in range(config.iterations):
+            warm = self.frames_accumulated > 0
+            for _ in range(config.video_iterations if warm else config.iterations):
                 rows = self.silhouette_rows(pose, shape)
                 if config.identity_method == "paper":
                     pose = estimate_pose(targets, shape[rows], weights)

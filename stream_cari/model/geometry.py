@@ -35,6 +35,10 @@ class VertexNormals:
 
     def __call__(self, vertices: np.ndarray) -> np.ndarray:
         """Unit normals, shape (V, 3), float32; zero for vertices in no triangle."""
+        return self.with_faces(vertices)[0]
+
+    def with_faces(self, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Unit vertex normals (V, 3) and the triangles' area-weighted normals (F, 3), float32."""
         # Per coordinate: gathering 1-D columns is several times faster than (F, 3, 3) fancy indexing.
         x, y, z = np.asarray(vertices, np.float32).T.copy()
         first, second, third = self._corners
@@ -44,7 +48,18 @@ class VertexNormals:
         face_normals = np.column_stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])
         normals = self._incidence @ face_normals
         length = np.linalg.norm(normals, axis=1, keepdims=True)
-        return (normals / np.maximum(length, 1e-12)).astype(np.float32)
+        return (normals / np.maximum(length, 1e-12)).astype(np.float32), face_normals
+
+
+#: A triangle counts as facing the camera down to this cosine: a little past the silhouette, so
+#: triangles the caricature's vertex normals turn slightly stay drawn.
+FACING_COSINE = -0.25
+
+
+def facing_camera(face_normals: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """Which triangles can be seen from a camera with this rotation; (F, 3), (3, 3) → (F,) bool."""
+    towards_camera = face_normals @ rotation[2].astype(np.float32)
+    return towards_camera >= FACING_COSINE * np.linalg.norm(face_normals, axis=1)
 
 
 def border_distance(model: FaceModel, triangles: np.ndarray) -> np.ndarray:

@@ -6,8 +6,9 @@ Two jobs per frame (see ``shaders/README.md`` for the conventions):
   the mesh unrolled into the atlas, each texel sampling the frame where it is
   visible; read back as colour + frontality for :class:`~stream_cari.warp.
   texture.FaceTexture`.
-* :meth:`FaceRenderer.render` — the caricature, textured and lit, over the
-  frame (overlay) or alone on a background (avatar); read back as a BGR frame.
+* :meth:`FaceRenderer.render` — the caricature, textured and lit, rendered
+  alone and blended over the frame (overlay) or a background (avatar) on the
+  CPU, inside its bounding box.
 """
 
 from __future__ import annotations
@@ -53,6 +54,48 @@ def model_to_clip(pose: Pose, frame_size: tuple[int, int]) -> np.ndarray:
     return matrix.astype(np.float32)
 
 
+def drawn_box(pose: Pose, vertices: np.ndarray, margin_cm: float,
+              frame_size: tuple[int, int]) -> tuple[int, int, int, int]:
+    """Pixel box ``(x0, y0, x1, y1)`` holding every pixel the mesh can cover, clipped to the frame."""
+    # The extent in camera x and y, then the pose's scale and flip: two float32 dot products per vertex.
+    in_camera = np.asarray(vertices, np.float32) @ pose.rotation[:2].T.astype(np.float32)
+    low, high = in_camera.min(axis=0), in_camera.max(axis=0)
+    margin = pose.scale * margin_cm + 2.0
+    tx, ty = pose.translation
+    x0, x1 = tx + pose.scale * low[0] - margin, tx + pose.scale * high[0] + margin
+    y0, y1 = ty - pose.scale * high[1] - margin, ty - pose.scale * low[1] + margin
+    x0, y0, x1, y1 = int(np.floor(x0)), int(np.floor(y0)), int(np.ceil(x1)), int(np.ceil(y1))
+    width, height = frame_size
+    return max(x0, 0), max(y0, 0), min(max(x1, 0), width), min(max(y1, 0), height)
+
+
+def composite(base_bgr: np.ndarray, layer_bgra: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
+    """``base`` with the layer alpha-blended over it inside ``box``; exact copy outside.
+
+    Parameters
+    ----------
+    base_bgr : ndarray, shape (H, W, 3), uint8
+    layer_bgra : ndarray, shape (H, W, 4), uint8
+        Colour and straight (not premultiplied) alpha.
+    box : (int, int, int, int)
+        x0, y0, x1, y1.
+
+    Returns
+    -------
+    ndarray, shape (H, W, 3), uint8
+    """
+    out = base_bgr.copy()
+    x0, y0, x1, y1 = box
+    if x1 <= x0 or y1 <= y0:
+        return out
+    region = layer_bgra[y0:y1, x0:x1]
+    alpha = region[..., 3:4].astype(np.uint16)
+    under = out[y0:y1, x0:x1].astype(np.uint16)
+    # Rounded integer blend: alpha 0 returns the base exactly, alpha 255 the layer exactly.
+    out[y0:y1, x0:x1] = ((region[..., :3] * alpha + under * (255 - alpha) + 127) // 255).astype(np.uint8)
+    return out
+
+
 def _matrix_bytes(matrix: np.ndarray) -> bytes:
     """GLSL matrices are column-major."""
     return np.ascontiguousarray(matrix.T, dtype=np.float32).tobytes()
@@ -90,27 +133,27 @@ class FaceRenderer:
         uv = ctx.buffer(atlas.uvs[uv_ids].astype("f4").tobytes())
         overlay_seam_buffer = ctx.buffer(np.asarray(overlay_seam, "f4")[vertex_ids].tobytes())
         opaque = ctx.buffer(np.ones(count, "f4").tobytes())
-        all_faces = ctx.buffer(faces.astype("i4").tobytes())
-        overlay_faces = ctx.buffer(faces[np.asarray(overlay_triangles, bool)].astype("i4").tobytes())
+        # One index buffer rewritten per draw with the triangles that draw needs (the mode's part of
+        # the head, facing the camera): llvmpipe's cost is per triangle, and half face away.
+        self._faces = faces.astype("i4")
+        self._overlay_triangles = np.asarray(overlay_triangles, bool)
+        self._drawn = ctx.buffer(reserve=self._faces.nbytes, dynamic=True)
 
         self._depth_program = load_program(ctx, "depth.vert", "depth.frag")
         self._bake_program = load_program(ctx, "bake.vert", "bake.frag")
         self._shade_program = load_program(ctx, "shade.vert", "shade.frag")
-        self._quad_program = load_program(ctx, "quad.vert", "quad.frag")
         self._mask_program = load_program(ctx, "mask.vert", "mask.frag")
-        self._depth_vao = ctx.vertex_array(self._depth_program, [(self._position, "3f", "position")], all_faces)
+        drawn = self._drawn
+        self._depth_vao = ctx.vertex_array(self._depth_program, [(self._position, "3f", "position")], drawn)
         self._bake_vao = ctx.vertex_array(self._bake_program, [
-            (self._position, "3f", "position"), (self._normal, "3f", "normal"), (uv, "2f", "atlas_uv")], all_faces)
+            (self._position, "3f", "position"), (self._normal, "3f", "normal"), (uv, "2f", "atlas_uv")], drawn)
         shade_inputs = [(self._position, "3f", "position"), (self._normal, "3f", "normal"), (uv, "2f", "atlas_uv")]
         self._shade_vaos = {
             "overlay": ctx.vertex_array(self._shade_program, [*shade_inputs, (overlay_seam_buffer, "f", "seam")],
-                                        overlay_faces),
-            "avatar": ctx.vertex_array(self._shade_program, [*shade_inputs, (opaque, "f", "seam")], all_faces),
+                                        drawn),
+            "avatar": ctx.vertex_array(self._shade_program, [*shade_inputs, (opaque, "f", "seam")], drawn),
         }
         self._mask_uv = uv
-        self._all_faces = all_faces
-        corners = ctx.buffer(np.array([-1, -1, 1, -1, -1, 1, 1, 1], "f4").tobytes())
-        self._quad_vao = ctx.vertex_array(self._quad_program, [(corners, "2f", "corner")])
 
         width, height = atlas.size
         self._atlas_texture = ctx.texture((width, height), 3, alignment=1)
@@ -152,6 +195,12 @@ class FaceRenderer:
         self._position.write(np.ascontiguousarray(vertices[self._vertex_ids], "f4"))
         self._normal.write(np.ascontiguousarray(normals[self._vertex_ids], "f4"))
 
+    def _select(self, triangles: np.ndarray | None) -> int:
+        """Write the chosen triangles into the index buffer; the count of indices to draw."""
+        chosen = self._faces if triangles is None else self._faces[triangles]
+        self._drawn.write(np.ascontiguousarray(chosen))
+        return int(chosen.size)
+
     def _upload_frame(self, frame_bgr: np.ndarray) -> None:
         height, width = frame_bgr.shape[:2]
         self._ensure_frame((width, height))
@@ -159,7 +208,8 @@ class FaceRenderer:
 
     # -- the two passes ------------------------------------------------------------------------------
 
-    def bake(self, frame_bgr: np.ndarray, vertices: np.ndarray, normals: np.ndarray, pose: Pose) -> np.ndarray:
+    def bake(self, frame_bgr: np.ndarray, vertices: np.ndarray, normals: np.ndarray, pose: Pose,
+             facing: np.ndarray | None = None) -> np.ndarray:
         """What the frame shows of each atlas texel.
 
         Parameters
@@ -168,6 +218,9 @@ class FaceRenderer:
         vertices, normals : ndarray, shape (V, 3)
             The fitted (not exaggerated) dense mesh, model cm, and its unit normals.
         pose : Pose
+        facing : ndarray of bool, shape (F,), optional
+            Triangles that can face the camera; the others are neither seen
+            nor can they hide anything in front of them, so they are skipped.
 
         Returns
         -------
@@ -183,7 +236,8 @@ class FaceRenderer:
         self._depth_target.clear(depth=1.0)
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
-        self._depth_vao.render(moderngl.TRIANGLES)
+        indices = self._select(facing)
+        self._depth_vao.render(moderngl.TRIANGLES, vertices=indices)
 
         program = self._bake_program
         program["model_to_clip"].write(transform)
@@ -198,16 +252,24 @@ class FaceRenderer:
         self._bake_target.use()
         self._bake_target.clear(0.0, 0.0, 0.0, 0.0)
         ctx.disable(moderngl.DEPTH_TEST)
-        self._bake_vao.render(moderngl.TRIANGLES)
+        self._bake_vao.render(moderngl.TRIANGLES, vertices=indices)
         self._linear.clear(0)
         self._nearest.clear(1)
         width, height = self.atlas_size
         return np.frombuffer(self._bake_target.read(components=4), np.uint8).reshape(height, width, 4)
 
-    def render(self, vertices: np.ndarray, normals: np.ndarray, pose: Pose, texture_rgb: np.ndarray,
-               settings: RenderConfig, frame_bgr: np.ndarray | None = None,
-               background_bgr: np.ndarray | None = None, frame_size: tuple[int, int] | None = None) -> np.ndarray:
-        """Draw the caricature.
+    def set_texture(self, texture_rgb: np.ndarray) -> None:
+        """Upload the atlas texture (RGB, bottom row first). Uploads cost milliseconds: only on change."""
+        self._atlas_texture.write(np.ascontiguousarray(texture_rgb, np.uint8))
+
+    def render(self, vertices: np.ndarray, normals: np.ndarray, pose: Pose, settings: RenderConfig,
+               base_bgr: np.ndarray, facing: np.ndarray | None = None) -> np.ndarray:
+        """Draw the caricature over a picture.
+
+        The mesh is rendered alone, with its seam weights as alpha, and
+        blended over ``base_bgr`` on the CPU inside its bounding box, so every
+        pixel outside it is the base's, byte for byte — and the frame never
+        has to be uploaded for drawing.
 
         Parameters
         ----------
@@ -215,45 +277,26 @@ class FaceRenderer:
             The caricature mesh (model cm) and its unit normals.
         pose : Pose
             Where to draw it (the person's pose in overlay mode).
-        texture_rgb : ndarray, shape (atlas H, atlas W, 3), uint8
-            The atlas texture, bottom row first.
         settings : RenderConfig
-        frame_bgr : ndarray, shape (H, W, 3), uint8, optional
-            Overlay: the frame to draw over (untouched outside the face).
-        background_bgr : ndarray, shape (H, W, 3), uint8, optional
-            Avatar: a background picture (else ``settings.background_bgr``).
-        frame_size : (int, int), optional
-            Output size when neither picture is given.
+            Mode (which triangles, whether the border fades) and style.
+        base_bgr : ndarray, shape (H, W, 3), uint8
+            The frame (overlay) or the background (avatar).
+        facing : ndarray of bool, shape (F,), optional
+            Triangles that can face the camera at ``pose``; the others are
+            skipped (not for the cartoon outline, which is drawn from back faces).
 
         Returns
         -------
         ndarray, shape (H, W, 3), uint8
-            BGR, top row first.
+            BGR, top row first; a new array.
         """
         started = time.perf_counter()
         ctx = self.ctx
-        picture = frame_bgr if settings.mode == "overlay" else background_bgr
-        if picture is not None:
-            self._upload_frame(picture)
-        elif frame_size is not None:
-            self._ensure_frame(frame_size)
-        elif self._frame_size is None:
-            raise ValueError("render needs frame_bgr, background_bgr or frame_size to know the output size")
+        height, width = base_bgr.shape[:2]
+        self._ensure_frame((width, height))
         self._upload_mesh(vertices, normals)
-        self._atlas_texture.write(np.ascontiguousarray(texture_rgb, np.uint8))
         self._output.use()
-        blue, green, red = (c / 255.0 for c in settings.background_bgr)
-        # The output holds B, G, R in its first three channels, as the frames do.
-        self._output.clear(blue, green, red, 1.0, depth=1.0)
-        ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE | moderngl.BLEND)
-        if picture is not None:
-            self._quad_program["image"].value = 0
-            self._quad_program["output_bgr"].value = True
-            self._frame_texture.use(0)
-            self._nearest.use(0)
-            self._quad_vao.render(moderngl.TRIANGLE_STRIP)
-            self._nearest.clear(0)
-
+        self._output.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         program = self._shade_program
         program["model_to_clip"].write(_matrix_bytes(model_to_clip(pose, self._frame_size)))
         program["rotation"].write(_matrix_bytes(pose.rotation))
@@ -263,40 +306,46 @@ class FaceRenderer:
         program["output_bgr"].value = True
         program["atlas"].value = 0
         self._atlas_texture.use(0)
-        ctx.enable(moderngl.DEPTH_TEST | moderngl.BLEND)
-        ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
+        # The nearest surface wins by depth; its seam weight goes to alpha for the CPU blend.
+        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
         vao = self._shade_vaos[settings.mode]
-        if settings.style == "cartoon" and settings.outline_cm > 0.0:
+        outline = settings.style == "cartoon" and settings.outline_cm > 0.0
+        triangles = self._overlay_triangles if settings.mode == "overlay" else np.ones(len(self._faces), bool)
+        if facing is not None and not outline:
+            triangles = triangles & facing
+        indices = self._select(triangles)
+        if outline:
             # Inverted hull: the mesh pushed out along its normals, only its back faces drawn, in black.
             ctx.enable(moderngl.CULL_FACE)
             ctx.cull_face = "front"
             program["outline"].value = True
             program["outline_width"].value = settings.outline_cm
-            vao.render(moderngl.TRIANGLES)
+            vao.render(moderngl.TRIANGLES, vertices=indices)
             ctx.cull_face = "back"
             ctx.disable(moderngl.CULL_FACE)
         program["outline"].value = False
         program["outline_width"].value = 0.0
-        vao.render(moderngl.TRIANGLES)
+        vao.render(moderngl.TRIANGLES, vertices=indices)
         # GL runs asynchronously: finish() separates drawing time from the read-back's copy.
         ctx.finish()
         drawn = time.perf_counter()
-        width, height = self._frame_size
-        pixels = np.frombuffer(self._output.read(components=3, alignment=1), np.uint8).reshape(height, width, 3)
+        layer = np.frombuffer(self._output.read(components=4), np.uint8).reshape(height, width, 4)
+        image = composite(base_bgr, layer, drawn_box(pose, vertices, settings.outline_cm, (width, height)))
         self.last_readback_ms = (time.perf_counter() - drawn) * 1e3
         self.last_draw_ms = (drawn - started) * 1e3
-        return pixels
+        return image
 
     def atlas_mask(self, vertex_flags: np.ndarray) -> np.ndarray:
         """Rasterise a per-vertex flag into the atlas; (V,) → (atlas H, atlas W) bool, bottom row first."""
         ctx = self.ctx
         flags = ctx.buffer(np.asarray(vertex_flags, "f4")[self._vertex_ids].tobytes())
         vao = ctx.vertex_array(self._mask_program, [(self._mask_uv, "2f", "atlas_uv"), (flags, "f", "seam")],
-                               self._all_faces)
+                               self._drawn)
         self._bake_target.use()
         self._bake_target.clear(0.0, 0.0, 0.0, 0.0)
         ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND | moderngl.CULL_FACE)
-        vao.render(moderngl.TRIANGLES)
+        vao.render(moderngl.TRIANGLES, vertices=self._select(None))
         width, height = self.atlas_size
         red = np.frombuffer(self._bake_target.read(components=4), np.uint8).reshape(height, width, 4)[..., 0]
         vao.release()

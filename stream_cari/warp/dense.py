@@ -22,6 +22,10 @@ from stream_cari.model.face_model import FaceModel
 from stream_cari.model.sparse import sparse_vertex_ids
 from stream_cari.warp.tps import ThinPlateSpline
 
+#: Largest identity-coefficient change (standard deviations) for which the cached neutral + B α is
+#: reused: 0.01 of every mode at once moves a vertex by a fraction of a millimetre.
+IDENTITY_REUSE = 0.01
+
 
 class DenseFaceBuilder:
     """Builds dense meshes of the kept ICT vertices from fits.
@@ -43,12 +47,21 @@ class DenseFaceBuilder:
         self._identity = model.identity_basis.reshape(model.identity_basis.shape[0], vertex_count * 3)
         self._expression = model.expression_basis.reshape(model.expression_basis.shape[0], vertex_count * 3)
         self._neutral = model.neutral.reshape(-1)
+        self._identity_key: np.ndarray | None = None
+        self._identity_shape = self._neutral
 
     def from_model(self, identity: np.ndarray, expression: np.ndarray) -> np.ndarray:
-        """neutral + B α + C β at every kept vertex; shape (V, 3), float32, model cm."""
-        flat = (self._neutral + identity.astype(np.float32) @ self._identity
-                + expression.astype(np.float32) @ self._expression)
-        return flat.reshape(-1, 3)
+        """neutral + B α + C β at every kept vertex; shape (V, 3), float32, model cm.
+
+        Over a video the identity settles, so neutral + B α is kept and only
+        recomputed when a coefficient moved by more than ``IDENTITY_REUSE``:
+        most frames pay for C β only.
+        """
+        identity = np.asarray(identity, np.float32)
+        if self._identity_key is None or np.abs(identity - self._identity_key).max() > IDENTITY_REUSE:
+            self._identity_shape = self._neutral + identity @ self._identity
+            self._identity_key = identity.copy()
+        return (self._identity_shape + np.asarray(expression, np.float32) @ self._expression).reshape(-1, 3)
 
     def from_sparse(self, sparse60: np.ndarray) -> np.ndarray:
         """The GFM TPS-warped onto a sparse face; (60, 3) cm → (V, 3) float32."""

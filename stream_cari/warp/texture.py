@@ -41,7 +41,7 @@ REFRESH_RATE = 0.5
 MIN_FRONTALITY = 0.15
 #: The fill is recomputed at most every this many updates, or when this
 #: fraction of the covered texels changed since it was last computed.
-FILL_INTERVAL = 6
+FILL_INTERVAL = 10
 FILL_CHANGE_FRACTION = 0.01
 #: A texel with less pyramid support than this (in known texels) takes the coarser level's colour.
 SUPPORT_THRESHOLD = 1.0
@@ -129,6 +129,8 @@ class FaceTexture:
         self._changed_since_fill = 0
         self._filled_once = False
         self._updates = 0
+        #: Increases whenever :meth:`texture` would return different texels (uploads can be skipped).
+        self.version = 0
 
     @property
     def size(self) -> tuple[int, int]:
@@ -136,6 +138,7 @@ class FaceTexture:
 
     def reset(self) -> None:
         """Forget everything seen (a different person)."""
+        self.version += 1
         self.colour[:] = 0.0
         self.frontality[:] = 0.0
         self._trusted[:] = False
@@ -183,6 +186,7 @@ class FaceTexture:
         trusted = self._inner[changed] | self.is_skin(colours)
         self._trusted[changed] = trusted
         self._output[changed[trusted]] = np.clip(colours[trusted], 0, 255).astype(np.uint8)
+        self.version += int(changed.size > 0)
         self._updates_since_fill += 1
         self._changed_since_fill += replaced.size
         return int(replaced.size)
@@ -205,6 +209,7 @@ class FaceTexture:
             height, width = self.inner_face.shape
             filled = push_pull_fill(self.colour.reshape(height, width, 3), self._trusted.reshape(height, width))
             self._output[:] = np.clip(filled.reshape(-1, 3), 0, 255).astype(np.uint8)
+            self.version += 1
             self._updates_since_fill = 0
             self._changed_since_fill = 0
             self._filled_once = True
