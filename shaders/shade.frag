@@ -1,7 +1,9 @@
 #version 330
-// Texture times a soft light that keeps the face recognisable (the texture already holds the
-// frame's own shading), or cel bands and flat colours for the cartoon style.
+// The kept texture, and the current frame over the inner face (so eyes, gaze, blinks, lips and
+// teeth follow the person), times a soft light that keeps the face recognisable (the texture
+// already holds the frame's own shading); or cel bands and posterised brightness for the cartoon.
 uniform sampler2D atlas;
+uniform sampler2D frame;
 uniform vec3 light_direction;  // camera space, towards the light
 uniform float ambient;
 uniform bool cartoon;
@@ -10,21 +12,27 @@ uniform bool output_bgr;
 in vec3 camera_normal;
 in vec2 texture_position;
 in float seam_weight;
+in vec2 frame_position;
+in float live_weight;
 out vec4 colour;
 
 const float BANDS = 3.0;
-const float LEVELS = 6.0;
+const float LEVELS = 5.0;
+const vec3 LUMA = vec3(0.299, 0.587, 0.114);
 
 void main() {
     if (outline) {
         colour = vec4(0.05, 0.05, 0.05, seam_weight);
         return;
     }
-    vec3 base = texture(atlas, texture_position).rgb;
+    vec3 kept = texture(atlas, texture_position).rgb;
+    vec3 base = mix(kept, texture(frame, frame_position).rgb, live_weight);
     float diffuse = max(dot(normalize(camera_normal), normalize(light_direction)), 0.0);
     if (cartoon) {
         diffuse = ceil(diffuse * BANDS) / BANDS;  // the band facing the light keeps its colour
-        base = (floor(base * LEVELS) + 0.5) / LEVELS;
+        // Posterise brightness only, keeping each texel's hue (per-channel steps shift hues).
+        float luma = max(dot(base, LUMA), 1e-3);
+        base *= (floor(luma * LEVELS) + 0.5) / LEVELS / luma;
     }
     vec3 lit = base * (ambient + (1.0 - ambient) * diffuse);
     colour = vec4(output_bgr ? lit.bgr : lit, seam_weight);

@@ -188,7 +188,7 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
     source = open_source(input_path, camera)
     report = _report_for(source)
     stage = LandmarkStage(config)
-    fit_stage = FitStage(fit_config) if json_path is not None else None
+    fit_stage = FitStage(fit_config, smoothing=config.smoothing) if json_path is not None else None
     frames_json = []
 
     def handle(frame: Frame) -> np.ndarray | None:
@@ -200,7 +200,7 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
         if result.detected:
             report.stage_ms["detect"].append(stage.tracker.last_detect_ms)
         if fit_stage is not None:
-            fit = fit_stage(result.face)
+            fit = fit_stage(result.face, timestamp_s=frame.timestamp_s)
             report.stage_ms["fit"].append(fit_stage.last_fit_ms)
             faces = [face_json(result.face) | fit_json(fit, fit_stage.sparse_model.expression_names)
                      ] if result else []

@@ -18,14 +18,14 @@ import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from stream_cari.assets import load_face_model
-from stream_cari.config import FitConfig, RenderConfig, TrackingConfig
-from stream_cari.fitting.camera import Pose, rotation_from_euler
+from stream_cari.config import FitConfig, RenderConfig, SmoothingConfig, TrackingConfig
+from stream_cari.fitting.camera import Pose, nearest_rotation, rotation_from_euler
 from stream_cari.fitting.morphable import FitResult, MorphableFitter
-from stream_cari.fitting.smoothing import OneEuroFilter
+from stream_cari.fitting.smoothing import OneEuroFilter, PoseExpressionSmoother
 from stream_cari.io.sources import load_colour_image, resize_image
 from stream_cari.model.atlas import build_atlas
 from stream_cari.model.face_model import FaceModel
-from stream_cari.model.geometry import VertexNormals, facing_camera, overlay_region
+from stream_cari.model.geometry import VertexNormals, facing_camera, live_region, overlay_region
 from stream_cari.model.layouts import IBUG_LEFT_EYE_OUTER, IBUG_RIGHT_EYE_OUTER
 from stream_cari.model.sparse import SparseModel, face_region_vertices
 from stream_cari.render.renderer import FaceRenderer
@@ -103,26 +103,36 @@ class LandmarkStage:
 class FitStage:
     """The SMM fit per frame, with the identity accumulated per tracked person.
 
+    Pose and expression then go through causal One Euro filters (the landmark
+    stage's parameters): the pose from landmarks wobbles more than they do.
+
     Parameters
     ----------
     config : FitConfig
     face_model : FaceModel, optional
         Default: :func:`stream_cari.assets.load_face_model`.
+    smoothing : SmoothingConfig
+        ``enabled=False`` passes pose and expression through as fitted.
     """
 
-    def __init__(self, config: FitConfig = FitConfig(), face_model: FaceModel | None = None) -> None:
+    def __init__(self, config: FitConfig = FitConfig(), face_model: FaceModel | None = None,
+                 smoothing: SmoothingConfig = SmoothingConfig()) -> None:
         self.face_model = face_model or load_face_model()
         self.sparse_model = SparseModel.from_face_model(self.face_model)
         self.fitter = MorphableFitter(self.sparse_model, config)
+        self.smoothing = smoothing
+        self.smoother = PoseExpressionSmoother(smoothing)
         self._blas = ThreadpoolController()
         self._track_id: int | None = None
         self.last_fit_ms = 0.0
 
     def reset(self) -> None:
         self.fitter.reset()
+        self.smoother.reset()
         self._track_id = None
 
-    def __call__(self, face: TrackedFace | None, accumulate: bool = True) -> FitResult:
+    def __call__(self, face: TrackedFace | None, accumulate: bool = True, timestamp_s: float = 0.0) -> FitResult:
+        """Fit one frame's face (``None``: no face, which also resets the per-person state)."""
         start = time.perf_counter()
         try:
             if face is None:
@@ -131,13 +141,22 @@ class FitStage:
             if face.track_id != self._track_id:
                 # A new person (or the same one re-acquired): their identity evidence starts again.
                 self.fitter.reset()
+                self.smoother.reset()
                 self._track_id = face.track_id
             with self._blas.limit(limits=1, user_api="blas"):
-                return self.fitter.fit(face.sparse60, accumulate=accumulate)
+                fit = self.fitter.fit(face.sparse60, accumulate=accumulate)
+                if fit and self.smoothing.enabled:
+                    fit = self._smoothed(fit, timestamp_s)
+                return fit
         finally:
             self.last_fit_ms = (time.perf_counter() - start) * 1e3
 
-
+    def _smoothed(self, fit: FitResult, timestamp_s: float) -> FitResult:
+        rotation, translation, scale, expression = self.smoother(
+            fit.pose.rotation, fit.pose.translation, fit.pose.scale, fit.expression, timestamp_s)
+        shape = self.fitter.shape(fit.identity, expression)
+        return replace(fit, pose=Pose(nearest_rotation(rotation), translation, scale), expression=expression,
+                       sparse60=shape[self.sparse_model.sparse_rows], ibug68=shape[self.sparse_model.landmark_rows])
 
 
 class CaricatureStage:
@@ -210,15 +229,16 @@ class Pipeline:
     def __init__(self, config: PipelineConfig = PipelineConfig(), face_model: FaceModel | None = None) -> None:
         self.config = config
         self.landmarks = LandmarkStage(config.tracking)
-        self.fit = FitStage(config.fit, face_model)
+        self.fit = FitStage(config.fit, face_model, config.tracking.smoothing)
         model = self.fit.face_model
         self.caricature = CaricatureStage(self.fit.sparse_model, DenseFaceBuilder(model), config.fit.dense_source,
                                           config.caricature)
         seam, overlay_triangles = overlay_region(model, config.render.feather_cm)
         self.atlas = build_atlas(model)
-        self.renderer = FaceRenderer(model, self.atlas, seam, overlay_triangles)
+        inner_vertices = face_region_vertices(model)
+        self.renderer = FaceRenderer(model, self.atlas, seam, overlay_triangles, live_region(model, inner_vertices))
         inner = np.zeros(model.vertex_count, np.float32)
-        inner[face_region_vertices(model)] = 1.0
+        inner[inner_vertices] = 1.0
         self.texture = FaceTexture(self.renderer.atlas_mask(inner))
         self.normals = VertexNormals(model.triangles, model.vertex_count)
         head = model.neutral
@@ -282,7 +302,7 @@ class Pipeline:
         timings["smoothing"] = self.landmarks.last_smoothing_ms
         if result.detected:
             timings["detect"] = self.landmarks.tracker.last_detect_ms
-        fit = self.fit(result.face)
+        fit = self.fit(result.face, timestamp_s=frame.timestamp_s)
         timings["fit"] = self.fit.last_fit_ms
         self.last_face, self.last_fit = result.face, fit
         if not fit:
@@ -316,12 +336,34 @@ class Pipeline:
         timings["texture"] = (time.perf_counter() - start) * 1e3
         settings = self.config.render
         base = frame.image if settings.mode == "overlay" else self._background_for(frame)
-        image = self.renderer.render(caricature, normals, pose, settings, base, facing)
+        image = self.renderer.render(caricature, normals, pose, settings, base, facing, frame_bgr=frame.image,
+                                     fitted=fitted, fit_pose=fit.pose)
+        self._last_fitted = fitted
         timings["render"] = self.renderer.last_draw_ms
         timings["readback"] = self.renderer.last_readback_ms
         if settings.mode == "avatar":
             self._last_avatar = image
         return RenderedFrame(image, frame.index, frame.timestamp_s, True, timings)
+
+    def render_again(self, frame: Frame, settings: RenderConfig) -> np.ndarray:
+        """The last processed frame drawn with other settings, without tracking or fitting again.
+
+        ``frame`` must be the frame last given to :meth:`process` (it supplies
+        the overlay's picture and the turntable's time).
+        """
+        if self.last_caricature is None or not self.last_fit:
+            raise ValueError("render_again needs a previous frame with a face")
+        previous, self.config = self.config, replace(self.config, render=settings)
+        try:
+            pose = self._draw_pose(self.last_fit.pose, frame)
+            normals, face_normals = self.normals.with_faces(self.last_caricature)
+            base = frame.image if settings.mode == "overlay" else self._background_for(frame)
+            return self.renderer.render(self.last_caricature, normals, pose, settings, base,
+                                        facing_camera(face_normals, pose.rotation), frame_bgr=frame.image,
+                                        fitted=self._last_fitted, fit_pose=self.last_fit.pose)
+        finally:
+            self.config = previous
+            self._background = None
 
     def _bake_due(self, fit: FitResult) -> bool:
         if self._last_bake is None or self._frames_since_bake + 1 >= BAKE_MAX_INTERVAL:

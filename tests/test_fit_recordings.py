@@ -35,12 +35,13 @@ def test_fitted_pose_follows_the_known_motion(tracker, fit_stage, clip):
     image_angle = np.degrees(np.arctan2(matrices[:, 1, 0], matrices[:, 0, 0]))
     image_scale = np.sqrt(np.abs(np.linalg.det(matrices[:, :, :2])))
     stage = LandmarkStage(TrackingConfig(), tracker)
+    stage.reset()
     fit_stage.reset()
     poses = []
     with open_source(path) as source:
         for frame in source:
             result = stage(frame)
-            fit = fit_stage(result.face)
+            fit = fit_stage(result.face, timestamp_s=frame.timestamp_s)
             assert fit, fit.reason
             poses.append((*fit.pose.euler_degrees(), fit.pose.scale))
     yaw, pitch, roll, scale = np.array(poses)[WARM_UP_FRAMES:].T

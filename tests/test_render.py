@@ -30,11 +30,13 @@ def face_model(face_model_available):
 @pytest.fixture(scope="module")
 def renderer(ctx, face_model):
     from stream_cari.model.atlas import build_atlas
-    from stream_cari.model.geometry import overlay_region
+    from stream_cari.model.geometry import live_region, overlay_region
+    from stream_cari.model.sparse import face_region_vertices
     from stream_cari.render.renderer import FaceRenderer
 
     seam, triangles = overlay_region(face_model, 1.5)
-    return FaceRenderer(face_model, build_atlas(face_model), seam, triangles, ctx=ctx)
+    live = live_region(face_model, face_region_vertices(face_model))
+    return FaceRenderer(face_model, build_atlas(face_model), seam, triangles, live, ctx=ctx)
 
 
 @pytest.fixture(autouse=True)
@@ -136,3 +138,24 @@ def test_composite_is_exact_at_the_extremes():
     mask[1, 1] = mask[2, 2] = False
     np.testing.assert_array_equal(out[mask], base[mask])
     np.testing.assert_allclose(out[2, 2], (77 * 128 + base[2, 2].astype(int) * 127) / 255, atol=1)
+
+
+def test_inner_face_takes_the_current_frame(renderer, face_model):
+    # The kept texture says green, the frame says blue: the inner face shows the frame, the sides the texture.
+    frame = np.zeros((64, 64, 3), np.uint8)
+    frame[..., 0] = 255
+    texture = np.zeros((*reversed(renderer.atlas_size), 3), np.uint8)
+    texture[..., 1] = 255
+    renderer.set_texture(texture)
+    pose = Pose(np.eye(3), np.array([32.0, 32.0]), 2.0)
+    normals = np.tile([0.0, 0.0, 1.0], (face_model.vertex_count, 1))
+    settings = RenderConfig(feather_cm=0.0)
+    out = renderer.render(face_model.neutral, normals, pose, settings, frame * 0, frame_bgr=frame,
+                          fitted=face_model.neutral, fit_pose=pose)
+    nose = pose.project(face_model.neutral[face_model.landmark_vertex_ids[30]][None])[0].astype(int)
+    # The side of the face by the ear, 8.6 cm from the midline: outside the landmark outline.
+    side = pose.project(np.array([[-8.6, 1.0, 0.0]]))[0].astype(int)
+    assert out[nose[1], nose[0], 0] > 200 and out[nose[1], nose[0], 1] < 50
+    assert out[side[1], side[0], 1] > 150 and out[side[1], side[0], 0] < 50
+    without = renderer.render(face_model.neutral, normals, pose, settings, frame * 0)
+    assert without[nose[1], nose[0], 1] > 200, "without a frame the kept texture shows"

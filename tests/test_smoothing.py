@@ -59,3 +59,33 @@ def test_config_rejects_bad_values():
         SmoothingConfig(min_cutoff_hz=0)
     with pytest.raises(InputError, match="beta"):
         SmoothingConfig(beta=-1)
+
+
+def test_pose_smoother_damps_alternation_even_with_scale_jitter():
+    from stream_cari.fitting.smoothing import PoseExpressionSmoother
+
+    smoother = PoseExpressionSmoother()
+    outputs = []
+    for frame in range(60):
+        sign = (-1) ** frame
+        # Translation and scale both flicker by a fraction of a percent, as a fit on a still head does.
+        out = smoother(np.eye(3), np.array([281.5 + 0.17 * sign, 209.0]), 8.9 * (1 + 0.002 * sign),
+                       np.full(5, 0.3 + 0.02 * sign), frame / 30)
+        outputs.append((out[1][0], out[2], out[3][0]))
+    late = np.array(outputs[40:])
+    assert np.abs(np.diff(late[:, 0])).max() < 0.05, "translation: 0.34 px in, well under 0.05 out"
+    assert np.abs(np.diff(late[:, 2])).max() < 0.03, "expression: damped less, to keep up with speech"
+    np.testing.assert_allclose(late[:, 0].mean(), 281.5, atol=0.05)
+
+
+def test_pose_smoother_passes_the_first_sample_and_resets():
+    from stream_cari.fitting.smoothing import PoseExpressionSmoother
+
+    smoother = PoseExpressionSmoother()
+    rotation, translation, scale, expression = smoother(np.eye(3), np.array([10.0, 20.0]), 3.0, np.ones(2), 0.0)
+    np.testing.assert_allclose(translation, [10, 20])
+    assert scale == pytest.approx(3.0)
+    smoother(np.eye(3), np.array([50.0, 20.0]), 3.0, np.ones(2), 0.03)
+    smoother.reset()
+    _, translation, _, _ = smoother(np.eye(3), np.array([90.0, 20.0]), 3.0, np.ones(2), 0.06)
+    np.testing.assert_allclose(translation, [90, 20])

@@ -16,6 +16,8 @@ face's size in the frame. Only past samples are used: no look-ahead.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from stream_cari.config import SmoothingConfig
@@ -78,3 +80,51 @@ class OneEuroFilter:
         alpha = smoothing_factor(cutoff, dt)
         self._value = alpha * points + (1.0 - alpha) * self._value
         return self._value.copy()
+
+
+#: Translation is filtered in face sizes: pixels over (the track's first scale × this many cm).
+#: A fixed divisor per track: dividing by each frame's own scale would mix the scale's jitter in.
+FACE_SIZE_CM = 15.0
+#: The pose vector's speed is a mean over 12 components of which a turn moves only a few, so its β
+#: is the landmarks' times this: on the embedded clips it keeps the roll within 1.6° of the known
+#: motion while a still head's pose moves by 0.07 px a frame (0.04 at 1×, with 1.9° of lag).
+POSE_BETA_FACTOR = 3.0
+
+
+class PoseExpressionSmoother:
+    """One Euro filters on a fit's pose and expression, frame after frame.
+
+    The pose from 2D landmarks is ill-conditioned in depth: landmarks that
+    move a fifth of a pixel turn the head by a third of a degree, which the
+    caricature shows as a wobble on a still head. The rotation's nine entries
+    (re-orthonormalised afterwards), the translation in face sizes and the
+    log-scale go through one filter, the blendshape weights through another;
+    both are causal and reset with the track.
+
+    Parameters
+    ----------
+    config : SmoothingConfig
+    """
+
+    def __init__(self, config: SmoothingConfig = SmoothingConfig()) -> None:
+        self.pose_filter = OneEuroFilter(replace(config, beta=config.beta * POSE_BETA_FACTOR))
+        self.expression_filter = OneEuroFilter(config)
+        self._face_px: float | None = None
+
+    def reset(self) -> None:
+        self.pose_filter.reset()
+        self.expression_filter.reset()
+        self._face_px = None
+
+    def __call__(self, rotation: np.ndarray, translation: np.ndarray, scale: float, expression: np.ndarray,
+                 timestamp_s: float) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        """Smoothed ``(rotation (3, 3), translation (2,), scale, expression (E,))``; the rotation is not
+        yet re-orthonormalised (the caller owns that step, see ``fitting.camera.nearest_rotation``)."""
+        if self._face_px is None:
+            self._face_px = scale * FACE_SIZE_CM
+        face_px = self._face_px
+        pose = np.concatenate([rotation.reshape(-1), np.asarray(translation) / face_px, [np.log(scale)]])
+        smooth = self.pose_filter(pose[:, None], timestamp_s, 1.0)[:, 0]
+        smooth_scale = float(np.exp(smooth[11]))
+        smooth_expression = self.expression_filter(np.asarray(expression)[:, None], timestamp_s, 1.0)[:, 0]
+        return smooth[:9].reshape(3, 3), smooth[9:11] * face_px, smooth_scale, np.clip(smooth_expression, 0.0, 1.0)

@@ -97,15 +97,18 @@ def border_distance(model: FaceModel, triangles: np.ndarray) -> np.ndarray:
 
 
 #: Overlay mode stops this far (cm) below the chin: the neck below belongs to the frame
-#: (collars, scarves), and the face's outline there is the jaw.
+#: (collars, scarves), and the face's outline there is the jaw. Upwards it stops this far above
+#: the brows, below most hairlines: hair is the frame's, and a skin-filled forehead over it shows.
 OVERLAY_BELOW_CHIN_CM = 1.5
+OVERLAY_ABOVE_BROWS_CM = 3.5
 
 
 def overlay_region(model: FaceModel, feather_cm: float) -> tuple[np.ndarray, np.ndarray]:
     """What overlay mode draws and how its border fades.
 
-    The face part down to just below the chin, the eyeballs and the mouth
-    socket; not the back of the head, nor the neck.
+    The face part from just below the chin to a little above the brows,
+    the eyeballs and the mouth socket; not the back of the head, the neck or
+    the top of the forehead.
 
     Parameters
     ----------
@@ -121,10 +124,12 @@ def overlay_region(model: FaceModel, feather_cm: float) -> tuple[np.ndarray, np.
         The triangles overlay mode draws.
     """
     chin_y = float(model.neutral[model.landmark_vertex_ids[8], 1])
+    brow_y = float(model.neutral[model.landmark_vertex_ids[17:27], 1].max())
     start, stop = model.part_ranges["face"]
     in_face = (model.triangles >= start) & (model.triangles < stop)
-    low = model.neutral[model.triangles, 1] < chin_y - OVERLAY_BELOW_CHIN_CM
-    face_triangles = np.all(in_face, axis=1) & ~np.any(low, axis=1)
+    height = model.neutral[model.triangles, 1]
+    outside = (height < chin_y - OVERLAY_BELOW_CHIN_CM) | (height > brow_y + OVERLAY_ABOVE_BROWS_CM)
+    face_triangles = np.all(in_face, axis=1) & ~np.any(outside, axis=1)
     neck_start, neck_stop = model.part_ranges["head_and_neck"]
     in_neck = np.any((model.triangles >= neck_start) & (model.triangles < neck_stop), axis=1)
     triangles = face_triangles | (~np.any(in_face, axis=1) & ~in_neck)
@@ -134,3 +139,42 @@ def overlay_region(model: FaceModel, feather_cm: float) -> tuple[np.ndarray, np.
         ramp = np.clip(distance[start:stop] / feather_cm, 0.0, 1.0)
         seam[start:stop] = ramp * ramp * (3.0 - 2.0 * ramp)
     return seam, triangles
+
+
+#: The live (current-frame) texture fades out over this distance (cm) outside the inner face.
+LIVE_FEATHER_CM = 1.5
+
+
+def live_region(model: FaceModel, inner_vertices: np.ndarray) -> np.ndarray:
+    """Per vertex, how much the current frame colours it: the inner face, eyes and mouth.
+
+    Eyes, gaze, blinks, lips and teeth change every frame, so inside the
+    landmark outline the renderer samples the frame itself (eq. 8) wherever it
+    sees the surface well; the kept texture covers the rest. The weight is 1
+    on the inner face and the eyeballs and mouth socket, and falls smoothly to
+    0 over ``LIVE_FEATHER_CM`` outside the inner face.
+
+    Parameters
+    ----------
+    model : FaceModel
+    inner_vertices : ndarray of int
+        The inner face (``stream_cari.model.sparse.face_region_vertices``).
+
+    Returns
+    -------
+    ndarray, shape (V,), float32
+    """
+    inside = np.zeros(model.vertex_count, bool)
+    inside[inner_vertices] = True
+    for part in ("mouth_socket", "eyeball_left", "eyeball_right"):
+        start, stop = model.part_ranges[part]
+        inside[start:stop] = True
+    edges = np.sort(np.concatenate([model.triangles[:, [0, 1]], model.triangles[:, [1, 2]],
+                                    model.triangles[:, [2, 0]]]), axis=1)
+    edges = np.unique(edges, axis=0)
+    lengths = np.linalg.norm(model.neutral[edges[:, 0]] - model.neutral[edges[:, 1]], axis=1)
+    graph = coo_matrix((lengths, tuple(edges.T)), shape=(model.vertex_count,) * 2).tocsr()
+    distance = dijkstra(graph, directed=False, indices=np.flatnonzero(inside), min_only=True,
+                        limit=LIVE_FEATHER_CM)
+    ramp = 1.0 - np.clip(distance / LIVE_FEATHER_CM, 0.0, 1.0)
+    return (ramp * ramp * (3.0 - 2.0 * ramp)).astype(np.float32)

@@ -113,12 +113,16 @@ class FaceRenderer:
         1 a feather's width inside (see ``stream_cari.model.geometry.border_distance``).
     overlay_triangles : ndarray of bool, shape (F,)
         Which triangles overlay mode draws (face, eyes, mouth; not the back of the head).
+    live : ndarray, shape (V,), float32
+        Per vertex, how much the current frame (rather than the kept texture)
+        colours it where the frame sees it well: 1 over the inner face, eyes
+        and mouth, fading to 0 towards the sides.
     ctx : moderngl.Context, optional
         Default: :func:`stream_cari.render.context.create_context`.
     """
 
     def __init__(self, model: FaceModel, atlas: Atlas, overlay_seam: np.ndarray, overlay_triangles: np.ndarray,
-                 ctx: moderngl.Context | None = None) -> None:
+                 live: np.ndarray, ctx: moderngl.Context | None = None) -> None:
         self._owns_context = ctx is None
         self.ctx = ctx or create_context()
         # Image-order rendering mirrors y, so outward-facing (counter-clockwise) triangles arrive clockwise.
@@ -133,6 +137,8 @@ class FaceRenderer:
         uv = ctx.buffer(atlas.uvs[uv_ids].astype("f4").tobytes())
         overlay_seam_buffer = ctx.buffer(np.asarray(overlay_seam, "f4")[vertex_ids].tobytes())
         opaque = ctx.buffer(np.ones(count, "f4").tobytes())
+        live_buffer = ctx.buffer(np.asarray(live, "f4")[vertex_ids].tobytes())
+        self._frame_uv = ctx.buffer(reserve=count * 8, dynamic=True)
         # One index buffer rewritten per draw with the triangles that draw needs (the mode's part of
         # the head, facing the camera): llvmpipe's cost is per triangle, and half face away.
         self._faces = faces.astype("i4")
@@ -147,7 +153,8 @@ class FaceRenderer:
         self._depth_vao = ctx.vertex_array(self._depth_program, [(self._position, "3f", "position")], drawn)
         self._bake_vao = ctx.vertex_array(self._bake_program, [
             (self._position, "3f", "position"), (self._normal, "3f", "normal"), (uv, "2f", "atlas_uv")], drawn)
-        shade_inputs = [(self._position, "3f", "position"), (self._normal, "3f", "normal"), (uv, "2f", "atlas_uv")]
+        shade_inputs = [(self._position, "3f", "position"), (self._normal, "3f", "normal"), (uv, "2f", "atlas_uv"),
+                        (self._frame_uv, "2f", "frame_uv"), (live_buffer, "f", "live")]
         self._shade_vaos = {
             "overlay": ctx.vertex_array(self._shade_program, [*shade_inputs, (overlay_seam_buffer, "f", "seam")],
                                         drawn),
@@ -263,7 +270,8 @@ class FaceRenderer:
         self._atlas_texture.write(np.ascontiguousarray(texture_rgb, np.uint8))
 
     def render(self, vertices: np.ndarray, normals: np.ndarray, pose: Pose, settings: RenderConfig,
-               base_bgr: np.ndarray, facing: np.ndarray | None = None) -> np.ndarray:
+               base_bgr: np.ndarray, facing: np.ndarray | None = None, frame_bgr: np.ndarray | None = None,
+               fitted: np.ndarray | None = None, fit_pose: Pose | None = None) -> np.ndarray:
         """Draw the caricature over a picture.
 
         The mesh is rendered alone, with its seam weights as alpha, and
@@ -284,6 +292,10 @@ class FaceRenderer:
         facing : ndarray of bool, shape (F,), optional
             Triangles that can face the camera at ``pose``; the others are
             skipped (not for the cartoon outline, which is drawn from back faces).
+        frame_bgr, fitted, fit_pose : optional
+            The current frame, the fitted (not exaggerated) mesh and its pose:
+            with all three the inner face is coloured from the frame where it
+            sees it well (eq. 8), without them from the kept texture alone.
 
         Returns
         -------
@@ -295,17 +307,28 @@ class FaceRenderer:
         height, width = base_bgr.shape[:2]
         self._ensure_frame((width, height))
         self._upload_mesh(vertices, normals)
+        live = frame_bgr is not None and fitted is not None and fit_pose is not None
+        if live:
+            self._upload_frame(frame_bgr)
+            frame_width, frame_height = frame_bgr.shape[1], frame_bgr.shape[0]
+            frame_uv = fit_pose.project(fitted[self._vertex_ids]) / np.array([frame_width, frame_height])
+            self._frame_uv.write(frame_uv.astype("f4"))
         self._output.use()
         self._output.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         program = self._shade_program
         program["model_to_clip"].write(_matrix_bytes(model_to_clip(pose, self._frame_size)))
         program["rotation"].write(_matrix_bytes(pose.rotation))
+        program["use_frame"].value = live
+        program["fit_rotation"].write(_matrix_bytes(fit_pose.rotation if live else pose.rotation))
         program["light_direction"].value = LIGHT_DIRECTION
         program["ambient"].value = settings.ambient
         program["cartoon"].value = settings.style == "cartoon"
         program["output_bgr"].value = True
         program["atlas"].value = 0
+        program["frame"].value = 1
         self._atlas_texture.use(0)
+        self._frame_texture.use(1)
+        self._linear.use(1)
         # The nearest surface wins by depth; its seam weight goes to alpha for the CPU blend.
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
@@ -327,6 +350,7 @@ class FaceRenderer:
         program["outline"].value = False
         program["outline_width"].value = 0.0
         vao.render(moderngl.TRIANGLES, vertices=indices)
+        self._linear.clear(1)
         # GL runs asynchronously: finish() separates drawing time from the read-back's copy.
         ctx.finish()
         drawn = time.perf_counter()
