@@ -25,6 +25,7 @@ bench: setup
 	$(BIN)/python -m benchmarks.tracking_jitter
 	$(BIN)/python -m benchmarks.stage_timing
 	$(BIN)/python -m benchmarks.fit_synthetic
+	$(BIN)/python -m benchmarks.caricature_quality
 
 recordings: setup
 	$(BIN)/python -m pip install -q -e ".[recordings]"

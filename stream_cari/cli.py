@@ -23,6 +23,8 @@ from stream_cari.warp.caricature import STYLES, THRESHOLD_RULES, CaricatureParam
 
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
+DESCRIPTION = ("Textured, exaggerated 3D caricatures of faces in video, images and cameras, after Shu et al., "
+               "'3D Facial Caricaturing Based on Sparse Morphable Model' (2010).")
 
 
 def _non_negative_int(text: str) -> int:
@@ -120,7 +122,7 @@ def _add_caricature_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="stream-cari", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="stream-cari", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"stream-cari {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
     commands = parser.add_subparsers(dest="command", required=True)
