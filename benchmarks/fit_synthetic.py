@@ -166,12 +166,15 @@ def stage_times(sparse_model, builder) -> dict:
         "silhouette_ms": time_ms(lambda: fitter.silhouette_rows(fit.pose, shape), 300),
         "gauss_newton_step_ms": time_ms(lambda: fitter._gauss_newton_step(landmarks, weights, fit.pose, rows, shape[rows],
                                                                           fit.identity, fit.expression), 100),
-        "dense_model_ms": time_ms(lambda: builder.from_model(fit.identity, fit.expression), 50),
+        # A new identity each call (as while it settles) and the same one (the cached neutral + B α).
+        "dense_model_ms": time_ms(lambda: builder.from_model(fit.identity + rng.normal(0, 0.1, fit.identity.shape),
+                                                            fit.expression), 50),
+        "dense_model_cached_identity_ms": time_ms(lambda: builder.from_model(fit.identity, fit.expression), 50),
         "dense_tps_ms": time_ms(lambda: builder.from_sparse(fit.sparse60), 100),
-        "iterations": FitConfig().iterations,
+        "iterations": FitConfig().iterations, "video_iterations": FitConfig().video_iterations,
     }
     for iterations in (1, 2, 3, 4):
-        quick = MorphableFitter(sparse_model, FitConfig(iterations=iterations))
+        quick = MorphableFitter(sparse_model, FitConfig(video_iterations=iterations))
         timings[f"video_fit_{iterations}_iterations_ms"] = time_ms(
             lambda: quick.fit(landmarks + rng.normal(0.0, 0.3, landmarks.shape)), 100)
     return timings
