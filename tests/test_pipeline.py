@@ -125,3 +125,25 @@ def test_invalid_flag_values(tmp_path, astronaut_clip, capsys, flags, message):
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
     assert not list(tmp_path.iterdir())
+
+
+def test_the_api_example_runs(tmp_path, astronaut_clip, face_model_available):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    example = Path(__file__).resolve().parent.parent / "examples" / "caricature_video.py"
+    out = tmp_path / "example.mp4"
+    done = subprocess.run([sys.executable, str(example), str(astronaut_clip), str(out), "--frames", "6"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert read_back(out) == {"frames": 6, "size": (640, 480), "audio": ["aac"]}
+
+
+def test_render_again_draws_the_last_frame_in_another_mode(pipeline, frames):
+    pipeline.reset()
+    pipeline.set_render(RenderConfig())
+    overlay = pipeline.process(frames[0]).image
+    avatar = pipeline.render_again(frames[0], RenderConfig(mode="avatar"))
+    assert avatar.shape == overlay.shape and not np.array_equal(avatar, overlay)
+    assert (avatar[0, 0] == RenderConfig().background_bgr).all()
