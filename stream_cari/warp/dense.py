@@ -23,8 +23,9 @@ from stream_cari.model.sparse import sparse_vertex_ids
 from stream_cari.warp.tps import ThinPlateSpline
 
 #: Largest identity-coefficient change (standard deviations) for which the cached neutral + B α is
-#: reused: 0.01 of every mode at once moves a vertex by a fraction of a millimetre.
-IDENTITY_REUSE = 0.01
+#: reused. While a video's identity settles it moves by ~0.03 a frame; 0.05 of the strongest mode
+#: is 0.2 mm, and the caricature's anchors are placed exactly whatever the cache holds.
+IDENTITY_REUSE = 0.05
 
 
 class DenseFaceBuilder:
