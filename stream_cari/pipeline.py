@@ -5,8 +5,8 @@
 
 :class:`Pipeline` is the Python API (``stream-cari process`` and ``photo`` are
 thin layers over it, in :mod:`stream_cari.jobs`); the stages are small objects
-with a ``reset``. The fit runs BLAS on one thread: its products are small,
-and OpenBLAS's threads made them ten times slower on two cores.
+with a ``reset``. A frame runs with BLAS on one thread: its products are small,
+and OpenBLAS's threads made the fit ten times slower on two cores.
 """
 
 from __future__ import annotations
@@ -246,6 +246,7 @@ class Pipeline:
         self._head_centre_y = float(head[:, 1].min() + head[:, 1].max()) / 2.0
         self._head_height = float(head[:, 1].max() - head[:, 1].min())
         self._background: np.ndarray | None = None
+        self._background_key: tuple | None = None
         self._background_picture = self._load_background(config.render)
         self._track_id: int | None = None
         self._last_avatar: np.ndarray | None = None
@@ -256,6 +257,8 @@ class Pipeline:
         self.last_face: TrackedFace | None = None
         self.last_fit: FitResult | None = None
         self.last_caricature: np.ndarray | None = None
+        self._last_fitted: np.ndarray | None = None
+        self._last_normals: tuple[np.ndarray, np.ndarray] | None = None
 
     def __enter__(self) -> "Pipeline":
         return self
@@ -285,7 +288,7 @@ class Pipeline:
     def set_render(self, settings: RenderConfig) -> None:
         """Change mode, style or background from the next frame on (the feather width stays)."""
         self._background_picture = self._load_background(settings)
-        self._background = None
+        self._background_key = None
         self.config = replace(self.config, render=settings)
 
     def process(self, frame: Frame) -> RenderedFrame:
@@ -324,10 +327,9 @@ class Pipeline:
             self._track_id = result.face.track_id
         start = time.perf_counter()
         fitted, caricature = self.caricature(fit)
-        self.last_caricature = caricature
-        pose = self._draw_pose(fit.pose, frame)
+        self.last_caricature, self._last_fitted = caricature, fitted
         normals, face_normals = self.normals.with_faces(caricature)
-        facing = facing_camera(face_normals, pose.rotation)
+        self._last_normals = (normals, face_normals)
         timings["dense"] = (time.perf_counter() - start) * 1e3
         start = time.perf_counter()
         if self._bake_due(fit):
@@ -344,10 +346,7 @@ class Pipeline:
             self._uploaded_texture = self.texture.version
         timings["texture"] = (time.perf_counter() - start) * 1e3
         settings = self.config.render
-        base = frame.image if settings.mode == "overlay" else self._background_for(frame)
-        image = self.renderer.render(caricature, normals, pose, settings, base, facing, frame_bgr=frame.image,
-                                     fitted=fitted, fit_pose=fit.pose)
-        self._last_fitted = fitted
+        image = self._draw(frame, settings)
         timings["render"] = self.renderer.last_draw_ms
         timings["readback"] = self.renderer.last_readback_ms
         if settings.mode == "avatar":
@@ -362,17 +361,16 @@ class Pipeline:
         """
         if self.last_caricature is None or not self.last_fit:
             raise ValueError("render_again needs a previous frame with a face")
-        previous, self.config = self.config, replace(self.config, render=settings)
-        try:
-            pose = self._draw_pose(self.last_fit.pose, frame)
-            normals, face_normals = self.normals.with_faces(self.last_caricature)
-            base = frame.image if settings.mode == "overlay" else self._background_for(frame)
-            return self.renderer.render(self.last_caricature, normals, pose, settings, base,
-                                        facing_camera(face_normals, pose.rotation), frame_bgr=frame.image,
-                                        fitted=self._last_fitted, fit_pose=self.last_fit.pose)
-        finally:
-            self.config = previous
-            self._background = None
+        return self._draw(frame, settings)
+
+    def _draw(self, frame: Frame, settings: RenderConfig) -> np.ndarray:
+        """The last caricature drawn over the frame or the background, as ``settings`` say."""
+        pose = self._draw_pose(self.last_fit.pose, frame, settings)
+        normals, face_normals = self._last_normals
+        base = frame.image if settings.mode == "overlay" else self._background_for(frame, settings)
+        return self.renderer.render(self.last_caricature, normals, pose, settings, base,
+                                    facing_camera(face_normals, pose.rotation), frame_bgr=frame.image,
+                                    fitted=self._last_fitted, fit_pose=self.last_fit.pose)
 
     def _bake_due(self, fit: FitResult) -> bool:
         if self._last_bake is None or self._frames_since_bake + 1 >= BAKE_MAX_INTERVAL:
@@ -384,15 +382,20 @@ class Pipeline:
         turned = np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))) >= BAKE_ROTATION_DEG
         return bool(turned or np.abs(fit.expression - expression).max() >= BAKE_EXPRESSION_CHANGE)
 
-    def _background_for(self, frame: Frame) -> np.ndarray:
-        """The avatar's background at the frame's size: the picture, or the colour."""
-        shape = frame.image.shape
-        if self._background is None or self._background.shape != shape:
-            if self._background_picture is not None:
-                self._background = resize_image(self._background_picture, frame.size)
+    def _background_for(self, frame: Frame, settings: RenderConfig) -> np.ndarray:
+        """The avatar's background at the frame's size: the picture, or the colour (kept between frames)."""
+        key = (settings.background_image, settings.background_bgr, frame.image.shape)
+        if self._background_key != key:
+            if settings.background_image != self.config.render.background_image:
+                picture = self._load_background(settings)
             else:
-                colour = np.array(self.config.render.background_bgr, np.uint8)
-                self._background = np.broadcast_to(colour, shape).copy()
+                picture = self._background_picture
+            if picture is not None:
+                self._background = resize_image(picture, frame.size)
+            else:
+                colour = np.array(settings.background_bgr, np.uint8)
+                self._background = np.broadcast_to(colour, frame.image.shape).copy()
+            self._background_key = key
         return self._background
 
     @staticmethod
@@ -405,11 +408,10 @@ class Pipeline:
             return frame.image
         if self._last_avatar is not None and self._last_avatar.shape == frame.image.shape:
             return self._last_avatar
-        return self._background_for(frame)
+        return self._background_for(frame, self.config.render)
 
-    def _draw_pose(self, pose: Pose, frame: Frame) -> Pose:
+    def _draw_pose(self, pose: Pose, frame: Frame, settings: RenderConfig) -> Pose:
         """The camera: the person's pose (overlay, avatar following), or a centred frontal head."""
-        settings = self.config.render
         if settings.mode == "overlay":
             return pose
         turn = rotation_from_euler(settings.turntable_deg * np.sin(2 * np.pi * TURNTABLE_HZ * frame.timestamp_s),

@@ -170,6 +170,7 @@ class FaceRenderer:
         self._nearest = ctx.sampler(filter=(moderngl.NEAREST, moderngl.NEAREST), repeat_x=False, repeat_y=False)
         self._linear = ctx.sampler(filter=(moderngl.LINEAR, moderngl.LINEAR), repeat_x=False, repeat_y=False)
         self._frame_size: tuple[int, int] | None = None
+        self._uploaded_frame: np.ndarray | None = None
         #: Milliseconds of the last render's draw calls and of reading its pixels back.
         self.last_draw_ms = 0.0
         self.last_readback_ms = 0.0
@@ -187,6 +188,7 @@ class FaceRenderer:
                              self._output_colour, self._output_depth):
                 resource.release()
         ctx = self.ctx
+        self._uploaded_frame = None
         self._frame_texture = ctx.texture(size, 3, alignment=1)
         self._frame_texture.swizzle = "BGR1"  # frames arrive as OpenCV's B, G, R; shaders see R, G, B
         self._camera_depth = ctx.depth_texture(size)
@@ -209,9 +211,13 @@ class FaceRenderer:
         return int(chosen.size)
 
     def _upload_frame(self, frame_bgr: np.ndarray) -> None:
+        # A bake and the render that follows it draw from the same frame: upload it once.
+        if frame_bgr is self._uploaded_frame:
+            return
         height, width = frame_bgr.shape[:2]
         self._ensure_frame((width, height))
         self._frame_texture.write(np.ascontiguousarray(frame_bgr, np.uint8))
+        self._uploaded_frame = frame_bgr
 
     # -- the two passes ------------------------------------------------------------------------------
 
@@ -351,6 +357,8 @@ class FaceRenderer:
         program["outline_width"].value = 0.0
         vao.render(moderngl.TRIANGLES, vertices=indices)
         self._linear.clear(1)
+        # The caller may reuse the array for the next frame: the next render uploads again.
+        self._uploaded_frame = None
         # GL runs asynchronously: finish() separates drawing time from the read-back's copy.
         ctx.finish()
         drawn = time.perf_counter()
