@@ -21,11 +21,13 @@ Expression weights β ∈ [0, 1] (blendshapes C, ridge γ) are solved jointly wi
     min |A α + C β − r|²/σ² + |α|² + γ|β|²,   0 ≤ β ≤ 1,
 
 because solving them in turn lets the first absorb what belongs to the other
-(a wide mouth read as a smile). Pose comes from the scaled-orthographic solve
-of :mod:`stream_cari.fitting.camera`; pose and shape are alternated a few
-times, re-choosing the silhouette vertex of each cheek contour point for the
-current pose. Landmarks far off (Huber) are down-weighted and
-missing ones (NaN) dropped, so wild input gives a bounded, finite fit.
+(a wide mouth read as a smile). The pose starts from the scaled-orthographic
+solve of :mod:`stream_cari.fitting.camera`; then each Gauss–Newton round
+re-chooses the silhouette vertex of each cheek contour point for the current
+pose and solves pose increments, α and β together (alternating pose and shape
+instead zig-zags: scale and face size pull on each other). Landmarks far off
+(Huber) are down-weighted and missing ones (NaN) dropped, so wild input gives
+a bounded, finite fit.
 
 Over a video the identity is one person's: :class:`MorphableFitter` keeps the
 normal equations of past frames (decayed by a forgetting factor) and adds
@@ -145,8 +147,7 @@ class MorphableFitter:
         self.reset()
         if config.identity_method == "paper":
             # The paper's sample faces as coefficient vectors: S_i = mean + B c_i.
-            self._sample_coefficients = np.random.default_rng(0).standard_normal(
-                (config.paper_samples, identity_count))
+            self._sample_coefficients = model.sample_coefficients(config.paper_samples)
 
     def reset(self) -> None:
         """Forget the accumulated identity (the tracked person changed)."""

@@ -197,18 +197,16 @@ class SparseModel:
             landmark_rows=np.array([row_of[int(v)] for v in landmarks]),
         )
 
-    def shape(self, identity: np.ndarray, expression: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
-        """Model shape at ``rows`` (default the 60 sparse points); shape (n, 3), cm.
+    def sample_coefficients(self, count: int = 200, seed: int = 0) -> np.ndarray:
+        """Identity coefficients of the paper's sample faces, drawn from N(0, 1) (ICT's sampler).
 
-        Parameters
-        ----------
-        identity : ndarray, shape (100,)
-        expression : ndarray, shape (E,)
-        rows : ndarray of int, optional
+        Returns
+        -------
+        ndarray, shape (count, 100), float64
         """
-        rows = self.sparse_rows if rows is None else rows
-        return (self.mean[rows] + np.tensordot(identity, self.identity[:, rows], axes=1)
-                + np.tensordot(expression, self.expression[:, rows], axes=1))
+        if count < 1:
+            raise ValueError(f"count must be >= 1, got {count}")
+        return np.random.default_rng(seed).standard_normal((count, self.identity_count))
 
     def sample_faces(self, count: int = 200, seed: int = 0) -> np.ndarray:
         """The paper's raw SMM: ``count`` sample sparse faces, the columns of S (eq. 1).
@@ -221,8 +219,6 @@ class SparseModel:
         ndarray, shape (count, 60, 3), float64
             Sample sparse faces, cm.
         """
-        if count < 1:
-            raise ValueError(f"count must be >= 1, got {count}")
-        coefficients = np.random.default_rng(seed).standard_normal((count, self.identity_count))
+        coefficients = self.sample_coefficients(count, seed)
         sparse = self.identity[:, self.sparse_rows]
         return self.mean[self.sparse_rows] + np.tensordot(coefficients, sparse, axes=1)
