@@ -55,7 +55,7 @@ def side_texels(pipeline: Pipeline) -> np.ndarray:
     face[start:stop] = 1.0
     inner = np.zeros(model.vertex_count, np.float32)
     inner[face_region_vertices(model)] = 1.0
-    return pipeline.renderer.atlas_mask(face) & ~pipeline.renderer.atlas_mask(inner)
+    return pipeline.atlas_mask(face) & ~pipeline.atlas_mask(inner)
 
 
 def face_box(pipeline: Pipeline, shape: tuple[int, ...]) -> tuple[slice, slice]:
@@ -110,7 +110,7 @@ def measure_clip(path: Path, pipeline: Pipeline, max_frames: int, sides: np.ndar
                          if mode != "overlay"}
                 kept[frame.index] = contact_row(frame, {"overlay": rendered.image, **views}, path.stem)
     wall = time.perf_counter() - started
-    texture = pipeline.texture.texture()
+    texture = pipeline.texture_image()
     side_skin = float(skin_mask(texture[sides]).mean()) if with_face else float("nan")
     figures = {"frames_in": frames_in, "frames_out": frames_out, "frames_with_face": with_face,
                "fps": frames_in / wall, "side_skin_share": side_skin,

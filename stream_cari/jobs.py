@@ -12,6 +12,7 @@ import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from itertools import islice
 from pathlib import Path
 
 import numpy as np
@@ -104,13 +105,14 @@ def _timed_frames(source, report: JobReport) -> Iterator[Frame]:
         yield frame
 
 
-def _drive(source, report: JobReport, handle: Callable[[Frame], np.ndarray | None], video_path: Path | None,
-           max_frames: int | None, progress: Progress | None) -> None:
-    """Every frame of ``source`` through ``handle``; its images to ``video_path`` with the audio kept.
+def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterator[np.ndarray | None]],
+           video_path: Path | None, max_frames: int | None, progress: Progress | None) -> None:
+    """Every frame of ``source`` through ``stream``; its images to ``video_path`` with the audio kept.
 
-    Nothing is left under ``video_path`` when anything fails; a source that
-    yields no frame is an :class:`InputError`; a container that claims more
-    frames than decode is reported as a warning.
+    ``stream`` turns the frames into one image (or None, for no video) each,
+    in order; it may work ahead. Nothing is left under ``video_path`` when
+    anything fails; a source that yields no frame is an :class:`InputError`;
+    a container that claims more frames than decode is reported as a warning.
     """
     started = time.perf_counter()
     with source:
@@ -119,8 +121,8 @@ def _drive(source, report: JobReport, handle: Callable[[Frame], np.ndarray | Non
             sink = open_sink(video_path, source.size, source.fps, audio_from=source.audio_path,
                              single_frame=source.is_still)
         try:
-            for frame in _timed_frames(source, report):
-                image = handle(frame)
+            frames = islice(_timed_frames(source, report), max_frames)
+            for image in stream(frames):
                 report.frames_in += 1
                 if sink is not None and image is not None:
                     start = time.perf_counter()
@@ -129,8 +131,6 @@ def _drive(source, report: JobReport, handle: Callable[[Frame], np.ndarray | Non
                     report.frames_out += 1
                 if progress is not None:
                     progress(report.frames_in, report.frames_in_header, time.perf_counter() - started)
-                if max_frames is not None and report.frames_in >= max_frames:
-                    break
             if report.frames_in == 0:
                 raise InputError(f"input {source.path}: no frame could be decoded")
             if sink is not None:
@@ -212,7 +212,7 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
         report.stage_ms["draw"].append((time.perf_counter() - start) * 1e3)
         return drawn
 
-    _drive(source, report, handle, video_path, max_frames, progress)
+    _drive(source, report, lambda frames: map(handle, frames), video_path, max_frames, progress)
     if json_path is not None:
         write_json_atomic(json_path, {"input": str(source.path), "fps": source.fps, "frames": frames_json})
     return report
@@ -248,15 +248,15 @@ def run_process(input_path: str | Path | None = None, camera: int | None = None,
     source = open_source(input_path, camera)
     report = _report_for(source)
     with Pipeline(config) as pipeline:
-        def handle(frame: Frame) -> np.ndarray:
-            rendered = pipeline.process(frame)
-            report.frames_with_face += int(rendered.has_face)
-            report.detections += int("detect" in rendered.stage_ms)
-            for name, value in rendered.stage_ms.items():
-                report.stage_ms[name].append(value)
-            return rendered.image
+        def stream(frames: Iterator[Frame]) -> Iterator[np.ndarray]:
+            for rendered in pipeline.process_stream(frames):
+                report.frames_with_face += int(rendered.has_face)
+                report.detections += int("detect" in rendered.stage_ms)
+                for name, value in rendered.stage_ms.items():
+                    report.stage_ms[name].append(value)
+                yield rendered.image
 
-        _drive(source, report, handle, output_path, max_frames, progress)
+        _drive(source, report, stream, output_path, max_frames, progress)
     return report
 
 
@@ -305,7 +305,7 @@ def run_photo(image_path: str | Path, *, config: PipelineConfig = PipelineConfig
         if mesh_path is not None:
             model, atlas = pipeline.fit.face_model, pipeline.atlas
             write_mesh(mesh_path, pipeline.last_caricature, model.triangles, atlas.triangle_uvs, atlas.uvs,
-                       texture_rgb=pipeline.texture.texture())
+                       texture_rgb=pipeline.texture_image())
     if output_path is not None:
         sink = open_sink(output_path, frame.size, source.fps, single_frame=True)
         try:

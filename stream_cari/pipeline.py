@@ -5,13 +5,16 @@
 
 :class:`Pipeline` is the Python API (``stream-cari process`` and ``photo`` are
 thin layers over it, in :mod:`stream_cari.jobs`); the stages are small objects
-with a ``reset``. A frame runs with BLAS on one thread: its products are small,
-and OpenBLAS's threads made the fit ten times slower on two cores.
+with a ``reset``. The GL side runs on a thread of its own, so the next
+frame's tracking overlaps the last one's rendering.
 """
 
 from __future__ import annotations
 
 import time
+from collections import deque
+from collections.abc import Iterable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -50,6 +53,9 @@ BAKE_ROTATION_DEG = 2.0
 BAKE_EXPRESSION_CHANGE = 0.15
 BAKE_MAX_INTERVAL = 15
 BAKE_MIN_INTERVAL = 3
+#: Frames handed to the GL thread ahead of the one being returned by ``process_stream``: two keep
+#: both cores busy (29 fps at one, 30–31 at two or three on the embedded clips) for two frames of latency.
+STREAM_DEPTH = 2
 
 
 class LandmarkStage:
@@ -208,32 +214,37 @@ class PipelineConfig:
     render: RenderConfig = field(default_factory=RenderConfig)
 
 
-class Pipeline:
-    """Frames in, caricature frames out: the stages of one video, with their state.
+@dataclass(frozen=True)
+class DrawJob:
+    """What the front of the pipeline hands the render stage for one frame.
+
+    ``fit`` is falsy when there is no face; the meshes are then None.
+    """
+
+    frame: Frame
+    fit: FitResult
+    fitted: np.ndarray | None
+    caricature: np.ndarray | None
+    new_track: bool
+    settings: RenderConfig
+    stage_ms: dict[str, float]
+    reason: str = ""
+
+
+class RenderStage:
+    """The GL side of a frame: kept texture, bake policy, drawing, backgrounds.
+
+    It owns the GL context, so it is made, used and released on one thread
+    (the :class:`Pipeline`'s GL thread).
 
     Parameters
     ----------
-    config : PipelineConfig
-    face_model : FaceModel, optional
-        Default :func:`stream_cari.assets.load_face_model`.
-
-    Examples
-    --------
-    >>> from stream_cari.io.sources import open_source
-    >>> from stream_cari.pipeline import Pipeline, PipelineConfig
-    >>> with open_source("recordings/astronaut.mp4") as source, Pipeline() as pipeline:
-    ...     for frame in source:
-    ...         rendered = pipeline.process(frame)     # rendered.image: BGR caricature frame
+    model : FaceModel
+    config : RenderConfig
     """
 
-    def __init__(self, config: PipelineConfig = PipelineConfig(), face_model: FaceModel | None = None) -> None:
-        self.config = config
-        self.landmarks = LandmarkStage(config.tracking)
-        self.fit = FitStage(config.fit, face_model, config.tracking.smoothing)
-        model = self.fit.face_model
-        self.caricature = CaricatureStage(self.fit.sparse_model, DenseFaceBuilder(model), config.fit.dense_source,
-                                          config.caricature)
-        seam, overlay_triangles = overlay_region(model, config.render.feather_cm)
+    def __init__(self, model: FaceModel, config: RenderConfig) -> None:
+        seam, overlay_triangles = overlay_region(model, config.feather_cm)
         self.atlas = build_atlas(model)
         inner_vertices = face_region_vertices(model)
         self.renderer = FaceRenderer(model, self.atlas, seam, overlay_triangles, live_region(model, inner_vertices))
@@ -241,101 +252,50 @@ class Pipeline:
         inner[inner_vertices] = 1.0
         self.texture = FaceTexture(self.renderer.atlas_mask(inner))
         self.normals = VertexNormals(model.triangles, model.vertex_count)
-        self._blas = ThreadpoolController()
         head = model.neutral
         self._head_centre_y = float(head[:, 1].min() + head[:, 1].max()) / 2.0
         self._head_height = float(head[:, 1].max() - head[:, 1].min())
+        self.settings = config
         self._background: np.ndarray | None = None
         self._background_key: tuple | None = None
-        self._background_picture = self._load_background(config.render)
-        self._track_id: int | None = None
+        self._background_picture = self._load_background(config)
+        self._uploaded_texture = -1
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the person's texture and the last avatar."""
+        self.texture.reset()
         self._last_avatar: np.ndarray | None = None
         self._last_bake: tuple[np.ndarray, np.ndarray] | None = None
         self._frames_since_bake = 0
-        self._uploaded_texture = -1
-        #: The last frame's face, fit and caricature mesh (V, 3, cm), for callers that want more than pixels.
-        self.last_face: TrackedFace | None = None
-        self.last_fit: FitResult | None = None
-        self.last_caricature: np.ndarray | None = None
-        self._last_fitted: np.ndarray | None = None
-        self._last_normals: tuple[np.ndarray, np.ndarray] | None = None
-
-    def __enter__(self) -> "Pipeline":
-        return self
-
-    def __exit__(self, *exc_info) -> None:
-        self.close()
-
-    def close(self) -> None:
-        """Release the GL context."""
-        self.renderer.release()
-
-    def reset(self) -> None:
-        """Forget the tracked person: landmarks, identity, texture, last avatar."""
-        self.landmarks.reset()
-        self.fit.reset()
-        self.texture.reset()
-        self._track_id = None
-        self._last_avatar = None
-        self._last_bake = None
-        self.last_face = self.last_fit = self.last_caricature = None
-
-    def set_caricature(self, params: CaricatureParams) -> None:
-        """Change the exaggeration from the next frame on."""
-        self.caricature.params = params
-        self.config = replace(self.config, caricature=params)
+        self._last: tuple[FitResult, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]] | None = None
 
     def set_render(self, settings: RenderConfig) -> None:
-        """Change mode, style or background from the next frame on (the feather width stays)."""
+        """New drawing settings (the background picture is read now, so a bad path fails here)."""
         self._background_picture = self._load_background(settings)
         self._background_key = None
-        self.config = replace(self.config, render=settings)
+        self.settings = settings
 
-    def process(self, frame: Frame) -> RenderedFrame:
-        """One frame through every stage.
+    def release(self) -> None:
+        self.renderer.release()
 
-        BLAS is limited to one thread meanwhile: the frame's matrix products
-        are small, and idle OpenBLAS threads spinning on the second core cost
-        more than they give (the whole job runs 12 % faster this way).
-
-        Returns
-        -------
-        RenderedFrame
-            The caricature frame; without a face, the input unchanged (overlay)
-            or the last avatar frame (avatar).
-        """
-        with self._blas.limit(limits=1, user_api="blas"):
-            return self._process(frame)
-
-    def _process(self, frame: Frame) -> RenderedFrame:
-        timings: dict[str, float] = {}
-        result = self.landmarks(frame)
-        timings["landmarks"] = self.landmarks.tracker.last_landmarks_ms
-        timings["smoothing"] = self.landmarks.last_smoothing_ms
-        if result.detected:
-            timings["detect"] = self.landmarks.tracker.last_detect_ms
-        fit = self.fit(result.face, timestamp_s=frame.timestamp_s)
-        timings["fit"] = self.fit.last_fit_ms
-        self.last_face, self.last_fit = result.face, fit
+    def draw(self, job: DrawJob) -> RenderedFrame:
+        """Bake (when due), update the texture and draw one frame."""
+        frame, fit, timings = job.frame, job.fit, dict(job.stage_ms)
         if not fit:
-            return RenderedFrame(self._without_face(frame), frame.index, frame.timestamp_s, False, timings,
-                                 result.reason or fit.reason)
-        if result.face.track_id != self._track_id:
+            return RenderedFrame(self._without_face(frame, job.settings), frame.index, frame.timestamp_s, False,
+                                 timings, job.reason)
+        if job.new_track:
             # A new person: their texture starts empty (filled from what the first bake sees).
-            self.texture.reset()
-            self._last_bake = None
-            self._track_id = result.face.track_id
+            self.reset()
         start = time.perf_counter()
-        fitted, caricature = self.caricature(fit)
-        self.last_caricature, self._last_fitted = caricature, fitted
-        normals, face_normals = self.normals.with_faces(caricature)
-        self._last_normals = (normals, face_normals)
-        timings["dense"] = (time.perf_counter() - start) * 1e3
+        normals = self.normals.with_faces(job.caricature)
+        timings["dense"] = timings.get("dense", 0.0) + (time.perf_counter() - start) * 1e3
         start = time.perf_counter()
         if self._bake_due(fit):
-            fitted_normals, fitted_face_normals = self.normals.with_faces(fitted)
+            fitted_normals, fitted_face_normals = self.normals.with_faces(job.fitted)
             seen = facing_camera(fitted_face_normals, fit.pose.rotation)
-            self.texture.update(self.renderer.bake(frame.image, fitted, fitted_normals, fit.pose, seen))
+            self.texture.update(self.renderer.bake(frame.image, job.fitted, fitted_normals, fit.pose, seen))
             self._last_bake = (fit.pose.rotation, fit.expression)
             self._frames_since_bake = 0
         else:
@@ -345,32 +305,24 @@ class Pipeline:
             self.renderer.set_texture(atlas)
             self._uploaded_texture = self.texture.version
         timings["texture"] = (time.perf_counter() - start) * 1e3
-        settings = self.config.render
-        image = self._draw(frame, settings)
+        self._last = (fit, job.fitted, job.caricature, normals)
+        image = self.draw_again(frame, job.settings)
         timings["render"] = self.renderer.last_draw_ms
         timings["readback"] = self.renderer.last_readback_ms
-        if settings.mode == "avatar":
+        if job.settings.mode == "avatar":
             self._last_avatar = image
         return RenderedFrame(image, frame.index, frame.timestamp_s, True, timings)
 
-    def render_again(self, frame: Frame, settings: RenderConfig) -> np.ndarray:
-        """The last processed frame drawn with other settings, without tracking or fitting again.
-
-        ``frame`` must be the frame last given to :meth:`process` (it supplies
-        the overlay's picture and the turntable's time).
-        """
-        if self.last_caricature is None or not self.last_fit:
-            raise ValueError("render_again needs a previous frame with a face")
-        return self._draw(frame, settings)
-
-    def _draw(self, frame: Frame, settings: RenderConfig) -> np.ndarray:
-        """The last caricature drawn over the frame or the background, as ``settings`` say."""
-        pose = self._draw_pose(self.last_fit.pose, frame, settings)
-        normals, face_normals = self._last_normals
+    def draw_again(self, frame: Frame, settings: RenderConfig) -> np.ndarray:
+        """The last drawn caricature over ``frame`` (or the background) as ``settings`` say."""
+        if self._last is None:
+            raise ValueError("nothing to draw again: no frame with a face since the last reset")
+        fit, fitted, caricature, (normals, face_normals) = self._last
+        pose = self._draw_pose(fit.pose, frame, settings)
         base = frame.image if settings.mode == "overlay" else self._background_for(frame, settings)
-        return self.renderer.render(self.last_caricature, normals, pose, settings, base,
+        return self.renderer.render(caricature, normals, pose, settings, base,
                                     facing_camera(face_normals, pose.rotation), frame_bgr=frame.image,
-                                    fitted=self._last_fitted, fit_pose=self.last_fit.pose)
+                                    fitted=fitted, fit_pose=fit.pose)
 
     def _bake_due(self, fit: FitResult) -> bool:
         if self._last_bake is None or self._frames_since_bake + 1 >= BAKE_MAX_INTERVAL:
@@ -386,7 +338,7 @@ class Pipeline:
         """The avatar's background at the frame's size: the picture, or the colour (kept between frames)."""
         key = (settings.background_image, settings.background_bgr, frame.image.shape)
         if self._background_key != key:
-            if settings.background_image != self.config.render.background_image:
+            if settings.background_image != self.settings.background_image:
                 picture = self._load_background(settings)
             else:
                 picture = self._background_picture
@@ -400,15 +352,14 @@ class Pipeline:
 
     @staticmethod
     def _load_background(settings: RenderConfig) -> np.ndarray | None:
-        """Read the avatar's background picture now, so a bad path fails before any frame."""
         return load_colour_image(settings.background_image) if settings.background_image is not None else None
 
-    def _without_face(self, frame: Frame) -> np.ndarray:
-        if self.config.render.mode == "overlay":
+    def _without_face(self, frame: Frame, settings: RenderConfig) -> np.ndarray:
+        if settings.mode == "overlay":
             return frame.image
         if self._last_avatar is not None and self._last_avatar.shape == frame.image.shape:
             return self._last_avatar
-        return self._background_for(frame, self.config.render)
+        return self._background_for(frame, settings)
 
     def _draw_pose(self, pose: Pose, frame: Frame, settings: RenderConfig) -> Pose:
         """The camera: the person's pose (overlay, avatar following), or a centred frontal head."""
@@ -421,3 +372,159 @@ class Pipeline:
         width, height = frame.size
         scale = AVATAR_HEAD_FRACTION * height / self._head_height
         return Pose(turn, np.array([width / 2.0, height / 2.0 + scale * self._head_centre_y]), scale)
+
+
+class Pipeline:
+    """Frames in, caricature frames out: the stages of one video, with their state.
+
+    Tracking, fitting and the meshes run on the caller's thread; the GL side
+    (:class:`RenderStage`) on a thread of its own. :meth:`process` waits for
+    each frame; :meth:`process_stream` keeps the next frame's tracking and
+    fitting going while the last one renders, which overlaps the software
+    rasteriser's threads with the rest and is how ``stream-cari process``
+    runs. While a frame is processed BLAS runs on one thread: its products are
+    small, and idle OpenBLAS threads spinning on the second core cost more
+    than they give.
+
+    Parameters
+    ----------
+    config : PipelineConfig
+    face_model : FaceModel, optional
+        Default :func:`stream_cari.assets.load_face_model`.
+
+    Examples
+    --------
+    >>> from stream_cari.io.sources import open_source
+    >>> from stream_cari.pipeline import Pipeline, PipelineConfig
+    >>> with open_source("recordings/astronaut.mp4") as source, Pipeline() as pipeline:
+    ...     for rendered in pipeline.process_stream(source):
+    ...         image = rendered.image          # BGR caricature frame
+    """
+
+    def __init__(self, config: PipelineConfig = PipelineConfig(), face_model: FaceModel | None = None) -> None:
+        self.config = config
+        self.landmarks = LandmarkStage(config.tracking)
+        self.fit = FitStage(config.fit, face_model, config.tracking.smoothing)
+        model = self.fit.face_model
+        self.caricature = CaricatureStage(self.fit.sparse_model, DenseFaceBuilder(model), config.fit.dense_source,
+                                          config.caricature)
+        self._blas = ThreadpoolController()
+        self._gl = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stream-cari-gl")
+        try:
+            self._render = self._gl.submit(RenderStage, model, config.render).result()
+        except BaseException:
+            self._gl.shutdown()
+            raise
+        self.atlas = self._render.atlas
+        self._track_id: int | None = None
+        #: The latest frame's face, fit and caricature mesh (V, 3, cm), for callers that want more than
+        #: pixels; with :meth:`process_stream` "latest" is the frame being tracked, one ahead of the output.
+        self.last_face: TrackedFace | None = None
+        self.last_fit: FitResult | None = None
+        self.last_caricature: np.ndarray | None = None
+
+    def __enter__(self) -> "Pipeline":
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Release the GL context and its thread."""
+        try:
+            self._gl.submit(self._render.release).result()
+        finally:
+            self._gl.shutdown()
+
+    def reset(self) -> None:
+        """Forget the tracked person: landmarks, identity, texture, last avatar."""
+        self.landmarks.reset()
+        self.fit.reset()
+        self.caricature.builder.reset()
+        self._gl.submit(self._render.reset).result()
+        self._track_id = None
+        self.last_face = self.last_fit = self.last_caricature = None
+
+    def set_caricature(self, params: CaricatureParams) -> None:
+        """Change the exaggeration from the next frame on."""
+        self.caricature.params = params
+        self.config = replace(self.config, caricature=params)
+
+    def set_render(self, settings: RenderConfig) -> None:
+        """Change mode, style or background from the next frame on (the feather width stays)."""
+        self._gl.submit(self._render.set_render, settings).result()
+        self.config = replace(self.config, render=settings)
+
+    def texture_image(self) -> np.ndarray:
+        """The person's current atlas texture, RGB, bottom row first (a copy)."""
+        return self._gl.submit(lambda: self._render.texture.texture().copy()).result()
+
+    def atlas_mask(self, vertex_flags: np.ndarray) -> np.ndarray:
+        """A per-vertex flag rasterised into the atlas; see :meth:`FaceRenderer.atlas_mask`."""
+        return self._gl.submit(self._render.renderer.atlas_mask, vertex_flags).result()
+
+    def process(self, frame: Frame) -> RenderedFrame:
+        """One frame through every stage, waiting for its picture.
+
+        Returns
+        -------
+        RenderedFrame
+            The caricature frame; without a face, the input unchanged (overlay)
+            or the last avatar frame (avatar).
+        """
+        with self._blas.limit(limits=1, user_api="blas"):
+            return self._gl.submit(self._render.draw, self._front(frame)).result()
+
+    def process_stream(self, frames: Iterable[Frame]) -> Iterator[RenderedFrame]:
+        """Every frame through every stage, in order, the next one tracked while the last renders.
+
+        Yields
+        ------
+        RenderedFrame
+            One per input frame, in input order.
+        """
+        pending: deque[Future] = deque()
+        with self._blas.limit(limits=1, user_api="blas"):
+            try:
+                for frame in frames:
+                    pending.append(self._gl.submit(self._render.draw, self._front(frame)))
+                    while len(pending) > STREAM_DEPTH:
+                        yield pending.popleft().result()
+                while pending:
+                    yield pending.popleft().result()
+            finally:
+                for future in pending:
+                    future.cancel()
+                for future in pending:
+                    if not future.cancelled():
+                        future.exception()
+
+    def render_again(self, frame: Frame, settings: RenderConfig) -> np.ndarray:
+        """The last processed frame drawn with other settings, without tracking or fitting again.
+
+        ``frame`` must be the frame last given to :meth:`process` (it supplies
+        the overlay's picture and the turntable's time).
+        """
+        return self._gl.submit(self._render.draw_again, frame, settings).result()
+
+    def _front(self, frame: Frame) -> DrawJob:
+        """Landmarks, fit and meshes for one frame: everything before the GL side."""
+        timings: dict[str, float] = {}
+        result = self.landmarks(frame)
+        timings["landmarks"] = self.landmarks.tracker.last_landmarks_ms
+        timings["smoothing"] = self.landmarks.last_smoothing_ms
+        if result.detected:
+            timings["detect"] = self.landmarks.tracker.last_detect_ms
+        fit = self.fit(result.face, timestamp_s=frame.timestamp_s)
+        timings["fit"] = self.fit.last_fit_ms
+        self.last_face, self.last_fit = result.face, fit
+        settings = self.config.render
+        if not fit:
+            return DrawJob(frame, fit, None, None, False, settings, timings, result.reason or fit.reason)
+        new_track = result.face.track_id != self._track_id
+        self._track_id = result.face.track_id
+        start = time.perf_counter()
+        fitted, caricature = self.caricature(fit)
+        self.last_caricature = caricature
+        timings["dense"] = (time.perf_counter() - start) * 1e3
+        return DrawJob(frame, fit, fitted, caricature, new_track, settings, timings)

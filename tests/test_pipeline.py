@@ -147,3 +147,24 @@ def test_render_again_draws_the_last_frame_in_another_mode(pipeline, frames):
     avatar = pipeline.render_again(frames[0], RenderConfig(mode="avatar"))
     assert avatar.shape == overlay.shape and not np.array_equal(avatar, overlay)
     assert (avatar[0, 0] == RenderConfig().background_bgr).all()
+
+
+def test_stream_gives_the_same_frames_in_order_as_one_by_one(pipeline, frames):
+    pipeline.reset()
+    pipeline.set_caricature(CaricatureParams())
+    one_by_one = [pipeline.process(frame) for frame in frames[:8]]
+    pipeline.reset()
+    streamed = list(pipeline.process_stream(iter(frames[:8])))
+    assert [r.index for r in streamed] == [f.index for f in frames[:8]]
+    for a, b in zip(one_by_one, streamed):
+        np.testing.assert_array_equal(a.image, b.image)
+
+
+def test_an_error_in_the_stream_reaches_the_caller(pipeline, frames):
+    from stream_cari.types import Frame
+
+    broken = Frame(np.zeros((4, 4), np.uint8), 0, 0.0)  # not a colour image
+    with pytest.raises(Exception):
+        list(pipeline.process_stream(iter([frames[0], broken, frames[1]])))
+    pipeline.reset()
+    assert pipeline.process(frames[0]).has_face, "the pipeline still works afterwards"

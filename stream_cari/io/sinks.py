@@ -30,6 +30,11 @@ VIDEO_PIXEL_FORMAT = "yuv420p"
 #: x264 quality (constant rate factor): 18 is visually lossless, keeping
 #: landmark overlays crisp.
 VIDEO_CRF = "18"
+#: x264 speed preset. The encoder shares two cores with tracking and software rendering, and
+#: PyAV holds the GIL while it encodes: "superfast" takes a third less time per frame than
+#: "veryfast" (the caricature job goes from 28 to 30 fps) for files about twice as large at
+#: the same quality factor.
+VIDEO_PRESET = "superfast"
 #: Audio codecs MP4/MKV/MOV can carry as they are; others are re-encoded to AAC.
 COPYABLE_AUDIO = {"aac", "mp3", "opus", "alac", "ac3", "eac3", "flac"}
 
@@ -171,7 +176,7 @@ class VideoFileSink(_AtomicSink):
             self._video.width = self.size[0] + self._pad[0]
             self._video.height = self.size[1] + self._pad[1]
             self._video.pix_fmt = VIDEO_PIXEL_FORMAT
-            self._video.options = {"crf": VIDEO_CRF, "preset": "veryfast"}
+            self._video.options = {"crf": VIDEO_CRF, "preset": VIDEO_PRESET}
             self._video.codec_context.time_base = Fraction(1, 1) / rate
             self._add_audio_stream()
         except (av.FFmpegError, OSError) as exc:

@@ -48,6 +48,10 @@ class DenseFaceBuilder:
         self._identity = model.identity_basis.reshape(model.identity_basis.shape[0], vertex_count * 3)
         self._expression = model.expression_basis.reshape(model.expression_basis.shape[0], vertex_count * 3)
         self._neutral = model.neutral.reshape(-1)
+        self.reset()
+
+    def reset(self) -> None:
+        """Drop the cached identity shape (a new person, or a fresh start)."""
         self._identity_key: np.ndarray | None = None
         self._identity_shape = self._neutral
 
