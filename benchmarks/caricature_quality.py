@@ -12,7 +12,8 @@ the benchmark reports:
 * **side skin**: the share of the texture's side texels (face part, outside
   the landmark outline) that the skin model calls skin at the end of the
   clip — hair or background baked in shows as a low share;
-* per-stage median / p95 ms and frames per second.
+* per-stage median / p95 ms of that pass, and the frames per second of the
+  real job (``stream-cari process``, streamed, encoding included) on the clip.
 
 It writes ``benchmarks/results/caricature_quality.json`` and a contact sheet,
 ``caricature_contact_sheet.png``: per clip two frames, input beside overlay,
@@ -26,7 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
+import tempfile
 from collections import defaultdict
 from pathlib import Path
 
@@ -36,6 +37,7 @@ import numpy as np
 from benchmarks.common import REPO_ROOT, RESULTS_DIR, shared_dir, write_json
 from stream_cari.config import RenderConfig
 from stream_cari.io.sources import open_source
+from stream_cari.jobs import run_process
 from stream_cari.model.sparse import face_region_vertices
 from stream_cari.pipeline import STAGES, Pipeline, PipelineConfig
 from stream_cari.warp.skin import skin_mask
@@ -85,7 +87,6 @@ def measure_clip(path: Path, pipeline: Pipeline, max_frames: int, sides: np.ndar
     still_out, still_in = [], []
     previous = None
     kept = {}
-    started = time.perf_counter()
     with open_source(path) as source:
         total = min(getattr(source, "frames_in_header", 0) or max_frames, max_frames)
         picks = {total // 3, (2 * total) // 3}
@@ -109,11 +110,12 @@ def measure_clip(path: Path, pipeline: Pipeline, max_frames: int, sides: np.ndar
                 views = {mode: pipeline.render_again(frame, settings) for mode, settings in MODES.items()
                          if mode != "overlay"}
                 kept[frame.index] = contact_row(frame, {"overlay": rendered.image, **views}, path.stem)
-    wall = time.perf_counter() - started
     texture = pipeline.texture_image()
     side_skin = float(skin_mask(texture[sides]).mean()) if with_face else float("nan")
+    with tempfile.TemporaryDirectory() as scratch:
+        job = run_process(path, output_path=Path(scratch) / "job.mp4", max_frames=max_frames).summary()
     figures = {"frames_in": frames_in, "frames_out": frames_out, "frames_with_face": with_face,
-               "fps": frames_in / wall, "side_skin_share": side_skin,
+               "fps": job["fps"], "side_skin_share": side_skin,
                "stages": {name: {"median_ms": float(np.median(v)), "p95_ms": float(np.percentile(v, 95))}
                           for name in STAGES if (v := stages.get(name))}}
     if still_out:

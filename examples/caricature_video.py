@@ -8,6 +8,7 @@ The same objects ``stream-cari process`` drives: a source, a Pipeline and a sink
 from __future__ import annotations
 
 import argparse
+from itertools import islice
 from pathlib import Path
 
 from stream_cari.config import RenderConfig
@@ -29,11 +30,9 @@ def main() -> int:
     with open_source(args.input) as source, Pipeline(config) as pipeline:
         sink = open_sink(args.output, source.size, source.fps, audio_from=source.audio_path)
         try:
-            for count, frame in enumerate(source, start=1):
-                rendered = pipeline.process(frame)
+            # process_stream renders on the pipeline's GL thread while it tracks the next frames.
+            for rendered in pipeline.process_stream(islice(source, args.frames)):
                 sink.write(rendered.image)
-                if args.frames is not None and count >= args.frames:
-                    break
             sink.close()
         except BaseException:
             sink.abort()
