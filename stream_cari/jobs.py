@@ -148,6 +148,15 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
     report.wall_s = time.perf_counter() - started
 
 
+def _build(source, make: Callable):
+    """``make()``, closing ``source`` if it fails (a missing model, no OpenGL): the job never started."""
+    try:
+        return make()
+    except BaseException:
+        source.close()
+        raise
+
+
 def _report_for(source) -> JobReport:
     return JobReport(input=str(source.path), frames_in_header=getattr(source, "frames_in_header", 0))
 
@@ -187,8 +196,8 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
     """
     source = open_source(input_path, camera)
     report = _report_for(source)
-    stage = LandmarkStage(config)
-    fit_stage = FitStage(fit_config, smoothing=config.smoothing) if json_path is not None else None
+    stage, fit_stage = _build(source, lambda: (
+        LandmarkStage(config), FitStage(fit_config, smoothing=config.smoothing) if json_path is not None else None))
     frames_json = []
 
     def handle(frame: Frame) -> np.ndarray | None:
@@ -247,7 +256,8 @@ def run_process(input_path: str | Path | None = None, camera: int | None = None,
     """
     source = open_source(input_path, camera)
     report = _report_for(source)
-    with Pipeline(config) as pipeline:
+    pipeline = _build(source, lambda: Pipeline(config))
+    with pipeline:
         def stream(frames: Iterator[Frame]) -> Iterator[np.ndarray]:
             for rendered in pipeline.process_stream(frames):
                 report.frames_with_face += int(rendered.has_face)

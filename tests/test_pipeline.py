@@ -97,6 +97,7 @@ def test_process_writes_every_frame_with_audio_and_a_changed_face(tmp_path, astr
     assert read_back(out) == {"frames": 150, "size": (640, 480), "audio": ["aac"]}
     summary = json.loads(report.read_text())
     assert summary["frames_in"] == summary["frames_out"] == summary["frames_with_face"] == 150
+    assert summary["detections"] == 1, "detection runs once, then the face is tracked"
     for stage in ("decode", "landmarks", "fit", "dense", "texture", "render", "readback", "encode"):
         assert summary["stages"][stage]["median_ms"] > 0 and summary["stages"][stage]["p95_ms"] > 0
     with av.open(str(astronaut_clip)) as original, av.open(str(out)) as written:
