@@ -231,6 +231,12 @@ class RenderConfig:
         Overlay: how far in from the face's border the caricature fades in.
     outline_cm : float
         Cartoon outline width.
+    texture_scale : float
+        Size of the kept texture relative to the full 768 × 512 atlas. Half
+        (the default) is enough for video, where the inner face is drawn from
+        the live frame and the texture covers the sides, and it makes baking
+        and filling four times cheaper; ``photo`` always uses at least the
+        full size, for the exported mesh.
     """
 
     mode: str = "overlay"
@@ -242,6 +248,7 @@ class RenderConfig:
     ambient: float = 0.6
     feather_cm: float = 1.5
     outline_cm: float = 0.12
+    texture_scale: float = 0.5
 
     def __post_init__(self) -> None:
         for name, allowed in (("mode", RENDER_MODES), ("style", RENDER_STYLES), ("camera", AVATAR_CAMERAS)):
@@ -254,3 +261,5 @@ class RenderConfig:
         for name in ("feather_cm", "outline_cm", "turntable_deg"):
             if getattr(self, name) < 0.0:
                 raise InputError(f"render {name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 < self.texture_scale <= 4.0:
+            raise InputError(f"render texture_scale must be in (0, 4], got {self.texture_scale}")

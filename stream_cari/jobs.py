@@ -11,7 +11,7 @@ import json
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from itertools import islice
 from pathlib import Path
 
@@ -28,6 +28,8 @@ from stream_cari.pipeline import STAGES, FitStage, LandmarkStage, Pipeline, Pipe
 from stream_cari.types import Frame, TrackedFace
 
 Progress = Callable[[int, int, float], None]
+#: Texture size of ``photo`` (relative to the full atlas): its mesh file carries the texture.
+PHOTO_TEXTURE_SCALE = 1.0
 
 
 @dataclass
@@ -305,7 +307,9 @@ def run_photo(image_path: str | Path, *, config: PipelineConfig = PipelineConfig
         if not source.is_still:
             raise InputError(f"input {source.path}: photo takes one image; use `stream-cari process` for video")
         frame = next(iter(source))
-    with Pipeline(config) as pipeline:
+    # The exported mesh carries the texture: at least the full atlas size.
+    render = replace(config.render, texture_scale=max(config.render.texture_scale, PHOTO_TEXTURE_SCALE))
+    with Pipeline(replace(config, render=render)) as pipeline:
         rendered = pipeline.process(frame)
         if not rendered.has_face:
             raise InputError(f"input {source.path}: no face found ({rendered.reason})")

@@ -245,7 +245,7 @@ class RenderStage:
 
     def __init__(self, model: FaceModel, config: RenderConfig) -> None:
         seam, overlay_triangles = overlay_region(model, config.feather_cm)
-        self.atlas = build_atlas(model)
+        self.atlas = build_atlas(model, config.texture_scale)
         inner_vertices = face_region_vertices(model)
         self.renderer = FaceRenderer(model, self.atlas, seam, overlay_triangles, live_region(model, inner_vertices))
         inner = np.zeros(model.vertex_count, np.float32)

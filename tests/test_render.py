@@ -159,3 +159,13 @@ def test_inner_face_takes_the_current_frame(renderer, face_model):
     assert out[side[1], side[0], 1] > 150 and out[side[1], side[0], 0] < 50
     without = renderer.render(face_model.neutral, normals, pose, settings, frame * 0)
     assert without[nose[1], nose[0], 1] > 200, "without a frame the kept texture shows"
+
+
+def test_atlas_scale_keeps_the_layout(face_model):
+    from stream_cari.model.atlas import build_atlas
+
+    full, half = build_atlas(face_model), build_atlas(face_model, 0.5)
+    assert full.size == (768, 512) and half.size == (384, 256)
+    np.testing.assert_array_equal(full.uvs, half.uvs)
+    with pytest.raises(ValueError, match="scale"):
+        build_atlas(face_model, 0.0)

@@ -15,7 +15,10 @@ the resolution it needs and the rest smaller:
     +-----------------+--------+
 
 Atlas coordinates are GL's: (0, 0) at the bottom-left, and texture arrays
-are stored bottom row first (as GL reads and writes them).
+are stored bottom row first (as GL reads and writes them). The coordinates
+are normalised, so the same layout serves any texture size: video uses half
+of it (the inner face comes from the live frame there, the kept texture only
+covers the sides), a photo's mesh the full size.
 
 Pure numpy.
 """
@@ -82,8 +85,17 @@ def _into_tile(uv: np.ndarray, tile: tuple[int, int, int, int]) -> np.ndarray:
     return np.column_stack([(x0 + uv[:, 0] * width) / ATLAS_WIDTH, (y0 + uv[:, 1] * height) / ATLAS_HEIGHT])
 
 
-def build_atlas(model: FaceModel) -> Atlas:
-    """Pack the model's UVs into the atlas (see module docstring)."""
+def build_atlas(model: FaceModel, scale: float = 1.0) -> Atlas:
+    """Pack the model's UVs into the atlas (see module docstring).
+
+    Parameters
+    ----------
+    model : FaceModel
+    scale : float
+        Texture size relative to the 768 × 512 layout.
+    """
+    if not 0.0 < scale <= 4.0:
+        raise ValueError(f"scale must be in (0, 4], got {scale}")
     corners_uv = model.uvs[model.triangle_uvs.reshape(-1)].astype(np.float64)
     # Each triangle goes by its first corner's part; a part never shares a triangle with another.
     triangle_vertex = np.repeat(model.triangles[:, 0], 3)
@@ -101,4 +113,5 @@ def build_atlas(model: FaceModel) -> Atlas:
     packed[in_left] = _into_tile(corners_uv[in_left], EYE_LEFT_TILE)
     packed[in_right] = _into_tile(corners_uv[in_right], EYE_RIGHT_TILE)
     unique, inverse = np.unique(packed.round(7), axis=0, return_inverse=True)
-    return Atlas(uvs=unique.astype(np.float32), triangle_uvs=inverse.reshape(-1, 3).astype(np.int32))
+    size = (round(ATLAS_WIDTH * scale), round(ATLAS_HEIGHT * scale))
+    return Atlas(uvs=unique.astype(np.float32), triangle_uvs=inverse.reshape(-1, 3).astype(np.int32), size=size)
