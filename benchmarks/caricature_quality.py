@@ -12,6 +12,10 @@ the benchmark reports:
 * **side skin**: the share of the texture's side texels (face part, outside
   the landmark outline) that the skin model calls skin at the end of the
   clip — hair or background baked in shows as a low share;
+* the two threshold rules of eq. 13–15 side by side on the clip's fits: how
+  far the default (symmetric, |D| > T) and the printed (D > T) rule move the
+  sparse face from the person's (mean mm), and the share of coordinates each
+  exaggerates;
 * per-stage median / p95 ms of that pass, and the frames per second of the
   real job (``stream-cari process``, streamed, encoding included) on the clip.
 
@@ -29,6 +33,7 @@ import argparse
 import json
 import tempfile
 from collections import defaultdict
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -40,6 +45,7 @@ from stream_cari.io.sources import open_source
 from stream_cari.jobs import run_process
 from stream_cari.model.sparse import face_region_vertices
 from stream_cari.pipeline import STAGES, Pipeline, PipelineConfig
+from stream_cari.warp.caricature import THRESHOLD_RULES, caricature_sparse, passes_threshold
 from stream_cari.warp.skin import skin_mask
 
 STILL_SEGMENT = (10, 45)
@@ -66,6 +72,17 @@ def face_box(pipeline: Pipeline, shape: tuple[int, ...]) -> tuple[slice, slice]:
     return slice(y0, min(int(box.y + box.height), shape[0])), slice(x0, min(int(box.x + box.width), shape[1]))
 
 
+def threshold_effect(pipeline: Pipeline, rule: str) -> tuple[float, float]:
+    """For the last fit: mean |S_c − S_p| (mm) under a threshold rule, and the share of coordinates pushed."""
+    stage = pipeline.caricature
+    person = stage.mean_sparse + np.tensordot(pipeline.last_fit.identity,
+                                              pipeline.fit.sparse_model.identity[:, :60], axes=1)
+    params = replace(stage.params, threshold=rule)
+    exaggerated = caricature_sparse(stage.mean_sparse, person, params)
+    pushed = passes_threshold(person - stage.mean_sparse, rule)
+    return float(np.linalg.norm(exaggerated - person, axis=1).mean() * 10.0), float(pushed.mean())
+
+
 def tile(image: np.ndarray) -> np.ndarray:
     scale = TILE_HEIGHT / image.shape[0]
     return cv2.resize(image, (round(image.shape[1] * scale), TILE_HEIGHT), interpolation=cv2.INTER_AREA)
@@ -87,6 +104,7 @@ def measure_clip(path: Path, pipeline: Pipeline, max_frames: int, sides: np.ndar
     still_out, still_in = [], []
     previous = None
     kept = {}
+    rules = {rule: {"moved_mm": [], "pushed_share": []} for rule in THRESHOLD_RULES}
     with open_source(path) as source:
         total = min(getattr(source, "frames_in_header", 0) or max_frames, max_frames)
         picks = {total // 3, (2 * total) // 3}
@@ -106,6 +124,11 @@ def measure_clip(path: Path, pipeline: Pipeline, max_frames: int, sides: np.ndar
                                             - previous[0][rows, columns]).mean())
                     still_in.append(np.abs(frame.image[rows, columns].astype(int) - previous[1][rows, columns]).mean())
                 previous = (rendered.image, frame.image)
+            if rendered.has_face:
+                for rule in THRESHOLD_RULES:
+                    moved = threshold_effect(pipeline, rule)
+                    rules[rule]["moved_mm"].append(moved[0])
+                    rules[rule]["pushed_share"].append(moved[1])
             if frame.index in picks and rendered.has_face:
                 views = {mode: pipeline.render_again(frame, settings) for mode, settings in MODES.items()
                          if mode != "overlay"}
@@ -116,6 +139,8 @@ def measure_clip(path: Path, pipeline: Pipeline, max_frames: int, sides: np.ndar
         job = run_process(path, output_path=Path(scratch) / "job.mp4", max_frames=max_frames).summary()
     figures = {"frames_in": frames_in, "frames_out": frames_out, "frames_with_face": with_face,
                "fps": job["fps"], "side_skin_share": side_skin,
+               "threshold_rules": {rule: {k: float(np.mean(v)) if v else float("nan") for k, v in figures.items()}
+                                   for rule, figures in rules.items()},
                "stages": {name: {"median_ms": float(np.median(v)), "p95_ms": float(np.percentile(v, 95))}
                           for name in STAGES if (v := stages.get(name))}}
     if still_out:
@@ -151,6 +176,10 @@ def main() -> int:
             print(f"{clip.name:<24} {figures['frames_in']:>5} in {figures['frames_out']:>5} out "
                   f"{figures['frames_with_face']:>5} face  {figures['fps']:5.1f} fps  still-face change {still:>13}"
                   f"  side skin {figures['side_skin_share']:.0%}")
+            rules = figures["threshold_rules"]
+            print("    eq. 13–15: " + "; ".join(
+                f"{rule} moves the sparse face {r['moved_mm']:.1f} mm, pushes {r['pushed_share']:.0%} of coordinates"
+                for rule, r in rules.items()))
     width = max(row.shape[1] for row in sheet_rows)
     sheet = np.vstack([np.pad(row, ((0, 0), (0, width - row.shape[1]), (0, 0))) for row in sheet_rows])
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)

@@ -112,10 +112,17 @@ def exaggerate_difference(mean: np.ndarray, person: np.ndarray, strengths: np.nd
         S_a + b D where the difference passes, S_p elsewhere.
     """
     difference = person - mean
-    limit = THRESHOLD_FRACTION * np.abs(difference).max(axis=0)
-    passes = np.abs(difference) > limit if threshold == "symmetric" else difference > limit
     exaggerated = mean + (1.0 + strengths[:, None]) * difference
-    return np.where(passes, exaggerated, person)
+    return np.where(passes_threshold(difference, threshold), exaggerated, person)
+
+
+def passes_threshold(difference: np.ndarray, threshold: str) -> np.ndarray:
+    """Which coordinates of S_p − S_a are exaggerated: past 20 % of the axis's largest |difference|.
+
+    ``"symmetric"`` tests |D| > T, ``"positive"`` D > T as printed; (n, 3) → (n, 3) bool.
+    """
+    limit = THRESHOLD_FRACTION * np.abs(difference).max(axis=0)
+    return np.abs(difference) > limit if threshold == "symmetric" else difference > limit
 
 
 def caricature_sparse(mean: np.ndarray, person: np.ndarray, params: CaricatureParams) -> np.ndarray:
