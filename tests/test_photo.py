@@ -103,3 +103,18 @@ def test_photo_picture_and_textured_meshes(face_image, tmp_path):
     assert {p.name for p in tmp_path.iterdir()} >= {"cari.obj", "cari.mtl", "cari_texture.png", "cari.png"}
     assert "map_Kd cari_texture.png" in (tmp_path / "cari.mtl").read_text()
     assert (tmp_path / "cari.obj").read_text().splitlines()[1] == "mtllib cari.mtl"
+
+
+def test_photo_strength_zero_mesh_is_the_fitted_face(face_image, tmp_path):
+    from stream_cari.assets import load_face_model
+    from stream_cari.warp.dense import DenseFaceBuilder
+
+    out_json, out_obj = tmp_path / "fit.json", tmp_path / "fitted.obj"
+    assert main(["photo", str(face_image), "--json", str(out_json), "--mesh", str(out_obj), "--strength", "0"]) == 0
+    data = json.loads(out_json.read_text())
+    model = load_face_model()
+    expression = np.array([data["expression"][name] for name in model.expression_names])
+    fitted = DenseFaceBuilder(model).from_model(np.array(data["identity"]), expression)
+    mesh = trimesh.load(out_obj, force="mesh", process=False, maintain_order=True)
+    # The JSON rounds coefficients to 5 digits; the OBJ is in metres with 6 decimals.
+    np.testing.assert_allclose(mesh.vertices, fitted * 0.01, atol=2e-5)
