@@ -16,7 +16,7 @@ from stream_cari import __version__, assets
 from stream_cari.config import (AVATAR_CAMERAS, DENSE_SOURCES, DETECTOR_KINDS, IDENTITY_METHODS, RENDER_MODES,
                                 DetectorConfig, FitConfig, RenderConfig, SmoothingConfig, TrackingConfig)
 from stream_cari.errors import StreamCariError
-from stream_cari.jobs import JobReport, run_landmarks, run_photo, run_process, write_json_atomic
+from stream_cari.jobs import JobReport, run_bench, run_landmarks, run_photo, run_process, write_json_atomic
 from stream_cari.model.sparse import ORGANS
 from stream_cari.pipeline import PipelineConfig
 from stream_cari.warp.caricature import STYLES, THRESHOLD_RULES, CaricatureParams
@@ -49,6 +49,17 @@ def _unit_float(text: str) -> float:
     if value > 1.0:
         raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text}")
     return value
+
+
+def _frame_size(text: str) -> tuple[int, int]:
+    width, _, height = text.lower().partition("x")
+    try:
+        size = int(width), int(height)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 640x480, got {text!r}") from None
+    if min(size) < 16:
+        raise argparse.ArgumentTypeError(f"size must be at least 16x16, got {text}")
+    return size
 
 
 def _organ_weight(text: str) -> tuple[str, float]:
@@ -151,6 +162,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_fit_arguments(photo)
     _add_caricature_arguments(photo)
 
+    bench = commands.add_parser("bench", help="the whole job's speed per stage on one input, at a chosen size")
+    bench.add_argument("input", nargs="?", type=Path, help="a video (default: the embedded recordings/astronaut.mp4)")
+    bench.add_argument("--frames", type=_non_negative_int, default=300, metavar="N", help="frames at most (300)")
+    bench.add_argument("--size", type=_frame_size, default=(640, 480), metavar="WxH",
+                       help="scale the frames to this size (default 640x480)")
+    bench.add_argument("--json", type=Path, metavar="OUT.json", help="write the figures")
+    _add_detection_arguments(bench)
+    _add_fit_arguments(bench)
+    _add_caricature_arguments(bench)
+
     fetch = commands.add_parser("fetch-assets", help=f"download the ICT Face Model from {assets.ICT_REPOSITORY}")
     fetch.add_argument("--dest", type=Path, help="assets folder (default: the user cache)")
     commands.add_parser("where", help="show where the networks and the face model are found")
@@ -228,6 +249,19 @@ def _run_photo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_bench(args: argparse.Namespace) -> int:
+    result = run_bench(args.input, frames=args.frames, size=args.size, config=_pipeline_config(args),
+                       json_path=args.json)
+    print(f"{result['input']} at {result['size'][0]}x{result['size'][1]}: {result['frames']} frames, "
+          f"{result['fps']:.1f} fps end to end")
+    for name, figures in result["stages"].items():
+        print(f"  {name:<11} median {figures['median_ms']:6.2f} ms   p95 {figures['p95_ms']:6.2f} ms")
+    tps = result["tps"]
+    print(f"  TPS: cached {tps['cached_ms']:.3f} ms, naive re-solve {tps['naive_ms']:.2f} ms "
+          f"({tps['naive_over_cached']:.1f}x), largest difference {tps['max_difference_cm']:.1e} cm")
+    return 0
+
+
 def _run(args: argparse.Namespace) -> int:
     if args.command == "fetch-assets":
         folder = assets.download_face_model(args.dest)
@@ -241,6 +275,8 @@ def _run(args: argparse.Namespace) -> int:
         return 0
     if args.command == "photo":
         return _run_photo(args)
+    if args.command == "bench":
+        return _run_bench(args)
     if args.input is None and args.camera is None:
         raise StreamCariError("no input given: pass a file or folder, or --camera N")
     progress = Progress(sys.stderr.isatty())

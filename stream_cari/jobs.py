@@ -8,6 +8,7 @@ under a temporary name that is renamed only when it is complete.
 from __future__ import annotations
 
 import json
+import tempfile
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator
@@ -23,9 +24,10 @@ from stream_cari.fitting.morphable import FitResult
 from stream_cari.io.mesh import check_mesh_path, write_mesh
 from stream_cari.io.overlay import draw_landmarks
 from stream_cari.io.sinks import open_sink, write_file_atomic
-from stream_cari.io.sources import open_source
+from stream_cari.io.sources import ResizedSource, open_source
 from stream_cari.pipeline import STAGES, FitStage, LandmarkStage, Pipeline, PipelineConfig
 from stream_cari.types import Frame, TrackedFace
+from stream_cari.warp.tps import ThinPlateSpline
 
 Progress = Callable[[int, int, float], None]
 #: Texture size of ``photo`` (relative to the full atlas): its mesh file carries the texture.
@@ -331,3 +333,60 @@ def run_photo(image_path: str | Path, *, config: PipelineConfig = PipelineConfig
     if json_path is not None:
         write_json_atomic(json_path, record)
     return record
+
+
+#: ``stream-cari bench`` without an input uses the embedded clip beside the package (a source checkout).
+DEFAULT_BENCH_INPUT = Path(__file__).resolve().parent.parent / "recordings" / "astronaut.mp4"
+#: Repeats of the TPS timing: the cached product is sub-millisecond.
+TPS_REPEATS = 50
+
+
+def tps_speed(builder_tps: ThinPlateSpline, repeats: int = TPS_REPEATS) -> dict:
+    """The cached dense warp against a naive re-solve (system and evaluation matrix built anew), timed now."""
+    anchors, points = builder_tps.anchors, builder_tps.points
+    targets = anchors + np.random.default_rng(0).normal(0.0, 0.3, anchors.shape)
+
+    def timed(function, count):
+        function()
+        start = time.perf_counter()
+        for _ in range(count):
+            result = function()
+        return (time.perf_counter() - start) / count * 1e3, result
+
+    cached_ms, cached = timed(lambda: builder_tps.warp_points(targets), repeats)
+    naive_ms, naive = timed(lambda: ThinPlateSpline(anchors).warp(points, targets), max(repeats // 10, 3))
+    return {"cached_ms": cached_ms, "naive_ms": naive_ms, "naive_over_cached": naive_ms / cached_ms,
+            "max_difference_cm": float(np.abs(cached - naive).max())}
+
+
+def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
+              size: tuple[int, int] | None = (640, 480), config: PipelineConfig = PipelineConfig(),
+              json_path: Path | None = None) -> dict:
+    """The whole job's speed on one input, frames scaled to ``size``, the encoder included.
+
+    Returns (and writes to ``json_path``) per-stage median and p95 ms,
+    end-to-end fps, and the cached-vs-naive TPS ratio measured in the same run.
+    """
+    path = Path(input_path) if input_path is not None else DEFAULT_BENCH_INPUT
+    source = open_source(path)
+    report = _report_for(source)
+    pipeline = _build(source, lambda: Pipeline(config))
+    with pipeline, tempfile.TemporaryDirectory() as scratch:
+        sized = source if size is None else ResizedSource(source, size)
+
+        def stream(frames_in: Iterator[Frame]) -> Iterator[np.ndarray]:
+            for rendered in pipeline.process_stream(frames_in):
+                report.frames_with_face += int(rendered.has_face)
+                for name, value in rendered.stage_ms.items():
+                    report.stage_ms[name].append(value)
+                yield rendered.image
+
+        _drive(sized, report, stream, Path(scratch) / "bench.mp4", frames, None)
+        tps = tps_speed(pipeline.caricature.builder.tps)
+    summary = report.summary()
+    result = {"input": str(path), "size": list(size or source.size), "frames": report.frames_in,
+              "frames_with_face": report.frames_with_face, "fps": summary["fps"], "stages": summary["stages"],
+              "tps": tps}
+    if json_path is not None:
+        write_json_atomic(json_path, result)
+    return result

@@ -39,8 +39,8 @@ from stream_cari.warp.dense import DenseFaceBuilder
 from stream_cari.warp.texture import FaceTexture
 
 #: Per-frame stages, in order, as the reports name them.
-STAGES = ("decode", "detect", "landmarks", "smoothing", "fit", "dense", "texture", "render", "readback", "draw",
-          "encode")
+STAGES = ("decode", "detect", "landmarks", "smoothing", "fit", "dense", "exaggerate", "tps", "texture", "render",
+          "readback", "draw", "encode")
 #: Avatar with a fixed camera: the head fills this share of the frame's height.
 AVATAR_HEAD_FRACTION = 0.8
 #: The turntable swings at this rate.
@@ -191,16 +191,26 @@ class CaricatureStage:
         self.mean_sparse = sparse_model.mean[rows]
         self._identity_sparse = np.ascontiguousarray(sparse_model.identity[:, rows].transpose(1, 2, 0))
         self.last_sparse: np.ndarray | None = None
+        self.last_ms: dict[str, float] = {}
 
     def __call__(self, fit: FitResult) -> tuple[np.ndarray, np.ndarray]:
-        """The fitted and the caricature dense meshes; each shape (V, 3), float32, model cm."""
+        """The fitted and the caricature dense meshes; each shape (V, 3), float32, model cm.
+
+        ``last_ms`` then holds the milliseconds of its three steps: ``dense``
+        (the fitted mesh), ``exaggerate`` (eq. 13–16) and ``tps`` (the warp).
+        """
+        started = time.perf_counter()
         fitted = self.builder.build(self.dense_source, fit.identity, fit.expression, fit.sparse60)
+        built = time.perf_counter()
         person = self.mean_sparse + self._identity_sparse @ fit.identity if self.params.identity_only else fit.sparse60
         exaggerated = caricature_sparse(self.mean_sparse, person, self.params)
         self.last_sparse = fit.sparse60 + (exaggerated - person)
+        exaggerated_at = time.perf_counter()
         # Displace from where the dense mesh's anchors actually are, so they land on S_c exactly.
         displacement = self.last_sparse - fitted[self.builder.sparse_ids]
         caricature = fitted + self.builder.tps.warp_points(displacement).astype(np.float32)
+        self.last_ms = {"dense": (built - started) * 1e3, "exaggerate": (exaggerated_at - built) * 1e3,
+                        "tps": (time.perf_counter() - exaggerated_at) * 1e3}
         return fitted, caricature
 
 
@@ -523,8 +533,7 @@ class Pipeline:
             return DrawJob(frame, fit, None, None, False, settings, timings, result.reason or fit.reason)
         new_track = result.face.track_id != self._track_id
         self._track_id = result.face.track_id
-        start = time.perf_counter()
         fitted, caricature = self.caricature(fit)
         self.last_caricature = caricature
-        timings["dense"] = (time.perf_counter() - start) * 1e3
+        timings.update(self.caricature.last_ms)
         return DrawJob(frame, fit, fitted, caricature, new_track, settings, timings)

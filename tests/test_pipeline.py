@@ -169,3 +169,20 @@ def test_an_error_in_the_stream_reaches_the_caller(pipeline, frames):
         list(pipeline.process_stream(iter([frames[0], broken, frames[1]])))
     pipeline.reset()
     assert pipeline.process(frames[0]).has_face, "the pipeline still works afterwards"
+
+
+def test_bench_reports_every_stage_and_the_tps_ratio(tmp_path, astronaut_clip, face_model_available):
+    out = tmp_path / "bench.json"
+    assert main(["bench", str(astronaut_clip), "--frames", "12", "--size", "320x240", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["size"] == [320, 240] and result["frames"] == 12 and result["fps"] > 0
+    for stage in ("decode", "landmarks", "fit", "dense", "exaggerate", "tps", "texture", "render", "readback",
+                  "encode"):
+        assert result["stages"][stage]["median_ms"] > 0, stage
+    assert result["tps"]["naive_over_cached"] > 1 and result["tps"]["max_difference_cm"] < 1e-9
+
+
+def test_bench_rejects_a_bad_size(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["bench", "--size", "640by480"])
+    assert exit_info.value.code == 2 and "WIDTHxHEIGHT" in capsys.readouterr().err

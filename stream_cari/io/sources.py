@@ -215,6 +215,40 @@ class CameraSource(FrameSource):
         self._capture.release()
 
 
+class ResizedSource(FrameSource):
+    """Another source's frames scaled to a fixed size (for benchmarks at a chosen resolution).
+
+    Parameters
+    ----------
+    source : FrameSource
+    size : (int, int)
+        Width and height in pixels.
+    """
+
+    def __init__(self, source: FrameSource, size: tuple[int, int]) -> None:
+        width, height = size
+        if width < 16 or height < 16:
+            raise InputError(f"size must be at least 16x16, got {width}x{height}")
+        self.source = source
+        self.size = (int(width), int(height))
+        self.path = source.path
+        self.fps = source.fps
+        self.is_still = source.is_still
+        self.audio_path = source.audio_path
+        self.frames_in_header = getattr(source, "frames_in_header", 0)
+
+    @property
+    def decode_error(self):
+        return getattr(self.source, "decode_error", None)
+
+    def __iter__(self):
+        for frame in self.source:
+            yield Frame(resize_image(frame.image, self.size), frame.index, frame.timestamp_s)
+
+    def close(self) -> None:
+        self.source.close()
+
+
 def open_source(spec: str | Path | None = None, camera: int | None = None):
     """Open a frame source: ``camera`` index, or an image, folder or video path.
 
