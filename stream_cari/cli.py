@@ -17,6 +17,7 @@ from stream_cari.config import (AVATAR_CAMERAS, DENSE_SOURCES, DETECTOR_KINDS, I
                                 DetectorConfig, FitConfig, RenderConfig, SmoothingConfig, TrackingConfig)
 from stream_cari.errors import StreamCariError
 from stream_cari.jobs import JobReport, run_bench, run_landmarks, run_photo, run_process, write_json_atomic
+from stream_cari.live import run_live
 from stream_cari.model.sparse import ORGANS
 from stream_cari.pipeline import PipelineConfig
 from stream_cari.warp.caricature import STYLES, THRESHOLD_RULES, CaricatureParams
@@ -162,6 +163,19 @@ def build_parser() -> argparse.ArgumentParser:
     _add_fit_arguments(photo)
     _add_caricature_arguments(photo)
 
+    live = commands.add_parser("live", help="process a camera, or a file paced like one, as frames arrive")
+    live.add_argument("--camera", type=_non_negative_int, metavar="N", help="camera N (default 0 without --input)")
+    live.add_argument("--input", type=Path, metavar="FILE", help="a video file instead of a camera")
+    live.add_argument("--realtime", action="store_true", help="deliver the file's frames at its own frame rate")
+    live.add_argument("-o", "--output", type=Path, metavar="RECORD.mp4", help="record the processed frames")
+    live.add_argument("--max-frames", type=_non_negative_int, metavar="N", help="stop after N processed frames")
+    live.add_argument("--report", type=Path, metavar="REPORT.json",
+                      help="captured, processed and dropped frames, capture-to-output latency")
+    _add_detection_arguments(live)
+    live.add_argument("--no-smooth", action="store_true", help="turn the One Euro filters off")
+    _add_fit_arguments(live)
+    _add_caricature_arguments(live)
+
     bench = commands.add_parser("bench", help="the whole job's speed per stage on one input, at a chosen size")
     bench.add_argument("input", nargs="?", type=Path, help="a video (default: the embedded recordings/astronaut.mp4)")
     bench.add_argument("--frames", type=_non_negative_int, default=300, metavar="N", help="frames at most (300)")
@@ -249,6 +263,21 @@ def _run_photo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_live(args: argparse.Namespace) -> int:
+    camera = args.camera if args.camera is not None or args.input is not None else 0
+    report = run_live(args.input, camera, realtime=args.realtime, record_path=args.output,
+                      config=_pipeline_config(args), max_frames=args.max_frames)
+    summary = report.summary()
+    if args.report is not None:
+        write_json_atomic(args.report, summary)
+    latency = summary["capture_to_output"]
+    latency_text = f", capture to output {latency['median_ms']:.0f} ms median" if latency else ""
+    print(f"{report.input}: {report.frames_captured} captured, {report.frames_processed} processed, "
+          f"{report.frames_dropped} dropped, {report.frame_errors} failed, {summary['fps']:.1f} fps{latency_text}; "
+          f"{report.ended_because}")
+    return 0
+
+
 def _run_bench(args: argparse.Namespace) -> int:
     result = run_bench(args.input, frames=args.frames, size=args.size, config=_pipeline_config(args),
                        json_path=args.json)
@@ -277,6 +306,8 @@ def _run(args: argparse.Namespace) -> int:
         return _run_photo(args)
     if args.command == "bench":
         return _run_bench(args)
+    if args.command == "live":
+        return _run_live(args)
     if args.input is None and args.camera is None:
         raise StreamCariError("no input given: pass a file or folder, or --camera N")
     progress = Progress(sys.stderr.isatty())
