@@ -17,7 +17,7 @@ from stream_cari.config import (AVATAR_CAMERAS, DENSE_SOURCES, DETECTOR_KINDS, I
                                 DetectorConfig, FitConfig, RenderConfig, SmoothingConfig, TrackingConfig)
 from stream_cari.errors import StreamCariError
 from stream_cari.jobs import JobReport, run_bench, run_landmarks, run_photo, run_process, write_json_atomic
-from stream_cari.live import run_live
+from stream_cari.live import VirtualCamera, run_live
 from stream_cari.model.sparse import ORGANS
 from stream_cari.pipeline import PipelineConfig
 from stream_cari.warp.caricature import STYLES, THRESHOLD_RULES, CaricatureParams
@@ -168,6 +168,11 @@ def build_parser() -> argparse.ArgumentParser:
     live.add_argument("--input", type=Path, metavar="FILE", help="a video file instead of a camera")
     live.add_argument("--realtime", action="store_true", help="deliver the file's frames at its own frame rate")
     live.add_argument("-o", "--output", type=Path, metavar="RECORD.mp4", help="record the processed frames")
+    live.add_argument("--virtual-cam", nargs="?", const="", metavar="DEVICE",
+                      help="show the output as a webcam (pip install 'stream-cari[virtualcam]'); optional device")
+    live.add_argument("--vc-size", type=_frame_size, metavar="WxH", help="virtual camera size (default: the input's)")
+    live.add_argument("--vc-fps", type=_non_negative_float, metavar="FPS",
+                      help="virtual camera rate (default: the input's)")
     live.add_argument("--max-frames", type=_non_negative_int, metavar="N", help="stop after N processed frames")
     live.add_argument("--report", type=Path, metavar="REPORT.json",
                       help="captured, processed and dropped frames, capture-to-output latency")
@@ -265,7 +270,10 @@ def _run_photo(args: argparse.Namespace) -> int:
 
 def _run_live(args: argparse.Namespace) -> int:
     camera = args.camera if args.camera is not None or args.input is not None else 0
-    report = run_live(args.input, camera, realtime=args.realtime, record_path=args.output,
+    webcam = None
+    if args.virtual_cam is not None:
+        webcam = VirtualCamera(device=args.virtual_cam or None, size=args.vc_size, fps=args.vc_fps or None)
+    report = run_live(args.input, camera, realtime=args.realtime, record_path=args.output, virtual_camera=webcam,
                       config=_pipeline_config(args), max_frames=args.max_frames)
     summary = report.summary()
     if args.report is not None:

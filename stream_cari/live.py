@@ -21,6 +21,7 @@ import numpy as np
 
 from stream_cari.io.sinks import open_sink
 from stream_cari.io.sources import open_source
+from stream_cari.io.virtualcam import VirtualCameraSink
 from stream_cari.pipeline import Pipeline, PipelineConfig
 from stream_cari.types import Frame
 
@@ -30,6 +31,15 @@ log = logging.getLogger(__name__)
 TAKE_TIMEOUT_S = 0.5
 #: How long closing waits for the capture thread to notice.
 JOIN_TIMEOUT_S = 5.0
+
+
+@dataclass(frozen=True)
+class VirtualCamera:
+    """Where and how to show the output as a webcam; None fields take the input's."""
+
+    device: str | None = None
+    size: tuple[int, int] | None = None
+    fps: float | None = None
 
 
 class FrameSlot:
@@ -132,8 +142,9 @@ class LiveReport:
 
 
 def run_live(input_path: str | Path | None = None, camera: int | None = None, *, realtime: bool = False,
-             record_path: Path | None = None, config: PipelineConfig = PipelineConfig(),
-             max_frames: int | None = None, stop: threading.Event | None = None) -> LiveReport:
+             record_path: Path | None = None, virtual_camera: VirtualCamera | None = None,
+             config: PipelineConfig = PipelineConfig(), max_frames: int | None = None,
+             stop: threading.Event | None = None) -> LiveReport:
     """Process a camera (or a file, paced with ``realtime``) as it delivers frames.
 
     Parameters
@@ -144,6 +155,8 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
         Deliver a file's frames at their own rate, as a camera would.
     record_path : Path, optional
         Record the processed frames (audio not included: frames may be dropped).
+    virtual_camera : VirtualCamera, optional
+        Send the frames to a virtual webcam as well.
     config : PipelineConfig
     max_frames : int, optional
         Stop after processing this many frames.
@@ -166,10 +179,13 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
         raise
     slot = FrameSlot()
     capture = CaptureThread(source, slot, realtime)
-    sink = None
+    sink = webcam = None
     started = time.perf_counter()
     with pipeline:
         try:
+            if virtual_camera is not None:
+                webcam = VirtualCameraSink(virtual_camera.size or source.size, virtual_camera.fps or source.fps,
+                                           virtual_camera.device)
             if record_path is not None:
                 sink = open_sink(record_path, source.size, source.fps, single_frame=source.is_still)
             capture.start()
@@ -186,6 +202,8 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
                     continue
                 if sink is not None:
                     sink.write(rendered.image)
+                if webcam is not None:
+                    webcam.write(rendered.image)
                 report.latency_ms.append((time.perf_counter() - captured_at) * 1e3)
                 report.frames_processed += 1
                 report.frames_with_face += int(rendered.has_face)
@@ -198,6 +216,8 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
                 sink.abort()
             raise
         finally:
+            if webcam is not None:
+                webcam.close()
             capture.stopping.set()
             if capture.ident is not None:
                 capture.join(JOIN_TIMEOUT_S)

@@ -73,3 +73,27 @@ def test_live_rejects_bad_flags(flags):
     with pytest.raises(SystemExit) as exit_info:
         main(["live", "--input", "x.mp4", *flags])
     assert exit_info.value.code == 2
+
+
+def test_virtual_camera_without_pyvirtualcam_names_the_extra(monkeypatch):
+    import sys
+
+    from stream_cari.errors import OutputError
+    from stream_cari.io.virtualcam import VirtualCameraSink
+
+    monkeypatch.setitem(sys.modules, "pyvirtualcam", None)
+    with pytest.raises(OutputError, match=r"pip install 'stream-cari\[virtualcam\]'"):
+        VirtualCameraSink((64, 48), 30.0)
+
+
+def test_virtual_camera_without_a_backend_names_what_to_set_up():
+    pytest.importorskip("pyvirtualcam", reason="the virtualcam extra is not installed")
+    import glob
+
+    from stream_cari.errors import OutputError
+    from stream_cari.io.virtualcam import VirtualCameraSink
+
+    if glob.glob("/dev/video*"):
+        pytest.skip("a video device exists here; this checks the message when there is none")
+    with pytest.raises(OutputError, match="v4l2loopback"):
+        VirtualCameraSink((64, 48), 30.0)
