@@ -34,6 +34,13 @@ Progress = Callable[[int, int, float], None]
 PHOTO_TEXTURE_SCALE = 1.0
 
 
+def median_p95(values_ms: list[float]) -> dict[str, float]:
+    """``{"median_ms", "p95_ms"}`` of some timings (empty for none)."""
+    if not values_ms:
+        return {}
+    return {"median_ms": float(np.median(values_ms)), "p95_ms": float(np.percentile(values_ms, 95))}
+
+
 @dataclass
 class JobReport:
     """What a run read, wrote and how long each stage took."""
@@ -54,8 +61,7 @@ class JobReport:
         for name in [*STAGES, *sorted(set(self.stage_ms) - set(STAGES))]:
             values = self.stage_ms.get(name)
             if values:
-                stages[name] = {"median_ms": float(np.median(values)), "p95_ms": float(np.percentile(values, 95)),
-                                "frames": len(values)}
+                stages[name] = median_p95(values) | {"frames": len(values)}
         return {"input": self.input, "frames_in": self.frames_in, "frames_out": self.frames_out,
                 "frames_with_face": self.frames_with_face, "detections": self.detections,
                 "frames_in_header": self.frames_in_header, "warnings": self.warnings, "stages": stages,

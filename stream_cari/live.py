@@ -17,11 +17,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 
 from stream_cari.io.sinks import open_sink
 from stream_cari.io.sources import open_source
 from stream_cari.io.virtualcam import VirtualCameraSink
+from stream_cari.jobs import median_p95
 from stream_cari.pipeline import Pipeline, PipelineConfig
 from stream_cari.types import Frame
 
@@ -132,8 +132,7 @@ class LiveReport:
     wall_s: float = 0.0
 
     def summary(self) -> dict:
-        latency = {"median_ms": float(np.median(self.latency_ms)), "p95_ms": float(np.percentile(self.latency_ms, 95))
-                   } if self.latency_ms else {}
+        latency = median_p95(self.latency_ms)
         return {"input": self.input, "frames_captured": self.frames_captured,
                 "frames_processed": self.frames_processed, "frames_dropped": self.frames_dropped,
                 "frames_with_face": self.frames_with_face, "frame_errors": self.frame_errors,
