@@ -1,6 +1,7 @@
 """The caricature end to end: the Python API and `stream-cari process` on the embedded clips."""
 
 import json
+from pathlib import Path
 
 import av
 import numpy as np
@@ -186,3 +187,59 @@ def test_bench_rejects_a_bad_size(capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(["bench", "--size", "640by480"])
     assert exit_info.value.code == 2 and "WIDTHxHEIGHT" in capsys.readouterr().err
+
+
+def test_a_4k_input_is_processed(tmp_path, face_model_available):
+    import cv2
+
+    from media import read_back as read_video
+    source_clip = tmp_path / "uhd.mp4"
+    with av.open(str(Path(__file__).resolve().parent.parent / "recordings" / "astronaut.mp4")) as original, \
+            av.open(str(source_clip), "w") as container:
+        stream = container.add_stream("libx264", rate=30)
+        stream.width, stream.height, stream.pix_fmt = 3840, 2160, "yuv420p"
+        for index, decoded in zip(range(3), original.decode(video=0)):
+            image = cv2.resize(decoded.to_ndarray(format="bgr24"), (3840, 2160))
+            picture = av.VideoFrame.from_ndarray(image, format="bgr24")
+            picture.pts = index
+            for packet in stream.encode(picture):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    out = tmp_path / "uhd_out.mp4"
+    assert main(["process", str(source_clip), "-o", str(out)]) == 0
+    assert read_video(out)["frames"] == 3 and read_video(out)["size"] == (3840, 2160)
+
+
+def test_a_full_disk_fails_cleanly_and_leaves_nothing(tmp_path, astronaut_clip, monkeypatch, capsys,
+                                                     face_model_available):
+    import errno
+
+    from stream_cari.io.sinks import VideoFileSink
+
+    class FillingDisk:
+        """The output container, until its sixth packet: then the disk is full."""
+
+        def __init__(self, container):
+            self.container, self.packets = container, 0
+
+        def mux(self, packet):
+            self.packets += 1
+            if self.packets > 5:
+                raise OSError(errno.ENOSPC, "No space left on device")
+            return self.container.mux(packet)
+
+        def __getattr__(self, name):
+            return getattr(self.container, name)
+
+    original_init = VideoFileSink.__init__
+
+    def init(self, *args, **kwargs):
+        original_init(self, *args, **kwargs)
+        self._container = FillingDisk(self._container)
+
+    monkeypatch.setattr(VideoFileSink, "__init__", init)
+    out = tmp_path / "full.mp4"
+    assert main(["process", str(astronaut_clip), "-o", str(out)]) == 2
+    assert "No space left on device" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
