@@ -192,7 +192,6 @@ def test_bench_rejects_a_bad_size(capsys):
 def test_a_4k_input_is_processed(tmp_path, face_model_available):
     import cv2
 
-    from media import read_back as read_video
     source_clip = tmp_path / "uhd.mp4"
     with av.open(str(Path(__file__).resolve().parent.parent / "recordings" / "astronaut.mp4")) as original, \
             av.open(str(source_clip), "w") as container:
@@ -208,7 +207,7 @@ def test_a_4k_input_is_processed(tmp_path, face_model_available):
             container.mux(packet)
     out = tmp_path / "uhd_out.mp4"
     assert main(["process", str(source_clip), "-o", str(out)]) == 0
-    assert read_video(out)["frames"] == 3 and read_video(out)["size"] == (3840, 2160)
+    assert read_back(out)["frames"] == 3 and read_back(out)["size"] == (3840, 2160)
 
 
 def test_a_full_disk_fails_cleanly_and_leaves_nothing(tmp_path, astronaut_clip, monkeypatch, capsys,
