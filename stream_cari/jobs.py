@@ -167,6 +167,19 @@ def _build(source, make: Callable):
         raise
 
 
+def _caricature_images(pipeline: Pipeline, report: JobReport) -> Callable[[Iterator[Frame]], Iterator[np.ndarray]]:
+    """The ``stream`` of :func:`_drive` for caricature jobs: streamed frames, their figures into ``report``."""
+    def stream(frames: Iterator[Frame]) -> Iterator[np.ndarray]:
+        for rendered in pipeline.process_stream(frames):
+            report.frames_with_face += int(rendered.has_face)
+            report.detections += int("detect" in rendered.stage_ms)
+            for name, value in rendered.stage_ms.items():
+                report.stage_ms[name].append(value)
+            yield rendered.image
+
+    return stream
+
+
 def _report_for(source) -> JobReport:
     return JobReport(input=str(source.path), frames_in_header=getattr(source, "frames_in_header", 0))
 
@@ -268,15 +281,7 @@ def run_process(input_path: str | Path | None = None, camera: int | None = None,
     report = _report_for(source)
     pipeline = _build(source, lambda: Pipeline(config))
     with pipeline:
-        def stream(frames: Iterator[Frame]) -> Iterator[np.ndarray]:
-            for rendered in pipeline.process_stream(frames):
-                report.frames_with_face += int(rendered.has_face)
-                report.detections += int("detect" in rendered.stage_ms)
-                for name, value in rendered.stage_ms.items():
-                    report.stage_ms[name].append(value)
-                yield rendered.image
-
-        _drive(source, report, stream, output_path, max_frames, progress)
+        _drive(source, report, _caricature_images(pipeline, report), output_path, max_frames, progress)
     return report
 
 
@@ -379,15 +384,7 @@ def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
     pipeline = _build(source, lambda: Pipeline(config))
     with pipeline, tempfile.TemporaryDirectory() as scratch:
         sized = source if size is None else ResizedSource(source, size)
-
-        def stream(frames_in: Iterator[Frame]) -> Iterator[np.ndarray]:
-            for rendered in pipeline.process_stream(frames_in):
-                report.frames_with_face += int(rendered.has_face)
-                for name, value in rendered.stage_ms.items():
-                    report.stage_ms[name].append(value)
-                yield rendered.image
-
-        _drive(sized, report, stream, Path(scratch) / "bench.mp4", frames, None)
+        _drive(sized, report, _caricature_images(pipeline, report), Path(scratch) / "bench.mp4", frames, None)
         tps = tps_speed(pipeline.caricature.builder.tps)
     summary = report.summary()
     result = {"input": str(path), "size": list(size or source.size), "frames": report.frames_in,
