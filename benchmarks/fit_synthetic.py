@@ -33,9 +33,9 @@ from stream_cari.assets import load_face_model
 from stream_cari.config import FitConfig
 from stream_cari.fitting.camera import Pose, estimate_pose, rotation_from_euler
 from stream_cari.fitting.morphable import MorphableFitter
+from stream_cari.jobs import tps_speed as tps_speed_against_naive
 from stream_cari.model.sparse import SparseModel, face_region_vertices
 from stream_cari.warp.dense import DenseFaceBuilder
-from stream_cari.warp.tps import ThinPlateSpline
 
 SCALE_PX_PER_CM = 20.0
 IMAGE_CENTRE = np.array([320.0, 240.0])
@@ -123,26 +123,20 @@ def sigma_sweep(sparse_model, builder, region, cases: int) -> dict:
 
 
 def tps_speed(face_model, builder) -> dict:
-    anchors = face_model.neutral[builder.sparse_ids].astype(np.float64)
-    dense = face_model.neutral.astype(np.float64)
-    targets = anchors + np.random.default_rng(3).normal(0.0, 0.3, anchors.shape)
+    """The library's cached-vs-naive timing (``jobs.tps_speed``) plus scipy's RBF of the same spline."""
     cached = builder.tps
-
-    def naive():
-        return ThinPlateSpline(anchors).warp(dense, targets)
+    result = tps_speed_against_naive(cached, repeats=200)
+    targets = cached.anchors + np.random.default_rng(3).normal(0.0, 0.3, cached.anchors.shape)
 
     def scipy_rbf():
-        return RBFInterpolator(anchors, targets, kernel="linear", degree=1)(dense)
+        return RBFInterpolator(cached.anchors, targets, kernel="linear", degree=1)(cached.points)
 
-    cached_ms = time_ms(lambda: cached.warp_points(targets), 200)
-    naive_ms = time_ms(naive, 30)
     rbf_ms = time_ms(scipy_rbf, 10)
     warped = cached.warp_points(targets)
-    return {"vertices": int(dense.shape[0]), "cached_ms": cached_ms, "naive_ms": naive_ms, "scipy_rbf_ms": rbf_ms,
-            "naive_over_cached": naive_ms / cached_ms, "scipy_rbf_over_cached": rbf_ms / cached_ms,
-            "max_difference_naive_cm": float(np.abs(warped - naive()).max()),
-            "max_difference_scipy_cm": float(np.abs(warped - scipy_rbf()).max()),
-            "max_anchor_error_cm": float(np.abs(warped[builder.sparse_ids] - targets).max())}
+    return result | {"vertices": int(cached.points.shape[0]), "scipy_rbf_ms": rbf_ms,
+                     "scipy_rbf_over_cached": rbf_ms / result["cached_ms"],
+                     "max_difference_scipy_cm": float(np.abs(warped - scipy_rbf()).max()),
+                     "max_anchor_error_cm": float(np.abs(warped[builder.sparse_ids] - targets).max())}
 
 
 def stage_times(sparse_model, builder) -> dict:
@@ -205,7 +199,7 @@ def main() -> int:
     tps = report["tps"]
     print(f"(b) TPS over {tps['vertices']} vertices: cached {tps['cached_ms']:.3f} ms, naive {tps['naive_ms']:.2f} ms "
           f"({tps['naive_over_cached']:.1f}x), scipy RBF {tps['scipy_rbf_ms']:.2f} ms "
-          f"({tps['scipy_rbf_over_cached']:.1f}x); max difference {tps['max_difference_naive_cm']:.2e} cm "
+          f"({tps['scipy_rbf_over_cached']:.1f}x); max difference {tps['max_difference_cm']:.2e} cm "
           f"(scipy {tps['max_difference_scipy_cm']:.2e}); anchors {tps['max_anchor_error_cm']:.2e} cm")
     print("(c) stage ms:", {k: round(v, 3) for k, v in report["stages"].items()})
     print(f"wrote {write_json('fit_synthetic.json', report)}")
