@@ -227,10 +227,8 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
         result = stage(frame)
         report.detections += int(result.detected)
         report.frames_with_face += int(bool(result))
-        report.stage_ms["landmarks"].append(stage.tracker.last_landmarks_ms)
-        report.stage_ms["smoothing"].append(stage.last_smoothing_ms)
-        if result.detected:
-            report.stage_ms["detect"].append(stage.tracker.last_detect_ms)
+        for name, value in stage.timings(result).items():
+            report.stage_ms[name].append(value)
         if fit_stage is not None:
             fit = fit_stage(result.face, timestamp_s=frame.timestamp_s)
             report.stage_ms["fit"].append(fit_stage.last_fit_ms)

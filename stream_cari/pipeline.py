@@ -94,6 +94,13 @@ class LandmarkStage:
         finally:
             self.last_smoothing_ms = (time.perf_counter() - start) * 1e3
 
+    def timings(self, result: FaceResult) -> dict[str, float]:
+        """The last frame's milliseconds: landmarks, smoothing, and detect when the detector ran."""
+        timings = {"landmarks": self.tracker.last_landmarks_ms, "smoothing": self.last_smoothing_ms}
+        if result.detected:
+            timings["detect"] = self.tracker.last_detect_ms
+        return timings
+
     def _smooth(self, face: TrackedFace, timestamp_s: float) -> TrackedFace:
         if face.track_id != self._track_id:
             self.filter.reset()
@@ -519,12 +526,8 @@ class Pipeline:
 
     def _front(self, frame: Frame) -> DrawJob:
         """Landmarks, fit and meshes for one frame: everything before the GL side."""
-        timings: dict[str, float] = {}
         result = self.landmarks(frame)
-        timings["landmarks"] = self.landmarks.tracker.last_landmarks_ms
-        timings["smoothing"] = self.landmarks.last_smoothing_ms
-        if result.detected:
-            timings["detect"] = self.landmarks.tracker.last_detect_ms
+        timings = self.landmarks.timings(result)
         fit = self.fit(result.face, timestamp_s=frame.timestamp_s)
         timings["fit"] = self.fit.last_fit_ms
         self.last_face, self.last_fit = result.face, fit
