@@ -132,10 +132,6 @@ class FaceTexture:
         #: Increases whenever :meth:`texture` would return different texels (uploads can be skipped).
         self.version = 0
 
-    @property
-    def size(self) -> tuple[int, int]:
-        return self.inner_face.shape[1], self.inner_face.shape[0]
-
     def reset(self) -> None:
         """Forget everything seen (a different person)."""
         self.version += 1
