@@ -54,7 +54,6 @@ class VirtualCameraSink:
                                                fmt=pyvirtualcam.PixelFormat.BGR, device=device)
         except (RuntimeError, ValueError) as exc:
             raise OutputError(f"virtual camera: no backend available ({exc}); {backend_hint()}") from exc
-        self.device = self._camera.device
 
     def write(self, image: np.ndarray) -> None:
         """Send one BGR uint8 frame (H, W, 3)."""
