@@ -86,7 +86,7 @@ def main() -> int:
     tracker = FaceTracker(detector=detector, layout=LandmarkLayout.load(corrected=False))
     meshes, targets, names = [], [], []
     for face in faces:
-        box = detection_for(face, detector.detect(face.image))
+        box = detection_for(face, detector.detect(face.image, thorough=True))
         result = tracker.start_from(face.image, box) if box is not None else None
         if result:
             meshes.append(result.face.mesh468)

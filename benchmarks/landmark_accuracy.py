@@ -37,7 +37,7 @@ def main() -> int:
     layouts = {"raw": LandmarkLayout.load(corrected=False), "corrected": tracker.layout}
     rows = []
     for face in faces:
-        box = detection_for(face, detector.detect(face.image))
+        box = detection_for(face, detector.detect(face.image, thorough=True))
         result = tracker.start_from(face.image, box) if box is not None else None
         row = {"name": face.name, "manual": face.manual, "source": face.source, "found": bool(result)}
         if result:

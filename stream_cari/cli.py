@@ -305,7 +305,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"ICT Face Model saved in {folder}")
         return 0
     if args.command == "where":
-        for name in (assets.DETECTOR_NETWORK, assets.LANDMARK_NETWORK):
+        for name in (assets.DETECTOR_NETWORK, assets.FAR_DETECTOR_NETWORK, assets.LANDMARK_NETWORK):
             print(f"{name}: {assets.network_path(name)}")
         print(f"ICT Face Model: {assets.find_face_model_folder()}")
         print(f"cache: {assets.cache_dir()}")

@@ -27,12 +27,17 @@ class DetectorConfig:
     face_index : int or None
         With several faces, which to track: ``None`` takes the largest,
         N takes the N-th from the left (0-based).
+    thorough : bool
+        Run BlazeFace's full-range model even when the short-range one found
+        a face, so small faces beside a large one count too (about 12 ms more
+        per detection). The jobs turn it on for still images.
     """
 
     kind: str = "blazeface"
     min_score: float = 0.5
     nms_iou: float = 0.3
     face_index: int | None = None
+    thorough: bool = False
 
     def __post_init__(self) -> None:
         if self.kind not in DETECTOR_KINDS:

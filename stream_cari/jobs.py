@@ -158,6 +158,13 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
     report.wall_s = time.perf_counter() - started
 
 
+def _for_source(config: TrackingConfig, source) -> TrackingConfig:
+    """``config`` with the thorough detection a still image can afford (every face, small ones too)."""
+    if not source.is_still:
+        return config
+    return replace(config, detector=replace(config.detector, thorough=True))
+
+
 def _build(source, make: Callable):
     """``make()``, closing ``source`` if it fails (a missing model, no OpenGL): the job never started."""
     try:
@@ -220,7 +227,7 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
     source = open_source(input_path, camera)
     report = _report_for(source)
     stage, fit_stage = _build(source, lambda: (
-        LandmarkStage(config), FitStage(fit_config, smoothing=config.smoothing) if json_path is not None else None))
+        LandmarkStage(_for_source(config, source)), FitStage(fit_config, smoothing=config.smoothing) if json_path is not None else None))
     frames_json = []
 
     def handle(frame: Frame) -> np.ndarray | None:
@@ -277,7 +284,8 @@ def run_process(input_path: str | Path | None = None, camera: int | None = None,
     """
     source = open_source(input_path, camera)
     report = _report_for(source)
-    pipeline = _build(source, lambda: Pipeline(config))
+    tracking = _for_source(config.tracking, source)
+    pipeline = _build(source, lambda: Pipeline(replace(config, tracking=tracking)))
     with pipeline:
         _drive(source, report, _caricature_images(pipeline, report), output_path, max_frames, progress)
     return report
@@ -320,7 +328,8 @@ def run_photo(image_path: str | Path, *, config: PipelineConfig = PipelineConfig
         frame = next(iter(source))
     # The exported mesh carries the texture: at least the full atlas size.
     render = replace(config.render, texture_scale=max(config.render.texture_scale, PHOTO_TEXTURE_SCALE))
-    with Pipeline(replace(config, render=render)) as pipeline:
+    tracking = _for_source(config.tracking, source)
+    with Pipeline(replace(config, render=render, tracking=tracking)) as pipeline:
         rendered = pipeline.process(frame)
         if not rendered.has_face:
             raise InputError(f"input {source.path}: no face found ({rendered.reason})")

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from stream_cari.types import FaceBox
 from stream_cari.vision.detect import (
@@ -72,3 +73,43 @@ def test_real_face_is_found_and_tracked(tracker, astronaut_clip):
     face = results[0].face
     assert face.mesh468.shape == (468, 3) and face.ibug68.shape == (68, 2) and face.sparse60.shape == (60, 2)
     assert face.presence > 0.9
+
+
+def _first_frame(clip):
+    from stream_cari.io.sources import open_source
+
+    with open_source(clip) as source:
+        return next(iter(source)).image
+
+
+def _covers(face: FaceBox, x: float, y: float) -> bool:
+    return face.x <= x <= face.x + face.width and face.y <= y <= face.y + face.height
+
+
+def test_a_small_face_in_a_large_frame_is_found_by_the_full_range_model(astronaut_clip):
+    from stream_cari.vision.detect import SHORT_RANGE, BlazeFaceDetector, FaceDetector
+
+    portrait = _first_frame(astronaut_clip)[100:320, 170:390]  # face box about 131 of these 220 px
+    canvas = np.full((1280, 1280, 3), 90, np.uint8)
+    canvas[900:1120, 1000:1220] = portrait  # a face of about 10 % of the frame's side
+    assert BlazeFaceDetector(model=SHORT_RANGE).detect(canvas) == []  # too small for short range
+    found = FaceDetector().detect(canvas)
+    assert len(found) == 1 and _covers(found[0], 1110, 1010)
+    # Refined by the short-range model in a crop: a face-sized box with both eyes inside it.
+    assert 100 < found[0].width < 180 and found[0].keypoints.shape == (6, 2)
+    assert all(_covers(found[0], *point) for point in found[0].keypoints[:2])
+
+
+def test_thorough_detection_finds_every_manually_annotated_face(shared):
+    from benchmarks.common import annotated_faces, detection_for
+    from stream_cari.vision.detect import FaceDetector
+
+    faces = annotated_faces()
+    if not faces:
+        pytest.skip(f"no annotated faces under {shared / 'faces'}")
+    detector = FaceDetector()
+    plain = sum(detection_for(face, detector.detect(face.image)) is not None for face in faces)
+    thorough = [detection_for(face, detector.detect(face.image, thorough=True)) is not None for face in faces]
+    assert all(found for found, face in zip(thorough, faces) if face.manual)
+    # Group photos: the small faces beside the largest one are found too.
+    assert sum(thorough) >= plain + 10

@@ -1,13 +1,22 @@
-"""Face detectors: MediaPipe BlazeFace (short range) through ``cv2.dnn``, and Haar.
+"""Face detectors: MediaPipe BlazeFace through ``cv2.dnn``, and Haar.
 
-BlazeFace predicts, for each of 896 fixed anchors, a score and a box with six
-key points relative to the anchor, on a 128×128 input. We letterbox the frame
-into that square (keeping the aspect ratio), decode the anchors, and merge
-overlapping boxes by score-weighted averaging as MediaPipe does ("weighted
-non-maximum suppression"), which is steadier than keeping only the best box.
+BlazeFace predicts, for each of a fixed set of anchors, a score and a box with
+six key points relative to the anchor, on a square input. We letterbox the
+frame into that square (keeping the aspect ratio), decode the anchors, and
+merge overlapping boxes by score-weighted averaging as MediaPipe does
+("weighted non-maximum suppression"), which is steadier than keeping only the
+best box.
+
+Two BlazeFace models ship with the networks: the short-range one (128×128,
+faces filling a fair part of the frame: webcams, selfies) runs first; the
+full-range one (192×192, faces down to a few percent of the frame: group
+photos, a person across a room) runs only when it finds nothing, because it
+costs about three times as much. Haar is the last resort.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -16,13 +25,35 @@ from stream_cari import assets
 from stream_cari.config import DetectorConfig
 from stream_cari.types import FaceBox
 
-BLAZEFACE_INPUT_SIZE = 128
-#: Anchor grid of the short-range model (MediaPipe's SsdAnchorsCalculator with
-#: strides 8, 16, 16, 16 on a 128 input): feature-map size and anchors per cell.
-BLAZEFACE_ANCHOR_LAYERS = ((16, 2), (8, 6))
+
+@dataclass(frozen=True)
+class BlazeFaceModel:
+    """One BlazeFace variant: its file, input side and anchor grid.
+
+    Attributes
+    ----------
+    file_name : str
+        The ``.tflite`` file among the networks.
+    input_size : int
+        Side of the square input in pixels; regressors are in these pixels.
+    anchor_layers : tuple of (int, int)
+        Per feature map: its side in cells and the anchors per cell
+        (MediaPipe's SsdAnchorsCalculator with unit anchor sizes).
+    """
+
+    file_name: str
+    input_size: int
+    anchor_layers: tuple[tuple[int, int], ...]
+
+
+#: Strides 8, 16, 16, 16 on a 128 input.
+SHORT_RANGE = BlazeFaceModel(assets.DETECTOR_NETWORK, 128, ((16, 2), (8, 6)))
+#: One stride-4 layer on a 192 input.
+FULL_RANGE = BlazeFaceModel(assets.FAR_DETECTOR_NETWORK, 192, ((48, 1),))
 #: Raw scores are clipped before the sigmoid, as MediaPipe does.
 BLAZEFACE_SCORE_CLIP = 100.0
 BLAZEFACE_KEYPOINTS = 6
+BLAZEFACE_REGRESSORS = 4 + 2 * BLAZEFACE_KEYPOINTS
 
 #: Haar cascade settings: scale step and neighbours are OpenCV's usual values;
 #: the minimum size ignores specks far below the landmark network's resolution.
@@ -34,10 +65,10 @@ HAAR_MIN_SIZE_FRACTION = 0.05
 HAAR_SCORE = 0.5
 
 
-def blazeface_anchors() -> np.ndarray:
-    """Anchor centres of the short-range model, shape (896, 2), float32, in [0, 1]."""
+def blazeface_anchors(model: BlazeFaceModel = SHORT_RANGE) -> np.ndarray:
+    """Anchor centres, shape (A, 2), float32, in [0, 1]: 896 short-range, 2304 full-range."""
     centres = []
-    for size, per_cell in BLAZEFACE_ANCHOR_LAYERS:
+    for size, per_cell in model.anchor_layers:
         ys, xs = np.meshgrid(np.arange(size), np.arange(size), indexing="ij")
         grid = np.stack([(xs + 0.5) / size, (ys + 0.5) / size], axis=-1).reshape(-1, 2)
         centres.append(np.repeat(grid, per_cell, axis=0))
@@ -45,17 +76,19 @@ def blazeface_anchors() -> np.ndarray:
 
 
 def decode_blazeface(regressors: np.ndarray, logits: np.ndarray, anchors: np.ndarray,
-                     min_score: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                     min_score: float, input_size: int = SHORT_RANGE.input_size,
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Decode raw BlazeFace outputs into boxes in the network's unit square.
 
     Parameters
     ----------
-    regressors : ndarray, shape (896, 16), float32
+    regressors : ndarray, shape (A, 16), float32
         Per anchor: centre offset x, y, width, height, then 6 key points (x, y),
-        in input pixels (128 per unit).
-    logits : ndarray, shape (896,), float32
-    anchors : ndarray, shape (896, 2), float32
+        in input pixels (``input_size`` per unit).
+    logits : ndarray, shape (A,), float32
+    anchors : ndarray, shape (A, 2), float32
     min_score : float
+    input_size : int
 
     Returns
     -------
@@ -67,7 +100,7 @@ def decode_blazeface(regressors: np.ndarray, logits: np.ndarray, anchors: np.nda
     clipped = np.clip(logits.astype(np.float64), -BLAZEFACE_SCORE_CLIP, BLAZEFACE_SCORE_CLIP)
     scores = 1.0 / (1.0 + np.exp(-clipped))
     keep = scores >= min_score
-    raw = regressors[keep] / BLAZEFACE_INPUT_SIZE
+    raw = regressors[keep] / input_size
     centre = raw[:, :2] + anchors[keep]
     half = raw[:, 2:4] / 2.0
     boxes = np.concatenate([centre - half, centre + half], axis=1)
@@ -112,21 +145,30 @@ def weighted_nms(boxes: np.ndarray, keypoints: np.ndarray, scores: np.ndarray,
 
 
 class BlazeFaceDetector:
-    """MediaPipe's short-range BlazeFace run by ``cv2.dnn``.
+    """One BlazeFace model run by ``cv2.dnn``.
 
     Parameters
     ----------
     config : DetectorConfig
+    model : BlazeFaceModel
+        :data:`SHORT_RANGE` (default) or :data:`FULL_RANGE`.
     model_path : path, optional
         The ``.tflite`` file; default from :mod:`stream_cari.assets`.
     """
 
-    def __init__(self, config: DetectorConfig = DetectorConfig(), model_path=None) -> None:
+    def __init__(self, config: DetectorConfig = DetectorConfig(),
+                 model: BlazeFaceModel = SHORT_RANGE, model_path=None) -> None:
         self.config = config
-        path = model_path or assets.network_path(assets.DETECTOR_NETWORK)
+        self.model = model
+        path = model_path or assets.network_path(model.file_name)
         self._net = cv2.dnn.readNetFromTFLite(str(path))
-        self._outputs = ["regressors", "classificators"]
-        self._anchors = blazeface_anchors()
+        self._anchors = blazeface_anchors(model)
+        # The two files name their outputs differently; the box regressors are
+        # the output with 16 values per anchor, the scores the one with 1.
+        self._net.setInput(np.zeros((1, 3, model.input_size, model.input_size), np.float32))
+        names = list(self._net.getUnconnectedOutLayersNames())
+        widths = [output.shape[-1] for output in self._net.forward(names)]
+        self._outputs = [names[widths.index(BLAZEFACE_REGRESSORS)], names[widths.index(1)]]
 
     def detect(self, image_bgr: np.ndarray) -> list[FaceBox]:
         """All faces in a BGR uint8 image, best score first, in image pixels."""
@@ -137,13 +179,14 @@ class BlazeFaceDetector:
         square = cv2.copyMakeBorder(image_bgr, int(pad_y), side - height - int(pad_y),
                                     int(pad_x), side - width - int(pad_x),
                                     cv2.BORDER_CONSTANT, value=(0, 0, 0))
-        blob = cv2.dnn.blobFromImage(square, scalefactor=2.0 / 255.0,
-                                     size=(BLAZEFACE_INPUT_SIZE, BLAZEFACE_INPUT_SIZE),
+        size = self.model.input_size
+        blob = cv2.dnn.blobFromImage(square, scalefactor=2.0 / 255.0, size=(size, size),
                                      mean=(127.5, 127.5, 127.5), swapRB=True)
         self._net.setInput(blob)
         regressors, logits = self._net.forward(self._outputs)
         boxes, keypoints, scores = decode_blazeface(
-            regressors.reshape(-1, 16), logits.reshape(-1), self._anchors, self.config.min_score)
+            regressors.reshape(-1, BLAZEFACE_REGRESSORS), logits.reshape(-1), self._anchors,
+            self.config.min_score, size)
         offset = np.array([int(pad_x), int(pad_y)], np.float32)
         faces = []
         for box, points, score in weighted_nms(boxes, keypoints, scores, self.config.nms_iou):
@@ -174,21 +217,69 @@ class HaarDetector:
         return sorted(faces, key=lambda face: -face.area)
 
 
+#: A full-range box is re-detected by the short-range model in a square crop
+#: this many times its side, where the face is as large as that model expects.
+REFINE_CROP_SCALE = 2.0
+
+
 class FaceDetector:
-    """The configured detector, with Haar as the fallback when BlazeFace finds nothing."""
+    """The configured detector: BlazeFace short range, then full range, then Haar.
+
+    In video each stage runs only when the ones before it found nothing; a
+    still image (``thorough=True``) gets both BlazeFace models, so a small face
+    beside a large one is found too. A full-range
+    box on a face of a few dozen pixels is too loose for the landmark network
+    (its crop then scores as "no face"), so each one is re-detected by the
+    short-range model in a crop around it, which gives a tight box and key
+    points.
+    """
 
     def __init__(self, config: DetectorConfig = DetectorConfig()) -> None:
         self.config = config
+        self._near = self._far = None
+        if config.kind == "blazeface":
+            self._near = BlazeFaceDetector(config, SHORT_RANGE)
+            self._far = BlazeFaceDetector(config, FULL_RANGE)
         self._haar = HaarDetector(config)
-        self._blazeface = BlazeFaceDetector(config) if config.kind == "blazeface" else None
 
-    def detect(self, image_bgr: np.ndarray) -> list[FaceBox]:
-        """All faces found, ordered for :func:`choose_face`."""
-        if self._blazeface is not None:
-            faces = self._blazeface.detect(image_bgr)
+    def detect(self, image_bgr: np.ndarray, thorough: bool = False) -> list[FaceBox]:
+        """All faces found, ordered for :func:`choose_face`.
+
+        Parameters
+        ----------
+        image_bgr : ndarray, shape (H, W, 3), uint8
+        thorough : bool
+            Run the full-range model even when the short-range one found a
+            face, and keep its faces that no short-range box already covers.
+        """
+        if self._near is not None:
+            faces = self._near.detect(image_bgr)
+            if faces and not thorough:
+                return faces
+            for far in self._far.detect(image_bgr):
+                refined = self._refine(image_bgr, far)
+                corners = np.array([refined.x, refined.y, refined.x + refined.width,
+                                    refined.y + refined.height])
+                known = np.array([[f.x, f.y, f.x + f.width, f.y + f.height] for f in faces]).reshape(-1, 4)
+                if not faces or box_iou(corners, known).max() <= self.config.nms_iou:
+                    faces.append(refined)
             if faces:
                 return faces
         return self._haar.detect(image_bgr)
+
+    def _refine(self, image_bgr: np.ndarray, face: FaceBox) -> FaceBox:
+        """The short-range detection inside a crop around a full-range box, else the box."""
+        side = int(round(max(face.width, face.height) * REFINE_CROP_SCALE))
+        left = int(round(face.x + face.width / 2.0 - side / 2.0))
+        top = int(round(face.y + face.height / 2.0 - side / 2.0))
+        shift = np.float32([[1, 0, -left], [0, 1, -top]])
+        crop = cv2.warpAffine(image_bgr, shift, (side, side), borderMode=cv2.BORDER_CONSTANT)
+        found = self._near.detect(crop)
+        if not found:
+            return face
+        best = found[0]
+        return FaceBox(best.x + left, best.y + top, best.width, best.height, best.score,
+                       best.keypoints + np.float32([left, top]))
 
 
 def choose_face(faces: list[FaceBox], face_index: int | None) -> FaceBox | None:

@@ -89,15 +89,15 @@ class FaceTracker:
         self.last_detect_ms = self.last_landmarks_ms = 0.0
         if self._roi is not None:
             return self._follow(image_bgr, detected=False)
-        face = self._detect(image_bgr)
+        face = self._detect(image_bgr, self.detector_config.thorough)
         if face is None:
             return FaceResult(None, True, "no face detected")
         return self.start_from(image_bgr, face)
 
-    def _detect(self, image_bgr: np.ndarray) -> FaceBox | None:
+    def _detect(self, image_bgr: np.ndarray, thorough: bool) -> FaceBox | None:
         self.detections_run += 1
         start = time.perf_counter()
-        faces = self.detector.detect(image_bgr)
+        faces = self.detector.detect(image_bgr, thorough)
         self.last_detect_ms = (time.perf_counter() - start) * 1e3
         return choose_face(faces, self.detector_config.face_index)
 
@@ -137,6 +137,10 @@ class FaceTracker:
         return FaceResult(face, detected)
 
     def find(self, image_bgr: np.ndarray) -> FaceResult:
-        """Landmarks in a still image: a fresh detection, then refinement."""
+        """Landmarks in a still image: a thorough detection, then refinement."""
         self.reset()
-        return self.track(image_bgr)
+        self.last_detect_ms = self.last_landmarks_ms = 0.0
+        face = self._detect(image_bgr, thorough=True)
+        if face is None:
+            return FaceResult(None, True, "no face detected")
+        return self.start_from(image_bgr, face)
