@@ -3,6 +3,7 @@
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.stream-cari-installed
+TEST_STAMP := $(VENV)/.stream-cari-test-installed
 DEMO_INPUT ?= recordings/astronaut.mp4
 
 .PHONY: setup demo test bench recordings clean
@@ -11,13 +12,18 @@ $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) bash scripts/setup.sh
 	touch $@
 
+# The tests also need the headless browser for the live panel's end-to-end test.
+$(TEST_STAMP): pyproject.toml scripts/setup.sh
+	VENV=$(VENV) bash scripts/setup.sh --browser
+	touch $(STAMP) $@
+
 setup: $(STAMP)
 
 demo: setup
 	mkdir -p out
 	$(BIN)/stream-cari process $(DEMO_INPUT) -o out/demo.mp4 --report out/demo_report.json
 
-test: setup
+test: $(TEST_STAMP)
 	$(BIN)/python -m pytest
 
 bench: setup

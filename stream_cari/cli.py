@@ -15,7 +15,8 @@ from pathlib import Path
 from stream_cari import __version__, assets
 from stream_cari.config import (AVATAR_CAMERAS, DENSE_SOURCES, DETECTOR_KINDS, IDENTITY_METHODS, RENDER_MODES,
                                 DetectorConfig, FitConfig, RenderConfig, SmoothingConfig, TrackingConfig)
-from stream_cari.errors import StreamCariError
+from stream_cari.errors import InputError, StreamCariError
+from stream_cari.io.preview import parse_address
 from stream_cari.jobs import JobReport, run_bench, run_landmarks, run_photo, run_process, write_json_atomic
 from stream_cari.live import VirtualCamera, run_live
 from stream_cari.model.sparse import ORGANS
@@ -61,6 +62,13 @@ def _frame_size(text: str) -> tuple[int, int]:
     if min(size) < 16:
         raise argparse.ArgumentTypeError(f"size must be at least 16x16, got {text}")
     return size
+
+
+def _preview_address(text: str) -> tuple[str, int]:
+    try:
+        return parse_address(text)
+    except InputError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _organ_weight(text: str) -> tuple[str, float]:
@@ -173,6 +181,12 @@ def build_parser() -> argparse.ArgumentParser:
     live.add_argument("--vc-size", type=_frame_size, metavar="WxH", help="virtual camera size (default: the input's)")
     live.add_argument("--vc-fps", type=_non_negative_float, metavar="FPS",
                       help="virtual camera rate (default: the input's)")
+    live.add_argument("--preview", type=_preview_address, metavar="[HOST:]PORT",
+                      help="serve the browser control panel (output and settings) on localhost:PORT, "
+                           "or on HOST (anyone who reaches it can change the settings)")
+    live.add_argument("--loop", action="store_true", help="start the --input file over when it ends")
+    live.add_argument("--retry", type=_non_negative_int, default=0, metavar="N",
+                      help="when the camera is lost, reopen it up to N times, a second apart (default 0: end)")
     live.add_argument("--max-frames", type=_non_negative_int, metavar="N", help="stop after N processed frames")
     live.add_argument("--report", type=Path, metavar="REPORT.json",
                       help="captured, processed and dropped frames, capture-to-output latency")
@@ -274,7 +288,9 @@ def _run_live(args: argparse.Namespace) -> int:
     if args.virtual_cam is not None:
         webcam = VirtualCamera(device=args.virtual_cam or None, size=args.vc_size, fps=args.vc_fps or None)
     report = run_live(args.input, camera, realtime=args.realtime, record_path=args.output, virtual_camera=webcam,
-                      config=_pipeline_config(args), max_frames=args.max_frames)
+                      preview=args.preview, config=_pipeline_config(args), max_frames=args.max_frames,
+                      loop=args.loop, retries=args.retry,
+                      announce=lambda line: print(line, file=sys.stderr, flush=True))
     summary = report.summary()
     if args.report is not None:
         write_json_atomic(args.report, summary)

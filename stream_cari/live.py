@@ -6,7 +6,9 @@ processing never falls behind the camera and capture never waits for it. The
 main loop takes the newest frame, runs it through the :class:`Pipeline`, and
 records the time from capture to finished output. An exception inside one
 frame is logged with its traceback and counted, and the loop goes on; a
-camera that disappears ends the run with the recording closed and valid.
+camera that disappears is reopened as often as configured, then the run ends
+with the recording closed and valid. Settings changed in the browser panel
+(:mod:`stream_cari.io.preview`) apply from the next frame.
 """
 
 from __future__ import annotations
@@ -14,10 +16,14 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 
+from stream_cari.controls import LiveControls, LiveSettings
+from stream_cari.errors import StreamCariError
+from stream_cari.io.preview import PreviewServer
 from stream_cari.io.sinks import open_sink
 from stream_cari.io.sources import open_source
 from stream_cari.io.virtualcam import VirtualCameraSink
@@ -31,6 +37,8 @@ log = logging.getLogger(__name__)
 TAKE_TIMEOUT_S = 0.5
 #: How long closing waits for the capture thread to notice.
 JOIN_TIMEOUT_S = 5.0
+#: Default pause between attempts to reopen a lost input.
+RETRY_DELAY_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -79,42 +87,112 @@ class FrameSlot:
 
 
 class CaptureThread(threading.Thread):
-    """Reads a source into a :class:`FrameSlot`; owns the source and closes it.
+    """Reads a source into a :class:`FrameSlot`; owns the sources it opens and closes them.
+
+    Frame indices and timestamps run on across reopenings (``loop`` and
+    retries), so the pipeline's filters see one monotonic stream.
 
     Parameters
     ----------
     source : FrameSource
+        The opened source; read first.
     slot : FrameSlot
     realtime : bool
         Pace the frames at their timestamps (a file standing in for a camera).
+    reopen : callable, optional
+        Opens the same input again (for ``loop`` and ``retries``).
+    loop : bool
+        Start a file or image over when it ends (a still image becomes a
+        camera pointed at a photo).
+    retries : int
+        When the input is lost (a camera that stops delivering or fails, a
+        file that stops decoding), reopen it up to this many times in a row,
+        ``retry_delay_s`` apart, before ending the run.
+    retry_delay_s : float
     """
 
-    def __init__(self, source, slot: FrameSlot, realtime: bool) -> None:
+    def __init__(self, source, slot: FrameSlot, realtime: bool, reopen=None, loop: bool = False,
+                 retries: int = 0, retry_delay_s: float = RETRY_DELAY_S) -> None:
         super().__init__(name="stream-cari-capture", daemon=True)
+        if (loop or retries) and reopen is None:
+            raise ValueError("reopen is needed to loop or retry")
         self.source, self.slot, self.realtime = source, slot, realtime
+        self.reopen, self.loop, self.retries, self.retry_delay_s = reopen, loop, retries, retry_delay_s
         self.stopping = threading.Event()
+        #: Times the input was opened again, to loop or after a loss.
+        self.reopened = 0
+        self._clock_start = 0.0
+        self._next_index = 0
+        self._time_offset_s = 0.0
 
     def run(self) -> None:
-        started = time.perf_counter()
+        self._clock_start = time.perf_counter()
         reason = "the input ended"
+        retries_used = 0
+        source = self.source
         try:
-            for frame in self.source:
+            while source is not None:
+                delivered, lost = self._deliver(source)
+                source.close()
                 if self.stopping.is_set():
                     reason = "stopped"
                     break
-                if self.realtime:
-                    delay = started + frame.timestamp_s - time.perf_counter()
-                    if delay > 0:
-                        time.sleep(delay)
-                self.slot.put(frame, time.perf_counter())
-            else:
-                if str(self.source.path).startswith("camera:"):
-                    reason = f"{self.source.path} stopped delivering frames"
-        except Exception as exc:  # the device vanished or the file broke: end the run, keep outputs valid
+                if lost is None:
+                    source = self.reopen() if self.loop else None
+                    self.reopened += int(source is not None)
+                    continue
+                # Retries count from the last frame that came through.
+                retries_used = 0 if delivered else retries_used
+                source, retries_used, reason = self._retry(lost, retries_used)
+        except Exception as exc:  # a looped file that no longer opens
             reason = f"capture failed: {exc}"
         finally:
-            self.source.close()
             self.slot.end(reason)
+
+    def _retry(self, lost: str, retries_used: int):
+        """Reopen the input after a loss: (source, retries used, "") or (None, retries used, why it ended)."""
+        while retries_used < self.retries:
+            retries_used += 1
+            log.warning("%s; reopening it (try %d of %d)", lost, retries_used, self.retries)
+            if self.stopping.wait(self.retry_delay_s):
+                return None, retries_used, "stopped"
+            try:
+                source = self.reopen()
+            except StreamCariError as exc:
+                lost = str(exc)
+                continue
+            self.reopened += 1
+            return source, retries_used, ""
+        return None, retries_used, f"{lost}; gave up after {self.retries} retries" if self.retries else lost
+
+    def _deliver(self, source) -> tuple[int, str | None]:
+        """Put every frame of ``source`` in the slot: (frames delivered, why the input was lost or None)."""
+        delivered = 0
+        last_timestamp = self._time_offset_s
+        try:
+            for frame in source:
+                if self.stopping.is_set():
+                    return delivered, None
+                timestamp = self._time_offset_s + frame.timestamp_s
+                if self.realtime:
+                    delay = self._clock_start + timestamp - time.perf_counter()
+                    if delay > 0:
+                        time.sleep(delay)
+                self.slot.put(Frame(frame.image, self._next_index, timestamp), time.perf_counter())
+                self._next_index += 1
+                delivered += 1
+                last_timestamp = timestamp
+        except Exception as exc:  # the device vanished or the file broke: end or retry, outputs stay valid
+            return delivered, f"capture failed: {exc}"
+        finally:
+            # The next pass starts one frame after this one's last.
+            self._time_offset_s = last_timestamp + 1.0 / source.fps
+        if str(source.path).startswith("camera:"):
+            return delivered, f"{source.path} stopped delivering frames"
+        decode_error = getattr(source, "decode_error", None)
+        if decode_error:
+            return delivered, f"input {source.path}: decoding failed after {delivered} frames: {decode_error}"
+        return delivered, None
 
 
 @dataclass
@@ -128,6 +206,8 @@ class LiveReport:
     frames_with_face: int = 0
     frame_errors: int = 0
     ended_because: str = ""
+    reopened: int = 0
+    preview_url: str | None = None
     latency_ms: list[float] = field(default_factory=list)
     wall_s: float = 0.0
 
@@ -136,14 +216,17 @@ class LiveReport:
         return {"input": self.input, "frames_captured": self.frames_captured,
                 "frames_processed": self.frames_processed, "frames_dropped": self.frames_dropped,
                 "frames_with_face": self.frames_with_face, "frame_errors": self.frame_errors,
-                "ended_because": self.ended_because, "capture_to_output": latency, "wall_s": self.wall_s,
+                "ended_because": self.ended_because, "reopened": self.reopened,
+                "preview_url": self.preview_url, "capture_to_output": latency, "wall_s": self.wall_s,
                 "fps": self.frames_processed / self.wall_s if self.wall_s > 0 else 0.0}
 
 
 def run_live(input_path: str | Path | None = None, camera: int | None = None, *, realtime: bool = False,
              record_path: Path | None = None, virtual_camera: VirtualCamera | None = None,
-             config: PipelineConfig = PipelineConfig(), max_frames: int | None = None,
-             stop: threading.Event | None = None) -> LiveReport:
+             preview: tuple[str, int] | None = None, config: PipelineConfig = PipelineConfig(),
+             max_frames: int | None = None, loop: bool = False, retries: int = 0,
+             retry_delay_s: float = RETRY_DELAY_S, stop: threading.Event | None = None,
+             announce: Callable[[str], None] = log.info) -> LiveReport:
     """Process a camera (or a file, paced with ``realtime``) as it delivers frames.
 
     Parameters
@@ -156,29 +239,58 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
         Record the processed frames (audio not included: frames may be dropped).
     virtual_camera : VirtualCamera, optional
         Send the frames to a virtual webcam as well.
+    preview : (host, port), optional
+        Serve the browser control panel there (see :mod:`stream_cari.io.preview`);
+        its settings apply from the next frame.
     config : PipelineConfig
     max_frames : int, optional
         Stop after processing this many frames.
+    loop : bool
+        Start a file over when it ends (an image repeats: a still camera).
+    retries, retry_delay_s
+        Reopen a lost input up to ``retries`` times in a row, this far apart,
+        before ending; the recording stays open and valid meanwhile.
+    stop : threading.Event, optional
+        Set it from another thread to end the run cleanly.
+    announce : callable
+        Called with one line when the panel is up (its URL).
 
     At the end ``frames_captured`` = processed + dropped + errors + at most
     one frame captured but not yet taken.
-    stop : threading.Event, optional
-        Set it from another thread to end the run cleanly.
 
     Returns
     -------
     LiveReport
+
+    Raises
+    ------
+    InputError
+        A bad input, or a preview port in use; nothing was started.
     """
-    source = open_source(input_path, camera)
+    def reopen():
+        return open_source(input_path, camera)
+
+    source = reopen()
     report = LiveReport(input=str(source.path))
+    controls = LiveControls(LiveSettings(config.caricature, config.render))
+    server = pipeline = None
     try:
+        if preview is not None:
+            server = PreviewServer(preview, controls)
         pipeline = Pipeline(config)
     except BaseException:
         source.close()
+        if server is not None:
+            server.close()
         raise
+    if server is not None:
+        report.preview_url = server.url
+        announce(f"control panel: {server.url}")
     slot = FrameSlot()
-    capture = CaptureThread(source, slot, realtime)
+    capture = CaptureThread(source, slot, realtime, reopen, loop=loop, retries=retries,
+                            retry_delay_s=retry_delay_s)
     sink = webcam = None
+    applied_version = controls.version
     started = time.perf_counter()
     with pipeline:
         try:
@@ -186,13 +298,16 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
                 webcam = VirtualCameraSink(virtual_camera.size or source.size, virtual_camera.fps or source.fps,
                                            virtual_camera.device)
             if record_path is not None:
-                sink = open_sink(record_path, source.size, source.fps, single_frame=source.is_still)
+                sink = open_sink(record_path, source.size, source.fps, single_frame=source.is_still and not loop)
             capture.start()
             while stop is None or not stop.is_set():
                 item = slot.take()
                 if item is None:
                     break
                 frame, captured_at = item
+                if controls.version != applied_version:
+                    applied_version = controls.version
+                    _apply(pipeline, controls.settings())
                 try:
                     rendered = pipeline.process(frame)
                 except Exception:
@@ -203,7 +318,11 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
                     sink.write(rendered.image)
                 if webcam is not None:
                     webcam.write(rendered.image)
-                report.latency_ms.append((time.perf_counter() - captured_at) * 1e3)
+                if server is not None:
+                    server.publish(rendered.image)
+                latency_ms = (time.perf_counter() - captured_at) * 1e3
+                controls.frame_finished(latency_ms)
+                report.latency_ms.append(latency_ms)
                 report.frames_processed += 1
                 report.frames_with_face += int(rendered.has_face)
                 if max_frames is not None and report.frames_processed >= max_frames:
@@ -215,6 +334,8 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
                 sink.abort()
             raise
         finally:
+            if server is not None:
+                server.close()
             if webcam is not None:
                 webcam.close()
             capture.stopping.set()
@@ -223,6 +344,14 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
             else:
                 source.close()
             report.frames_captured, report.frames_dropped = slot.captured, slot.dropped
+            report.reopened = capture.reopened
             report.ended_because = slot.ended or "stopped"
             report.wall_s = time.perf_counter() - started
     return report
+
+
+def _apply(pipeline: Pipeline, settings: LiveSettings) -> None:
+    """The panel's settings into the pipeline; a drawing change only when there is one (it costs a GL call)."""
+    pipeline.set_caricature(settings.caricature)
+    if settings.render != pipeline.config.render:
+        pipeline.set_render(settings.render)

@@ -1,13 +1,16 @@
 """Live mode: the one-frame slot, a file standing in for a camera, errors inside frames."""
 
 import json
+import time
 
 import numpy as np
 import pytest
 
 from media import read_back
 from stream_cari.cli import main
-from stream_cari.live import FrameSlot, run_live
+from stream_cari.errors import InputError
+from stream_cari.io.sources import FrameSource
+from stream_cari.live import CaptureThread, FrameSlot, run_live
 from stream_cari.types import Frame
 
 
@@ -68,7 +71,87 @@ def test_a_missing_camera_is_one_line_and_exit_2(capsys):
     assert "camera 97: cannot be opened" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("flags", [["--strength", "-2"], ["--mode", "hologram"]])
+def test_loop_runs_a_file_past_its_end_with_one_monotonic_clock(tmp_path, astronaut_clip, face_model_available):
+    record = tmp_path / "looped.mp4"
+    report = run_live(astronaut_clip, loop=True, max_frames=170, record_path=record)
+    assert report.frames_processed == 170 and report.reopened >= 1 and report.frame_errors == 0
+    assert read_back(record)["frames"] == 170
+
+
+class UnpluggedCamera(FrameSource):
+    """Real frames of a recording, then the device fails, as an unplugged USB camera does.
+
+    There is no camera on the test machines: this stands in for the device
+    only, so the capture thread's own retry logic is what runs.
+    """
+
+    def __init__(self, frames: list[Frame], failure: Exception) -> None:
+        self.frames, self.failure = frames, failure
+        self.path, self.fps, self.closed = "camera:0", 30.0, False
+
+    def __iter__(self):
+        yield from self.frames
+        raise self.failure
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def _recording_frames(clip, count):
+    from stream_cari.io.sources import open_source
+
+    with open_source(clip) as source:
+        return [frame for _, frame in zip(range(count), source)]
+
+
+def _drain(slot):
+    frames = []
+    while (item := slot.take(timeout_s=5.0)) is not None:
+        frames.append(item[0])
+    return frames
+
+
+def test_a_lost_camera_is_reopened_as_configured_then_the_run_ends(astronaut_clip):
+    frames = _recording_frames(astronaut_clip, 3)
+    opened = []
+
+    def reopen():
+        if len(opened) == 2:
+            raise InputError("camera 0: cannot be opened (no such device, or it is busy)")
+        opened.append(UnpluggedCamera(frames, OSError("device unplugged")))
+        return opened[-1]
+
+    slot = FrameSlot()
+    first = UnpluggedCamera(frames, OSError("device unplugged"))
+    capture = CaptureThread(first, slot, realtime=True, reopen=reopen, retries=2, retry_delay_s=0.01)
+    capture.start()
+    taken = []
+    while (item := slot.take(timeout_s=5.0)) is not None:
+        taken.append(item[0])
+        time.sleep(0.05)  # slower than capture would drop frames; realtime pacing keeps up here
+    capture.join(5.0)
+    # Each reopening delivered frames, so retries start over: both reopenings, then the failed open.
+    assert capture.reopened == 2 and first.closed and all(source.closed for source in opened)
+    assert "cannot be opened" in slot.ended and "gave up after 2 retries" in slot.ended
+    indices = [frame.index for frame in taken]
+    stamps = [frame.timestamp_s for frame in taken]
+    assert indices == sorted(indices) and len(set(indices)) == len(indices)
+    assert all(later > earlier for earlier, later in zip(stamps, stamps[1:]))
+    assert slot.captured == 9
+
+
+def test_without_retries_a_lost_camera_ends_the_run_saying_why(astronaut_clip):
+    slot = FrameSlot()
+    capture = CaptureThread(UnpluggedCamera(_recording_frames(astronaut_clip, 2), OSError("device unplugged")),
+                            slot, realtime=False)
+    capture.start()
+    assert len(_drain(slot)) >= 1
+    capture.join(5.0)
+    assert slot.ended == "capture failed: device unplugged"
+
+
+@pytest.mark.parametrize("flags", [["--strength", "-2"], ["--mode", "hologram"], ["--retry", "-1"],
+                                   ["--preview", "http"], ["--preview", "70000"]])
 def test_live_rejects_bad_flags(flags):
     with pytest.raises(SystemExit) as exit_info:
         main(["live", "--input", "x.mp4", *flags])

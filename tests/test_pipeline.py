@@ -242,3 +242,62 @@ def test_a_full_disk_fails_cleanly_and_leaves_nothing(tmp_path, astronaut_clip, 
     assert main(["process", str(astronaut_clip), "-o", str(out)]) == 2
     assert "No space left on device" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+def _encode(path: Path, images, pix_fmt: str, rate: int = 30) -> Path:
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("libx264", rate=rate)
+        stream.height, stream.width = images[0].shape[:2]
+        stream.pix_fmt = pix_fmt
+        for index, image in enumerate(images):
+            picture = av.VideoFrame.from_ndarray(image, format="bgr24").reformat(format=pix_fmt)
+            picture.pts = index
+            for packet in stream.encode(picture):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    return path
+
+
+@pytest.mark.parametrize("pix_fmt", ["yuv444p", "gray", "yuv420p10le"])
+def test_videos_in_other_pixel_formats_are_converted_and_processed(tmp_path, frames, pix_fmt,
+                                                                   face_model_available):
+    clip = _encode(tmp_path / f"{pix_fmt}.mp4", [frame.image for frame in frames[:4]], pix_fmt)
+    out, report = tmp_path / "out.mp4", tmp_path / "report.json"
+    assert main(["process", str(clip), "-o", str(out), "--report", str(report)]) == 0
+    assert read_back(out)["frames"] == 4 and json.loads(report.read_text())["frames_with_face"] == 4
+
+
+def test_minutes_without_a_face_write_every_frame(tmp_path, face_model_available):
+    # 20 s of an empty room: the detector runs on every frame, finds nothing, and every frame is written.
+    room = np.full((96, 128, 3), 70, np.uint8)
+    clip = _encode(tmp_path / "empty_room.mp4", [room] * 600, "yuv420p")
+    out, report = tmp_path / "out.mp4", tmp_path / "report.json"
+    assert main(["process", str(clip), "-o", str(out), "--report", str(report)]) == 0
+    figures = json.loads(report.read_text())
+    assert figures["frames_in"] == figures["frames_out"] == 600 and figures["frames_with_face"] == 0
+    assert figures["detections"] == 600 and read_back(out)["frames"] == 600
+
+
+def test_with_several_faces_the_largest_or_the_chosen_one_is_tracked(tmp_path, frames, face_model_available):
+    import cv2
+
+    portrait = frames[0].image[60:380, 120:440]
+    group = np.full((480, 960, 3), 90, np.uint8)
+    group[80:400, 40:360] = portrait  # large, on the left
+    group[200:400, 640:840] = cv2.resize(portrait, (200, 200), interpolation=cv2.INTER_AREA)
+    image = tmp_path / "group.png"
+    cv2.imwrite(str(image), group)
+
+    def tracked_box(*flags):
+        record = tmp_path / "faces.json"
+        assert main(["landmarks", str(image), "--json", str(record), *flags]) == 0
+        faces = json.loads(record.read_text())["frames"][0]["faces"]
+        assert len(faces) == 1
+        return faces[0]["box"]
+
+    largest, second = tracked_box(), tracked_box("--face", "1")
+    assert largest[0] + largest[2] < 480 and largest[2] > 120  # the big face on the left
+    assert second[0] > 600 and second[2] < largest[2]  # --face 1: the second from the left
+    assert main(["landmarks", str(image), "--json", str(tmp_path / "none.json"), "--face", "5"]) == 0
+    assert json.loads((tmp_path / "none.json").read_text())["frames"][0]["faces"] == []
