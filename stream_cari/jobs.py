@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import tempfile
 import time
-from collections import defaultdict
+from collections import defaultdict, deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from itertools import islice
@@ -53,7 +53,10 @@ class JobReport:
     frames_in_header: int = 0
     warnings: list[str] = field(default_factory=list)
     stage_ms: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
+    #: Per frame, from the end of its decoding to the end of its encoding (the pipeline works ahead).
+    latency_ms: list[float] = field(default_factory=list)
     wall_s: float = 0.0
+    _decoded_at: deque[float] = field(default_factory=deque, repr=False)
 
     def summary(self) -> dict:
         """JSON-ready figures: counts, per-stage median and p95 ms (in pipeline order), fps."""
@@ -65,7 +68,7 @@ class JobReport:
         return {"input": self.input, "frames_in": self.frames_in, "frames_out": self.frames_out,
                 "frames_with_face": self.frames_with_face, "detections": self.detections,
                 "frames_in_header": self.frames_in_header, "warnings": self.warnings, "stages": stages,
-                "wall_s": self.wall_s, "fps": self.frames_in / self.wall_s if self.wall_s > 0 else 0.0}
+                "decode_to_output": median_p95(self.latency_ms), "wall_s": self.wall_s, "fps": self.frames_in / self.wall_s if self.wall_s > 0 else 0.0}
 
 
 def face_json(face: TrackedFace) -> dict:
@@ -111,7 +114,9 @@ def _timed_frames(source, report: JobReport) -> Iterator[Frame]:
         frame = next(frames, None)
         if frame is None:
             return
-        report.stage_ms["decode"].append((time.perf_counter() - start) * 1e3)
+        decoded_at = time.perf_counter()
+        report.stage_ms["decode"].append((decoded_at - start) * 1e3)
+        report._decoded_at.append(decoded_at)
         yield frame
 
 
@@ -139,6 +144,8 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
                     sink.write(image)
                     report.stage_ms["encode"].append((time.perf_counter() - start) * 1e3)
                     report.frames_out += 1
+                # One image comes out per frame, in order: this one was decoded first of those waiting.
+                report.latency_ms.append((time.perf_counter() - report._decoded_at.popleft()) * 1e3)
                 if progress is not None:
                     progress(report.frames_in, report.frames_in_header, time.perf_counter() - started)
             if report.frames_in == 0:
@@ -383,7 +390,9 @@ def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
     """The whole job's speed on one input, frames scaled to ``size``, the encoder included.
 
     Returns (and writes to ``json_path``) per-stage median and p95 ms,
-    end-to-end fps, and the cached-vs-naive TPS ratio measured in the same run.
+    end-to-end fps, each frame's decode-to-output latency (ms, and in frames
+    of the output rate), and the cached-vs-naive TPS ratio measured in the
+    same run.
     """
     path = Path(input_path) if input_path is not None else DEFAULT_BENCH_INPUT
     source = open_source(path)
@@ -394,9 +403,13 @@ def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
         _drive(sized, report, _caricature_images(pipeline, report), Path(scratch) / "bench.mp4", frames, None)
         tps = tps_speed(pipeline.caricature.builder.tps)
     summary = report.summary()
+    latency = summary["decode_to_output"]
+    if latency and summary["fps"] > 0:
+        # In frames of the measured output rate: how many frames behind the input the output runs.
+        latency["median_frames"] = latency["median_ms"] * summary["fps"] / 1e3
     result = {"input": str(path), "size": list(size or source.size), "frames": report.frames_in,
               "frames_with_face": report.frames_with_face, "fps": summary["fps"], "stages": summary["stages"],
-              "tps": tps}
+              "decode_to_output": latency, "tps": tps}
     if json_path is not None:
         write_json_atomic(json_path, result)
     return result
