@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +40,9 @@ TAKE_TIMEOUT_S = 0.5
 JOIN_TIMEOUT_S = 5.0
 #: Default pause between attempts to reopen a lost input.
 RETRY_DELAY_S = 1.0
+#: Frames rendering while the next one is tracked: one overlaps the two cores' work for one frame
+#: of latency (the file jobs' two buy a little more throughput for another frame).
+LIVE_STREAM_DEPTH = 1
 
 
 @dataclass(frozen=True)
@@ -300,33 +304,43 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
             if record_path is not None:
                 sink = open_sink(record_path, source.size, source.fps, single_frame=source.is_still and not loop)
             capture.start()
-            while stop is None or not stop.is_set():
-                item = slot.take()
-                if item is None:
-                    break
-                frame, captured_at = item
-                if controls.version != applied_version:
-                    applied_version = controls.version
-                    _apply(pipeline, controls.settings())
+            captured_at: deque[tuple[int, float]] = deque()
+            taken = failed = 0
+
+            def live_frames():
+                """The slot's newest frames, with the panel's settings applied before each."""
+                nonlocal applied_version, taken
+                while (stop is None or not stop.is_set()) and (max_frames is None or taken - failed < max_frames):
+                    item = slot.take()
+                    if item is None:
+                        return
+                    frame, at = item
+                    captured_at.append((frame.index, at))
+                    taken += 1
+                    if controls.version != applied_version:
+                        applied_version = controls.version
+                        _apply(pipeline, controls.settings())
+                    yield frame
+
+            frames = live_frames()
+            while True:
                 try:
-                    rendered = pipeline.process(frame)
-                except Exception:
-                    log.exception("frame %d failed; going on with the next", frame.index)
-                    report.frame_errors += 1
-                    continue
-                if sink is not None:
-                    sink.write(rendered.image)
-                if webcam is not None:
-                    webcam.write(rendered.image)
-                if server is not None:
-                    server.publish(rendered.image)
-                latency_ms = (time.perf_counter() - captured_at) * 1e3
-                controls.frame_finished(latency_ms)
-                report.latency_ms.append(latency_ms)
-                report.frames_processed += 1
-                report.frames_with_face += int(rendered.has_face)
-                if max_frames is not None and report.frames_processed >= max_frames:
+                    for rendered in pipeline.process_stream(frames, depth=LIVE_STREAM_DEPTH):
+                        for output in (sink, webcam, server):
+                            if output is not None:
+                                output.write(rendered.image)
+                        while captured_at[0][0] != rendered.index:
+                            captured_at.popleft()  # a frame that failed
+                        latency_ms = (time.perf_counter() - captured_at.popleft()[1]) * 1e3
+                        controls.frame_finished(latency_ms)
+                        report.latency_ms.append(latency_ms)
+                        report.frames_processed += 1
+                        report.frames_with_face += int(rendered.has_face)
                     break
+                except Exception:
+                    log.exception("a frame failed; going on with the next")
+                    failed += 1
+            report.frame_errors = taken - report.frames_processed
             if sink is not None:
                 sink.close()
         except BaseException:

@@ -492,20 +492,37 @@ class Pipeline:
         with self._blas.limit(limits=1, user_api="blas"):
             return self._gl.submit(self._render.draw, self._front(frame)).result()
 
-    def process_stream(self, frames: Iterable[Frame]) -> Iterator[RenderedFrame]:
-        """Every frame through every stage, in order, the next one tracked while the last renders.
+    def process_stream(self, frames: Iterable[Frame], depth: int = STREAM_DEPTH) -> Iterator[RenderedFrame]:
+        """Every frame through every stage, in order, the next ones tracked while the last renders.
+
+        Parameters
+        ----------
+        frames : iterable of Frame
+        depth : int
+            Frames handed to the GL thread ahead of the one being returned
+            (≥ 1): more keeps both cores busier, each costs a frame of latency.
 
         Yields
         ------
         RenderedFrame
-            One per input frame, in input order.
+            One per input frame, in input order. When a frame's tracking or fit
+            raises, the frames already rendering are yielded first, then the
+            exception propagates; ``frames`` can be passed to a new call.
         """
+        if depth < 1:
+            raise ValueError(f"depth must be >= 1, got {depth}")
         pending: deque[Future] = deque()
         with self._blas.limit(limits=1, user_api="blas"):
             try:
                 for frame in frames:
-                    pending.append(self._gl.submit(self._render.draw, self._front(frame)))
-                    while len(pending) > STREAM_DEPTH:
+                    try:
+                        job = self._front(frame)
+                    except Exception:
+                        while pending:
+                            yield pending.popleft().result()
+                        raise
+                    pending.append(self._gl.submit(self._render.draw, job))
+                    while len(pending) > depth:
                         yield pending.popleft().result()
                 while pending:
                     yield pending.popleft().result()

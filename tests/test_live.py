@@ -52,7 +52,7 @@ def test_an_exception_inside_a_frame_is_counted_and_the_loop_goes_on(monkeypatch
                                                                        face_model_available):
     from stream_cari.pipeline import Pipeline
 
-    original, calls = Pipeline.process, []
+    original, calls = Pipeline._front, []
 
     def flaky(self, frame):
         calls.append(frame.index)
@@ -60,7 +60,7 @@ def test_an_exception_inside_a_frame_is_counted_and_the_loop_goes_on(monkeypatch
             raise RuntimeError("injected failure")
         return original(self, frame)
 
-    monkeypatch.setattr(Pipeline, "process", flaky)
+    monkeypatch.setattr(Pipeline, "_front", flaky)
     report = run_live(astronaut_clip, realtime=True, max_frames=10)
     assert report.frame_errors == 1 and report.frames_processed == 10
     assert "injected failure" in caplog.text and "Traceback" in caplog.text

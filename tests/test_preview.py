@@ -82,7 +82,7 @@ def test_endpoints_serve_settings_frames_and_reject_bad_changes():
     with PreviewServer(("127.0.0.1", 0), controls) as server:
         status, page = get(server.url)
         assert status == 200 and b'id="strength"' in page and b"stream.mjpg" in page
-        assert get(server.url + "frame.jpg")[0] == 503  # nothing published yet
+        assert get(server.url + "frame.jpg")[0] == 503  # nothing written yet
         status, body = get(server.url + "settings")
         assert status == 200 and json.loads(body)["strength"] == 1.0
         status, record = post(server.url + "settings", b'{"strength": 2.0}')
@@ -93,7 +93,7 @@ def test_endpoints_serve_settings_frames_and_reject_bad_changes():
         assert get(server.url + "nothing")[0] == 404
         picture = np.zeros((48, 64, 3), np.uint8)
         picture[:, 32:] = (0, 0, 255)
-        server.publish(picture)
+        server.write(picture)
         status, jpeg = get(server.url + "frame.jpg")
         decoded = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
         assert status == 200 and decoded.shape == picture.shape and decoded[24, 50, 2] > 200

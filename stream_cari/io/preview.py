@@ -10,7 +10,7 @@ Routes (all on one port, localhost unless another host is given):
 * ``POST /settings`` — a JSON object of changes; 200 with the new settings,
   or 400 with ``{"error": ...}`` naming the bad key (nothing is applied).
 
-The server runs on its own threads; publishing a frame only stores it, and
+The server runs on its own threads; writing a frame only stores it, and
 each JPEG is encoded once, by the first client that asks for it, so the live
 loop never waits for a browser.
 """
@@ -108,7 +108,7 @@ class PreviewServer:
         host, port = self._server.server_address[:2]
         return f"http://{host}:{port}/"
 
-    def publish(self, image_bgr: np.ndarray) -> None:
+    def write(self, image_bgr: np.ndarray) -> None:
         """Offer the newest output frame (BGR uint8, shape (H, W, 3)); a copy is kept."""
         with self._condition:
             self._frame = image_bgr.copy()
