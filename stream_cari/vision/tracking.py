@@ -89,7 +89,10 @@ class FaceTracker:
         self.last_detect_ms = self.last_landmarks_ms = 0.0
         if self._roi is not None:
             return self._follow(image_bgr, detected=False)
-        face = self._detect(image_bgr, self.detector_config.thorough)
+        return self._detect_and_start(image_bgr, self.detector_config.thorough)
+
+    def _detect_and_start(self, image_bgr: np.ndarray, thorough: bool) -> FaceResult:
+        face = self._detect(image_bgr, thorough)
         if face is None:
             return FaceResult(None, True, "no face detected")
         return self.start_from(image_bgr, face)
@@ -140,7 +143,4 @@ class FaceTracker:
         """Landmarks in a still image: a thorough detection, then refinement."""
         self.reset()
         self.last_detect_ms = self.last_landmarks_ms = 0.0
-        face = self._detect(image_bgr, thorough=True)
-        if face is None:
-            return FaceResult(None, True, "no face detected")
-        return self.start_from(image_bgr, face)
+        return self._detect_and_start(image_bgr, thorough=True)
