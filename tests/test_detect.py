@@ -19,6 +19,15 @@ def test_anchor_grid_of_the_short_range_model():
     np.testing.assert_allclose(anchors[-1], [7.5 / 8, 7.5 / 8])
 
 
+def test_anchor_grid_of_the_full_range_model():
+    from stream_cari.vision.detect import FULL_RANGE
+
+    anchors = blazeface_anchors(FULL_RANGE)
+    assert anchors.shape == (2304, 2)  # 48 × 48 cells, one anchor each
+    np.testing.assert_allclose(anchors[1], [1.5 / 48, 0.5 / 48])
+    np.testing.assert_allclose(anchors[48], [0.5 / 48, 1.5 / 48])
+
+
 def test_decode_places_a_box_relative_to_its_anchor():
     anchors = blazeface_anchors()
     regressors = np.zeros((896, 16), np.float32)

@@ -10,8 +10,9 @@ best box.
 Two BlazeFace models ship with the networks: the short-range one (128×128,
 faces filling a fair part of the frame: webcams, selfies) runs first; the
 full-range one (192×192, faces down to a few percent of the frame: group
-photos, a person across a room) runs only when it finds nothing, because it
-costs about three times as much. Haar is the last resort.
+photos, a person across a room) runs in video only when it finds nothing,
+because it costs about three times as much, and on still images always. Haar
+is the last resort.
 """
 
 from __future__ import annotations
