@@ -56,7 +56,6 @@ class JobReport:
     #: Per frame, from the end of its decoding to the end of its encoding (the pipeline works ahead).
     latency_ms: list[float] = field(default_factory=list)
     wall_s: float = 0.0
-    _decoded_at: deque[float] = field(default_factory=deque, repr=False)
 
     def summary(self) -> dict:
         """JSON-ready figures: counts, per-stage median and p95 ms (in pipeline order), fps."""
@@ -68,7 +67,8 @@ class JobReport:
         return {"input": self.input, "frames_in": self.frames_in, "frames_out": self.frames_out,
                 "frames_with_face": self.frames_with_face, "detections": self.detections,
                 "frames_in_header": self.frames_in_header, "warnings": self.warnings, "stages": stages,
-                "decode_to_output": median_p95(self.latency_ms), "wall_s": self.wall_s, "fps": self.frames_in / self.wall_s if self.wall_s > 0 else 0.0}
+                "decode_to_output": median_p95(self.latency_ms), "wall_s": self.wall_s,
+                "fps": self.frames_in / self.wall_s if self.wall_s > 0 else 0.0}
 
 
 def face_json(face: TrackedFace) -> dict:
@@ -107,16 +107,16 @@ def write_json_atomic(path: Path, data: dict) -> None:
     write_file_atomic(path, json.dumps(data).encode())
 
 
-def _timed_frames(source, report: JobReport) -> Iterator[Frame]:
+def _timed_frames(source, report: JobReport, decoded_at: deque[float]) -> Iterator[Frame]:
+    """The frames of ``source``, their decode times into ``report``, when each was ready into ``decoded_at``."""
     frames = iter(source)
     while True:
         start = time.perf_counter()
         frame = next(frames, None)
         if frame is None:
             return
-        decoded_at = time.perf_counter()
-        report.stage_ms["decode"].append((decoded_at - start) * 1e3)
-        report._decoded_at.append(decoded_at)
+        decoded_at.append(time.perf_counter())
+        report.stage_ms["decode"].append((decoded_at[-1] - start) * 1e3)
         yield frame
 
 
@@ -136,7 +136,8 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
             sink = open_sink(video_path, source.size, source.fps, audio_from=source.audio_path,
                              single_frame=source.is_still)
         try:
-            frames = islice(_timed_frames(source, report), max_frames)
+            decoded_at: deque[float] = deque()
+            frames = islice(_timed_frames(source, report, decoded_at), max_frames)
             for image in stream(frames):
                 report.frames_in += 1
                 if sink is not None and image is not None:
@@ -145,7 +146,7 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
                     report.stage_ms["encode"].append((time.perf_counter() - start) * 1e3)
                     report.frames_out += 1
                 # One image comes out per frame, in order: this one was decoded first of those waiting.
-                report.latency_ms.append((time.perf_counter() - report._decoded_at.popleft()) * 1e3)
+                report.latency_ms.append((time.perf_counter() - decoded_at.popleft()) * 1e3)
                 if progress is not None:
                     progress(report.frames_in, report.frames_in_header, time.perf_counter() - started)
             if report.frames_in == 0:
@@ -234,7 +235,8 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
     source = open_source(input_path, camera)
     report = _report_for(source)
     stage, fit_stage = _build(source, lambda: (
-        LandmarkStage(_for_source(config, source)), FitStage(fit_config, smoothing=config.smoothing) if json_path is not None else None))
+        LandmarkStage(_for_source(config, source)),
+        FitStage(fit_config, smoothing=config.smoothing) if json_path is not None else None))
     frames_json = []
 
     def handle(frame: Frame) -> np.ndarray | None:
