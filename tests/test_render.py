@@ -140,6 +140,24 @@ def test_composite_is_exact_at_the_extremes():
     np.testing.assert_allclose(out[2, 2], (77 * 128 + base[2, 2].astype(int) * 127) / 255, atol=1)
 
 
+def test_composite_rounds_every_alpha_exactly_inside_its_box_only():
+    from stream_cari.render.renderer import composite
+
+    rng = np.random.default_rng(2)
+    base = rng.integers(0, 256, (40, 50, 3), dtype=np.uint8)
+    box = (7, 5, 43, 31)
+    layer = rng.integers(0, 256, (26, 36, 4), dtype=np.uint8)
+    out = composite(base, layer, box)
+    alpha = layer[..., 3:4].astype(np.int64)
+    expected = (layer[..., :3] * alpha + base[5:31, 7:43] * (255 - alpha) + 127) // 255
+    np.testing.assert_array_equal(out[5:31, 7:43], expected)
+    outside = np.ones((40, 50), bool)
+    outside[5:31, 7:43] = False
+    np.testing.assert_array_equal(out[outside], base[outside])
+    with pytest.raises(ValueError, match="layer_bgra"):
+        composite(base, layer[1:], box)
+
+
 def test_inner_face_takes_the_current_frame(renderer, face_model):
     # The kept texture says green, the frame says blue: the inner face shows the frame, the sides the texture.
     frame = np.zeros((64, 64, 3), np.uint8)
@@ -169,3 +187,32 @@ def test_atlas_scale_keeps_the_layout(face_model):
     np.testing.assert_array_equal(full.uvs, half.uvs)
     with pytest.raises(ValueError, match="scale"):
         build_atlas(face_model, 0.0)
+
+
+def test_unlocked_draw_matches_moderngl(ctx):
+    from stream_cari.render.unlocked import UnlockedGL
+
+    program = ctx.program(
+        vertex_shader="#version 330\nin vec2 p; void main() { gl_Position = vec4(p, 0.0, 1.0); }",
+        fragment_shader="#version 330\nout vec4 c; void main() { c = vec4(1.0, 0.5, 0.25, 1.0); }")
+    # Two triangles: drawing the first 3 indices only must leave the second one out.
+    points = ctx.buffer(np.array([[-1, -1], [1, -1], [1, 1], [-1, 1], [0.5, -1]], "f4").tobytes())
+    indices = ctx.buffer(np.array([0, 1, 2, 4, 2, 3], "i4").tobytes())
+    vao = ctx.vertex_array(program, [(points, "2f", "p")], indices, index_element_size=4)
+    target = ctx.simple_framebuffer((32, 32))
+    pictures = []
+    for draw in ("moderngl", "unlocked"):
+        target.use()
+        target.clear(0.0, 0.0, 0.0, 0.0)
+        if draw == "moderngl":
+            vao.render(moderngl.TRIANGLES, vertices=3)
+        else:
+            gl = UnlockedGL()
+            gl.draw_triangles(vao, program, 3)
+            gl.finish()
+        pictures.append(np.frombuffer(target.read(components=4), np.uint8).reshape(32, 32, 4))
+    assert 0 < pictures[0][..., 3].mean() / 255 < 1, "three indices draw one triangle, not the quad"
+    np.testing.assert_array_equal(pictures[0], pictures[1])
+
+    for resource in (vao, indices, points, program, target):
+        resource.release()

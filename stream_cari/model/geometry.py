@@ -47,8 +47,10 @@ class VertexNormals:
         # The cross product's length is twice the area: larger triangles weigh more.
         face_normals = np.column_stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])
         normals = self._incidence @ face_normals
-        length = np.linalg.norm(normals, axis=1, keepdims=True)
-        return (normals / np.maximum(length, 1e-12)).astype(np.float32), face_normals
+        # Row lengths by einsum: np.linalg.norm(axis=1) on (V, 3) is three times slower.
+        length = np.sqrt(np.einsum("ij,ij->i", normals, normals))
+        normals /= np.maximum(length, 1e-12)[:, None]
+        return normals, face_normals
 
 
 #: A triangle counts as facing the camera down to this cosine: a little past the silhouette, so
@@ -59,7 +61,7 @@ FACING_COSINE = -0.25
 def facing_camera(face_normals: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """Which triangles can be seen from a camera with this rotation; (F, 3), (3, 3) → (F,) bool."""
     towards_camera = face_normals @ rotation[2].astype(np.float32)
-    return towards_camera >= FACING_COSINE * np.linalg.norm(face_normals, axis=1)
+    return towards_camera >= FACING_COSINE * np.sqrt(np.einsum("ij,ij->i", face_normals, face_normals))
 
 
 def border_distance(model: FaceModel, triangles: np.ndarray) -> np.ndarray:

@@ -24,6 +24,7 @@ from stream_cari.model.atlas import Atlas, split_seams
 from stream_cari.model.face_model import FaceModel
 from stream_cari.render.context import create_context
 from stream_cari.render.shaders import load_program
+from stream_cari.render.unlocked import UnlockedGL
 
 #: Depth range of the orthographic camera: ±this many cm around the model origin.
 DEPTH_HALF_RANGE_CM = 30.0
@@ -57,9 +58,13 @@ def model_to_clip(pose: Pose, frame_size: tuple[int, int]) -> np.ndarray:
 def drawn_box(pose: Pose, vertices: np.ndarray, margin_cm: float,
               frame_size: tuple[int, int]) -> tuple[int, int, int, int]:
     """Pixel box ``(x0, y0, x1, y1)`` holding every pixel the mesh can cover, clipped to the frame."""
-    # The extent in camera x and y, then the pose's scale and flip: two float32 dot products per vertex.
-    in_camera = np.asarray(vertices, np.float32) @ pose.rotation[:2].T.astype(np.float32)
-    low, high = in_camera.min(axis=0), in_camera.max(axis=0)
+    # The extent in camera x and y, then the pose's scale and flip: one float32 dot product per vertex
+    # and axis, each reduced over a contiguous vector (min/max down the columns of (V, 2) is slow).
+    vertices = np.asarray(vertices, np.float32)
+    axes = pose.rotation[:2].astype(np.float32)
+    extents = [vertices @ axis for axis in axes]
+    low = np.array([extent.min() for extent in extents])
+    high = np.array([extent.max() for extent in extents])
     margin = pose.scale * margin_cm + 2.0
     tx, ty = pose.translation
     x0, x1 = tx + pose.scale * low[0] - margin, tx + pose.scale * high[0] + margin
@@ -70,15 +75,15 @@ def drawn_box(pose: Pose, vertices: np.ndarray, margin_cm: float,
 
 
 def composite(base_bgr: np.ndarray, layer_bgra: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
-    """``base`` with the layer alpha-blended over it inside ``box``; exact copy outside.
+    """``base`` with a layer alpha-blended over it inside ``box``; exact copy outside.
 
     Parameters
     ----------
     base_bgr : ndarray, shape (H, W, 3), uint8
-    layer_bgra : ndarray, shape (H, W, 4), uint8
-        Colour and straight (not premultiplied) alpha.
+    layer_bgra : ndarray, shape (y1 − y0, x1 − x0, 4), uint8
+        The layer inside the box only: colour and straight (not premultiplied) alpha.
     box : (int, int, int, int)
-        x0, y0, x1, y1.
+        x0, y0, x1, y1, inside the base.
 
     Returns
     -------
@@ -86,13 +91,24 @@ def composite(base_bgr: np.ndarray, layer_bgra: np.ndarray, box: tuple[int, int,
     """
     out = base_bgr.copy()
     x0, y0, x1, y1 = box
-    if x1 <= x0 or y1 <= y0:
-        return out
-    region = layer_bgra[y0:y1, x0:x1]
-    alpha = region[..., 3:4].astype(np.uint16)
-    under = out[y0:y1, x0:x1].astype(np.uint16)
-    # Rounded integer blend: alpha 0 returns the base exactly, alpha 255 the layer exactly.
-    out[y0:y1, x0:x1] = ((region[..., :3] * alpha + under * (255 - alpha) + 127) // 255).astype(np.uint8)
+    if layer_bgra.shape != (y1 - y0, x1 - x0, 4):
+        raise ValueError(f"layer_bgra must have shape ({y1 - y0}, {x1 - x0}, 4) for box {box}, "
+                         f"got {layer_bgra.shape}")
+    region = layer_bgra
+    under = out[y0:y1, x0:x1]
+    alpha = region[..., 3].astype(np.uint16)
+    inverse = 255 - alpha
+    # Rounded integer blend, (layer·α + base·(255 − α) + 127) // 255, in uint16 (at most 255² + 128):
+    # alpha 0 returns the base exactly, alpha 255 the layer exactly. The division is t = v + 128,
+    # (t + t >> 8) >> 8, equal to it for every v ≤ 255². One channel at a time: numpy's loops over
+    # a trailing axis of 3 with a broadcast alpha are several times slower than over whole rows.
+    for channel in range(3):
+        blend = region[..., channel] * alpha
+        blend += under[..., channel] * inverse
+        blend += 128
+        blend += blend >> 8
+        blend >>= 8
+        under[..., channel] = blend
     return out
 
 
@@ -127,6 +143,7 @@ class FaceRenderer:
         self.ctx = ctx or create_context()
         # Image-order rendering mirrors y, so outward-facing (counter-clockwise) triangles arrive clockwise.
         self.ctx.front_face = "cw"
+        self._unlocked = UnlockedGL()
         self.atlas_size = atlas.size
         vertex_ids, uv_ids, faces = split_seams(model.triangles, atlas.triangle_uvs)
         self._vertex_ids = vertex_ids
@@ -250,7 +267,7 @@ class FaceRenderer:
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
         indices = self._select(facing)
-        self._depth_vao.render(moderngl.TRIANGLES, vertices=indices)
+        self._unlocked.draw_triangles(self._depth_vao, self._depth_program, indices)
 
         program = self._bake_program
         program["model_to_clip"].write(transform)
@@ -265,7 +282,8 @@ class FaceRenderer:
         self._bake_target.use()
         self._bake_target.clear(0.0, 0.0, 0.0, 0.0)
         ctx.disable(moderngl.DEPTH_TEST)
-        self._bake_vao.render(moderngl.TRIANGLES, vertices=indices)
+        self._unlocked.draw_triangles(self._bake_vao, program, indices)
+        self._unlocked.finish()
         self._linear.clear(0)
         self._nearest.clear(1)
         width, height = self.atlas_size
@@ -350,20 +368,27 @@ class FaceRenderer:
             ctx.cull_face = "front"
             program["outline"].value = True
             program["outline_width"].value = settings.outline_cm
-            vao.render(moderngl.TRIANGLES, vertices=indices)
+            self._unlocked.draw_triangles(vao, program, indices)
             ctx.cull_face = "back"
             ctx.disable(moderngl.CULL_FACE)
         program["outline"].value = False
         program["outline_width"].value = 0.0
-        vao.render(moderngl.TRIANGLES, vertices=indices)
+        self._unlocked.draw_triangles(vao, program, indices)
         self._linear.clear(1)
         # The caller may reuse the array for the next frame: the next render uploads again.
         self._uploaded_frame = None
         # GL runs asynchronously: finish() separates drawing time from the read-back's copy.
-        ctx.finish()
+        self._unlocked.finish()
         drawn = time.perf_counter()
-        layer = np.frombuffer(self._output.read(components=4), np.uint8).reshape(height, width, 4)
-        image = composite(base_bgr, layer, drawn_box(pose, vertices, settings.outline_cm, (width, height)))
+        # Only the mesh's box comes back: image rows are GL rows here (see model_to_clip).
+        box = drawn_box(pose, vertices, settings.outline_cm, (width, height))
+        x0, y0, x1, y1 = box
+        if x1 > x0 and y1 > y0:
+            layer = np.frombuffer(self._output.read(viewport=(x0, y0, x1 - x0, y1 - y0), components=4),
+                                  np.uint8).reshape(y1 - y0, x1 - x0, 4)
+            image = composite(base_bgr, layer, box)
+        else:
+            image = base_bgr.copy()
         self.last_readback_ms = (time.perf_counter() - drawn) * 1e3
         self.last_draw_ms = (drawn - started) * 1e3
         return image
