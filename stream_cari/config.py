@@ -137,8 +137,8 @@ class FitConfig:
         together) for a photo or the first frame of a track.
     video_iterations : int
         Rounds for later frames, which start from the previous frame's
-        identity and expression: on the embedded clips one round gives the
-        same pose accuracy and jitter as two or three.
+        pose, identity and expression: on the embedded clips one round gives
+        the same pose accuracy and jitter as two or three.
     landmark_sigma_cm : float
         Expected landmark error, in model centimetres: weighs the landmarks
         against the prior. 1 px at a 300 px wide face is 0.05 cm; face-mesh

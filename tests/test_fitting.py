@@ -182,3 +182,19 @@ def test_contour_slides_to_the_silhouette(sparse_model):
 def test_bad_points_shape_is_named(sparse_model):
     with pytest.raises(ValueError, match="points"):
         MorphableFitter(sparse_model).fit(np.zeros((68, 2)))
+
+
+def test_video_fit_follows_a_turning_head_and_a_sudden_jump(sparse_model):
+    # Frames start from the last fit while the head turns smoothly; a jump of 60° starts over.
+    identity, expression, _ = synthetic(sparse_model, 7)
+    fitter = MorphableFitter(sparse_model)
+    rng = np.random.default_rng(7)
+    yaws = [*np.arange(-30.0, 31.0, 3.0), -30.0]
+    for frame, yaw in enumerate(yaws):
+        rotation = rotation_from_euler(yaw, 5.0, 0.0)
+        pose = Pose(rotation, np.array([320.0 + 2.0 * frame, 240.0]), 20.0)
+        landmarks = fitter.project_landmarks(pose, identity, expression) + rng.normal(0.0, 0.5, (60, 2))
+        fit = fitter.fit(landmarks)
+        cosine = (np.trace(fit.pose.rotation.T @ rotation) - 1.0) / 2.0
+        assert np.degrees(np.arccos(min(cosine, 1.0))) < 2.0, f"frame {frame} at yaw {yaw}"
+        assert fit.reprojection_px < 1.5, f"frame {frame} at yaw {yaw}"

@@ -32,7 +32,10 @@ a bounded, finite fit.
 Over a video the identity is one person's: :class:`MorphableFitter` keeps the
 normal equations of past frames (decayed by a forgetting factor) and adds
 each frame's, so the identity settles while pose and expression follow the
-(causally smoothed) landmarks of each frame.
+(causally smoothed) landmarks of each frame. A video frame starts from the
+last frame's pose, contour and shape (one closed-form scale and offset, then
+one Gauss–Newton round) unless the head moved too far for that; the re-
+weighted linear pose solves are for the first frame, a photo, or a jump.
 
 Pure numpy/scipy.
 """
@@ -43,11 +46,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from scipy.linalg import cho_factor, cho_solve
-
 from stream_cari.config import FitConfig
-from stream_cari.fitting.camera import Pose, estimate_pose, nearest_rotation, rotation_from_vector
-from stream_cari.fitting.qp import solve_box_qp
+from stream_cari.fitting.camera import (Pose, estimate_pose, nearest_rotation, refine_scale_translation,
+                                       rotation_from_vector)
+from stream_cari.fitting.qp import cholesky, cholesky_solve, solve_box_qp
 from stream_cari.model.sparse import SLIDING_CONTOUR, SPARSE_POINT_COUNT, SparseModel
 
 #: A fit needs at least this many usable landmarks (a pose has 6 degrees of freedom).
@@ -61,6 +63,9 @@ MAD_TO_SIGMA = 1.4826
 ROBUST_POSE_ROUNDS = 2
 #: Pose increments of a Gauss–Newton step: rotation (3), relative scale (1), translation (2).
 POSE_PARAMETERS = 6
+#: A video frame starts from the last frame's rotation while the landmarks' median distance from it
+#: (after scale and offset) stays below this, in model cm: a turn of about 4° a frame.
+WARM_START_MAX_CM = 0.5
 #: A vanishing ridge on the pose increments, so the solve stays defined with few landmarks.
 POSE_RIDGE = 1e-9
 
@@ -137,9 +142,16 @@ class MorphableFitter:
         # Coefficient axis last and contiguous: a shape at any rows is one matrix product.
         self._identity = np.ascontiguousarray(model.identity.transpose(1, 2, 0))
         self._expression = np.ascontiguousarray(model.expression.transpose(1, 2, 0))
+        # Both together, for the Gauss–Newton design: one product projects every mode.
+        self._modes = np.concatenate([self._identity, self._expression], axis=2)
         self._candidates = np.concatenate(model.candidate_rows)
-        self._candidate_splits = np.cumsum([c.size for c in model.candidate_rows])[:-1]
-        self._contour_side = np.sign(model.mean[SLIDING_CONTOUR, 0])
+        # Per sliding contour point, its candidates' positions in ``_candidates``, padded with its last one
+        # (a repeat never wins argmax over the first occurrence), and the side of the face it is on.
+        starts = np.cumsum([0] + [c.size for c in model.candidate_rows])
+        widest = max(c.size for c in model.candidate_rows)
+        self._candidate_table = np.array([np.minimum(np.arange(start, start + widest), end - 1)
+                                          for start, end in zip(starts[:-1], starts[1:])])
+        self._candidate_side = np.sign(model.mean[SLIDING_CONTOUR, 0])[:, None]
         identity_count, expression_count = model.identity_count, model.expression_count
         self._expression_lower, self._expression_upper = np.zeros(expression_count), np.ones(expression_count)
         self._normal = np.zeros((identity_count, identity_count))
@@ -156,6 +168,8 @@ class MorphableFitter:
         self.frames_accumulated = 0
         # Seeds the expression QP's active set only; the optimum does not depend on it.
         self._last_expression = np.zeros(self.model.expression_count)
+        # The last video frame's pose, contour rows and identity: where the next frame's fit starts.
+        self._previous: tuple[Pose, np.ndarray, np.ndarray] | None = None
 
     @property
     def identity_estimate(self) -> np.ndarray:
@@ -165,9 +179,10 @@ class MorphableFitter:
 
     def shape(self, identity: np.ndarray, expression: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Model shape at ``rows`` (default: every row of the SMM); shape (n, 3), cm."""
+        coefficients = np.concatenate([identity, expression])
         if rows is None:
-            return self.model.mean + self._identity @ identity + self._expression @ expression
-        return self.model.mean[rows] + self._identity[rows] @ identity + self._expression[rows] @ expression
+            return self.model.mean + self._modes @ coefficients
+        return self.model.mean[rows] + self._modes[rows] @ coefficients
 
     def silhouette_rows(self, pose: Pose, shape: np.ndarray) -> np.ndarray:
         """Model rows for the 60 landmarks, each sliding contour point on the silhouette.
@@ -186,12 +201,12 @@ class MorphableFitter:
         ndarray, shape (60,), int64
         """
         rows = self.model.sparse_rows.copy()
-        in_camera = shape[self._candidates] @ pose.rotation[:2].T
-        # The face's own left in the (y-up) camera plane, so roll does not matter.
-        outward = in_camera @ pose.rotation[:2, 0]
-        for point, side, candidates, scores in zip(SLIDING_CONTOUR, self._contour_side, self.model.candidate_rows,
-                                                   np.split(outward, self._candidate_splits)):
-            rows[point] = candidates[int(np.argmax(side * scores))]
+        # Each candidate's camera-plane position along the face's own left (the model x axis seen by the
+        # camera, so roll does not matter), signed towards the point's side.
+        left = pose.rotation[:2].T @ pose.rotation[:2, 0]
+        outward = self._candidate_side * (shape[self._candidates] @ left)[self._candidate_table]
+        best = np.argmax(outward, axis=1)
+        rows[SLIDING_CONTOUR] = self._candidates[self._candidate_table[np.arange(best.size), best]]
         return rows
 
     def project_landmarks(self, pose: Pose, identity: np.ndarray, expression: np.ndarray) -> np.ndarray:
@@ -229,19 +244,22 @@ class MorphableFitter:
         model, config = self.model, self.config
         targets = np.where(valid[:, None], points, 0.0)
         weights = valid.astype(np.float64)
-        if self.frames_accumulated:
-            identity, expression = self.identity_estimate, self._last_expression
-        else:
-            identity, expression = np.zeros(model.identity_count), np.zeros(model.expression_count)
-        rows = model.sparse_rows.copy()
-        shape = self.shape(identity, expression)
         try:
-            # Down-weight wild landmarks before they shape anything: re-weighted pose solves.
-            for _ in range(ROBUST_POSE_ROUNDS):
-                pose = estimate_pose(targets, shape[rows], weights)
-                weights = self._robust_weights(targets, valid, pose, shape[rows])
-            warm = self.frames_accumulated > 0
-            for _ in range(config.video_iterations if warm else config.iterations):
+            start = self._warm_start(targets, valid) if self._previous is not None else None
+            if start is not None:
+                pose, rows, identity, expression, shape, weights = start
+            else:
+                if self.frames_accumulated:
+                    identity, expression = self.identity_estimate, self._last_expression
+                else:
+                    identity, expression = np.zeros(model.identity_count), np.zeros(model.expression_count)
+                rows = model.sparse_rows.copy()
+                shape = self.shape(identity, expression)
+                # Down-weight wild landmarks before they shape anything: re-weighted pose solves.
+                for _ in range(ROBUST_POSE_ROUNDS):
+                    pose = estimate_pose(targets, shape[rows], weights)
+                    weights = self._robust_weights(targets, valid, pose, shape[rows])
+            for _ in range(config.video_iterations if self.frames_accumulated else config.iterations):
                 rows = self.silhouette_rows(pose, shape)
                 if config.identity_method == "paper":
                     pose = estimate_pose(targets, shape[rows], weights)
@@ -254,14 +272,34 @@ class MorphableFitter:
         except (ValueError, np.linalg.LinAlgError) as exc:
             return FitResult(pose=None, reason=f"the fit failed: {exc}")
         self._last_expression = expression
-        if accumulate and config.identity_method == "map":
-            self._normal = config.forgetting * self._normal + evidence[0]
-            self._rhs = config.forgetting * self._rhs + evidence[1]
-            self.frames_accumulated += 1
+        if accumulate:
+            self._previous = (pose, rows, identity)
+            if config.identity_method == "map":
+                self._normal = config.forgetting * self._normal + evidence[0]
+                self._rhs = config.forgetting * self._rhs + evidence[1]
+                self.frames_accumulated += 1
         error = np.linalg.norm(pose.project(shape[rows]) - targets, axis=1)[valid]
         return FitResult(pose=pose, identity=identity, expression=expression,
                          sparse60=shape[model.sparse_rows], ibug68=shape[model.landmark_rows],
                          contour_rows=rows, reprojection_px=float(error.mean()), weights=weights)
+
+    def _warm_start(self, targets, valid):
+        """Start a video frame from the last one's fit, or None when the face moved too far for that.
+
+        The last rotation, with this frame's scale and offset (a closed form),
+        is close enough to weigh the landmarks robustly and to linearise about
+        while the head turns by less than about ``WARM_START_MAX_CM`` of
+        landmark motion a frame; a faster turn starts over from the linear pose.
+        """
+        previous_pose, rows, identity = self._previous
+        expression = self._last_expression
+        shape = self.shape(identity, expression)
+        pose = refine_scale_translation(targets, shape[rows], previous_pose.rotation, valid.astype(np.float64))
+        error = np.linalg.norm(pose.project(shape[rows]) - targets, axis=1)[valid]
+        if np.median(error) > WARM_START_MAX_CM * pose.scale:
+            return None
+        weights = self._robust_weights(targets, valid, pose, shape[rows])
+        return pose, rows, identity, expression, shape, weights
 
     def _designs(self, targets, weights, pose, rows):
         """√w-weighted residual to the mean face and the identity and expression designs, in cm."""
@@ -281,50 +319,60 @@ class MorphableFitter:
         linear in the rotation increment ω, the relative scale change δ, the
         translation change Δt and the (absolute) coefficients α, β. Solving
         them together avoids the slow zig-zag of alternating pose and shape
-        (scale and face size pull on each other). The unbounded block (pose,
-        α) is eliminated by its Schur complement, leaving a box QP in β.
+        (scale and face size pull on each other). One design matrix holds all
+        of them, so one Gram product gives every block; the unbounded block
+        (pose, α) is eliminated by its Schur complement, leaving a box QP in β.
 
         Returns the new pose, identity and expression, and this frame's
         identity evidence (AᵀWA/σ², AᵀW(r − J Δpose − Cβ)/σ²) for the running sum.
         """
         config = self.config
-        root_w, residual, identity_design, expression_design = self._designs(targets, weights, pose, rows)
-        camera = current @ pose.rotation.T
-        vx, vy, vz = camera.T
-        zeros, ones = np.zeros_like(vx), np.ones_like(vx)
-        # Image-plane (y down) derivative of each landmark by ω₀, ω₁, ω₂ (Π(e_k × v)), δ (Πv), Δt/s.
-        pose_design = np.stack([
-            np.stack([zeros, vz, -vy, vx, ones, zeros], axis=1),
-            np.stack([vz, zeros, -vx, -vy, zeros, ones], axis=1),
-        ], axis=1)
-        pose_design = root_w[:, None] * pose_design.reshape(-1, POSE_PARAMETERS)
-        free_design = np.hstack([pose_design, identity_design])
+        count = rows.size
+        root_w = np.repeat(np.sqrt(weights), 2)
+        residual = root_w * ((targets - pose.project(self.model.mean[rows])) / pose.scale).reshape(-1)
+        # Columns: pose increments (ω₀, ω₁, ω₂, δ, Δt/s), identity modes, expression blendshapes;
+        # rows (x0, y0, x1, y1, …), image plane, y down.
+        design = np.empty((2 * count, POSE_PARAMETERS + self._modes.shape[2]))
+        pose_block = design[:, :POSE_PARAMETERS].reshape(count, 2, POSE_PARAMETERS)
+        vx, vy, vz = (current @ pose.rotation.T).T
+        # Π(e_k × v) for ω, Πv for δ, the identity for Δt/s.
+        pose_block[:, 0] = 0.0
+        pose_block[:, 1] = 0.0
+        pose_block[:, 0, 1], pose_block[:, 0, 2], pose_block[:, 0, 3], pose_block[:, 0, 4] = vz, -vy, vx, 1.0
+        pose_block[:, 1, 0], pose_block[:, 1, 2], pose_block[:, 1, 3], pose_block[:, 1, 5] = vz, -vx, -vy, 1.0
+        design[:, POSE_PARAMETERS:] = projected_basis(self._modes[rows], pose)
+        design *= root_w[:, None]
         inverse_variance = 1.0 / config.landmark_sigma_cm ** 2
-        count = identity.size
-        free_hessian = inverse_variance * free_design.T @ free_design
-        identity_normal = free_hessian[POSE_PARAMETERS:, POSE_PARAMETERS:].copy()
-        free_hessian[POSE_PARAMETERS:, POSE_PARAMETERS:] += config.forgetting * self._normal + np.eye(count)
+        gram = inverse_variance * (design.T @ design)
+        linear = inverse_variance * (design.T @ residual)
+        free = POSE_PARAMETERS + identity.size
+        identity_block = slice(POSE_PARAMETERS, free)
+        identity_normal = gram[identity_block, identity_block].copy()
+        free_hessian = gram[:free, :free].copy()
+        free_hessian[identity_block, identity_block] += config.forgetting * self._normal + np.eye(identity.size)
         free_hessian[np.arange(POSE_PARAMETERS), np.arange(POSE_PARAMETERS)] += POSE_RIDGE
-        free_linear = inverse_variance * free_design.T @ residual
-        free_linear[POSE_PARAMETERS:] += config.forgetting * self._rhs
-        factor = cho_factor(free_hessian, check_finite=False)
+        free_linear = linear[:free].copy()
+        free_linear[identity_block] += config.forgetting * self._rhs
+        cross = gram[:free, free:]
+        factor = cholesky(free_hessian)
         if config.fit_expression:
-            cross = inverse_variance * free_design.T @ expression_design
-            coupling = cho_solve(factor, cross, check_finite=False)
-            expression_hessian = (inverse_variance * expression_design.T @ expression_design
-                                  + config.expression_prior * np.eye(expression.size) - cross.T @ coupling)
-            expression_linear = inverse_variance * expression_design.T @ residual - coupling.T @ free_linear
+            coupling = cholesky_solve(factor, cross)
+            expression_hessian = (gram[free:, free:] + config.expression_prior * np.eye(expression.size)
+                                  - cross.T @ coupling)
+            expression_linear = linear[free:] - coupling.T @ free_linear
             expression = solve_box_qp(expression_hessian, expression_linear, self._expression_lower,
                                       self._expression_upper, start=expression)
-            free_linear = free_linear - cross @ expression
-        solution = cho_solve(factor, free_linear, check_finite=False)
-        omega, delta, shift = solution[:3], solution[3], solution[4:POSE_PARAMETERS]
+        free_linear -= cross @ expression
+        solution = cholesky_solve(factor, free_linear)
+        pose_step = solution[:POSE_PARAMETERS]
+        omega, delta, shift = pose_step[:3], pose_step[3], pose_step[4:]
         identity = np.clip(solution[POSE_PARAMETERS:], -config.identity_limit, config.identity_limit)
         rotation = nearest_rotation(rotation_from_vector(omega) @ pose.rotation)
-        explained = residual - pose_design @ solution[:POSE_PARAMETERS] - expression_design @ expression
-        evidence = (identity_normal, inverse_variance * identity_design.T @ explained)
+        # Aᵀ W (r − J Δpose − C β)/σ², from the Gram's blocks instead of the design.
+        explained = linear[identity_block] - gram[identity_block, :POSE_PARAMETERS] @ pose_step \
+            - gram[identity_block, free:] @ expression
         new_pose = Pose(rotation, pose.translation + pose.scale * shift, pose.scale * (1.0 + delta))
-        return new_pose, identity, expression, evidence
+        return new_pose, identity, expression, (identity_normal, explained)
 
     def _paper_step(self, targets, weights, pose, rows, identity, expression):
         """Expression, then identity by the paper's eq. 5–6, for a fixed pose."""

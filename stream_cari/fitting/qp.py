@@ -19,7 +19,7 @@ Pure numpy/scipy.
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
+from scipy.linalg import lapack
 
 MAX_STEPS = 12
 MAX_FALLBACK_STEPS = 30
@@ -28,13 +28,39 @@ MAX_BACKTRACKS = 30
 GRADIENT_TOLERANCE = 1e-10
 
 
+def cholesky(matrix: np.ndarray) -> np.ndarray:
+    """The upper Cholesky factor of a symmetric positive definite matrix, (n, n) float64.
+
+    LAPACK's ``dpotrf`` directly: for the fit's 50–110-row systems
+    ``scipy.linalg.cho_factor``'s argument checks cost as much as the factoring.
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        When ``matrix`` is not positive definite.
+    """
+    factor, info = lapack.dpotrf(matrix, lower=False, clean=True)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"matrix is not positive definite (LAPACK dpotrf info {info})")
+    return factor
+
+
+def cholesky_solve(factor: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """Solve ``(UᵀU) x = rhs`` for the factor U of :func:`cholesky`; rhs (n,) or (n, k)."""
+    solution, info = lapack.dpotrs(factor, rhs, lower=False)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"bad argument {-info} to LAPACK dpotrs")
+    return solution
+
+
 def _solve_with_bounds(hessian, linear, x, at_bound):
     """x with the ``at_bound`` entries kept and the others minimising the objective."""
-    free = ~at_bound
+    free = np.flatnonzero(~at_bound)
     result = x.copy()
-    if np.any(free):
-        rhs = linear[free] - hessian[np.ix_(free, at_bound)] @ x[at_bound]
-        result[free] = cho_solve(cho_factor(hessian[np.ix_(free, free)], check_finite=False), rhs, check_finite=False)
+    if free.size:
+        held = np.flatnonzero(at_bound)
+        rhs = linear[free] - hessian[np.ix_(free, held)] @ x[held]
+        result[free] = cholesky_solve(cholesky(hessian[np.ix_(free, free)]), rhs)
     return result
 
 
