@@ -10,6 +10,8 @@
   cache folder (where :func:`download_face_model` puts it). Parsed once, it is
   cached as a compact ``.npz`` in the user cache folder, keyed by the source
   files' content hashes.
+* The decimated triangulation the renderer draws (seconds to build) is cached
+  there too, keyed by the model, atlas and labels it is built from.
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ import numpy as np
 
 from stream_cari.errors import AssetNotFoundError, StreamCariError
 from stream_cari.model import face_model as fm
+from stream_cari.model.atlas import Atlas
+from stream_cari.model.drawn_mesh import DRAWN_SHARE, DrawnMesh, decimated_mesh
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +58,8 @@ ICT_IDENTITY_COUNT = 100
 
 #: Bumped whenever the cached arrays change meaning, so old caches are ignored.
 CACHE_FORMAT = 1
+#: The same for the drawn mesh: bumped whenever :mod:`stream_cari.model.decimate` changes its result.
+DRAWN_MESH_FORMAT = 1
 
 _REPO_ROOT = Path(__file__).resolve().parent.parent
 
@@ -248,6 +254,24 @@ def load_face_model(folder: Path | None = None) -> fm.FaceModel:
         part_ranges=fm.part_ranges(),
         landmark_vertex_ids=arrays["landmark_vertex_ids"],
     )
+
+
+def load_drawn_mesh(model: fm.FaceModel, atlas: Atlas, triangle_labels: np.ndarray) -> DrawnMesh:
+    """:func:`stream_cari.model.drawn_mesh.decimated_mesh`, from the cache when it is current."""
+    labels = np.ascontiguousarray(triangle_labels, np.int64)
+    digest = hashlib.blake2b(f"drawn mesh {DRAWN_MESH_FORMAT} share {DRAWN_SHARE}".encode(), digest_size=16)
+    for array in (model.neutral, model.triangles, atlas.uvs, atlas.triangle_uvs, labels):
+        digest.update(np.ascontiguousarray(array).tobytes())
+    cached = cache_dir() / f"drawn-mesh-{digest.hexdigest()}.npz"
+    if cached.is_file():
+        return DrawnMesh(**dict(np.load(cached)))
+    log.info("decimating the drawn mesh (once; cached as %s)", cached)
+    mesh = decimated_mesh(model, atlas, labels)
+    try:
+        _atomic_savez(cached, mesh.as_arrays())
+    except OSError as exc:
+        log.warning("could not cache the drawn mesh in %s: %s", cached.parent, exc)
+    return mesh
 
 
 def download_face_model(destination: Path | None = None, url: str = ICT_ARCHIVE_URL,

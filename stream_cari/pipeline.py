@@ -20,7 +20,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from stream_cari.assets import load_face_model
+from stream_cari.assets import load_drawn_mesh, load_face_model
 from stream_cari.config import FitConfig, RenderConfig, SmoothingConfig, TrackingConfig
 from stream_cari.fitting.camera import Pose, nearest_rotation, rotation_from_euler
 from stream_cari.fitting.morphable import FitResult, MorphableFitter
@@ -264,11 +264,14 @@ class RenderStage:
         seam, overlay_triangles = overlay_region(model, config.feather_cm)
         self.atlas = build_atlas(model, config.texture_scale)
         inner_vertices = face_region_vertices(model)
-        self.renderer = FaceRenderer(model, self.atlas, seam, overlay_triangles, live_region(model, inner_vertices))
+        drawn = load_drawn_mesh(model, self.atlas, overlay_triangles)
+        self.renderer = FaceRenderer(model, self.atlas, seam, overlay_triangles, live_region(model, inner_vertices),
+                                     drawn=drawn)
         inner = np.zeros(model.vertex_count, np.float32)
         inner[inner_vertices] = 1.0
         self.texture = FaceTexture(self.renderer.atlas_mask(inner))
-        self.normals = VertexNormals(model.triangles, model.vertex_count)
+        # Normals and facing of the drawn triangles, the decimated ones the renderer draws.
+        self.normals = VertexNormals(self.renderer.triangles, model.vertex_count)
         head = model.neutral
         self._head_centre_y = float(head[:, 1].min() + head[:, 1].max()) / 2.0
         self._head_height = float(head[:, 1].max() - head[:, 1].min())

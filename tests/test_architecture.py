@@ -8,7 +8,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parent.parent / "stream_cari"
 PURE = ("fitting", "model", "warp")
 ALLOWED_PURE = {"numpy", "scipy", "stream_cari", "__future__", "dataclasses", "json", "importlib", "typing",
-                "collections", "math", "functools"}
+                "collections", "math", "functools", "heapq"}
 
 
 def imports_of(path: Path) -> set[str]:
@@ -35,6 +35,8 @@ def test_layering(path):
         assert relative.parts[0] in ("vision", "io"), f"{relative} imports cv2"
     if "moderngl" in imported:
         assert relative.parts[0] == "render", f"{relative} imports moderngl"
+    if "ctypes" in imported:
+        assert relative.parts[0] == "render", f"{relative} calls C (GL) directly"
     if "av" in imported:
         assert relative.parts[0] == "io", f"{relative} imports av"
 

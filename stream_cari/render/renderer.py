@@ -20,7 +20,8 @@ import numpy as np
 
 from stream_cari.config import RenderConfig
 from stream_cari.fitting.camera import Pose
-from stream_cari.model.atlas import Atlas, split_seams
+from stream_cari.model.atlas import Atlas
+from stream_cari.model.drawn_mesh import DrawnMesh, full_mesh
 from stream_cari.model.face_model import FaceModel
 from stream_cari.render.context import create_context
 from stream_cari.render.shaders import load_program
@@ -128,25 +129,32 @@ class FaceRenderer:
         Overlay opacity per vertex in [0, 1]: 0 on the drawn face's border,
         1 a feather's width inside (see ``stream_cari.model.geometry.border_distance``).
     overlay_triangles : ndarray of bool, shape (F,)
-        Which triangles overlay mode draws (face, eyes, mouth; not the back of the head).
+        Which model triangles overlay mode draws (face, eyes, mouth; not the back of the head).
     live : ndarray, shape (V,), float32
         Per vertex, how much the current frame (rather than the kept texture)
         colours it where the frame sees it well: 1 over the inner face, eyes
         and mouth, fading to 0 towards the sides.
     ctx : moderngl.Context, optional
         Default: :func:`stream_cari.render.context.create_context`.
+    drawn : DrawnMesh, optional
+        The triangles to draw (default: all of the model's). The ``facing``
+        arguments of :meth:`bake` and :meth:`render` are per drawn triangle,
+        in ``drawn.faces`` order (:attr:`triangles`).
     """
 
     def __init__(self, model: FaceModel, atlas: Atlas, overlay_seam: np.ndarray, overlay_triangles: np.ndarray,
-                 live: np.ndarray, ctx: moderngl.Context | None = None) -> None:
+                 live: np.ndarray, ctx: moderngl.Context | None = None, drawn: DrawnMesh | None = None) -> None:
         self._owns_context = ctx is None
         self.ctx = ctx or create_context()
         # Image-order rendering mirrors y, so outward-facing (counter-clockwise) triangles arrive clockwise.
         self.ctx.front_face = "cw"
         self._unlocked = UnlockedGL()
         self.atlas_size = atlas.size
-        vertex_ids, uv_ids, faces = split_seams(model.triangles, atlas.triangle_uvs)
+        drawn = drawn or full_mesh(model, atlas)
+        vertex_ids, uv_ids, faces = drawn.vertex_ids, drawn.uv_ids, drawn.faces
         self._vertex_ids = vertex_ids
+        #: The drawn triangles in model vertex ids, shape (K, 3): what ``facing`` masks refer to.
+        self.triangles = drawn.triangles
         count = vertex_ids.size
         ctx = self.ctx
         self._position = ctx.buffer(reserve=count * 12, dynamic=True)
@@ -159,7 +167,7 @@ class FaceRenderer:
         # One index buffer rewritten per draw with the triangles that draw needs (the mode's part of
         # the head, facing the camera): llvmpipe's cost is per triangle, and half face away.
         self._faces = faces.astype("i4")
-        self._overlay_triangles = np.asarray(overlay_triangles, bool)
+        self._overlay_triangles = np.asarray(overlay_triangles, bool)[drawn.source]
         self._drawn = ctx.buffer(reserve=self._faces.nbytes, dynamic=True)
 
         self._depth_program = load_program(ctx, "depth.vert", "depth.frag")
@@ -248,8 +256,8 @@ class FaceRenderer:
         vertices, normals : ndarray, shape (V, 3)
             The fitted (not exaggerated) dense mesh, model cm, and its unit normals.
         pose : Pose
-        facing : ndarray of bool, shape (F,), optional
-            Triangles that can face the camera; the others are neither seen
+        facing : ndarray of bool, shape (K,), optional
+            Drawn triangles (:attr:`triangles`) that can face the camera; the others are neither seen
             nor can they hide anything in front of them, so they are skipped.
 
         Returns
@@ -313,8 +321,8 @@ class FaceRenderer:
             Mode (which triangles, whether the border fades) and style.
         base_bgr : ndarray, shape (H, W, 3), uint8
             The frame (overlay) or the background (avatar).
-        facing : ndarray of bool, shape (F,), optional
-            Triangles that can face the camera at ``pose``; the others are
+        facing : ndarray of bool, shape (K,), optional
+            Drawn triangles (:attr:`triangles`) that can face the camera at ``pose``; the others are
             skipped (not for the cartoon outline, which is drawn from back faces).
         frame_bgr, fitted, fit_pose : optional
             The current frame, the fitted (not exaggerated) mesh and its pose:

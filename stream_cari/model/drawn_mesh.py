@@ -1,0 +1,93 @@
+"""The triangulation the renderer draws: split at texture seams, then decimated.
+
+Every frame's dense mesh has all of the model's vertices; what is drawn is a
+coarser triangulation of a subset of them (:mod:`stream_cari.model.decimate`),
+so the per-frame geometry feeds it unchanged. Its texture seams, open borders
+and the outline of what overlay mode draws stay exactly where they are.
+
+Pure numpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from stream_cari.model.atlas import Atlas, split_seams
+from stream_cari.model.decimate import decimate, label_borders
+from stream_cari.model.face_model import FaceModel
+
+#: Share of the model's triangles that are drawn. ICT's face has about 20,000 in view, a few pixels
+#: each at 640 × 480; a third as many look the same there (the dense mesh keeps every vertex for
+#: the shape and the normals are smooth) and halve the software rasteriser's time.
+DRAWN_SHARE = 0.3
+
+
+@dataclass(frozen=True)
+class DrawnMesh:
+    """Triangles over seam-split vertices, each descending from one model triangle.
+
+    Attributes
+    ----------
+    vertex_ids : ndarray, shape (N,), int64
+        Model vertex of each drawn vertex.
+    uv_ids : ndarray, shape (N,), int64
+        Atlas texture coordinate (``Atlas.uvs``) of each drawn vertex.
+    faces : ndarray, shape (K, 3), int64
+        Drawn triangles over the N drawn vertices, counter-clockwise from outside.
+    source : ndarray, shape (K,), int64
+        The model triangle each drawn triangle descends from (its flags carry over).
+    """
+
+    vertex_ids: np.ndarray
+    uv_ids: np.ndarray
+    faces: np.ndarray
+    source: np.ndarray
+
+    @property
+    def triangles(self) -> np.ndarray:
+        """The drawn triangles in model vertex ids; shape (K, 3), int64."""
+        return self.vertex_ids[self.faces]
+
+    def as_arrays(self) -> dict[str, np.ndarray]:
+        return {"vertex_ids": self.vertex_ids, "uv_ids": self.uv_ids, "faces": self.faces, "source": self.source}
+
+
+def full_mesh(model: FaceModel, atlas: Atlas) -> DrawnMesh:
+    """Every model triangle, split at the atlas's seams."""
+    vertex_ids, uv_ids, faces = split_seams(model.triangles, atlas.triangle_uvs)
+    return DrawnMesh(vertex_ids, uv_ids, faces, np.arange(faces.shape[0]))
+
+
+def decimated_mesh(model: FaceModel, atlas: Atlas, triangle_labels: np.ndarray,
+                   share: float = DRAWN_SHARE) -> DrawnMesh:
+    """The model's triangulation with ``share`` of its triangles, for drawing.
+
+    Parameters
+    ----------
+    model : FaceModel
+    atlas : Atlas
+    triangle_labels : ndarray of int, shape (F,)
+        Per model triangle; the borders between labels are kept exactly
+        (overlay mode's drawn part, for one).
+    share : float
+        In (0, 1].
+
+    Returns
+    -------
+    DrawnMesh
+        Over the same seam-split vertices as :func:`full_mesh`.
+    """
+    if not 0.0 < share <= 1.0:
+        raise ValueError(f"share must be in (0, 1], got {share}")
+    labels = np.asarray(triangle_labels)
+    if labels.shape != (model.triangles.shape[0],):
+        raise ValueError(f"triangle_labels must have shape ({model.triangles.shape[0]},), got {labels.shape}")
+    full = full_mesh(model, atlas)
+    if share == 1.0:
+        return full
+    locked = label_borders(full.faces, labels.astype(np.int64), full.vertex_ids.size)
+    source, faces = decimate(model.neutral[full.vertex_ids], full.faces, round(share * full.faces.shape[0]),
+                             locked, atlas.uvs[full.uv_ids])
+    return DrawnMesh(full.vertex_ids, full.uv_ids, faces, source)
