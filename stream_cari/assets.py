@@ -59,7 +59,7 @@ ICT_IDENTITY_COUNT = 100
 #: Bumped whenever the cached arrays change meaning, so old caches are ignored.
 CACHE_FORMAT = 1
 #: The same for the drawn mesh: bumped whenever :mod:`stream_cari.model.decimate` changes its result.
-DRAWN_MESH_FORMAT = 1
+DRAWN_MESH_FORMAT = 2
 
 _REPO_ROOT = Path(__file__).resolve().parent.parent
 

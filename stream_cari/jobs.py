@@ -23,7 +23,7 @@ from stream_cari.errors import InputError
 from stream_cari.fitting.morphable import FitResult
 from stream_cari.io.mesh import check_mesh_path, write_mesh
 from stream_cari.io.overlay import draw_landmarks
-from stream_cari.io.sinks import open_sink, write_file_atomic
+from stream_cari.io.sinks import BackgroundSink, open_sink, write_file_atomic
 from stream_cari.io.sources import ResizedSource, open_source
 from stream_cari.pipeline import STAGES, FitStage, LandmarkStage, Pipeline, PipelineConfig
 from stream_cari.types import Frame, TrackedFace
@@ -53,7 +53,8 @@ class JobReport:
     frames_in_header: int = 0
     warnings: list[str] = field(default_factory=list)
     stage_ms: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
-    #: Per frame, from the end of its decoding to the end of its encoding (the pipeline works ahead).
+    #: Per frame, from the end of its decoding to the end of its encoding (the pipeline works ahead), or
+    #: to its hand-over when nothing is encoded.
     latency_ms: list[float] = field(default_factory=list)
     wall_s: float = 0.0
 
@@ -133,26 +134,32 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
     with source:
         sink = None
         if video_path is not None:
-            sink = open_sink(video_path, source.size, source.fps, audio_from=source.audio_path,
-                             single_frame=source.is_still)
+            # Encoded on a thread of its own, overlapping the next frames' tracking and rendering.
+            sink = BackgroundSink(open_sink(video_path, source.size, source.fps, audio_from=source.audio_path,
+                                            single_frame=source.is_still))
         try:
             decoded_at: deque[float] = deque()
+            encoded_decode_times: list[float] = []
             frames = islice(_timed_frames(source, report, decoded_at), max_frames)
             for image in stream(frames):
                 report.frames_in += 1
-                if sink is not None and image is not None:
-                    start = time.perf_counter()
-                    sink.write(image)
-                    report.stage_ms["encode"].append((time.perf_counter() - start) * 1e3)
-                    report.frames_out += 1
                 # One image comes out per frame, in order: this one was decoded first of those waiting.
-                report.latency_ms.append((time.perf_counter() - decoded_at.popleft()) * 1e3)
+                decoded = decoded_at.popleft()
+                if sink is not None and image is not None:
+                    sink.write(image)
+                    encoded_decode_times.append(decoded)
+                    report.frames_out += 1
+                else:
+                    report.latency_ms.append((time.perf_counter() - decoded) * 1e3)
                 if progress is not None:
                     progress(report.frames_in, report.frames_in_header, time.perf_counter() - started)
             if report.frames_in == 0:
                 raise InputError(f"input {source.path}: no frame could be decoded")
             if sink is not None:
                 sink.close()
+                report.stage_ms["encode"].extend(sink.write_ms)
+                report.latency_ms.extend((written - decoded) * 1e3
+                                         for written, decoded in zip(sink.written_at, encoded_decode_times))
         except BaseException:
             if sink is not None:
                 sink.abort()

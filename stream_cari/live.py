@@ -25,7 +25,7 @@ from pathlib import Path
 from stream_cari.controls import LiveControls, LiveSettings
 from stream_cari.errors import StreamCariError
 from stream_cari.io.preview import PreviewServer
-from stream_cari.io.sinks import open_sink
+from stream_cari.io.sinks import BackgroundSink, open_sink
 from stream_cari.io.sources import open_source
 from stream_cari.io.virtualcam import VirtualCameraSink
 from stream_cari.jobs import median_p95
@@ -302,7 +302,8 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
                 webcam = VirtualCameraSink(virtual_camera.size or source.size, virtual_camera.fps or source.fps,
                                            virtual_camera.device)
             if record_path is not None:
-                sink = open_sink(record_path, source.size, source.fps, single_frame=source.is_still and not loop)
+                sink = BackgroundSink(open_sink(record_path, source.size, source.fps,
+                                                single_frame=source.is_still and not loop))
             capture.start()
             captured_at: deque[tuple[int, float]] = deque()
             taken = failed = 0

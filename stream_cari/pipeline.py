@@ -30,7 +30,7 @@ from stream_cari.model.atlas import build_atlas
 from stream_cari.model.face_model import FaceModel
 from stream_cari.model.geometry import VertexNormals, facing_camera, live_region, overlay_region
 from stream_cari.model.layouts import IBUG_LEFT_EYE_OUTER, IBUG_RIGHT_EYE_OUTER
-from stream_cari.model.sparse import SparseModel, face_region_vertices
+from stream_cari.model.sparse import SparseModel, face_region_vertices, sparse_vertex_ids
 from stream_cari.render.renderer import FaceRenderer
 from stream_cari.types import FaceResult, Frame, RenderedFrame, TrackedFace
 from stream_cari.vision.tracking import FaceTracker, box_around
@@ -179,12 +179,14 @@ class CaricatureStage:
     anchored at the GFM's 60 sparse vertices, that takes its sparse points to
     S_c (one product with the cached map). With ``identity_only`` the
     exaggeration is of the neutral face S_a + B α and the expression's offset
-    is added back unchanged.
+    is added back unchanged. Each frame builds only the builder's rows (what
+    is drawn); :meth:`full_caricature` gives every vertex on demand.
 
     Parameters
     ----------
     sparse_model : SparseModel
     builder : DenseFaceBuilder
+        The rows built every frame.
     dense_source : {"model", "tps"}
     params : CaricatureParams
     """
@@ -197,28 +199,39 @@ class CaricatureStage:
         rows = sparse_model.sparse_rows
         self.mean_sparse = sparse_model.mean[rows]
         self._identity_sparse = np.ascontiguousarray(sparse_model.identity[:, rows].transpose(1, 2, 0))
+        self._full_builder: DenseFaceBuilder | None = None
         self.last_sparse: np.ndarray | None = None
         self.last_ms: dict[str, float] = {}
 
     def __call__(self, fit: FitResult) -> tuple[np.ndarray, np.ndarray]:
-        """The fitted and the caricature dense meshes; each shape (V, 3), float32, model cm.
+        """The fitted and the caricature dense meshes at the builder's rows; each (R, 3), float32, model cm.
 
         ``last_ms`` then holds the milliseconds of its three steps: ``dense``
         (the fitted mesh), ``exaggerate`` (eq. 13–16) and ``tps`` (the warp).
         """
+        fitted, caricature, self.last_sparse, self.last_ms = self._meshes(self.builder, fit)
+        return fitted, caricature
+
+    def full_caricature(self, fit: FitResult) -> np.ndarray:
+        """The caricature of ``fit`` at every model vertex; shape (V, 3), float32, model cm."""
+        if self._full_builder is None:
+            self._full_builder = DenseFaceBuilder(self.builder.model)
+        return self._meshes(self._full_builder, fit)[1]
+
+    def _meshes(self, builder: DenseFaceBuilder, fit: FitResult):
         started = time.perf_counter()
-        fitted = self.builder.build(self.dense_source, fit.identity, fit.expression, fit.sparse60)
+        fitted = builder.build(self.dense_source, fit.identity, fit.expression, fit.sparse60)
         built = time.perf_counter()
         person = self.mean_sparse + self._identity_sparse @ fit.identity if self.params.identity_only else fit.sparse60
         exaggerated = caricature_sparse(self.mean_sparse, person, self.params)
-        self.last_sparse = fit.sparse60 + (exaggerated - person)
+        target = fit.sparse60 + (exaggerated - person)
         exaggerated_at = time.perf_counter()
         # Displace from where the dense mesh's anchors actually are, so they land on S_c exactly.
-        displacement = self.last_sparse - fitted[self.builder.sparse_ids]
-        caricature = fitted + self.builder.tps.warp_points(displacement).astype(np.float32)
-        self.last_ms = {"dense": (built - started) * 1e3, "exaggerate": (exaggerated_at - built) * 1e3,
-                        "tps": (time.perf_counter() - exaggerated_at) * 1e3}
-        return fitted, caricature
+        displacement = target - fitted[builder.sparse_ids]
+        caricature = fitted + builder.tps.warp_points(displacement).astype(np.float32)
+        timings = {"dense": (built - started) * 1e3, "exaggerate": (exaggerated_at - built) * 1e3,
+                   "tps": (time.perf_counter() - exaggerated_at) * 1e3}
+        return fitted, caricature, target, timings
 
 
 @dataclass(frozen=True)
@@ -258,20 +271,30 @@ class RenderStage:
     ----------
     model : FaceModel
     config : RenderConfig
+    keep_rows : ndarray of int, optional
+        Model vertices the meshes handed to :meth:`draw` hold besides the
+        drawn ones (the fit's sparse vertices).
+
+    Attributes
+    ----------
+    mesh_rows : ndarray, shape (R,), int64
+        The model vertex of each row of the meshes :meth:`draw` takes: the
+        drawn (decimated) mesh's vertices and ``keep_rows``, sorted.
     """
 
-    def __init__(self, model: FaceModel, config: RenderConfig) -> None:
+    def __init__(self, model: FaceModel, config: RenderConfig, keep_rows: np.ndarray | None = None) -> None:
         seam, overlay_triangles = overlay_region(model, config.feather_cm)
         self.atlas = build_atlas(model, config.texture_scale)
         inner_vertices = face_region_vertices(model)
         drawn = load_drawn_mesh(model, self.atlas, overlay_triangles)
+        self.mesh_rows = np.union1d(drawn.vertex_ids, np.zeros(0, np.int64) if keep_rows is None else keep_rows)
         self.renderer = FaceRenderer(model, self.atlas, seam, overlay_triangles, live_region(model, inner_vertices),
-                                     drawn=drawn)
+                                     drawn=drawn, mesh_rows=self.mesh_rows)
         inner = np.zeros(model.vertex_count, np.float32)
         inner[inner_vertices] = 1.0
         self.texture = FaceTexture(self.renderer.atlas_mask(inner))
         # Normals and facing of the drawn triangles, the decimated ones the renderer draws.
-        self.normals = VertexNormals(self.renderer.triangles, model.vertex_count)
+        self.normals = VertexNormals(self.renderer.triangles, self.mesh_rows.size)
         head = model.neutral
         self._head_centre_y = float(head[:, 1].min() + head[:, 1].max()) / 2.0
         self._head_height = float(head[:, 1].max() - head[:, 1].min())
@@ -426,22 +449,23 @@ class Pipeline:
         self.landmarks = LandmarkStage(config.tracking)
         self.fit = FitStage(config.fit, face_model, config.tracking.smoothing)
         model = self.fit.face_model
-        self.caricature = CaricatureStage(self.fit.sparse_model, DenseFaceBuilder(model), config.fit.dense_source,
-                                          config.caricature)
         self._blas = ThreadpoolController()
         self._gl = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stream-cari-gl")
         try:
-            self._render = self._gl.submit(RenderStage, model, config.render).result()
+            self._render = self._gl.submit(RenderStage, model, config.render, sparse_vertex_ids(model)).result()
         except BaseException:
             self._gl.shutdown()
             raise
         self.atlas = self._render.atlas
+        # Frames build the dense meshes only where they are drawn (and at the TPS anchors).
+        self.caricature = CaricatureStage(self.fit.sparse_model, DenseFaceBuilder(model, rows=self._render.mesh_rows),
+                                          config.fit.dense_source, config.caricature)
         self._track_id: int | None = None
-        #: The latest frame's face, fit and caricature mesh (V, 3, cm), for callers that want more than
-        #: pixels; with :meth:`process_stream` "latest" is the frame being tracked, one ahead of the output.
+        #: The latest frame's face and fit, for callers that want more than pixels (with
+        #: :meth:`process_stream` "latest" is the frame being tracked, ahead of the output);
+        #: :attr:`last_caricature` is its mesh.
         self.last_face: TrackedFace | None = None
         self.last_fit: FitResult | None = None
-        self.last_caricature: np.ndarray | None = None
 
     def __enter__(self) -> "Pipeline":
         return self
@@ -463,7 +487,18 @@ class Pipeline:
         self.caricature.builder.reset()
         self._gl.submit(self._render.reset).result()
         self._track_id = None
-        self.last_face = self.last_fit = self.last_caricature = None
+        self.last_face = self.last_fit = None
+
+    @property
+    def last_caricature(self) -> np.ndarray | None:
+        """The latest fit's caricature at every model vertex, shape (V, 3), float32, cm; None without a face.
+
+        Frames build only the drawn vertices; this builds all of them (a few
+        milliseconds), with the current exaggeration settings.
+        """
+        if not self.last_fit:
+            return None
+        return self.caricature.full_caricature(self.last_fit)
 
     def set_caricature(self, params: CaricatureParams) -> None:
         """Change the exaggeration from the next frame on."""
@@ -557,6 +592,5 @@ class Pipeline:
         new_track = result.face.track_id != self._track_id
         self._track_id = result.face.track_id
         fitted, caricature = self.caricature(fit)
-        self.last_caricature = caricature
         timings.update(self.caricature.last_ms)
         return DrawJob(frame, fit, fitted, caricature, new_track, settings, timings)

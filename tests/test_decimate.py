@@ -95,7 +95,13 @@ def test_the_drawn_face_keeps_overlay_outline_and_seams(face_model_available, tm
 
     full = full_mesh(model, atlas)
     assert abs(len(drawn.faces) - DRAWN_SHARE * len(full.faces)) < 0.01 * len(full.faces)
-    np.testing.assert_array_equal(drawn.vertex_ids, full.vertex_ids)
+    assert np.unique(drawn.faces).size == drawn.vertex_ids.size, "every drawn vertex is used"
+
+    def corners(mesh, faces):
+        # A seam-split vertex is its (model vertex, texture coordinate) pair.
+        return (mesh.vertex_ids * 1_000_000 + mesh.uv_ids)[faces]
+
     # Seams and borders (open edges of the seam-split mesh) and overlay mode's outline stay exact.
-    assert open_edges(drawn.faces) == open_edges(full.faces)
-    assert open_edges(drawn.faces[overlay[drawn.source]]) == open_edges(full.faces[overlay])
+    assert open_edges(corners(drawn, drawn.faces)) == open_edges(corners(full, full.faces))
+    assert (open_edges(corners(drawn, drawn.faces[overlay[drawn.source]]))
+            == open_edges(corners(full, full.faces[overlay])))

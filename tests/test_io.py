@@ -1,4 +1,5 @@
 import os
+import shutil
 from pathlib import Path
 
 import cv2
@@ -7,7 +8,7 @@ import pytest
 
 from media import read_back, synthetic_frames, write_wav
 from stream_cari.errors import InputError, OutputError
-from stream_cari.io.sinks import VideoFileSink, open_sink
+from stream_cari.io.sinks import BACKGROUND_QUEUE_FRAMES, BackgroundSink, VideoFileSink, open_sink
 from stream_cari.io.sources import VideoFileSource, open_source
 
 
@@ -63,6 +64,39 @@ def test_wrong_frame_is_rejected_by_the_sink(tmp_path):
         with pytest.raises(ValueError, match="32x32"):
             sink.write(np.zeros((16, 16, 3), np.uint8))
         sink.abort()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_background_sink_writes_every_frame_in_order(tmp_path):
+    frames = synthetic_frames(3 * BACKGROUND_QUEUE_FRAMES, (64, 48))
+    out = tmp_path / "background.mp4"
+    with BackgroundSink(VideoFileSink(out, (64, 48), 25.0)) as sink:
+        for frame in frames:
+            sink.write(frame)
+        with pytest.raises(ValueError, match="64x48"):
+            sink.write(np.zeros((16, 16, 3), np.uint8))
+    assert len(sink.write_ms) == len(frames) and sink.frames_written == len(frames)
+    with open_source(out) as source:
+        decoded = list(source)
+    assert len(decoded) == len(frames)
+    for index, frame in enumerate(decoded):
+        assert abs(int(frame.image[40, 60, 1]) - (index * 37) % 256) <= 3, f"frame {index} out of order"
+
+
+def test_background_sink_abort_and_writer_errors_leave_nothing(tmp_path):
+    out = tmp_path / "dropped.mp4"
+    sink = BackgroundSink(VideoFileSink(out, (32, 32), 10.0))
+    for frame in synthetic_frames(5, (32, 32)):
+        sink.write(frame)
+    sink.abort()
+    assert list(tmp_path.iterdir()) == []
+    # A writer that fails (its folder removed under it): close() raises its error and nothing is left.
+    sink = BackgroundSink(open_sink(tmp_path / "frames", (32, 32), 10.0))
+    shutil.rmtree(sink.sink.temp_path)
+    for frame in synthetic_frames(3, (32, 32)):
+        sink.write(frame)
+    with pytest.raises(OutputError, match="could not write frame_000000.png"):
+        sink.close()
     assert list(tmp_path.iterdir()) == []
 
 

@@ -11,7 +11,9 @@ from media import read_back
 from stream_cari.cli import main
 from stream_cari.config import RenderConfig
 from stream_cari.io.sources import open_source
+from stream_cari.model.sparse import sparse_vertex_ids
 from stream_cari.warp.caricature import CaricatureParams, caricature_sparse
+from stream_cari.warp.dense import DenseFaceBuilder
 
 
 @pytest.fixture(scope="module")
@@ -36,8 +38,14 @@ def test_caricature_sparse_points_equal_s_c(pipeline, frames):
     assert rendered.has_face
     fit = pipeline.last_fit
     expected = caricature_sparse(pipeline.caricature.mean_sparse, fit.sparse60, params)
-    ids = pipeline.caricature.builder.sparse_ids
+    ids = sparse_vertex_ids(pipeline.fit.face_model)
     np.testing.assert_allclose(pipeline.last_caricature[ids], expected, atol=1e-4)
+    # Frames build the drawn vertices only: those rows of the full mesh, exactly.
+    fitted_rows, caricature_rows = pipeline.caricature(fit)
+    builder = pipeline.caricature.builder
+    assert builder.rows.size < 0.6 * pipeline.fit.face_model.vertex_count
+    np.testing.assert_allclose(caricature_rows, pipeline.last_caricature[builder.rows], atol=1e-5)
+    np.testing.assert_allclose(caricature_rows[builder.sparse_ids], expected, atol=1e-4)
 
 
 def test_identity_only_keeps_the_expression(pipeline, frames):
@@ -47,7 +55,7 @@ def test_identity_only_keeps_the_expression(pipeline, frames):
     fit, stage = pipeline.last_fit, pipeline.caricature
     neutral = stage.mean_sparse + np.tensordot(fit.identity, pipeline.fit.sparse_model.identity[:, :60], axes=1)
     exaggerated = caricature_sparse(stage.mean_sparse, neutral, stage.params)
-    ids = stage.builder.sparse_ids
+    ids = sparse_vertex_ids(pipeline.fit.face_model)
     # S_c of the neutral face plus this frame's expression offset, S_p − S_p(neutral).
     np.testing.assert_allclose(pipeline.last_caricature[ids], exaggerated + fit.sparse60 - neutral, atol=1e-4)
 
@@ -57,7 +65,7 @@ def test_strength_zero_reproduces_the_fitted_face(pipeline, frames):
     pipeline.set_caricature(CaricatureParams(strength=0.0))
     pipeline.process(frames[0])
     fit = pipeline.last_fit
-    fitted = pipeline.caricature.builder.build("model", fit.identity, fit.expression, fit.sparse60)
+    fitted = DenseFaceBuilder(pipeline.fit.face_model).build("model", fit.identity, fit.expression, fit.sparse60)
     np.testing.assert_allclose(pipeline.last_caricature, fitted, atol=1e-5)
     pipeline.set_caricature(CaricatureParams())
 

@@ -10,8 +10,11 @@ from __future__ import annotations
 
 import logging
 import os
+import queue
 import shutil
 import tempfile
+import threading
+import time
 from fractions import Fraction
 from pathlib import Path
 
@@ -312,6 +315,109 @@ class PngSequenceSink(_AtomicSink):
 
     def _discard(self) -> None:
         shutil.rmtree(self.temp_path, ignore_errors=True)
+
+
+#: Frames a :class:`BackgroundSink` holds before ``write`` waits: enough to ride out an encoder
+#: hiccup (an x264 keyframe takes three frames' time), few enough to keep memory small.
+BACKGROUND_QUEUE_FRAMES = 4
+
+
+class BackgroundSink:
+    """A sink written from a thread of its own, so encoding overlaps the next frames' work.
+
+    ``write`` checks the frame and queues it; when ``BACKGROUND_QUEUE_FRAMES``
+    are waiting it waits too, so no frame is ever dropped. PyAV and OpenCV
+    release the GIL while they convert and encode, so the encoder runs on the
+    second core meanwhile. An error in the writer (a full disk) is raised by
+    the next ``write`` or by ``close``, and the output is discarded as the
+    wrapped sink's ``abort`` does.
+
+    Parameters
+    ----------
+    sink
+        Any sink of :func:`open_sink`; this object owns it from now on.
+
+    Attributes
+    ----------
+    write_ms : list of float
+        Milliseconds each frame took in the wrapped sink's ``write``.
+    written_at : list of float
+        ``time.perf_counter()`` when each frame's write ended.
+    """
+
+    def __init__(self, sink) -> None:
+        self.sink = sink
+        self.path = sink.path
+        self.write_ms: list[float] = []
+        self.written_at: list[float] = []
+        self._queue: queue.Queue[np.ndarray | None] = queue.Queue(maxsize=BACKGROUND_QUEUE_FRAMES)
+        self._error: BaseException | None = None
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="stream-cari-writer", daemon=True)
+        self._thread.start()
+
+    @property
+    def frames_written(self) -> int:
+        return self.sink.frames_written
+
+    def _run(self) -> None:
+        while (image := self._queue.get()) is not None:
+            if self._error is not None:
+                continue
+            start = time.perf_counter()
+            try:
+                self.sink.write(image)
+            except BaseException as exc:  # handed to the caller's thread by write() or close()
+                self._error = exc
+            self.written_at.append(time.perf_counter())
+            self.write_ms.append((self.written_at[-1] - start) * 1e3)
+
+    def _raise_error(self) -> None:
+        if self._error is not None:
+            raise self._error
+
+    def write(self, image: np.ndarray) -> None:
+        """Queue one BGR uint8 frame of the sink's size; the caller must not change it afterwards."""
+        self._raise_error()
+        _check_frame(image, self.sink.size)
+        self._queue.put(image)
+
+    def _stop(self) -> None:
+        self._queue.put(None)
+        self._thread.join()
+
+    def close(self) -> None:
+        """Write what is queued, then finish the file and move it to its name."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop()
+        if self._error is not None:
+            self.sink.abort()
+            raise self._error
+        self.sink.close()
+
+    def abort(self) -> None:
+        """Drop what is queued and the file; the output name is left untouched."""
+        if self._closed:
+            return
+        self._closed = True
+        while True:
+            try:
+                self._queue.get_nowait()
+            except queue.Empty:
+                break
+        self._stop()
+        self.sink.abort()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
 
 
 def open_sink(path: Path, size: tuple[int, int], fps: float, audio_from: Path | None = None,

@@ -77,7 +77,7 @@ def decimated_mesh(model: FaceModel, atlas: Atlas, triangle_labels: np.ndarray,
     Returns
     -------
     DrawnMesh
-        Over the same seam-split vertices as :func:`full_mesh`.
+        Over the seam-split vertices of :func:`full_mesh` that its triangles use.
     """
     if not 0.0 < share <= 1.0:
         raise ValueError(f"share must be in (0, 1], got {share}")
@@ -90,4 +90,6 @@ def decimated_mesh(model: FaceModel, atlas: Atlas, triangle_labels: np.ndarray,
     locked = label_borders(full.faces, labels.astype(np.int64), full.vertex_ids.size)
     source, faces = decimate(model.neutral[full.vertex_ids], full.faces, round(share * full.faces.shape[0]),
                              locked, atlas.uvs[full.uv_ids])
-    return DrawnMesh(full.vertex_ids, full.uv_ids, faces, source)
+    # Two thirds of the vertices are in no drawn triangle any more: leave them out of the GL buffers.
+    used, faces = np.unique(faces, return_inverse=True)
+    return DrawnMesh(full.vertex_ids[used], full.uv_ids[used], faces.reshape(-1, 3), source)

@@ -140,10 +140,15 @@ class FaceRenderer:
         The triangles to draw (default: all of the model's). The ``facing``
         arguments of :meth:`bake` and :meth:`render` are per drawn triangle,
         in ``drawn.faces`` order (:attr:`triangles`).
+    mesh_rows : ndarray of int, shape (R,), optional
+        The model vertex of each row of the meshes :meth:`bake` and
+        :meth:`render` are given: sorted, including every drawn vertex.
+        Default: every model vertex, in order.
     """
 
     def __init__(self, model: FaceModel, atlas: Atlas, overlay_seam: np.ndarray, overlay_triangles: np.ndarray,
-                 live: np.ndarray, ctx: moderngl.Context | None = None, drawn: DrawnMesh | None = None) -> None:
+                 live: np.ndarray, ctx: moderngl.Context | None = None, drawn: DrawnMesh | None = None,
+                 mesh_rows: np.ndarray | None = None) -> None:
         self._owns_context = ctx is None
         self.ctx = ctx or create_context()
         # Image-order rendering mirrors y, so outward-facing (counter-clockwise) triangles arrive clockwise.
@@ -152,9 +157,15 @@ class FaceRenderer:
         self.atlas_size = atlas.size
         drawn = drawn or full_mesh(model, atlas)
         vertex_ids, uv_ids, faces = drawn.vertex_ids, drawn.uv_ids, drawn.faces
-        self._vertex_ids = vertex_ids
-        #: The drawn triangles in model vertex ids, shape (K, 3): what ``facing`` masks refer to.
-        self.triangles = drawn.triangles
+        rows = np.arange(model.vertex_count) if mesh_rows is None else np.asarray(mesh_rows, np.int64)
+        row_of_vertex = np.minimum(np.searchsorted(rows, vertex_ids), rows.size - 1)
+        if not np.array_equal(rows[row_of_vertex], vertex_ids):
+            raise ValueError("mesh_rows must be sorted and include every drawn vertex")
+        self._model_vertex_ids = vertex_ids
+        #: Row, in the meshes given to bake and render, of each drawn vertex.
+        self._vertex_ids = row_of_vertex
+        #: The drawn triangles in mesh rows, shape (K, 3): what ``facing`` masks refer to.
+        self.triangles = row_of_vertex[faces]
         count = vertex_ids.size
         ctx = self.ctx
         self._position = ctx.buffer(reserve=count * 12, dynamic=True)
@@ -253,7 +264,7 @@ class FaceRenderer:
         Parameters
         ----------
         frame_bgr : ndarray, shape (H, W, 3), uint8
-        vertices, normals : ndarray, shape (V, 3)
+        vertices, normals : ndarray, shape (R, 3)
             The fitted (not exaggerated) dense mesh, model cm, and its unit normals.
         pose : Pose
         facing : ndarray of bool, shape (K,), optional
@@ -313,7 +324,7 @@ class FaceRenderer:
 
         Parameters
         ----------
-        vertices, normals : ndarray, shape (V, 3)
+        vertices, normals : ndarray, shape (R, 3)
             The caricature mesh (model cm) and its unit normals.
         pose : Pose
             Where to draw it (the person's pose in overlay mode).
@@ -404,7 +415,7 @@ class FaceRenderer:
     def atlas_mask(self, vertex_flags: np.ndarray) -> np.ndarray:
         """Rasterise a per-vertex flag into the atlas; (V,) → (atlas H, atlas W) bool, bottom row first."""
         ctx = self.ctx
-        flags = ctx.buffer(np.asarray(vertex_flags, "f4")[self._vertex_ids].tobytes())
+        flags = ctx.buffer(np.asarray(vertex_flags, "f4")[self._model_vertex_ids].tobytes())
         vao = ctx.vertex_array(self._mask_program, [(self._mask_uv, "2f", "atlas_uv"), (flags, "f", "seam")],
                                self._drawn)
         self._bake_target.use()

@@ -29,25 +29,45 @@ IDENTITY_REUSE = 0.05
 
 
 class DenseFaceBuilder:
-    """Builds dense meshes of the kept ICT vertices from fits.
+    """Builds dense meshes of the kept ICT vertices (or a subset of them) from fits.
 
     Parameters
     ----------
     model : FaceModel
     tps : ThinPlateSpline, optional
-        A prebuilt spline from the GFM's sparse vertices to all its vertices
-        (building one takes ~50 ms; share it between builders).
+        A prebuilt spline from the GFM's sparse vertices to the ``rows``
+        (building one takes ~50 ms for every vertex; share it between builders).
+    rows : ndarray of int, shape (R,), optional
+        Sorted, distinct model vertices to build, which must include the 60
+        sparse ones: a video frame needs only what is drawn. Default: all.
+
+    Attributes
+    ----------
+    rows : ndarray, shape (R,), int64
+        The model vertex of each row of the meshes built.
+    sparse_ids : ndarray, shape (60,), int64
+        Where the GFM's sparse vertices are among those rows.
     """
 
-    def __init__(self, model: FaceModel, tps: ThinPlateSpline | None = None) -> None:
+    def __init__(self, model: FaceModel, tps: ThinPlateSpline | None = None, rows: np.ndarray | None = None) -> None:
         self.model = model
-        self.sparse_ids = sparse_vertex_ids(model)
-        self.tps = tps or ThinPlateSpline(model.neutral[self.sparse_ids], model.neutral)
-        vertex_count = model.vertex_count
-        # (K, V·3) views: a reconstruction is a vector–matrix product over contiguous rows.
-        self._identity = model.identity_basis.reshape(model.identity_basis.shape[0], vertex_count * 3)
-        self._expression = model.expression_basis.reshape(model.expression_basis.shape[0], vertex_count * 3)
-        self._neutral = model.neutral.reshape(-1)
+        model_sparse = sparse_vertex_ids(model)
+        if rows is None:
+            self.rows = np.arange(model.vertex_count)
+        else:
+            self.rows = np.asarray(rows, np.int64)
+            if self.rows.ndim != 1 or np.any(np.diff(self.rows) <= 0) or not np.all(np.isin(model_sparse, self.rows)):
+                raise ValueError("rows must be sorted distinct model vertices that include the 60 sparse ones")
+        self.sparse_ids = np.searchsorted(self.rows, model_sparse)
+        self.tps = tps or ThinPlateSpline(model.neutral[model_sparse], model.neutral[self.rows])
+        # (K, R·3) arrays: a reconstruction is a vector–matrix product over contiguous rows (views of the
+        # model's arrays when every vertex is built).
+        identity, expression, neutral = model.identity_basis, model.expression_basis, model.neutral
+        if rows is not None:
+            identity, expression, neutral = identity[:, self.rows], expression[:, self.rows], neutral[self.rows]
+        self._identity = identity.reshape(identity.shape[0], -1)
+        self._expression = expression.reshape(expression.shape[0], -1)
+        self._neutral = neutral.reshape(-1)
         self.reset()
 
     def reset(self) -> None:
@@ -56,7 +76,7 @@ class DenseFaceBuilder:
         self._identity_shape = self._neutral
 
     def from_model(self, identity: np.ndarray, expression: np.ndarray) -> np.ndarray:
-        """neutral + B α + C β at every kept vertex; shape (V, 3), float32, model cm.
+        """neutral + B α + C β at the builder's rows; shape (R, 3), float32, model cm.
 
         Over a video the identity settles, so neutral + B α is kept and only
         recomputed when a coefficient moved by more than ``IDENTITY_REUSE``:
@@ -69,11 +89,11 @@ class DenseFaceBuilder:
         return (self._identity_shape + np.asarray(expression, np.float32) @ self._expression).reshape(-1, 3)
 
     def from_sparse(self, sparse60: np.ndarray) -> np.ndarray:
-        """The GFM TPS-warped onto a sparse face; (60, 3) cm → (V, 3) float32."""
+        """The GFM TPS-warped onto a sparse face; (60, 3) cm → (R, 3) float32."""
         return self.tps.warp_points(sparse60).astype(np.float32)
 
     def build(self, source: str, identity: np.ndarray, expression: np.ndarray, sparse60: np.ndarray) -> np.ndarray:
-        """The dense face by ``source`` (``"model"`` or ``"tps"``); shape (V, 3), float32."""
+        """The dense face by ``source`` (``"model"`` or ``"tps"``); shape (R, 3), float32."""
         if source == "model":
             return self.from_model(identity, expression)
         if source == "tps":
