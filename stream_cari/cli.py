@@ -305,8 +305,11 @@ def _run_live(args: argparse.Namespace) -> int:
 def _run_bench(args: argparse.Namespace) -> int:
     result = run_bench(args.input, frames=args.frames, size=args.size, config=_pipeline_config(args),
                        json_path=args.json)
+    interval = result["frame_interval"]
+    interval_text = (f" (a frame every {interval['median_ms']:.1f} ms median, {interval['p95_ms']:.1f} ms p95)"
+                     if interval else "")
     print(f"{result['input']} at {result['size'][0]}x{result['size'][1]}: {result['frames']} frames, "
-          f"{result['fps']:.1f} fps end to end")
+          f"{result['fps']:.1f} fps end to end{interval_text}")
     for name, figures in result["stages"].items():
         print(f"  {name:<11} median {figures['median_ms']:6.2f} ms   p95 {figures['p95_ms']:6.2f} ms")
     latency = result["decode_to_output"]
@@ -314,7 +317,8 @@ def _run_bench(args: argparse.Namespace) -> int:
         print(f"  decode to output: median {latency['median_ms']:.1f} ms ({latency['median_frames']:.2f} frames), "
               f"p95 {latency['p95_ms']:.1f} ms")
     tps = result["tps"]
-    print(f"  TPS: cached {tps['cached_ms']:.3f} ms, naive re-solve {tps['naive_ms']:.2f} ms "
+    print(f"  TPS over the {tps['vertices']} drawn vertices: cached {tps['cached_ms']:.3f} ms, "
+          f"naive re-solve {tps['naive_ms']:.2f} ms "
           f"({tps['naive_over_cached']:.1f}x), largest difference {tps['max_difference_cm']:.1e} cm")
     return 0
 

@@ -56,6 +56,8 @@ class JobReport:
     #: Per frame, from the end of its decoding to the end of its encoding (the pipeline works ahead), or
     #: to its hand-over when nothing is encoded.
     latency_ms: list[float] = field(default_factory=list)
+    #: ``time.perf_counter()`` when each frame came out of the pipeline.
+    output_at: list[float] = field(default_factory=list)
     wall_s: float = 0.0
 
     def summary(self) -> dict:
@@ -68,7 +70,8 @@ class JobReport:
         return {"input": self.input, "frames_in": self.frames_in, "frames_out": self.frames_out,
                 "frames_with_face": self.frames_with_face, "detections": self.detections,
                 "frames_in_header": self.frames_in_header, "warnings": self.warnings, "stages": stages,
-                "decode_to_output": median_p95(self.latency_ms), "wall_s": self.wall_s,
+                "decode_to_output": median_p95(self.latency_ms),
+                "frame_interval": median_p95((np.diff(self.output_at) * 1e3).tolist()), "wall_s": self.wall_s,
                 "fps": self.frames_in / self.wall_s if self.wall_s > 0 else 0.0}
 
 
@@ -145,6 +148,7 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
                 report.frames_in += 1
                 # One image comes out per frame, in order: this one was decoded first of those waiting.
                 decoded = decoded_at.popleft()
+                report.output_at.append(time.perf_counter())
                 if sink is not None and image is not None:
                     sink.write(image)
                     encoded_decode_times.append(decoded)
@@ -399,7 +403,8 @@ def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
     """The whole job's speed on one input, frames scaled to ``size``, the encoder included.
 
     Returns (and writes to ``json_path``) per-stage median and p95 ms,
-    end-to-end fps, each frame's decode-to-output latency (ms, and in frames
+    end-to-end fps with the median and p95 time between output frames
+    (``frame_interval``), each frame's decode-to-output latency (ms, and in frames
     of the output rate), and the cached-vs-naive TPS ratio measured in the
     same run.
     """
@@ -417,8 +422,9 @@ def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
         # In frames of the measured output rate: how many frames behind the input the output runs.
         latency["median_frames"] = latency["median_ms"] * summary["fps"] / 1e3
     result = {"input": str(path), "size": list(size or source.size), "frames": report.frames_in,
-              "frames_with_face": report.frames_with_face, "fps": summary["fps"], "stages": summary["stages"],
-              "decode_to_output": latency, "tps": tps}
+              "frames_with_face": report.frames_with_face, "fps": summary["fps"],
+              "frame_interval": summary["frame_interval"], "stages": summary["stages"],
+              "decode_to_output": latency, "tps": tps | {"vertices": int(pipeline.caricature.builder.rows.size)}}
     if json_path is not None:
         write_json_atomic(json_path, result)
     return result

@@ -33,6 +33,7 @@ from stream_cari.model.layouts import IBUG_LEFT_EYE_OUTER, IBUG_RIGHT_EYE_OUTER
 from stream_cari.model.sparse import SparseModel, face_region_vertices, sparse_vertex_ids
 from stream_cari.render.renderer import FaceRenderer
 from stream_cari.types import FaceResult, Frame, RenderedFrame, TrackedFace
+from stream_cari.vision.landmarks import use_one_opencv_thread
 from stream_cari.vision.tracking import FaceTracker, box_around
 from stream_cari.warp.caricature import CaricatureParams, caricature_sparse
 from stream_cari.warp.dense import DenseFaceBuilder
@@ -427,7 +428,8 @@ class Pipeline:
     rasteriser's threads with the rest and is how ``stream-cari process``
     runs. While a frame is processed BLAS runs on one thread: its products are
     small, and idle OpenBLAS threads spinning on the second core cost more
-    than they give.
+    than they give. For the same reason a Pipeline sets OpenCV to one thread
+    for the whole process (:func:`~stream_cari.vision.landmarks.use_one_opencv_thread`).
 
     Parameters
     ----------
@@ -446,6 +448,7 @@ class Pipeline:
 
     def __init__(self, config: PipelineConfig = PipelineConfig(), face_model: FaceModel | None = None) -> None:
         self.config = config
+        use_one_opencv_thread()
         self.landmarks = LandmarkStage(config.tracking)
         self.fit = FitStage(config.fit, face_model, config.tracking.smoothing)
         model = self.fit.face_model

@@ -194,6 +194,11 @@ def test_bench_reports_every_stage_and_the_tps_ratio(tmp_path, astronaut_clip, f
     assert 0 < latency["median_ms"] <= latency["p95_ms"]
     assert latency["median_frames"] == pytest.approx(latency["median_ms"] * result["fps"] / 1e3)
     assert latency["median_frames"] < 4
+    # Eleven gaps between twelve output frames; the mean gap is the wall time's share per frame.
+    interval = result["frame_interval"]
+    assert 0 < interval["median_ms"] <= interval["p95_ms"]
+    assert interval["median_ms"] < 3 * 1e3 / result["fps"]
+    assert 60 <= result["tps"]["vertices"] < 16434
 
 
 def test_bench_rejects_a_bad_size(capsys):

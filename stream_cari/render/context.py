@@ -5,6 +5,8 @@ On machines without a GPU, Mesa's llvmpipe provides OpenGL 4.5 in software.
 
 from __future__ import annotations
 
+import os
+
 import moderngl
 
 from stream_cari.errors import RenderError
@@ -12,16 +14,24 @@ from stream_cari.errors import RenderError
 #: GLSL 3.30 is all the shaders use.
 REQUIRED_GL = 330
 GL_PACKAGES = "libegl1 libgl1 libgbm1 libgl1-mesa-dri"
+#: llvmpipe's rasteriser threads (read when Mesa starts; the environment's value wins). The other
+#: core already tracks the next frame and encodes the last: with one thread the caricature job runs
+#: about 2 fps faster on two cores than with llvmpipe's default of one per core. No effect on a GPU.
+LLVMPIPE_THREADS = "1"
 
 
 def create_context() -> moderngl.Context:
     """A standalone (offscreen) moderngl context on EGL.
+
+    Sets ``LP_NUM_THREADS`` to ``LLVMPIPE_THREADS`` unless the environment
+    already does (it counts only before the process's first context).
 
     Raises
     ------
     RenderError
         When EGL or a capable driver is missing, naming the packages to install.
     """
+    os.environ.setdefault("LP_NUM_THREADS", LLVMPIPE_THREADS)
     try:
         return moderngl.create_standalone_context(backend="egl", require=REQUIRED_GL)
     except Exception as exc:  # moderngl raises plain Exception subclasses from its loaders

@@ -207,6 +207,7 @@ class FaceRenderer:
         self._linear = ctx.sampler(filter=(moderngl.LINEAR, moderngl.LINEAR), repeat_x=False, repeat_y=False)
         self._frame_size: tuple[int, int] | None = None
         self._uploaded_frame: np.ndarray | None = None
+        self._uploaded_box: tuple[int, int, int, int] | None = None
         #: Milliseconds of the last render's draw calls and of reading its pixels back.
         self.last_draw_ms = 0.0
         self.last_readback_ms = 0.0
@@ -246,14 +247,19 @@ class FaceRenderer:
         self._drawn.write(np.ascontiguousarray(chosen))
         return int(chosen.size)
 
-    def _upload_frame(self, frame_bgr: np.ndarray) -> None:
-        # A bake and the render that follows it draw from the same frame: upload it once.
-        if frame_bgr is self._uploaded_frame:
-            return
+    def _upload_frame(self, frame_bgr: np.ndarray, fitted: np.ndarray, pose: Pose) -> None:
+        """Upload the part of the frame the fitted mesh covers: the only texels either pass samples."""
         height, width = frame_bgr.shape[:2]
         self._ensure_frame((width, height))
-        self._frame_texture.write(np.ascontiguousarray(frame_bgr, np.uint8))
-        self._uploaded_frame = frame_bgr
+        box = drawn_box(pose, fitted, 0.0, (width, height))
+        # A bake and the render that follows it draw from the same frame and fit: upload it once.
+        if frame_bgr is self._uploaded_frame and box == self._uploaded_box:
+            return
+        x0, y0, x1, y1 = box
+        if x1 > x0 and y1 > y0:
+            self._frame_texture.write(np.ascontiguousarray(frame_bgr[y0:y1, x0:x1], np.uint8),
+                                      viewport=(x0, y0, x1 - x0, y1 - y0))
+        self._uploaded_frame, self._uploaded_box = frame_bgr, box
 
     # -- the two passes ------------------------------------------------------------------------------
 
@@ -277,7 +283,7 @@ class FaceRenderer:
             R, G, B of the frame and 255 × frontality (0: not seen), bottom row first.
         """
         ctx = self.ctx
-        self._upload_frame(frame_bgr)
+        self._upload_frame(frame_bgr, vertices, pose)
         self._upload_mesh(vertices, normals)
         transform = _matrix_bytes(model_to_clip(pose, self._frame_size))
         self._depth_program["model_to_clip"].write(transform)
@@ -352,7 +358,7 @@ class FaceRenderer:
         self._upload_mesh(vertices, normals)
         live = frame_bgr is not None and fitted is not None and fit_pose is not None
         if live:
-            self._upload_frame(frame_bgr)
+            self._upload_frame(frame_bgr, fitted, fit_pose)
             frame_width, frame_height = frame_bgr.shape[1], frame_bgr.shape[0]
             frame_uv = fit_pose.project(fitted[self._vertex_ids]) / np.array([frame_width, frame_height])
             self._frame_uv.write(frame_uv.astype("f4"))

@@ -22,6 +22,18 @@ MESH_RIGHT_EYE_CORNER = 33
 MESH_LEFT_EYE_CORNER = 263
 
 
+def use_one_opencv_thread() -> None:
+    """Run OpenCV's own work (the networks, colour conversions) on the calling thread only.
+
+    OpenCV's thread pool splits a 192×192 network's layers over both cores and
+    waits for them; when the software rasteriser and the encoder already keep
+    the other core busy, that synchronisation costs more than it gives (the
+    caricature job runs 56 fps with the pool, 59 without). Process-wide: for
+    jobs that render.
+    """
+    cv2.setNumThreads(1)
+
+
 @dataclass(frozen=True)
 class FaceRoi:
     """A square, rotated crop of the image.
