@@ -18,8 +18,10 @@ from collections.abc import Iterator
 from itertools import count, islice
 from pathlib import Path
 
+import av
+
 from benchmarks.common import REPO_ROOT, write_json
-from stream_cari.io.sinks import open_sink
+from stream_cari.io.sinks import BackgroundSink, open_sink
 from stream_cari.io.sources import open_source
 from stream_cari.pipeline import Pipeline
 from stream_cari.types import Frame
@@ -58,20 +60,26 @@ def main() -> int:
     samples, written = [], 0
     started = time.perf_counter()
     with tempfile.TemporaryDirectory() as scratch, Pipeline() as pipeline:
-        sink = open_sink(Path(scratch) / "soak.mp4", size, fps)
+        # As `stream-cari process` writes: the encoder on a thread of its own.
+        output = Path(scratch) / "soak.mp4"
+        sink = BackgroundSink(open_sink(output, size, fps))
         for rendered in pipeline.process_stream(islice(looped(args.clip), args.frames)):
             sink.write(rendered.image)
             written += 1
             if written % SAMPLE_EVERY == 0:
                 samples.append((written, resident_mib()))
         sink.close()
-    wall = time.perf_counter() - started
+        wall = time.perf_counter() - started
+        with av.open(str(output)) as container:
+            in_file = sum(1 for packet in container.demux(container.streams.video[0]) if packet.size)
     warm = [mib for frame, mib in samples if frame >= WARM_UP_FRAMES]
     growth = (warm[-1] - warm[0]) / warm[0] * 100 if len(warm) > 1 else float("nan")
-    report = {"clip": args.clip.name, "frames_in": args.frames, "frames_out": written, "wall_s": wall,
+    report = {"clip": args.clip.name, "frames_in": args.frames, "frames_out": written,
+              "frames_encoded": sink.frames_written, "frames_in_file": in_file, "wall_s": wall,
               "fps": written / wall, "rss_mib": samples, "growth_after_warm_up_pct": growth,
               "peak_after_warm_up_pct": (max(warm) - warm[0]) / warm[0] * 100 if warm else float("nan")}
-    print(f"{args.frames} frames in, {written} out, {written / wall:.1f} fps; resident memory "
+    print(f"{args.frames} frames in, {written} out, {sink.frames_written} encoded, {in_file} in the file, "
+          f"{written / wall:.1f} fps; resident memory "
           f"{warm[0] if warm else float('nan'):.0f} MiB at frame {WARM_UP_FRAMES}, {samples[-1][1]:.0f} MiB at the end "
           f"({growth:+.2f} %), peak {report['peak_after_warm_up_pct']:+.2f} %")
     print(f"wrote {write_json('soak.json', report)}")
