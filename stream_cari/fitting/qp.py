@@ -101,13 +101,17 @@ def solve_box_qp(hessian: np.ndarray, linear: np.ndarray, lower: np.ndarray, upp
     x = np.clip(start if start is not None else np.zeros(n), lower, upper)
     at_lower = at_upper = np.zeros(n, bool)
     for step in range(MAX_STEPS):
-        gradient = hessian @ x - linear
-        # Predict the active sets from x and the multiplier estimate (the gradient).
-        new_lower = gradient - diagonal * (x - lower) > 0
-        new_upper = gradient + diagonal * (upper - x) < 0
-        settled = np.array_equal(new_lower, at_lower) and np.array_equal(new_upper, at_upper)
-        if step > 0 and settled:
-            return x
+        if step == 0 and start is not None:
+            # A previous frame's answer: its bounds are the best first guess (the problem moved little).
+            new_lower, new_upper = x <= lower, x >= upper
+        else:
+            gradient = hessian @ x - linear
+            # Predict the active sets from x and the multiplier estimate (the gradient).
+            new_lower = gradient - diagonal * (x - lower) > 0
+            new_upper = gradient + diagonal * (upper - x) < 0
+            settled = np.array_equal(new_lower, at_lower) and np.array_equal(new_upper & ~new_lower, at_upper)
+            if step > 0 and settled:
+                return x
         at_lower, at_upper = new_lower, new_upper & ~new_lower
         x = np.where(at_lower, lower, np.where(at_upper, upper, x))
         x = _solve_with_bounds(hessian, linear, x, at_lower | at_upper)
