@@ -40,8 +40,9 @@ TAKE_TIMEOUT_S = 0.5
 JOIN_TIMEOUT_S = 5.0
 #: Default pause between attempts to reopen a lost input.
 RETRY_DELAY_S = 1.0
-#: Frames rendering while the next one is tracked: one overlaps the two cores' work for one frame
-#: of latency (the file jobs' two buy a little more throughput for another frame).
+#: Frames rendering while the next one is tracked, when the camera is ahead of the pipeline: one
+#: overlaps the two cores' work for one frame of latency (the file jobs' two buy a little more
+#: throughput for another). When the next frame is not there yet, the last one is finished first.
 LIVE_STREAM_DEPTH = 1
 
 
@@ -78,6 +79,11 @@ class FrameSlot:
         with self._condition:
             self.ended = reason
             self._condition.notify()
+
+    def waiting(self) -> bool:
+        """Whether a frame (or the end of capture) is there for :meth:`take` to return at once."""
+        with self._condition:
+            return self._item is not None or self.ended is not None
 
     def take(self, timeout_s: float = TAKE_TIMEOUT_S) -> tuple[Frame, float] | None:
         """The newest frame and its capture time; None once capture ended and nothing is left."""
@@ -326,7 +332,8 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
             frames = live_frames()
             while True:
                 try:
-                    for rendered in pipeline.process_stream(frames, depth=LIVE_STREAM_DEPTH):
+                    for rendered in pipeline.process_stream(frames, depth=LIVE_STREAM_DEPTH,
+                                                            next_ready=slot.waiting):
                         for output in (sink, webcam, server):
                             if output is not None:
                                 output.write(rendered.image)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
@@ -533,7 +533,8 @@ class Pipeline:
         with self._blas.limit(limits=1, user_api="blas"):
             return self._gl.submit(self._render.draw, self._front(frame)).result()
 
-    def process_stream(self, frames: Iterable[Frame], depth: int = STREAM_DEPTH) -> Iterator[RenderedFrame]:
+    def process_stream(self, frames: Iterable[Frame], depth: int = STREAM_DEPTH,
+                       next_ready: Callable[[], bool] | None = None) -> Iterator[RenderedFrame]:
         """Every frame through every stage, in order, the next ones tracked while the last renders.
 
         Parameters
@@ -542,6 +543,12 @@ class Pipeline:
         depth : int
             Frames handed to the GL thread ahead of the one being returned
             (≥ 1): more keeps both cores busier, each costs a frame of latency.
+        next_ready : callable, optional
+            For a live source: whether its next frame is already waiting.
+            When it is not, the frames rendering are finished and yielded
+            before waiting for it, so a camera slower than the pipeline gets
+            each frame back as soon as it is drawn; when it is, they keep
+            rendering while the next is tracked. Default: always ready.
 
         Yields
         ------
@@ -563,7 +570,7 @@ class Pipeline:
                             yield pending.popleft().result()
                         raise
                     pending.append(self._gl.submit(self._render.draw, job))
-                    while len(pending) > depth:
+                    while len(pending) > depth or (pending and next_ready is not None and not next_ready()):
                         yield pending.popleft().result()
                 while pending:
                     yield pending.popleft().result()

@@ -170,6 +170,24 @@ def test_stream_gives_the_same_frames_in_order_as_one_by_one(pipeline, frames):
         np.testing.assert_array_equal(a.image, b.image)
 
 
+def test_a_stream_whose_next_frame_is_not_ready_gives_each_frame_back_first(pipeline, frames):
+    pulled = []
+
+    def counted():
+        for frame in frames[:6]:
+            pulled.append(frame.index)
+            yield frame
+
+    def seen_when_each_came_out(**options):
+        pulled.clear()
+        pipeline.reset()
+        return [(rendered.index, len(pulled)) for rendered in pipeline.process_stream(counted(), depth=1, **options)]
+
+    # Working ahead, frame i comes out once frame i + 1 was taken; a camera with nothing waiting gets it at once.
+    assert seen_when_each_came_out() == [(i, min(i + 2, 6)) for i in range(6)]
+    assert seen_when_each_came_out(next_ready=lambda: False) == [(i, i + 1) for i in range(6)]
+
+
 def test_an_error_in_the_stream_reaches_the_caller(pipeline, frames):
     from stream_cari.types import Frame
 
