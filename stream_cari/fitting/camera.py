@@ -17,6 +17,7 @@ Pure numpy.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -83,12 +84,18 @@ def rotation_from_euler(yaw_deg: float, pitch_deg: float, roll_deg: float) -> np
 
 def rotation_from_vector(rotation_vector: np.ndarray) -> np.ndarray:
     """Rodrigues' formula: the rotation by |ω| radians about ω; shape (3,) → (3, 3)."""
-    angle = float(np.linalg.norm(rotation_vector))
+    # Scalar arithmetic, then one array: this runs every frame, and numpy's per-call cost dominates 3 × 3 work.
+    x, y, z = (float(value) for value in rotation_vector)
+    angle = math.sqrt(x * x + y * y + z * z)
     if angle < 1e-12:
         return np.eye(3)
-    kx, ky, kz = np.asarray(rotation_vector, np.float64) / angle
-    cross = np.array([[0.0, -kz, ky], [kz, 0.0, -kx], [-ky, kx, 0.0]])
-    return np.eye(3) + np.sin(angle) * cross + (1.0 - np.cos(angle)) * cross @ cross
+    x, y, z = x / angle, y / angle, z / angle
+    sine, versine = math.sin(angle), 1.0 - math.cos(angle)
+    return np.array([
+        [1.0 - versine * (y * y + z * z), versine * x * y - sine * z, versine * x * z + sine * y],
+        [versine * x * y + sine * z, 1.0 - versine * (x * x + z * z), versine * y * z - sine * x],
+        [versine * x * z - sine * y, versine * y * z + sine * x, 1.0 - versine * (x * x + y * y)],
+    ])
 
 
 def nearest_rotation(matrix: np.ndarray) -> np.ndarray:
@@ -151,13 +158,13 @@ def refine_scale_translation(image_points: np.ndarray, model_points: np.ndarray,
     rotation : ndarray, shape (3, 3)
     weights : ndarray, shape (N,)
     """
-    rotated = (model_points @ rotation.T) @ FLIP_Y.T
+    rotated = model_points @ (FLIP_Y @ rotation).T
     total = weights.sum()
-    mean_rotated = (weights[:, None] * rotated).sum(0) / total
-    mean_image = (weights[:, None] * image_points).sum(0) / total
+    mean_rotated = weights @ rotated / total
+    mean_image = weights @ image_points / total
     centred_r, centred_i = rotated - mean_rotated, image_points - mean_image
-    denominator = float((weights[:, None] * centred_r ** 2).sum())
-    scale = float((weights[:, None] * centred_r * centred_i).sum()) / denominator if denominator > 0 else 0.0
+    denominator = float(weights @ np.einsum("ij,ij->i", centred_r, centred_r))
+    scale = float(weights @ np.einsum("ij,ij->i", centred_r, centred_i)) / denominator if denominator > 0 else 0.0
     if scale <= 0.0:
         raise ValueError("degenerate correspondences: no positive scale fits the points")
     return Pose(rotation=rotation, translation=mean_image - scale * mean_rotated, scale=scale)

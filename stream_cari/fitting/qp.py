@@ -53,14 +53,27 @@ def cholesky_solve(factor: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     return solution
 
 
+def whiten(factor: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """``U⁻ᵀ rhs`` for the factor U of :func:`cholesky`: half of :func:`cholesky_solve`.
+
+    With W = U⁻ᵀ C, ``Cᵀ H⁻¹ C`` is ``WᵀW``: a Schur complement needs one
+    triangular solve, not two.
+    """
+    solution, info = lapack.dtrtrs(factor, rhs, lower=False, trans=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"singular factor (LAPACK dtrtrs info {info})")
+    return solution
+
+
 def _solve_with_bounds(hessian, linear, x, at_bound):
     """x with the ``at_bound`` entries kept and the others minimising the objective."""
     free = np.flatnonzero(~at_bound)
     result = x.copy()
     if free.size:
-        held = np.flatnonzero(at_bound)
-        rhs = linear[free] - hessian[np.ix_(free, held)] @ x[held]
-        result[free] = cholesky_solve(cholesky(hessian[np.ix_(free, free)]), rhs)
+        # Only held entries away from zero move the rest (most expression weights sit at 0).
+        pushing = np.flatnonzero(at_bound & (x != 0.0))
+        rhs = linear[free] - hessian[free[:, None], pushing] @ x[pushing]
+        result[free] = cholesky_solve(cholesky(hessian[free[:, None], free]), rhs)
     return result
 
 
