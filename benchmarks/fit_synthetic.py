@@ -29,12 +29,14 @@ from scipy.interpolate import RBFInterpolator
 from threadpoolctl import threadpool_limits
 
 from benchmarks.common import write_json
-from stream_cari.assets import load_face_model
-from stream_cari.config import FitConfig
+from stream_cari.assets import load_drawn_mesh, load_face_model
+from stream_cari.config import FitConfig, RenderConfig
 from stream_cari.fitting.camera import Pose, estimate_pose, rotation_from_euler
 from stream_cari.fitting.morphable import MorphableFitter
 from stream_cari.jobs import tps_speed as tps_speed_against_naive
-from stream_cari.model.sparse import SparseModel, face_region_vertices
+from stream_cari.model.atlas import build_atlas
+from stream_cari.model.geometry import overlay_region
+from stream_cari.model.sparse import SparseModel, face_region_vertices, sparse_vertex_ids
 from stream_cari.warp.dense import DenseFaceBuilder
 
 SCALE_PX_PER_CM = 20.0
@@ -139,6 +141,13 @@ def tps_speed(face_model, builder) -> dict:
                      "max_anchor_error_cm": float(np.abs(warped[builder.sparse_ids] - targets).max())}
 
 
+def frame_rows(face_model) -> np.ndarray:
+    """The vertices a video frame builds and warps: the drawn (decimated) mesh's and the sparse ones."""
+    _, overlay = overlay_region(face_model, RenderConfig().feather_cm)
+    drawn = load_drawn_mesh(face_model, build_atlas(face_model), overlay)
+    return np.union1d(drawn.vertex_ids, sparse_vertex_ids(face_model))
+
+
 def stage_times(sparse_model, builder) -> dict:
     rng = np.random.default_rng(11)
     identity, expression, pose = random_case(rng, sparse_model)
@@ -187,7 +196,11 @@ def main() -> int:
         report = {"cases": args.cases, "scale_px_per_cm": SCALE_PX_PER_CM, "region_vertices": int(region.size),
                   "accuracy": fit_accuracy(face_model, sparse_model, builder, region, args.cases),
                   "map_sigma_sweep_1px_model_mm": sigma_sweep(sparse_model, builder, region, args.cases),
-                  "tps": tps_speed(face_model, builder), "stages": stage_times(sparse_model, builder)}
+                  "tps": tps_speed(face_model, builder),
+                  "frame_tps": tps_speed(face_model, DenseFaceBuilder(face_model, rows=frame_rows(face_model))),
+                  "stages": stage_times(sparse_model, builder)}
+        report["stages"]["video_fit_plus_frame_tps_ms"] = (report["stages"]["video_fit_ms"]
+                                                           + report["frame_tps"]["cached_ms"])
     print(f"(a) synthetic fit, {args.cases} faces per noise level, errors after similarity alignment")
     print(f"{'noise':>6} {'method':>6} {'model mm':>9} {'tps mm':>7} {'sparse mm':>9} {'rot deg':>8} {'reproj px':>9}")
     for noise, methods in report["accuracy"].items():
@@ -196,11 +209,11 @@ def main() -> int:
                   f"{row['rotation_deg']:8.2f} {row['reprojection_px']:9.2f}")
     print("MAP dense error at 1 px by landmark sigma (cm):", {k: round(v, 3) for k, v in
                                                               report["map_sigma_sweep_1px_model_mm"].items()})
-    tps = report["tps"]
-    print(f"(b) TPS over {tps['vertices']} vertices: cached {tps['cached_ms']:.3f} ms, naive {tps['naive_ms']:.2f} ms "
-          f"({tps['naive_over_cached']:.1f}x), scipy RBF {tps['scipy_rbf_ms']:.2f} ms "
-          f"({tps['scipy_rbf_over_cached']:.1f}x); max difference {tps['max_difference_cm']:.2e} cm "
-          f"(scipy {tps['max_difference_scipy_cm']:.2e}); anchors {tps['max_anchor_error_cm']:.2e} cm")
+    for label, tps in (("every", report["tps"]), ("the drawn", report["frame_tps"])):
+        print(f"(b) TPS over {label} {tps['vertices']} vertices: cached {tps['cached_ms']:.3f} ms, "
+              f"naive {tps['naive_ms']:.2f} ms ({tps['naive_over_cached']:.1f}x), scipy RBF {tps['scipy_rbf_ms']:.2f} ms "
+              f"({tps['scipy_rbf_over_cached']:.1f}x); max difference {tps['max_difference_cm']:.2e} cm "
+              f"(scipy {tps['max_difference_scipy_cm']:.2e}); anchors {tps['max_anchor_error_cm']:.2e} cm")
     print("(c) stage ms:", {k: round(v, 3) for k, v in report["stages"].items()})
     print(f"wrote {write_json('fit_synthetic.json', report)}")
     return 0

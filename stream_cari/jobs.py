@@ -17,6 +17,7 @@ from itertools import islice
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from stream_cari.config import FitConfig, TrackingConfig
 from stream_cari.errors import InputError
@@ -380,7 +381,16 @@ TPS_REPEATS = 50
 
 
 def tps_speed(builder_tps: ThinPlateSpline, repeats: int = TPS_REPEATS) -> dict:
-    """The cached dense warp against a naive re-solve (system and evaluation matrix built anew), timed now."""
+    """The cached dense warp against a naive re-solve (system and evaluation matrix built anew), timed now.
+
+    BLAS runs on one thread for both, as in the pipeline: a re-solve's
+    factorisation on two threads sharing the cores would time thread start-up.
+    """
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _tps_speed(builder_tps, repeats)
+
+
+def _tps_speed(builder_tps: ThinPlateSpline, repeats: int) -> dict:
     anchors, points = builder_tps.anchors, builder_tps.points
     targets = anchors + np.random.default_rng(0).normal(0.0, 0.3, anchors.shape)
 
