@@ -162,6 +162,13 @@ class FitConfig:
     forgetting : float
         Per-frame decay of the identity evidence accumulated over a video, in
         (0, 1]; 0.97 keeps about 33 frames' worth.
+    identity_interval : int
+        Over a video the identity evidence is added (counted for the frames
+        since the last time: consecutive views are nearly the same) and the
+        identity updated every this many frames. 4 takes the fit from 1.45 to
+        1.0 ms a frame, but the identity then moves in steps: a still head's
+        caricature changes 30 % more from frame to frame
+        (``benchmarks/caricature_quality.py``), so the default is every frame.
     paper_samples : int
         Sample faces of the paper's raw SMM (eq. 1).
     dense_source : {"model", "tps"}
@@ -180,6 +187,7 @@ class FitConfig:
     identity_limit: float = 4.0
     robust_threshold: float = 2.5
     forgetting: float = 0.97
+    identity_interval: int = 1
     paper_samples: int = 200
     dense_source: str = "model"
 
@@ -197,6 +205,8 @@ class FitConfig:
             raise InputError(f"fit expression_prior must be >= 0, got {self.expression_prior}")
         if not 0.0 < self.forgetting <= 1.0:
             raise InputError(f"fit forgetting must be in (0, 1], got {self.forgetting}")
+        if self.identity_interval < 1:
+            raise InputError(f"fit identity_interval must be >= 1, got {self.identity_interval}")
         if self.paper_samples < 1:
             raise InputError(f"fit paper_samples must be >= 1, got {self.paper_samples}")
 

@@ -144,7 +144,7 @@ def test_identity_evidence_accumulates_and_resets(sparse_model):
     rng = np.random.default_rng(0)
     identity = rng.standard_normal(sparse_model.identity_count)
     neutral = np.zeros(sparse_model.expression_count)
-    fitter = MorphableFitter(sparse_model, FitConfig(forgetting=1.0))
+    fitter = MorphableFitter(sparse_model, FitConfig(forgetting=1.0, identity_interval=1))
     truth = fitter.shape(identity, neutral, sparse_model.sparse_rows)
 
     def identity_error(coefficients):
@@ -163,6 +163,27 @@ def test_identity_evidence_accumulates_and_resets(sparse_model):
     assert identity_error(last.identity) < 0.8 * np.mean(single_errors)
     fitter.reset()
     assert fitter.frames_accumulated == 0 and not np.any(fitter.identity_estimate)
+
+
+def test_a_video_solves_the_identity_every_interval_and_it_still_settles(sparse_model):
+    # A head swinging slowly: every frame starts from the last, the identity is solved every fourth.
+    rng = np.random.default_rng(3)
+    identity = rng.standard_normal(sparse_model.identity_count)
+    neutral = np.zeros(sparse_model.expression_count)
+    errors = {}
+    for interval in (1, 4):
+        fitter = MorphableFitter(sparse_model, FitConfig(identity_interval=interval))
+        truth = fitter.shape(identity, neutral, sparse_model.sparse_rows)
+        noise = np.random.default_rng(4)
+        for frame in range(40):
+            pose = Pose(rotation_from_euler(20.0 * np.sin(frame / 6.0), 5.0, 0.0), np.array([320.0, 240.0]), 20.0)
+            landmarks = fitter.project_landmarks(pose, identity, neutral) + noise.normal(0.0, 1.0, (60, 2))
+            fit = fitter.fit(landmarks)
+        assert fitter.frames_accumulated == 1 + 39 // interval
+        errors[interval] = aligned_error_cm(fitter.shape(fit.identity, neutral, sparse_model.sparse_rows), truth)
+    single = MorphableFitter(sparse_model).fit(landmarks, accumulate=False).identity
+    single_error = aligned_error_cm(fitter.shape(single, neutral, sparse_model.sparse_rows), truth)
+    assert errors[4] < 0.8 * single_error and errors[4] < 1.25 * errors[1], (errors, single_error)
 
 
 def test_contour_slides_to_the_silhouette(sparse_model):

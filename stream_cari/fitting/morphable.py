@@ -33,9 +33,15 @@ Over a video the identity is one person's: :class:`MorphableFitter` keeps the
 normal equations of past frames (decayed by a forgetting factor) and adds
 each frame's, so the identity settles while pose and expression follow the
 (causally smoothed) landmarks of each frame. A video frame starts from the
-last frame's pose, contour and shape (one closed-form scale and offset, then
-one Gauss–Newton round) unless the head moved too far for that; the re-
-weighted linear pose solves are for the first frame, a photo, or a jump.
+last frame's pose, contour and shape (one closed-form scale and offset) unless
+the head moved too far for that; the re-weighted linear pose solves are for
+the first frame, a photo, or a jump. Such a warm frame solves pose and
+expression with the identity held (the same Gauss–Newton round without the
+identity's 100 columns), then adds its identity evidence at that pose and
+expression and takes the identity the accumulated evidence gives: the MAP
+identity of all frames so far, not re-solved jointly with each frame's
+expression (which let it soak up a smile one frame and give it back the
+next). On five embedded and real clips the landmarks are fitted 0.5–18 % closer.
 
 Pure numpy/scipy.
 """
@@ -179,6 +185,8 @@ class MorphableFitter:
         self._normal[:] = 0.0
         self._rhs[:] = 0.0
         self.frames_accumulated = 0
+        # Video frames since the identity was last solved and its evidence added.
+        self._frames_since_evidence = 0
         # Seeds the expression QP's active set only; the optimum does not depend on it.
         self._last_expression = np.zeros(self.model.expression_count)
         # The last video frame's pose, contour rows and identity: where the next frame's fit starts.
@@ -187,8 +195,8 @@ class MorphableFitter:
     @property
     def identity_estimate(self) -> np.ndarray:
         """The identity the accumulated evidence alone gives; shape (100,)."""
-        return np.clip(np.linalg.solve(self._normal + np.eye(self._rhs.size), self._rhs),
-                       -self.config.identity_limit, self.config.identity_limit)
+        estimate = cholesky_solve(cholesky(self._normal + np.eye(self._rhs.size)), self._rhs)
+        return np.clip(estimate, -self.config.identity_limit, self.config.identity_limit)
 
     def shape(self, identity: np.ndarray, expression: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Model shape at ``rows`` (default: every row of the SMM); shape (n, 3), cm."""
@@ -272,6 +280,10 @@ class MorphableFitter:
                 for _ in range(ROBUST_POSE_ROUNDS):
                     pose = estimate_pose(targets, shape[rows], weights)
                     weights = self._robust_weights(targets, valid, pose, shape[rows])
+            # A warm video frame fits pose and expression to the settled identity; the identity follows the
+            # evidence accumulated below.
+            solve_identity = start is None
+            evidence = None
             for _ in range(config.video_iterations if self.frames_accumulated else config.iterations):
                 rows = self.silhouette_rows(pose, shape)
                 if config.identity_method == "paper":
@@ -279,22 +291,47 @@ class MorphableFitter:
                     identity, expression = self._paper_step(targets, weights, pose, rows, identity, expression)
                 else:
                     pose, identity, expression, evidence = self._gauss_newton_step(
-                        targets, weights, pose, rows, shape[rows], identity, expression)
+                        targets, weights, pose, rows, shape[rows], identity, expression, solve_identity)
                 shape = self.shape(identity, expression)
                 weights = self._robust_weights(targets, valid, pose, shape[rows])
+            if (accumulate and not solve_identity and config.identity_method == "map"
+                    and self._frames_since_evidence + 1 >= config.identity_interval):
+                evidence = self._identity_evidence(targets, weights, pose, rows, expression)
         except (ValueError, np.linalg.LinAlgError) as exc:
             return FitResult(pose=None, reason=f"the fit failed: {exc}")
         self._last_expression = expression
         if accumulate:
-            self._previous = (pose, rows, identity)
-            if config.identity_method == "map":
-                self._normal = config.forgetting * self._normal + evidence[0]
-                self._rhs = config.forgetting * self._rhs + evidence[1]
+            if config.identity_method == "map" and evidence is not None:
+                # This frame's evidence stands for the frames since the last (nearly the same views).
+                decay, count = self._evidence_decay(), self._frames_since_evidence + 1
+                self._normal = decay * self._normal + count * evidence[0]
+                self._rhs = decay * self._rhs + count * evidence[1]
                 self.frames_accumulated += 1
+                self._frames_since_evidence = 0
+                if not solve_identity:
+                    identity = self.identity_estimate
+                    shape = self.shape(identity, expression)
+            else:
+                self._frames_since_evidence += 1
+            self._previous = (pose, rows, identity)
         error = image_distances(pose, shape[rows], targets)[valid]
         return FitResult(pose=pose, identity=identity, expression=expression,
                          sparse60=shape[model.sparse_rows], ibug68=shape[model.landmark_rows],
                          contour_rows=rows, reprojection_px=float(error.mean()), weights=weights)
+
+    def _identity_evidence(self, targets, weights, pose, rows, expression):
+        """This frame's identity normal equations with its pose and expression held: (AᵀWA/σ², AᵀWr/σ²)."""
+        root_w = np.repeat(np.sqrt(weights), 2)
+        count = self.model.identity_count
+        base = self.model.mean[rows] + (self._expression[rows].reshape(-1, expression.size) @ expression).reshape(-1, 3)
+        residual = root_w * ((targets - pose.project(base)) / pose.scale).reshape(-1)
+        design = root_w[:, None] * projected_basis(self._identity[rows], pose).reshape(-1, count)
+        inverse_variance = 1.0 / self.config.landmark_sigma_cm ** 2
+        return inverse_variance * (design.T @ design), inverse_variance * (design.T @ residual)
+
+    def _evidence_decay(self) -> float:
+        """How much the accumulated evidence fades by this frame: ``forgetting`` per frame since it was added."""
+        return self.config.forgetting ** (self._frames_since_evidence + 1)
 
     def _warm_start(self, targets, valid):
         """Start a video frame from the last one's fit, or None when the face moved too far for that.
@@ -321,7 +358,7 @@ class MorphableFitter:
         expression_design = root_w[:, None] * projected_basis(self._expression[rows], pose)
         return root_w, residual, identity_design, expression_design
 
-    def _gauss_newton_step(self, targets, weights, pose, rows, current, identity, expression):
+    def _gauss_newton_step(self, targets, weights, pose, rows, current, identity, expression, solve_identity=True):
         """One joint Gauss–Newton step in pose, identity and expression (MAP).
 
         Linearised about the current pose and shape X₀, the landmarks are
@@ -335,16 +372,24 @@ class MorphableFitter:
         of them, so one Gram product gives every block; the unbounded block
         (pose, α) is eliminated by its Schur complement, leaving a box QP in β.
 
+        With ``solve_identity`` False the identity stays as given (its modes
+        leave the design, a fifth of the work) and there is no evidence.
+
         Returns the new pose, identity and expression, and this frame's
-        identity evidence (AᵀWA/σ², AᵀW(r − J Δpose − Cβ)/σ²) for the running sum.
+        identity evidence (AᵀWA/σ², AᵀW(r − J Δpose − Cβ)/σ²) for the running sum, or None.
         """
         config = self.config
         count = rows.size
         root_w = np.repeat(np.sqrt(weights), 2)
-        residual = root_w * ((targets - pose.project(self.model.mean[rows])) / pose.scale).reshape(-1)
-        # Columns: pose increments (ω₀, ω₁, ω₂, δ, Δt/s), identity modes, expression blendshapes;
-        # rows (x0, y0, x1, y1, …), image plane, y down.
-        design = np.empty((2 * count, POSE_PARAMETERS + self._modes.shape[2]))
+        if solve_identity:
+            modes, base = self._modes, self.model.mean[rows]
+        else:
+            modes = self._expression
+            base = self.model.mean[rows] + (self._identity[rows].reshape(-1, identity.size) @ identity).reshape(-1, 3)
+        residual = root_w * ((targets - pose.project(base)) / pose.scale).reshape(-1)
+        # Columns: pose increments (ω₀, ω₁, ω₂, δ, Δt/s), identity modes (when solved), expression
+        # blendshapes; rows (x0, y0, x1, y1, …), image plane, y down.
+        design = np.empty((2 * count, POSE_PARAMETERS + modes.shape[2]))
         pose_block = design[:, :POSE_PARAMETERS].reshape(count, 2, POSE_PARAMETERS)
         vx, vy, vz = (current @ pose.rotation.T).T
         # Π(e_k × v) for ω, Πv for δ, the identity for Δt/s.
@@ -352,19 +397,21 @@ class MorphableFitter:
         pose_block[:, 1] = 0.0
         pose_block[:, 0, 1], pose_block[:, 0, 2], pose_block[:, 0, 3], pose_block[:, 0, 4] = vz, -vy, vx, 1.0
         pose_block[:, 1, 0], pose_block[:, 1, 2], pose_block[:, 1, 3], pose_block[:, 1, 5] = vz, -vx, -vy, 1.0
-        design[:, POSE_PARAMETERS:] = projected_basis(self._modes[rows], pose)
+        design[:, POSE_PARAMETERS:] = projected_basis(modes[rows], pose)
         design *= root_w[:, None]
         inverse_variance = 1.0 / config.landmark_sigma_cm ** 2
         gram = inverse_variance * (design.T @ design)
         linear = inverse_variance * (design.T @ residual)
-        free = POSE_PARAMETERS + identity.size
+        free = POSE_PARAMETERS + (identity.size if solve_identity else 0)
         identity_block = slice(POSE_PARAMETERS, free)
-        identity_normal = gram[identity_block, identity_block].copy()
         free_hessian = gram[:free, :free].copy()
-        free_hessian[identity_block, identity_block] += config.forgetting * self._normal + np.eye(identity.size)
         free_hessian[np.arange(POSE_PARAMETERS), np.arange(POSE_PARAMETERS)] += POSE_RIDGE
         free_linear = linear[:free].copy()
-        free_linear[identity_block] += config.forgetting * self._rhs
+        if solve_identity:
+            identity_normal = gram[identity_block, identity_block].copy()
+            decay = self._evidence_decay()
+            free_hessian[identity_block, identity_block] += decay * self._normal + np.eye(identity.size)
+            free_linear[identity_block] += decay * self._rhs
         cross = gram[:free, free:]
         factor = cholesky(free_hessian)
         if config.fit_expression:
@@ -379,14 +426,16 @@ class MorphableFitter:
         solution = cholesky_solve(factor, free_linear)
         pose_step = solution[:POSE_PARAMETERS]
         omega, delta, shift = pose_step[:3], pose_step[3], pose_step[4:]
-        identity = np.clip(solution[POSE_PARAMETERS:], -config.identity_limit, config.identity_limit)
         # A product of two rotations: orthonormal to rounding, no SVD needed (over a million frames the
         # drift stays below 1e-9).
         rotation = rotation_from_vector(omega) @ pose.rotation
+        new_pose = Pose(rotation, pose.translation + pose.scale * shift, pose.scale * (1.0 + delta))
+        if not solve_identity:
+            return new_pose, identity, expression, None
+        identity = np.clip(solution[POSE_PARAMETERS:], -config.identity_limit, config.identity_limit)
         # Aᵀ W (r − J Δpose − C β)/σ², from the Gram's blocks instead of the design.
         explained = linear[identity_block] - gram[identity_block, :POSE_PARAMETERS] @ pose_step \
             - gram[identity_block, free:] @ expression
-        new_pose = Pose(rotation, pose.translation + pose.scale * shift, pose.scale * (1.0 + delta))
         return new_pose, identity, expression, (identity_normal, explained)
 
     def _paper_step(self, targets, weights, pose, rows, identity, expression):
