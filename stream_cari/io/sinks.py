@@ -33,10 +33,10 @@ VIDEO_PIXEL_FORMAT = "yuv420p"
 #: x264 quality (constant rate factor): 18 is visually lossless, keeping
 #: landmark overlays crisp.
 VIDEO_CRF = "18"
-#: x264 speed preset. The encoder shares two cores with tracking and software rendering, and
-#: PyAV holds the GIL while it encodes: "superfast" takes a third less time per frame than
-#: "veryfast" (the caricature job goes from 28 to 30 fps) for files about twice as large at
-#: the same quality factor.
+#: x264 speed preset. The encoder shares two cores with tracking and software rendering:
+#: "superfast" takes a third less CPU per frame than "veryfast" (4.8 against 7.2 ms at 640×480)
+#: for files about twice as large at the same quality factor; "ultrafast" would save 1.5 ms
+#: more for files twice as large again.
 VIDEO_PRESET = "superfast"
 #: Audio codecs MP4/MKV/MOV can carry as they are; others are re-encoded to AAC.
 COPYABLE_AUDIO = {"aac", "mp3", "opus", "alac", "ac3", "eac3", "flac"}
