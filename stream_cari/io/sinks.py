@@ -89,7 +89,20 @@ def write_file_atomic(path: Path, payload: bytes) -> None:
         raise OutputError(f"output {path}: could not be written ({exc})") from exc
 
 
-class _AtomicSink:
+class _ClosedOnExit:
+    """``with sink:`` closes it when the block ends normally and aborts it when the block raises."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+class _AtomicSink(_ClosedOnExit):
     """Shared temporary-then-rename behaviour; subclasses write to ``self.temp_path``."""
 
     def __init__(self, path: Path, temp_suffix: str) -> None:
@@ -134,15 +147,6 @@ class _AtomicSink:
 
     def _abort_writer(self) -> None:
         return None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
 
 class VideoFileSink(_AtomicSink):
@@ -322,7 +326,7 @@ class PngSequenceSink(_AtomicSink):
 BACKGROUND_QUEUE_FRAMES = 4
 
 
-class BackgroundSink:
+class BackgroundSink(_ClosedOnExit):
     """A sink written from a thread of its own, so encoding overlaps the next frames' work.
 
     ``write`` checks the frame and queues it; when ``BACKGROUND_QUEUE_FRAMES``
@@ -409,15 +413,6 @@ class BackgroundSink:
                 break
         self._stop()
         self.sink.abort()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
 
 def open_sink(path: Path, size: tuple[int, int], fps: float, audio_from: Path | None = None,
