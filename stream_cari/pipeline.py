@@ -55,7 +55,7 @@ BAKE_EXPRESSION_CHANGE = 0.15
 BAKE_MAX_INTERVAL = 15
 BAKE_MIN_INTERVAL = 3
 #: Frames handed to the GL thread ahead of the one being returned by ``process_stream``: two keep
-#: both cores busy (29 fps at one, 30–31 at two or three on the embedded clips) for two frames of latency.
+#: both cores busy (``stream-cari bench``: 58–59 fps at one, 61–63 at two) for a frame more of latency.
 STREAM_DEPTH = 2
 
 
