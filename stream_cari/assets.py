@@ -185,6 +185,11 @@ def _content_key(paths: list[Path]) -> str:
     return digest.hexdigest()
 
 
+#: What the face-model cache holds.
+FACE_MODEL_ARRAYS = ("neutral", "identity_basis", "expression_basis", "expression_names", "triangles",
+                     "triangle_uvs", "uvs", "ict_vertex_ids", "landmark_vertex_ids")
+
+
 def _build_face_model(index: Path, neutral_path: Path, identities: list[Path],
                       expressions: list[Path], expression_names: list[str]) -> dict:
     neutral = fm.parse_obj(_read_text(neutral_path))
@@ -217,6 +222,19 @@ def _atomic_savez(path: Path, arrays: dict) -> None:
     os.replace(tmp.name, path)
 
 
+def _read_cache(path: Path, names: tuple[str, ...]) -> dict | None:
+    """The arrays of a cache file, or None when it is missing, damaged or lacks one of ``names``."""
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path) as stored:
+            arrays = {name: stored[name] for name in names}
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        log.warning("ignoring the damaged cache %s (%s); building it again", path, exc)
+        return None
+    return arrays
+
+
 def load_face_model(folder: Path | None = None) -> fm.FaceModel:
     """Load the ICT Face Model Light, from the ``.npz`` cache when it is current.
 
@@ -233,9 +251,8 @@ def load_face_model(folder: Path | None = None) -> fm.FaceModel:
     index, neutral, identities, expressions, names = _source_files(folder)
     key = _content_key([index, neutral, *identities, *expressions])
     cached = cache_dir() / f"ict-face-model-{key}.npz"
-    if cached.is_file():
-        arrays = dict(np.load(cached))
-    else:
+    arrays = _read_cache(cached, FACE_MODEL_ARRAYS)
+    if arrays is None:
         log.info("parsing the ICT Face Model in %s (once; cached as %s)", folder, cached)
         arrays = _build_face_model(index, neutral, identities, expressions, names)
         try:
@@ -263,8 +280,9 @@ def load_drawn_mesh(model: fm.FaceModel, atlas: Atlas, triangle_labels: np.ndarr
     for array in (model.neutral, model.triangles, atlas.uvs, atlas.triangle_uvs, labels):
         digest.update(np.ascontiguousarray(array).tobytes())
     cached = cache_dir() / f"drawn-mesh-{digest.hexdigest()}.npz"
-    if cached.is_file():
-        return DrawnMesh(**dict(np.load(cached)))
+    arrays = _read_cache(cached, tuple(DrawnMesh.__dataclass_fields__))
+    if arrays is not None:
+        return DrawnMesh(**arrays)
     log.info("decimating the drawn mesh (once; cached as %s)", cached)
     mesh = decimated_mesh(model, atlas, labels)
     try:

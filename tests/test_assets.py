@@ -92,3 +92,15 @@ def test_face_model_loads_with_parts_and_is_cached(face_model_available, tmp_pat
     rms_mm = 10 * np.sqrt((model.identity_basis[0, face] ** 2).sum(axis=1).mean())
     assert 3.5 < rms_mm < 4.3
     assert len(list(assets.cache_dir().glob("ict-face-model-*.npz"))) >= 1
+
+
+def test_a_damaged_cache_is_built_again(face_model_available, tmp_path, monkeypatch, caplog):
+    monkeypatch.setenv("STREAM_CARI_CACHE", str(tmp_path))
+    first = assets.load_face_model()
+    (cached,) = tmp_path.glob("ict-face-model-*.npz")
+    cached.write_bytes(cached.read_bytes()[: cached.stat().st_size // 3])  # a write cut short
+    with caplog.at_level("WARNING", logger="stream_cari.assets"):
+        again = assets.load_face_model()
+    assert "damaged cache" in caplog.text
+    np.testing.assert_array_equal(again.neutral, first.neutral)
+    assert cached.stat().st_size > 0 and assets._read_cache(cached, assets.FACE_MODEL_ARRAYS) is not None
