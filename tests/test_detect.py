@@ -109,6 +109,30 @@ def test_a_small_face_in_a_large_frame_is_found_by_the_full_range_model(astronau
     assert all(_covers(found[0], *point) for point in found[0].keypoints[:2])
 
 
+def test_video_runs_the_slow_haar_fallback_once_a_second_while_no_face_is_found(astronaut_clip):
+    from stream_cari.vision.detect import HAAR_FALLBACK_INTERVAL, FaceDetector
+
+    detector = FaceDetector()
+    haar_runs = []
+    real_haar = detector._haar.detect
+
+    def counted(image):
+        haar_runs.append(len(haar_runs))
+        return real_haar(image)
+
+    detector._haar.detect = counted
+    empty = np.full((240, 320, 3), 128, np.uint8)
+    for _ in range(2 * HAAR_FALLBACK_INTERVAL + 1):
+        assert detector.detect(empty) == []
+    assert len(haar_runs) == 3, "the first frame of each run of misses, then every interval"
+    assert detector.detect(_first_frame(astronaut_clip)), "BlazeFace finds the face and ends the run"
+    detector.detect(empty)
+    assert len(haar_runs) == 4, "a new run of misses starts with the fallback"
+    for _ in range(3):
+        detector.detect(empty, thorough=True)
+    assert len(haar_runs) == 7, "a still image always gets it"
+
+
 def test_thorough_detection_finds_every_manually_annotated_face(shared):
     from benchmarks.common import annotated_faces, detection_for
     from stream_cari.vision.detect import FaceDetector

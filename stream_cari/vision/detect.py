@@ -221,14 +221,19 @@ class HaarDetector:
 #: A full-range box is re-detected by the short-range model in a square crop
 #: this many times its side, where the face is as large as that model expects.
 REFINE_CROP_SCALE = 2.0
+#: In video the Haar fallback (0.2–0.3 s on a 640 × 480 frame, on one core) runs on the first of
+#: every this many frames in a row where BlazeFace finds nothing: a face only Haar finds is rare,
+#: and finding it a second late beats three frames a second while nobody is in view.
+HAAR_FALLBACK_INTERVAL = 30
 
 
 class FaceDetector:
     """The configured detector: BlazeFace short range, then full range, then Haar.
 
-    In video each stage runs only when the ones before it found nothing; a
-    still image (``thorough=True``) gets both BlazeFace models, so a small face
-    beside a large one is found too. A full-range
+    In video each stage runs only when the ones before it found nothing, and
+    Haar only on one in ``HAAR_FALLBACK_INTERVAL`` such frames in a row; a
+    still image (``thorough=True``) gets both BlazeFace models and Haar, so a
+    small face beside a large one is found too. A full-range
     box on a face of a few dozen pixels is too loose for the landmark network
     (its crop then scores as "no face"), so each one is re-detected by the
     short-range model in a crop around it, which gives a tight box and key
@@ -242,6 +247,11 @@ class FaceDetector:
             self._near = BlazeFaceDetector(config, SHORT_RANGE)
             self._far = BlazeFaceDetector(config, FULL_RANGE)
         self._haar = HaarDetector(config)
+        self.reset()
+
+    def reset(self) -> None:
+        """A new video: its first frame without a BlazeFace face gets the Haar fallback."""
+        self._frames_missed = 0
 
     def detect(self, image_bgr: np.ndarray, thorough: bool = False) -> list[FaceBox]:
         """All faces found, ordered for :func:`choose_face`.
@@ -256,6 +266,7 @@ class FaceDetector:
         if self._near is not None:
             faces = self._near.detect(image_bgr)
             if faces and not thorough:
+                self._frames_missed = 0
                 return faces
             for far in self._far.detect(image_bgr):
                 refined = self._refine(image_bgr, far)
@@ -265,7 +276,11 @@ class FaceDetector:
                 if not faces or box_iou(corners, known).max() <= self.config.nms_iou:
                     faces.append(refined)
             if faces:
+                self._frames_missed = 0
                 return faces
+            self._frames_missed += 1
+            if not thorough and (self._frames_missed - 1) % HAAR_FALLBACK_INTERVAL:
+                return []
         return self._haar.detect(image_bgr)
 
     def _refine(self, image_bgr: np.ndarray, face: FaceBox) -> FaceBox:

@@ -81,8 +81,9 @@ class FaceTracker:
         self.last_landmarks_ms = 0.0
 
     def reset(self) -> None:
-        """Forget the current track; the next frame runs the detector."""
+        """Forget the current track; the next frame runs the detector (with its Haar fallback)."""
         self._roi = None
+        self.detector.reset()
 
     def track(self, image_bgr: np.ndarray) -> FaceResult:
         """Landmarks in the next video frame (BGR uint8, shape (H, W, 3))."""
