@@ -95,16 +95,15 @@ def composite(base_bgr: np.ndarray, layer_bgra: np.ndarray, box: tuple[int, int,
     if layer_bgra.shape != (y1 - y0, x1 - x0, 4):
         raise ValueError(f"layer_bgra must have shape ({y1 - y0}, {x1 - x0}, 4) for box {box}, "
                          f"got {layer_bgra.shape}")
-    region = layer_bgra
     under = out[y0:y1, x0:x1]
-    alpha = region[..., 3].astype(np.uint16)
+    alpha = layer_bgra[..., 3].astype(np.uint16)
     inverse = 255 - alpha
     # Rounded integer blend, (layer·α + base·(255 − α) + 127) // 255, in uint16 (at most 255² + 128):
     # alpha 0 returns the base exactly, alpha 255 the layer exactly. The division is t = v + 128,
     # (t + t >> 8) >> 8, equal to it for every v ≤ 255². One channel at a time: numpy's loops over
     # a trailing axis of 3 with a broadcast alpha are several times slower than over whole rows.
     for channel in range(3):
-        blend = region[..., channel] * alpha
+        blend = layer_bgra[..., channel] * alpha
         blend += under[..., channel] * inverse
         blend += 128
         blend += blend >> 8
