@@ -47,13 +47,19 @@ AVATAR_HEAD_FRACTION = 0.8
 #: The turntable swings at this rate.
 TURNTABLE_HZ = 0.25
 #: The frame is baked into the texture (two GL passes over the whole mesh, the costliest part of a
-#: frame on a software rasteriser) only when it may show something new: the head turned or the
-#: face moved by these amounts since the last bake, or this many frames went by; and at most one
-#: frame in three. A still head's texture then costs nothing; a turning head's still fills in.
-BAKE_ROTATION_DEG = 2.0
+#: frame on a software rasteriser) only when it may show something new: a view of the head this far
+#: from every view baked so far, or a face moved this much since the last bake, or this many frames
+#: went by; and at most one frame in three. A still head's texture then costs nothing; a turning
+#: head's fills in, and a head that keeps turning between views already baked adds nothing.
+#: 4° apart: the kept texture holds each texel's most frontal view, and views closer than that add
+#: almost nothing to it (bakes on liveportrait_d3: 73 at 2° from the last bake, 50 now; skin and
+#: still-head stability as before).
+BAKE_ROTATION_DEG = 4.0
 BAKE_EXPRESSION_CHANGE = 0.15
 BAKE_MAX_INTERVAL = 15
 BAKE_MIN_INTERVAL = 3
+#: Views remembered for that test (the oldest are forgotten): a few seconds of turning.
+BAKED_VIEWS_KEPT = 256
 #: Frames handed to the GL thread ahead of the one being returned by ``process_stream``: two keep
 #: both cores busy (``stream-cari bench``: 58–59 fps at one, 61–63 at two) for a frame more of latency.
 STREAM_DEPTH = 2
@@ -262,6 +268,39 @@ class DrawJob:
     reason: str = ""
 
 
+class BakeSchedule:
+    """Which frames are baked into the texture (the ``BAKE_*`` rules above)."""
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        """A new person: the next frame is baked."""
+        self._last_expression: np.ndarray | None = None
+        self._views: deque[np.ndarray] = deque(maxlen=BAKED_VIEWS_KEPT)
+        self._frames_since = 0
+
+    def due(self, rotation: np.ndarray, expression: np.ndarray) -> bool:
+        """Whether this frame (the fit's rotation (3, 3) and expression weights) is to be baked."""
+        if self._last_expression is None or self._frames_since + 1 >= BAKE_MAX_INTERVAL:
+            return True
+        if self._frames_since + 1 < BAKE_MIN_INTERVAL:
+            return False
+        # The angle between two rotations: cos θ = (trace(AᵀB) − 1) / 2, for every baked view at once.
+        cosines = (np.einsum("nij,ij->n", np.asarray(self._views), rotation) - 1.0) / 2.0
+        new_view = np.degrees(np.arccos(np.clip(cosines.max(), -1.0, 1.0))) >= BAKE_ROTATION_DEG
+        return bool(new_view or np.abs(expression - self._last_expression).max() >= BAKE_EXPRESSION_CHANGE)
+
+    def record(self, baked: bool, rotation: np.ndarray, expression: np.ndarray) -> None:
+        """What this frame did."""
+        if baked:
+            self._last_expression = expression
+            self._views.append(rotation)
+            self._frames_since = 0
+        else:
+            self._frames_since += 1
+
+
 class RenderStage:
     """The GL side of a frame: kept texture, bake policy, drawing, backgrounds.
 
@@ -304,14 +343,14 @@ class RenderStage:
         self._background_key: tuple | None = None
         self._background_picture = self._load_background(config)
         self._uploaded_texture = -1
+        self.bakes = BakeSchedule()
         self.reset()
 
     def reset(self) -> None:
         """Forget the person's texture and the last avatar."""
         self.texture.reset()
         self._last_avatar: np.ndarray | None = None
-        self._last_bake: tuple[np.ndarray, np.ndarray] | None = None
-        self._frames_since_bake = 0
+        self.bakes.reset()
         self._last: tuple[FitResult, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]] | None = None
 
     def set_render(self, settings: RenderConfig) -> None:
@@ -336,14 +375,12 @@ class RenderStage:
         normals = self.normals.with_faces(job.caricature)
         timings["dense"] = timings.get("dense", 0.0) + (time.perf_counter() - start) * 1e3
         start = time.perf_counter()
-        if self._bake_due(fit):
+        bake = self.bakes.due(fit.pose.rotation, fit.expression)
+        if bake:
             fitted_normals, fitted_face_normals = self.normals.with_faces(job.fitted)
             seen = facing_camera(fitted_face_normals, fit.pose.rotation)
             self.texture.update(self.renderer.bake(frame.image, job.fitted, fitted_normals, fit.pose, seen))
-            self._last_bake = (fit.pose.rotation, fit.expression)
-            self._frames_since_bake = 0
-        else:
-            self._frames_since_bake += 1
+        self.bakes.record(bake, fit.pose.rotation, fit.expression)
         atlas = self.texture.texture()
         if self.texture.version != self._uploaded_texture:
             self.renderer.set_texture(atlas)
@@ -367,16 +404,6 @@ class RenderStage:
         return self.renderer.render(caricature, normals, pose, settings, base,
                                     facing_camera(face_normals, pose.rotation), frame_bgr=frame.image,
                                     fitted=fitted, fit_pose=fit.pose)
-
-    def _bake_due(self, fit: FitResult) -> bool:
-        if self._last_bake is None or self._frames_since_bake + 1 >= BAKE_MAX_INTERVAL:
-            return True
-        if self._frames_since_bake + 1 < BAKE_MIN_INTERVAL:
-            return False
-        rotation, expression = self._last_bake
-        cosine = (np.trace(rotation.T @ fit.pose.rotation) - 1.0) / 2.0
-        turned = np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))) >= BAKE_ROTATION_DEG
-        return bool(turned or np.abs(fit.expression - expression).max() >= BAKE_EXPRESSION_CHANGE)
 
     def _background_for(self, frame: Frame, settings: RenderConfig) -> np.ndarray:
         """The avatar's background at the frame's size: the picture, or the colour (kept between frames)."""

@@ -337,3 +337,29 @@ def test_with_several_faces_the_largest_or_the_chosen_one_is_tracked(tmp_path, f
     assert second[0] > 600 and second[2] < largest[2]  # --face 1: the second from the left
     assert main(["landmarks", str(image), "--json", str(tmp_path / "none.json"), "--face", "5"]) == 0
     assert json.loads((tmp_path / "none.json").read_text())["frames"][0]["faces"] == []
+
+
+def test_bakes_come_for_new_views_not_for_a_head_swinging_between_old_ones():
+    from stream_cari.fitting.camera import rotation_from_euler
+    from stream_cari.pipeline import BAKE_MAX_INTERVAL, BAKE_MIN_INTERVAL, BakeSchedule
+
+    schedule, neutral = BakeSchedule(), np.zeros(53)
+
+    def frame(yaw, expression=neutral):
+        rotation = rotation_from_euler(yaw, 0.0, 0.0)
+        baked = schedule.due(rotation, expression)
+        schedule.record(baked, rotation, expression)
+        return baked
+
+    assert frame(0.0), "the first frame of a person"
+    # A turn to 20° and back: new views on the way out (at most one frame in BAKE_MIN_INTERVAL), none back.
+    out = [frame(yaw) for yaw in np.linspace(1.0, 20.0, 20)]
+    back = [frame(yaw) for yaw in np.linspace(19.0, 0.0, 12)]
+    assert 3 <= sum(out) <= 20 // BAKE_MIN_INTERVAL + 1 and not any(back)
+    # A still head gets one every BAKE_MAX_INTERVAL frames; a changed expression one as soon as allowed.
+    assert sum(frame(0.0) for _ in range(2 * BAKE_MAX_INTERVAL)) == 2
+    smile = neutral.copy()
+    smile[0] = 0.5
+    assert any(frame(0.0, smile) for _ in range(BAKE_MIN_INTERVAL))
+    schedule.reset()
+    assert frame(10.0), "a new person starts over"
