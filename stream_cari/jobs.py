@@ -140,7 +140,7 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
         if video_path is not None:
             # Encoded on a thread of its own, overlapping the next frames' tracking and rendering.
             sink = BackgroundSink(open_sink(video_path, source.size, source.fps, audio_from=source.audio_path,
-                                            single_frame=source.is_still))
+                                            single_frame=source.is_still), timed=True)
         try:
             decoded_at: deque[float] = deque()
             encoded_decode_times: list[float] = []

@@ -21,6 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 
 from stream_cari.controls import LiveControls, LiveSettings
 from stream_cari.errors import StreamCariError
@@ -28,7 +29,6 @@ from stream_cari.io.preview import PreviewServer
 from stream_cari.io.sinks import BackgroundSink, open_sink
 from stream_cari.io.sources import open_source
 from stream_cari.io.virtualcam import VirtualCameraSink
-from stream_cari.jobs import median_p95
 from stream_cari.pipeline import Pipeline, PipelineConfig
 from stream_cari.types import Frame
 
@@ -44,6 +44,9 @@ RETRY_DELAY_S = 1.0
 #: overlaps the two cores' work for one frame of latency (the file jobs' two buy a little more
 #: throughput for another). When the next frame is not there yet, the last one is finished first.
 LIVE_STREAM_DEPTH = 1
+#: Capture-to-output latencies are counted in bins this wide, up to this long.
+LATENCY_BIN_MS = 0.5
+LATENCY_RANGE_MS = 10_000.0
 
 
 @dataclass(frozen=True)
@@ -205,6 +208,32 @@ class CaptureThread(threading.Thread):
         return delivered, None
 
 
+class LatencyHistogram:
+    """Median and p95 of every frame's latency in constant memory, for runs of hours.
+
+    Latencies are counted in ``LATENCY_BIN_MS`` bins up to ``LATENCY_RANGE_MS``
+    (the last bin takes anything longer), so a quantile is exact to a bin.
+    """
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(int(LATENCY_RANGE_MS / LATENCY_BIN_MS) + 1, np.int64)
+
+    def add(self, latency_ms: float) -> None:
+        self.counts[min(int(latency_ms / LATENCY_BIN_MS), self.counts.size - 1)] += 1
+
+    def median_p95(self) -> dict:
+        """``{"median_ms", "p95_ms"}`` at bin centres; empty before the first frame."""
+        total = int(self.counts.sum())
+        if not total:
+            return {}
+        cumulative = np.cumsum(self.counts)
+
+        def quantile(share: float) -> float:
+            return (int(np.searchsorted(cumulative, share * total)) + 0.5) * LATENCY_BIN_MS
+
+        return {"median_ms": quantile(0.5), "p95_ms": quantile(0.95)}
+
+
 @dataclass
 class LiveReport:
     """What a live run captured, processed and dropped, and how long each frame took to come out."""
@@ -218,11 +247,11 @@ class LiveReport:
     ended_because: str = ""
     reopened: int = 0
     preview_url: str | None = None
-    latency_ms: list[float] = field(default_factory=list)
+    latency: LatencyHistogram = field(default_factory=LatencyHistogram)
     wall_s: float = 0.0
 
     def summary(self) -> dict:
-        latency = median_p95(self.latency_ms)
+        latency = self.latency.median_p95()
         return {"input": self.input, "frames_captured": self.frames_captured,
                 "frames_processed": self.frames_processed, "frames_dropped": self.frames_dropped,
                 "frames_with_face": self.frames_with_face, "frame_errors": self.frame_errors,
@@ -341,7 +370,7 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
                             captured_at.popleft()  # a frame that failed
                         latency_ms = (time.perf_counter() - captured_at.popleft()[1]) * 1e3
                         controls.frame_finished(latency_ms)
-                        report.latency_ms.append(latency_ms)
+                        report.latency.add(latency_ms)
                         report.frames_processed += 1
                         report.frames_with_face += int(rendered.has_face)
                     break

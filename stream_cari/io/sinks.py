@@ -340,18 +340,22 @@ class BackgroundSink(_ClosedOnExit):
     ----------
     sink
         Any sink of :func:`open_sink`; this object owns it from now on.
+    timed : bool
+        Keep each frame's write time (a file job's report); off for a live
+        recording, which may run for hours.
 
     Attributes
     ----------
     write_ms : list of float
-        Milliseconds each frame took in the wrapped sink's ``write``.
+        Milliseconds each frame took in the wrapped sink's ``write`` (when ``timed``).
     written_at : list of float
-        ``time.perf_counter()`` when each frame's write ended.
+        ``time.perf_counter()`` when each frame's write ended (when ``timed``).
     """
 
-    def __init__(self, sink) -> None:
+    def __init__(self, sink, timed: bool = False) -> None:
         self.sink = sink
         self.path = sink.path
+        self.timed = timed
         self.write_ms: list[float] = []
         self.written_at: list[float] = []
         self._queue: queue.Queue[np.ndarray | None] = queue.Queue(maxsize=BACKGROUND_QUEUE_FRAMES)
@@ -373,8 +377,9 @@ class BackgroundSink(_ClosedOnExit):
                 self.sink.write(image)
             except BaseException as exc:  # handed to the caller's thread by write() or close()
                 self._error = exc
-            self.written_at.append(time.perf_counter())
-            self.write_ms.append((self.written_at[-1] - start) * 1e3)
+            if self.timed:
+                self.written_at.append(time.perf_counter())
+                self.write_ms.append((self.written_at[-1] - start) * 1e3)
 
     def _raise_error(self) -> None:
         if self._error is not None:
