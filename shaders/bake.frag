@@ -1,7 +1,7 @@
 #version 330
 // Colour from the frame where this texel is visible; alpha carries the frontality.
 uniform sampler2D frame;         // the input frame, RGB
-uniform sampler2D camera_depth;  // depth.vert's output at frame resolution
+uniform sampler2D camera_depth;  // depth.vert's output, at BAKE_DEPTH_SCALE of the frame's size
 uniform float depth_tolerance;   // in depth units: how far behind the visible surface still counts
 in vec3 frame_position;
 in float frontality;

@@ -31,6 +31,10 @@ from stream_cari.render.unlocked import UnlockedGL
 DEPTH_HALF_RANGE_CM = 30.0
 #: How far behind the visible surface (cm) a texel still counts as seen (depth precision, TPS smoothing).
 BAKE_DEPTH_TOLERANCE_CM = 0.4
+#: The bake's visibility pass runs at this fraction of the frame's size: it only tells seen from
+#: hidden, a quarter of the pixels halves its time (4.4 → 2.5 ms for a face filling the frame), and
+#: the kept texture differs by more than 10 levels in 4 % of its texels, at silhouettes.
+BAKE_DEPTH_SCALE = 0.5
 #: Light from the camera (camera space, towards the light): a surface facing the camera keeps its
 #: texture's colour exactly — the texture already holds the frame's shading — and surfaces the
 #: caricature turns away darken, which is what shows its new shape.
@@ -227,7 +231,8 @@ class FaceRenderer:
         self._uploaded_frame = None
         self._frame_texture = ctx.texture(size, 3, alignment=1)
         self._frame_texture.swizzle = "BGR1"  # frames arrive as OpenCV's B, G, R; shaders see R, G, B
-        self._camera_depth = ctx.depth_texture(size)
+        depth_size = (max(round(size[0] * BAKE_DEPTH_SCALE), 1), max(round(size[1] * BAKE_DEPTH_SCALE), 1))
+        self._camera_depth = ctx.depth_texture(depth_size)
         self._camera_depth.compare_func = ""
         self._camera_depth.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self._depth_target = ctx.framebuffer(depth_attachment=self._camera_depth)
