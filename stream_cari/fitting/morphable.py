@@ -200,8 +200,13 @@ class MorphableFitter:
 
     def shape(self, identity: np.ndarray, expression: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Model shape at ``rows`` (default: every row of the SMM); shape (n, 3), cm."""
-        coefficients = np.concatenate([identity, expression])
-        modes, mean = (self._modes, self.model.mean) if rows is None else (self._modes[rows], self.model.mean[rows])
+        return self._shape_with(self._modes, np.concatenate([identity, expression]), rows)
+
+    def _shape_with(self, modes: np.ndarray, coefficients: np.ndarray, rows: np.ndarray | None) -> np.ndarray:
+        """Mean plus ``modes`` (R, 3, K) times ``coefficients`` (K,) at ``rows`` (all when None); (n, 3)."""
+        mean = self.model.mean
+        if rows is not None:
+            modes, mean = modes[rows], mean[rows]
         # As one (3n × K) matrix–vector product: numpy's stacked (n, 3, K) @ (K,) is twice as slow.
         return (mean.reshape(-1) + modes.reshape(-1, modes.shape[2]) @ coefficients).reshape(-1, 3)
 
@@ -323,7 +328,7 @@ class MorphableFitter:
         """This frame's identity normal equations with its pose and expression held: (AᵀWA/σ², AᵀWr/σ²)."""
         root_w = np.repeat(np.sqrt(weights), 2)
         count = self.model.identity_count
-        base = self.model.mean[rows] + (self._expression[rows].reshape(-1, expression.size) @ expression).reshape(-1, 3)
+        base = self._shape_with(self._expression, expression, rows)
         residual = root_w * ((targets - pose.project(base)) / pose.scale).reshape(-1)
         design = root_w[:, None] * projected_basis(self._identity[rows], pose).reshape(-1, count)
         inverse_variance = 1.0 / self.config.landmark_sigma_cm ** 2
@@ -385,7 +390,7 @@ class MorphableFitter:
             modes, base = self._modes, self.model.mean[rows]
         else:
             modes = self._expression
-            base = self.model.mean[rows] + (self._identity[rows].reshape(-1, identity.size) @ identity).reshape(-1, 3)
+            base = self._shape_with(self._identity, identity, rows)
         residual = root_w * ((targets - pose.project(base)) / pose.scale).reshape(-1)
         # Columns: pose increments (ω₀, ω₁, ω₂, δ, Δt/s), identity modes (when solved), expression
         # blendshapes; rows (x0, y0, x1, y1, …), image plane, y down.
