@@ -2,13 +2,15 @@
 // The kept texture, and the current frame over the inner face (so eyes, gaze, blinks, lips and
 // teeth follow the person), times a soft light that keeps the face recognisable (the texture
 // already holds the frame's own shading); or cel bands and posterised brightness for the cartoon.
+// Blended here over the picture under it by the seam weight, so the nearest surface alone decides
+// each pixel. Output is B, G, R, as the picture and the frames are.
 uniform sampler2D atlas;
 uniform sampler2D frame;
+uniform sampler2D picture;  // the picture under the caricature, raw B, G, R, in frame pixels
 uniform vec3 light_direction;  // camera space, towards the light
 uniform float ambient;
 uniform bool cartoon;
 uniform bool outline;
-uniform bool output_bgr;
 in vec3 camera_normal;
 in vec2 texture_position;
 in float seam_weight;
@@ -21,8 +23,9 @@ const float LEVELS = 5.0;
 const vec3 LUMA = vec3(0.299, 0.587, 0.114);
 
 void main() {
+    vec3 under = texelFetch(picture, ivec2(gl_FragCoord.xy), 0).rgb;
     if (outline) {
-        colour = vec4(0.05, 0.05, 0.05, seam_weight);
+        colour = vec4(mix(under, vec3(0.05), seam_weight), 1.0);
         return;
     }
     vec3 kept = texture(atlas, texture_position).rgb;
@@ -35,5 +38,5 @@ void main() {
         base *= (floor(luma * LEVELS) + 0.5) / LEVELS / luma;
     }
     vec3 lit = base * (ambient + (1.0 - ambient) * diffuse);
-    colour = vec4(output_bgr ? lit.bgr : lit, seam_weight);
+    colour = vec4(mix(under, lit.bgr, seam_weight), 1.0);
 }

@@ -125,37 +125,30 @@ def test_avatar_draws_the_whole_head_opaque(renderer, face_model):
     assert (avatar[head][:, 1] > 100).all() and (avatar[0, 0] == (10, 20, 30)).all()
 
 
-def test_composite_is_exact_at_the_extremes():
-    from stream_cari.render.renderer import composite
-
-    base = np.random.default_rng(1).integers(0, 256, (4, 4, 3), dtype=np.uint8)
-    layer = np.zeros((4, 4, 4), np.uint8)
-    layer[..., :3] = 77
-    layer[1, 1, 3], layer[2, 2, 3] = 255, 128
-    out = composite(base, layer, (0, 0, 4, 4))
-    assert (out[1, 1] == 77).all()
-    mask = np.ones((4, 4), bool)
-    mask[1, 1] = mask[2, 2] = False
-    np.testing.assert_array_equal(out[mask], base[mask])
-    np.testing.assert_allclose(out[2, 2], (77 * 128 + base[2, 2].astype(int) * 127) / 255, atol=1)
-
-
-def test_composite_rounds_every_alpha_exactly_inside_its_box_only():
-    from stream_cari.render.renderer import composite
-
-    rng = np.random.default_rng(2)
-    base = rng.integers(0, 256, (40, 50, 3), dtype=np.uint8)
-    box = (7, 5, 43, 31)
-    layer = rng.integers(0, 256, (26, 36, 4), dtype=np.uint8)
-    out = composite(base, layer, box)
-    alpha = layer[..., 3:4].astype(np.int64)
-    expected = (layer[..., :3] * alpha + base[5:31, 7:43] * (255 - alpha) + 127) // 255
-    np.testing.assert_array_equal(out[5:31, 7:43], expected)
-    outside = np.ones((40, 50), bool)
-    outside[5:31, 7:43] = False
-    np.testing.assert_array_equal(out[outside], base[outside])
-    with pytest.raises(ValueError, match="layer_bgra"):
-        composite(base, layer[1:], box)
+def test_overlay_blends_over_the_frame_by_its_seam_weight_only(renderer, face_model):
+    # The face at 2 px/cm over noise, drawn twice in two solid colours facing the light.
+    frame = np.random.default_rng(1).integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    pose = Pose(np.eye(3), np.array([32.0, 32.0]), 2.0)
+    normals = np.tile([0.0, 0.0, 1.0], (face_model.vertex_count, 1))
+    outputs = []
+    for rgb in ((255, 0, 0), (0, 255, 0)):
+        renderer.set_texture(np.broadcast_to(np.array(rgb, np.uint8), (*reversed(renderer.atlas_size), 3)))
+        outputs.append(renderer.render(face_model.neutral, normals, pose, RenderConfig(), frame))
+    red, green = (out.astype(np.int64) for out in outputs)
+    untouched = (red == green).all(axis=2)
+    np.testing.assert_array_equal(red[untouched], frame[untouched])
+    inner = (red == (0, 0, 255)).all(axis=2) & (green == (0, 255, 0)).all(axis=2)
+    assert inner.sum() > 300, "weight 1 inside the feather: exactly the texture's colour (B, G, R)"
+    feather = ~untouched & ~inner
+    assert feather.sum() > 50
+    # Between the frame and the texture, channel by channel, at the same weight in both drawings.
+    base = frame[feather].astype(np.int64)
+    weight_red = (red[feather][:, 2] - base[:, 2]) / np.maximum(255 - base[:, 2], 1)
+    assert (red[feather][:, :2] <= base[:, :2] + 1).all() and (red[feather][:, 2] >= base[:, 2] - 1).all()
+    assert (green[feather][:, 1] >= base[:, 1] - 1).all()
+    steady = base[:, 2] < 128
+    np.testing.assert_allclose((green[feather][:, 1] - base[:, 1])[steady] / (255 - base[:, 1])[steady].clip(1),
+                               weight_red[steady], atol=0.1)
 
 
 def test_inner_face_takes_the_current_frame(renderer, face_model):

@@ -6,9 +6,9 @@ Two jobs per frame (see ``shaders/README.md`` for the conventions):
   the mesh unrolled into the atlas, each texel sampling the frame where it is
   visible; read back as colour + frontality for :class:`~stream_cari.warp.
   texture.FaceTexture`.
-* :meth:`FaceRenderer.render` — the caricature, textured and lit, rendered
-  alone and blended over the frame (overlay) or a background (avatar) on the
-  CPU, inside its bounding box.
+* :meth:`FaceRenderer.render` — the caricature, textured and lit, blended
+  over the frame (overlay) or a background (avatar) in its fragment shader,
+  inside its bounding box.
 """
 
 from __future__ import annotations
@@ -79,43 +79,6 @@ def drawn_box(pose: Pose, vertices: np.ndarray, margin_cm: float,
     return max(x0, 0), max(y0, 0), min(max(x1, 0), width), min(max(y1, 0), height)
 
 
-def composite(base_bgr: np.ndarray, layer_bgra: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
-    """``base`` with a layer alpha-blended over it inside ``box``; exact copy outside.
-
-    Parameters
-    ----------
-    base_bgr : ndarray, shape (H, W, 3), uint8
-    layer_bgra : ndarray, shape (y1 − y0, x1 − x0, 4), uint8
-        The layer inside the box only: colour and straight (not premultiplied) alpha.
-    box : (int, int, int, int)
-        x0, y0, x1, y1, inside the base.
-
-    Returns
-    -------
-    ndarray, shape (H, W, 3), uint8
-    """
-    out = base_bgr.copy()
-    x0, y0, x1, y1 = box
-    if layer_bgra.shape != (y1 - y0, x1 - x0, 4):
-        raise ValueError(f"layer_bgra must have shape ({y1 - y0}, {x1 - x0}, 4) for box {box}, "
-                         f"got {layer_bgra.shape}")
-    under = out[y0:y1, x0:x1]
-    alpha = layer_bgra[..., 3].astype(np.uint16)
-    inverse = 255 - alpha
-    # Rounded integer blend, (layer·α + base·(255 − α) + 127) // 255, in uint16 (at most 255² + 128):
-    # alpha 0 returns the base exactly, alpha 255 the layer exactly. The division is t = v + 128,
-    # (t + t >> 8) >> 8, equal to it for every v ≤ 255². One channel at a time: numpy's loops over
-    # a trailing axis of 3 with a broadcast alpha are several times slower than over whole rows.
-    for channel in range(3):
-        blend = layer_bgra[..., channel] * alpha
-        blend += under[..., channel] * inverse
-        blend += 128
-        blend += blend >> 8
-        blend >>= 8
-        under[..., channel] = blend
-    return out
-
-
 def _matrix_bytes(matrix: np.ndarray) -> bytes:
     """GLSL matrices are column-major."""
     return np.ascontiguousarray(matrix.T, dtype=np.float32).tobytes()
@@ -182,6 +145,10 @@ class FaceRenderer:
         # the head, facing the camera): llvmpipe's cost is per triangle, and half face away.
         self._faces = faces.astype("i4")
         self._overlay_triangles = np.asarray(overlay_triangles, bool)[drawn.source]
+        # Rows of the vertices each mode can draw: the read-back box is theirs. Overlay mode leaves out
+        # the back of the head and the neck, which more than double a frontal face's box.
+        self._mode_rows = {"overlay": np.unique(self.triangles[self._overlay_triangles]),
+                           "avatar": np.unique(self.triangles)}
         self._drawn = ctx.buffer(reserve=self._faces.nbytes, dynamic=True)
 
         self._depth_program = load_program(ctx, "depth.vert", "depth.frag")
@@ -224,8 +191,8 @@ class FaceRenderer:
             # Bind a framebuffer that stays: moderngl rebinds the current one after creating a new one,
             # and rebinding a released framebuffer is a GL error.
             self._bake_target.use()
-            for resource in (self._frame_texture, self._camera_depth, self._depth_target, self._output,
-                             self._output_colour, self._output_depth):
+            for resource in (self._frame_texture, self._camera_depth, self._depth_target, self._base_texture,
+                             self._base_target, self._output, self._output_colour, self._output_depth):
                 resource.release()
         ctx = self.ctx
         self._uploaded_frame = None
@@ -236,7 +203,11 @@ class FaceRenderer:
         self._camera_depth.compare_func = ""
         self._camera_depth.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self._depth_target = ctx.framebuffer(depth_attachment=self._camera_depth)
-        self._output_colour = ctx.renderbuffer(size, 4)
+        # The picture the caricature is drawn over, raw B, G, R: the shader blends over it, and it is
+        # copied into the output first so the pixels the mesh leaves are the picture's, byte for byte.
+        self._base_texture = ctx.texture(size, 3, alignment=1)
+        self._base_target = ctx.framebuffer(color_attachments=[self._base_texture])
+        self._output_colour = ctx.renderbuffer(size, 3)
         self._output_depth = ctx.depth_renderbuffer(size)
         self._output = ctx.framebuffer(color_attachments=[self._output_colour], depth_attachment=self._output_depth)
         self._frame_size = size
@@ -327,10 +298,11 @@ class FaceRenderer:
                fitted: np.ndarray | None = None, fit_pose: Pose | None = None) -> np.ndarray:
         """Draw the caricature over a picture.
 
-        The mesh is rendered alone, with its seam weights as alpha, and
-        blended over ``base_bgr`` on the CPU inside its bounding box, so every
-        pixel outside it is the base's, byte for byte — and the frame never
-        has to be uploaded for drawing.
+        The base's part under the mesh's bounding box is uploaded and copied
+        into the output; the mesh is drawn over it, each fragment blended
+        with the base by its seam weight, and the box is read back. Every
+        pixel the mesh does not cover, inside the box or out, is the base's,
+        byte for byte.
 
         Parameters
         ----------
@@ -359,6 +331,11 @@ class FaceRenderer:
         ctx = self.ctx
         height, width = base_bgr.shape[:2]
         self._ensure_frame((width, height))
+        box = drawn_box(pose, vertices[self._mode_rows[settings.mode]], settings.outline_cm, (width, height))
+        x0, y0, x1, y1 = box
+        if x1 <= x0 or y1 <= y0:
+            self.last_draw_ms = self.last_readback_ms = 0.0
+            return base_bgr.copy()
         self._upload_mesh(vertices, normals)
         live = frame_bgr is not None and fitted is not None and fit_pose is not None
         if live:
@@ -366,8 +343,12 @@ class FaceRenderer:
             frame_width, frame_height = frame_bgr.shape[1], frame_bgr.shape[0]
             frame_uv = fit_pose.project(fitted[self._vertex_ids]) / np.array([frame_width, frame_height])
             self._frame_uv.write(frame_uv.astype("f4"))
-        self._output.use()
+        # Only the box is blended and read back: image rows are GL rows here (see model_to_clip).
+        self._base_texture.write(np.ascontiguousarray(base_bgr[y0:y1, x0:x1], np.uint8),
+                                 viewport=(x0, y0, x1 - x0, y1 - y0))
         self._output.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        ctx.copy_framebuffer(self._output, self._base_target)
+        self._output.use()
         program = self._shade_program
         program["model_to_clip"].write(_matrix_bytes(model_to_clip(pose, self._frame_size)))
         program["rotation"].write(_matrix_bytes(pose.rotation))
@@ -376,13 +357,15 @@ class FaceRenderer:
         program["light_direction"].value = LIGHT_DIRECTION
         program["ambient"].value = settings.ambient
         program["cartoon"].value = settings.style == "cartoon"
-        program["output_bgr"].value = True
         program["atlas"].value = 0
         program["frame"].value = 1
+        program["picture"].value = 2
         self._atlas_texture.use(0)
         self._frame_texture.use(1)
         self._linear.use(1)
-        # The nearest surface wins by depth; its seam weight goes to alpha for the CPU blend.
+        self._base_texture.use(2)
+        self._nearest.use(2)
+        # The nearest surface wins by depth and blends over the base by its seam weight.
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
         vao = self._shade_vaos[settings.mode]
@@ -404,20 +387,16 @@ class FaceRenderer:
         program["outline_width"].value = 0.0
         self._unlocked.draw_triangles(vao, program, indices)
         self._linear.clear(1)
+        self._nearest.clear(2)
         # The caller may reuse the array for the next frame: the next render uploads again.
         self._uploaded_frame = None
         # GL runs asynchronously: finish() separates drawing time from the read-back's copy.
         self._unlocked.finish()
         drawn = time.perf_counter()
-        # Only the mesh's box comes back: image rows are GL rows here (see model_to_clip).
-        box = drawn_box(pose, vertices, settings.outline_cm, (width, height))
-        x0, y0, x1, y1 = box
-        if x1 > x0 and y1 > y0:
-            layer = np.frombuffer(self._output.read(viewport=(x0, y0, x1 - x0, y1 - y0), components=4),
-                                  np.uint8).reshape(y1 - y0, x1 - x0, 4)
-            image = composite(base_bgr, layer, box)
-        else:
-            image = base_bgr.copy()
+        image = base_bgr.copy()
+        image[y0:y1, x0:x1] = np.frombuffer(
+            self._output.read(viewport=(x0, y0, x1 - x0, y1 - y0), components=3, alignment=1),
+            np.uint8).reshape(y1 - y0, x1 - x0, 3)
         self.last_readback_ms = (time.perf_counter() - drawn) * 1e3
         self.last_draw_ms = (drawn - started) * 1e3
         return image
