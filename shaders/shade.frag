@@ -7,15 +7,11 @@
 uniform sampler2D atlas;
 uniform sampler2D frame;
 uniform sampler2D picture;  // the picture under the caricature, raw B, G, R, in frame pixels
-uniform vec3 light_direction;  // camera space, towards the light
 uniform float ambient;
 uniform bool cartoon;
 uniform bool outline;
-in vec3 camera_normal;
-in vec2 texture_position;
-in float seam_weight;
-in vec2 frame_position;
-in float live_weight;
+in vec4 coordinates;        // atlas uv, frame uv
+in vec3 weights;            // seam weight, frame weight, diffuse light
 out vec4 colour;
 
 const float BANDS = 3.0;
@@ -24,13 +20,14 @@ const vec3 LUMA = vec3(0.299, 0.587, 0.114);
 
 void main() {
     vec3 under = texelFetch(picture, ivec2(gl_FragCoord.xy), 0).rgb;
+    float seam_weight = weights.x;
     if (outline) {
         colour = vec4(mix(under, vec3(0.05), seam_weight), 1.0);
         return;
     }
-    vec3 kept = texture(atlas, texture_position).rgb;
-    vec3 base = mix(kept, texture(frame, frame_position).rgb, live_weight);
-    float diffuse = max(dot(normalize(camera_normal), normalize(light_direction)), 0.0);
+    vec3 kept = texture(atlas, coordinates.xy).rgb;
+    vec3 base = mix(kept, texture(frame, coordinates.zw).rgb, weights.y);
+    float diffuse = weights.z;
     if (cartoon) {
         diffuse = ceil(diffuse * BANDS) / BANDS;  // the band facing the light keeps its colour
         // Posterise brightness only, keeping each texel's hue (per-channel steps shift hues).

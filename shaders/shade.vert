@@ -1,10 +1,13 @@
 #version 330
-// The caricature: position through the camera, normal to camera space, atlas coordinate, seam
-// weight, and where the fitted face's vertex is in the current frame (eq. 8) with how much the
-// inner face takes from it. outline_width > 0 draws the inverted hull for the cartoon outline.
+// The caricature: position through the camera; per vertex, its atlas coordinate and where the fitted
+// face's vertex is in the current frame (eq. 8), its seam weight, how much the inner face takes from
+// the frame, and its diffuse light. outline_width > 0 draws the inverted hull for the cartoon outline.
+// Two outputs of seven values in all: llvmpipe sets up every output per triangle and interpolates it
+// per pixel block, and at a few dozen pixels a triangle that is most of the drawing's cost.
 uniform mat4 model_to_clip;
 uniform mat3 rotation;       // model → camera of the drawing
 uniform mat3 fit_rotation;   // model → camera of the frame (differs from rotation in a fixed avatar view)
+uniform vec3 light_direction;  // camera space, towards the light
 uniform float outline_width;  // cm along the normal; 0 for the surface itself
 uniform bool use_frame;       // false: the kept texture only
 in vec3 position;
@@ -13,11 +16,8 @@ in vec2 atlas_uv;
 in float seam;
 in vec2 frame_uv;            // the fitted (not exaggerated) vertex in the frame, [0, 1], image order
 in float live;               // 1 inside the eyes, mouth and inner face, 0 outside
-out vec3 camera_normal;
-out vec2 texture_position;
-out float seam_weight;
-out vec2 frame_position;
-out float live_weight;
+out vec4 coordinates;        // atlas uv, frame uv
+out vec3 weights;            // seam weight, frame weight, diffuse light
 
 // The current frame's colour is used where it sees the surface well; below this frontality the
 // kept texture (seen better before) takes over.
@@ -25,11 +25,11 @@ const float LIVE_FRONTALITY_LOW = 0.25;
 const float LIVE_FRONTALITY_HIGH = 0.55;
 
 void main() {
-    camera_normal = rotation * normal;
-    texture_position = atlas_uv;
-    seam_weight = seam;
-    frame_position = frame_uv;
-    float frontality = normalize(fit_rotation * normal).z;
-    live_weight = use_frame ? live * smoothstep(LIVE_FRONTALITY_LOW, LIVE_FRONTALITY_HIGH, frontality) : 0.0;
-    gl_Position = model_to_clip * vec4(position + outline_width * normalize(normal), 1.0);
+    vec3 unit_normal = normalize(normal);
+    float diffuse = max(dot(normalize(rotation * unit_normal), normalize(light_direction)), 0.0);
+    float frontality = normalize(fit_rotation * unit_normal).z;
+    float live_weight = use_frame ? live * smoothstep(LIVE_FRONTALITY_LOW, LIVE_FRONTALITY_HIGH, frontality) : 0.0;
+    coordinates = vec4(atlas_uv, frame_uv);
+    weights = vec3(seam, live_weight, diffuse);
+    gl_Position = model_to_clip * vec4(position + outline_width * unit_normal, 1.0);
 }
