@@ -35,7 +35,7 @@ import numpy as np
 from stream_cari.errors import AssetNotFoundError, StreamCariError
 from stream_cari.model import face_model as fm
 from stream_cari.model.atlas import Atlas
-from stream_cari.model.drawn_mesh import DRAWN_SHARE, DrawnMesh, decimated_mesh
+from stream_cari.model.drawn_mesh import DRAWN_SHARE, HIDDEN_SHARE, DrawnMesh, decimated_mesh
 
 log = logging.getLogger(__name__)
 
@@ -59,7 +59,7 @@ ICT_IDENTITY_COUNT = 100
 #: Bumped whenever the cached arrays change meaning, so old caches are ignored.
 CACHE_FORMAT = 1
 #: The same for the drawn mesh: bumped whenever :mod:`stream_cari.model.decimate` changes its result.
-DRAWN_MESH_FORMAT = 2
+DRAWN_MESH_FORMAT = 3
 
 _REPO_ROOT = Path(__file__).resolve().parent.parent
 
@@ -276,7 +276,7 @@ def load_face_model(folder: Path | None = None) -> fm.FaceModel:
 def load_drawn_mesh(model: fm.FaceModel, atlas: Atlas, triangle_labels: np.ndarray) -> DrawnMesh:
     """:func:`stream_cari.model.drawn_mesh.decimated_mesh`, from the cache when it is current."""
     labels = np.ascontiguousarray(triangle_labels, np.int64)
-    digest = hashlib.blake2b(f"drawn mesh {DRAWN_MESH_FORMAT} share {DRAWN_SHARE}".encode(), digest_size=16)
+    digest = hashlib.blake2b(f"drawn mesh {DRAWN_MESH_FORMAT} share {DRAWN_SHARE} hidden {HIDDEN_SHARE}".encode(), digest_size=16)
     for array in (model.neutral, model.triangles, atlas.uvs, atlas.triangle_uvs, labels):
         digest.update(np.ascontiguousarray(array).tobytes())
     cached = cache_dir() / f"drawn-mesh-{digest.hexdigest()}.npz"

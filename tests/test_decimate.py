@@ -81,7 +81,7 @@ def test_bad_arguments_name_themselves():
 def test_the_drawn_face_keeps_overlay_outline_and_seams(face_model_available, tmp_path, monkeypatch):
     from stream_cari.assets import load_drawn_mesh, load_face_model
     from stream_cari.model.atlas import build_atlas
-    from stream_cari.model.drawn_mesh import DRAWN_SHARE, full_mesh
+    from stream_cari.model.drawn_mesh import DRAWN_SHARE, HIDDEN_PARTS, HIDDEN_SHARE, full_mesh
     from stream_cari.model.geometry import overlay_region
 
     model = load_face_model()
@@ -94,7 +94,17 @@ def test_the_drawn_face_keeps_overlay_outline_and_seams(face_model_available, tm
     np.testing.assert_array_equal(again.faces, drawn.faces)
 
     full = full_mesh(model, atlas)
-    assert abs(len(drawn.faces) - DRAWN_SHARE * len(full.faces)) < 0.01 * len(full.faces)
+
+    def hidden(mesh):
+        first = mesh.vertex_ids[mesh.faces[:, 0]]
+        return np.any([(first >= start) & (first < stop)
+                       for start, stop in (model.part_ranges[part] for part in HIDDEN_PARTS)], axis=0)
+
+    skin, skin_full = (~hidden(drawn)).sum(), (~hidden(full)).sum()
+    assert abs(skin - DRAWN_SHARE * skin_full) < 0.01 * skin_full
+    # At least their share (the eyeballs stop short of it where a triangle would turn more than 30°),
+    # and well under the skin's.
+    assert HIDDEN_SHARE * hidden(full).sum() <= hidden(drawn).sum() <= DRAWN_SHARE / 2 * hidden(full).sum()
     assert np.unique(drawn.faces).size == drawn.vertex_ids.size, "every drawn vertex is used"
 
     def corners(mesh, faces):

@@ -22,6 +22,12 @@ from stream_cari.model.face_model import FaceModel
 #: each at 640 × 480; a third as many look the same there (the dense mesh keeps every vertex for
 #: the shape and the normals are smooth) and halve the software rasteriser's time.
 DRAWN_SHARE = 0.3
+#: Parts mostly hidden behind the lids and lips, coloured from the frame where they show.
+HIDDEN_PARTS = ("mouth_socket", "eyeball_left", "eyeball_right")
+#: Share of the hidden parts' triangles that are drawn. At the skin's share they were a third of the
+#: drawn triangles for a twentieth of the picture (each eye's front had as many triangles as a
+#: cheek), and llvmpipe pays per triangle even where the depth test hides it.
+HIDDEN_SHARE = 0.08
 
 
 @dataclass(frozen=True)
@@ -61,8 +67,8 @@ def full_mesh(model: FaceModel, atlas: Atlas) -> DrawnMesh:
 
 
 def decimated_mesh(model: FaceModel, atlas: Atlas, triangle_labels: np.ndarray,
-                   share: float = DRAWN_SHARE) -> DrawnMesh:
-    """The model's triangulation with ``share`` of its triangles, for drawing.
+                   share: float = DRAWN_SHARE, hidden_share: float = HIDDEN_SHARE) -> DrawnMesh:
+    """The model's triangulation with ``share`` of its skin's triangles, for drawing.
 
     Parameters
     ----------
@@ -72,24 +78,38 @@ def decimated_mesh(model: FaceModel, atlas: Atlas, triangle_labels: np.ndarray,
         Per model triangle; the borders between labels are kept exactly
         (overlay mode's drawn part, for one).
     share : float
-        In (0, 1].
+        In (0, 1]: of the face's and the head's triangles.
+    hidden_share : float
+        In (0, 1]: of the triangles of :data:`HIDDEN_PARTS`, as far as the
+        decimation's limits on turning and thin triangles allow.
 
     Returns
     -------
     DrawnMesh
         Over the seam-split vertices of :func:`full_mesh` that its triangles use.
     """
-    if not 0.0 < share <= 1.0:
-        raise ValueError(f"share must be in (0, 1], got {share}")
+    for name, value in (("share", share), ("hidden_share", hidden_share)):
+        if not 0.0 < value <= 1.0:
+            raise ValueError(f"{name} must be in (0, 1], got {value}")
     labels = np.asarray(triangle_labels)
     if labels.shape != (model.triangles.shape[0],):
         raise ValueError(f"triangle_labels must have shape ({model.triangles.shape[0]},), got {labels.shape}")
     full = full_mesh(model, atlas)
-    if share == 1.0:
+    if share == hidden_share == 1.0:
         return full
     locked = label_borders(full.faces, labels.astype(np.int64), full.vertex_ids.size)
-    source, faces = decimate(model.neutral[full.vertex_ids], full.faces, round(share * full.faces.shape[0]),
-                             locked, atlas.uvs[full.uv_ids])
+    hidden_vertex = np.zeros(full.vertex_ids.size, bool)
+    for part in HIDDEN_PARTS:
+        start, stop = model.part_ranges[part]
+        hidden_vertex |= (full.vertex_ids >= start) & (full.vertex_ids < stop)
+    hidden_count = int(hidden_vertex[full.faces[:, 0]].sum())
+    skin_count = full.faces.shape[0] - hidden_count
+    positions, uvs = model.neutral[full.vertex_ids], atlas.uvs[full.uv_ids]
+    # The parts are separate pieces of surface, so each pass decimates one while the other is locked.
+    source, faces = decimate(positions, full.faces, round(share * skin_count) + hidden_count,
+                             locked | hidden_vertex, uvs)
+    kept, faces = decimate(positions, faces, faces.shape[0] - hidden_count + round(hidden_share * hidden_count),
+                           locked | ~hidden_vertex, uvs)
     # Two thirds of the vertices are in no drawn triangle any more: leave them out of the GL buffers.
     used, faces = np.unique(faces, return_inverse=True)
-    return DrawnMesh(full.vertex_ids[used], full.uv_ids[used], faces.reshape(-1, 3), source)
+    return DrawnMesh(full.vertex_ids[used], full.uv_ids[used], faces.reshape(-1, 3), source[kept])
