@@ -79,6 +79,10 @@ def drawn_box(pose: Pose, vertices: np.ndarray, margin_cm: float,
     return max(x0, 0), max(y0, 0), min(max(x1, 0), width), min(max(y1, 0), height)
 
 
+def _inside(box: tuple[int, int, int, int], outer: tuple[int, int, int, int] | None) -> bool:
+    return outer is not None and outer[0] <= box[0] and outer[1] <= box[1] and box[2] <= outer[2] and box[3] <= outer[3]
+
+
 def _matrix_bytes(matrix: np.ndarray) -> bytes:
     """GLSL matrices are column-major."""
     return np.ascontiguousarray(matrix.T, dtype=np.float32).tobytes()
@@ -149,6 +153,8 @@ class FaceRenderer:
         # the back of the head and the neck, which more than double a frontal face's box.
         self._mode_rows = {"overlay": np.unique(self.triangles[self._overlay_triangles]),
                            "avatar": np.unique(self.triangles)}
+        # Rows of the triangles that can take colour from the frame: all a render uploads of it.
+        self._live_rows = np.unique(self.triangles[(np.asarray(live)[vertex_ids][faces] > 0.0).any(axis=1)])
         self._drawn = ctx.buffer(reserve=self._faces.nbytes, dynamic=True)
 
         self._depth_program = load_program(ctx, "depth.vert", "depth.frag")
@@ -223,12 +229,12 @@ class FaceRenderer:
         return int(chosen.size)
 
     def _upload_frame(self, frame_bgr: np.ndarray, fitted: np.ndarray, pose: Pose) -> None:
-        """Upload the part of the frame the fitted mesh covers: the only texels either pass samples."""
+        """Upload the part of the frame the given (fitted) vertices cover: the only texels a pass samples."""
         height, width = frame_bgr.shape[:2]
         self._ensure_frame((width, height))
         box = drawn_box(pose, fitted, 0.0, (width, height))
         # A bake and the render that follows it draw from the same frame and fit: upload it once.
-        if frame_bgr is self._uploaded_frame and box == self._uploaded_box:
+        if frame_bgr is self._uploaded_frame and _inside(box, self._uploaded_box):
             return
         x0, y0, x1, y1 = box
         if x1 > x0 and y1 > y0:
@@ -339,7 +345,8 @@ class FaceRenderer:
         self._upload_mesh(vertices, normals)
         live = frame_bgr is not None and fitted is not None and fit_pose is not None
         if live:
-            self._upload_frame(frame_bgr, fitted, fit_pose)
+            # The render samples the frame only where the frame weight can be above 0.
+            self._upload_frame(frame_bgr, fitted[self._live_rows], fit_pose)
             frame_width, frame_height = frame_bgr.shape[1], frame_bgr.shape[0]
             frame_uv = fit_pose.project(fitted[self._vertex_ids]) / np.array([frame_width, frame_height])
             self._frame_uv.write(frame_uv.astype("f4"))
