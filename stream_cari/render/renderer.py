@@ -198,7 +198,7 @@ class FaceRenderer:
             # and rebinding a released framebuffer is a GL error.
             self._bake_target.use()
             for resource in (self._frame_texture, self._camera_depth, self._depth_target, self._base_texture,
-                             self._base_target, self._output, self._output_colour, self._output_depth):
+                             self._output, self._output_colour, self._output_depth):
                 resource.release()
         ctx = self.ctx
         self._uploaded_frame = None
@@ -212,7 +212,6 @@ class FaceRenderer:
         # The picture the caricature is drawn over, raw B, G, R: the shader blends over it, and it is
         # copied into the output first so the pixels the mesh leaves are the picture's, byte for byte.
         self._base_texture = ctx.texture(size, 3, alignment=1)
-        self._base_target = ctx.framebuffer(color_attachments=[self._base_texture])
         self._output_colour = ctx.renderbuffer(size, 3)
         self._output_depth = ctx.depth_renderbuffer(size)
         self._output = ctx.framebuffer(color_attachments=[self._output_colour], depth_attachment=self._output_depth)
@@ -353,8 +352,12 @@ class FaceRenderer:
         # Only the box is blended and read back: image rows are GL rows here (see model_to_clip).
         self._base_texture.write(np.ascontiguousarray(base_bgr[y0:y1, x0:x1], np.uint8),
                                  viewport=(x0, y0, x1 - x0, y1 - y0))
-        self._output.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-        ctx.copy_framebuffer(self._output, self._base_target)
+        # The copy first, while no drawing is pending on the output (a copy waits for that), then a
+        # clear of the depth alone.
+        self._unlocked.copy_box(self._base_texture, self._output_colour, box)
+        self._output.color_mask = (False, False, False, False)
+        self._output.clear(depth=1.0)
+        self._output.color_mask = (True, True, True, True)
         self._output.use()
         program = self._shade_program
         program["model_to_clip"].write(_matrix_bytes(model_to_clip(pose, self._frame_size)))

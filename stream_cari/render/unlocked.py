@@ -20,10 +20,12 @@ from stream_cari.errors import RenderError
 
 GL_TRIANGLES = 0x0004
 GL_UNSIGNED_INT = 0x1405
+GL_TEXTURE_2D = 0x0DE1
+GL_RENDERBUFFER = 0x8D41
 
 
 class UnlockedGL:
-    """``glFinish`` and indexed triangle draws through EGL's entry points.
+    """``glFinish``, indexed triangle draws and texture-to-renderbuffer copies through EGL's entry points.
 
     Raises
     ------
@@ -51,6 +53,8 @@ class UnlockedGL:
         self._use_program = entry("glUseProgram", ctypes.c_uint)
         self._bind_vertex_array = entry("glBindVertexArray", ctypes.c_uint)
         self._draw_elements = entry("glDrawElements", ctypes.c_uint, ctypes.c_int, ctypes.c_uint, ctypes.c_void_p)
+        self._copy_image = entry("glCopyImageSubData", *[ctypes.c_uint, ctypes.c_uint] + [ctypes.c_int] * 4,
+                                 *[ctypes.c_uint, ctypes.c_uint] + [ctypes.c_int] * 4, *[ctypes.c_int] * 3)
 
     def finish(self) -> None:
         """Wait for every GL command so far (``ctx.finish()``, with the GIL released)."""
@@ -61,3 +65,15 @@ class UnlockedGL:
         self._use_program(program.glo)
         self._bind_vertex_array(vao.glo)
         self._draw_elements(GL_TRIANGLES, index_count, GL_UNSIGNED_INT, None)
+
+    def copy_box(self, source: moderngl.Texture, target: moderngl.Renderbuffer,
+                 box: tuple[int, int, int, int]) -> None:
+        """Copy the texels ``x0, y0, x1, y1`` of a texture into the same place of a renderbuffer.
+
+        moderngl's ``copy_framebuffer`` copies whole framebuffers; this copies
+        only the box (``glCopyImageSubData``, OpenGL 4.3), and the two must
+        have the same format.
+        """
+        x0, y0, x1, y1 = box
+        self._copy_image(source.glo, GL_TEXTURE_2D, 0, x0, y0, 0, target.glo, GL_RENDERBUFFER, 0, x0, y0, 0,
+                         x1 - x0, y1 - y0, 1)
