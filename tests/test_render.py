@@ -207,5 +207,39 @@ def test_unlocked_draw_matches_moderngl(ctx):
     assert 0 < pictures[0][..., 3].mean() / 255 < 1, "three indices draw one triangle, not the quad"
     np.testing.assert_array_equal(pictures[0], pictures[1])
 
-    for resource in (vao, indices, points, program, target):
+    # The target stays: it is the bound framebuffer, and moderngl rebinds the bound one after creating
+    # another, which is a GL error once it is released.
+    for resource in (vao, indices, points, program):
+        resource.release()
+
+
+def test_unlocked_box_copies_match_moderngl_and_touch_only_the_box(ctx):
+    from stream_cari.render.unlocked import UnlockedGL
+
+    gl = UnlockedGL()
+    rng = np.random.default_rng(3)
+    image = rng.integers(0, 256, (24, 40, 3), dtype=np.uint8)
+    box = (5, 3, 31, 20)
+    texture = ctx.texture((40, 24), 3, np.zeros((24, 40, 3), np.uint8).tobytes(), alignment=1)
+    gl.write_box(texture, image, box)
+    uploaded = np.frombuffer(texture.read(alignment=1), np.uint8).reshape(24, 40, 3)
+    np.testing.assert_array_equal(uploaded[3:20, 5:31], image[3:20, 5:31])
+    outside = np.ones((24, 40), bool)
+    outside[3:20, 5:31] = False
+    assert not uploaded[outside].any()
+
+    colour = ctx.renderbuffer((40, 24), 3)
+    target = ctx.framebuffer(color_attachments=[colour])
+    gl.copy_box(texture, colour, box)
+    picture = rng.integers(0, 256, (24, 40, 3), dtype=np.uint8)
+    before = picture.copy()
+    gl.read_box(target, picture, box)
+    np.testing.assert_array_equal(picture[3:20, 5:31], image[3:20, 5:31])
+    np.testing.assert_array_equal(picture[outside], before[outside])
+
+    with pytest.raises(ValueError, match="box"):
+        gl.read_box(target, picture, (30, 0, 41, 5))
+    with pytest.raises(ValueError, match="C-contiguous"):
+        gl.write_box(texture, image[:, ::2], (0, 0, 4, 4))
+    for resource in (target, colour, texture):
         resource.release()

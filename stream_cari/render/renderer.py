@@ -237,8 +237,7 @@ class FaceRenderer:
             return
         x0, y0, x1, y1 = box
         if x1 > x0 and y1 > y0:
-            self._frame_texture.write(np.ascontiguousarray(frame_bgr[y0:y1, x0:x1], np.uint8),
-                                      viewport=(x0, y0, x1 - x0, y1 - y0))
+            self._unlocked.write_box(self._frame_texture, np.ascontiguousarray(frame_bgr, np.uint8), box)
         self._uploaded_frame, self._uploaded_box = frame_bgr, box
 
     # -- the two passes ------------------------------------------------------------------------------
@@ -350,8 +349,8 @@ class FaceRenderer:
             frame_uv = fit_pose.project(fitted[self._vertex_ids]) / np.array([frame_width, frame_height])
             self._frame_uv.write(frame_uv.astype("f4"))
         # Only the box is blended and read back: image rows are GL rows here (see model_to_clip).
-        self._base_texture.write(np.ascontiguousarray(base_bgr[y0:y1, x0:x1], np.uint8),
-                                 viewport=(x0, y0, x1 - x0, y1 - y0))
+        base_bgr = np.ascontiguousarray(base_bgr, np.uint8)
+        self._unlocked.write_box(self._base_texture, base_bgr, box)
         # The copy first, while no drawing is pending on the output (a copy waits for that), then a
         # clear of the depth alone.
         self._unlocked.copy_box(self._base_texture, self._output_colour, box)
@@ -404,9 +403,7 @@ class FaceRenderer:
         self._unlocked.finish()
         drawn = time.perf_counter()
         image = base_bgr.copy()
-        image[y0:y1, x0:x1] = np.frombuffer(
-            self._output.read(viewport=(x0, y0, x1 - x0, y1 - y0), components=3, alignment=1),
-            np.uint8).reshape(y1 - y0, x1 - x0, 3)
+        self._unlocked.read_box(self._output, image, box)
         self.last_readback_ms = (time.perf_counter() - drawn) * 1e3
         self.last_draw_ms = (drawn - started) * 1e3
         return image
