@@ -218,6 +218,10 @@ class CameraSource(FrameSource):
 class ResizedSource(FrameSource):
     """Another source's frames scaled to a fixed size (for benchmarks at a chosen resolution).
 
+    It stands in for a camera that delivers that size, so the scaling is the
+    cheap bilinear one: area averaging took 6 ms a frame from 844×844 to
+    640×480, more than tracking a face, and would be counted as decoding.
+
     Parameters
     ----------
     source : FrameSource
@@ -243,7 +247,8 @@ class ResizedSource(FrameSource):
 
     def __iter__(self):
         for frame in self.source:
-            yield Frame(resize_image(frame.image, self.size), frame.index, frame.timestamp_s)
+            yield Frame(cv2.resize(frame.image, self.size, interpolation=cv2.INTER_LINEAR), frame.index,
+                        frame.timestamp_s)
 
     def close(self) -> None:
         self.source.close()
