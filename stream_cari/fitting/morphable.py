@@ -173,6 +173,7 @@ class MorphableFitter:
         self._candidate_side = np.sign(model.mean[SLIDING_CONTOUR, 0])[:, None]
         identity_count, expression_count = model.identity_count, model.expression_count
         self._expression_lower, self._expression_upper = np.zeros(expression_count), np.ones(expression_count)
+        self._neutral_cache: tuple[np.ndarray, np.ndarray] | None = None
         self._normal = np.zeros((identity_count, identity_count))
         self._rhs = np.zeros(identity_count)
         self.reset()
@@ -200,7 +201,22 @@ class MorphableFitter:
 
     def shape(self, identity: np.ndarray, expression: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Model shape at ``rows`` (default: every row of the SMM); shape (n, 3), cm."""
-        return self._shape_with(self._modes, np.concatenate([identity, expression]), rows)
+        neutral, expression_modes = self._neutral(identity), self._expression
+        if rows is not None:
+            neutral, expression_modes = neutral[rows], expression_modes[rows]
+        return neutral + (expression_modes.reshape(-1, expression.size) @ expression).reshape(-1, 3)
+
+    def _neutral(self, identity: np.ndarray) -> np.ndarray:
+        """Mean plus identity modes at every row, (R, 3), kept for the last identity asked for.
+
+        A video frame holds one identity through its warm start, its
+        Gauss–Newton steps and the pipeline's smoothed shape: five shapes a
+        frame, each re-adding a hundred modes, where the 53 expressions change.
+        """
+        cached = self._neutral_cache
+        if cached is None or not np.array_equal(cached[0], identity):
+            cached = self._neutral_cache = (np.array(identity, np.float64), self._shape_with(self._identity, identity, None))
+        return cached[1]
 
     def _shape_with(self, modes: np.ndarray, coefficients: np.ndarray, rows: np.ndarray | None) -> np.ndarray:
         """Mean plus ``modes`` (R, 3, K) times ``coefficients`` (K,) at ``rows`` (all when None); (n, 3)."""
@@ -390,7 +406,7 @@ class MorphableFitter:
             modes, base = self._modes, self.model.mean[rows]
         else:
             modes = self._expression
-            base = self._shape_with(self._identity, identity, rows)
+            base = self._neutral(identity)[rows]
         residual = root_w * ((targets - pose.project(base)) / pose.scale).reshape(-1)
         # Columns: pose increments (ω₀, ω₁, ω₂, δ, Δt/s), identity modes (when solved), expression
         # blendshapes; rows (x0, y0, x1, y1, …), image plane, y down.
