@@ -109,28 +109,59 @@ def test_a_small_face_in_a_large_frame_is_found_by_the_full_range_model(astronau
     assert all(_covers(found[0], *point) for point in found[0].keypoints[:2])
 
 
-def test_video_runs_the_slow_haar_fallback_once_a_second_while_no_face_is_found(astronaut_clip):
-    from stream_cari.vision.detect import HAAR_FALLBACK_INTERVAL, FaceDetector
+def test_video_runs_the_slow_haar_fallback_once_a_second_while_no_face_is_found(astronaut_clip, monkeypatch):
+    from stream_cari.vision.detect import FULL_RANGE_INTERVAL, HAAR_FALLBACK_INTERVAL, FaceDetector, HaarDetector
 
+    haar_runs, far_runs = [], []
+    real_haar = HaarDetector.detect
+
+    def counted(self, image):
+        haar_runs.append(image.shape)
+        return real_haar(self, image)
+
+    monkeypatch.setattr(HaarDetector, "detect", counted)
     detector = FaceDetector()
-    haar_runs = []
-    real_haar = detector._haar.detect
-
-    def counted(image):
-        haar_runs.append(len(haar_runs))
-        return real_haar(image)
-
-    detector._haar.detect = counted
+    real_far = detector._far.detect
+    detector._far.detect = lambda image: far_runs.append(1) or real_far(image)
     empty = np.full((240, 320, 3), 128, np.uint8)
-    for _ in range(2 * HAAR_FALLBACK_INTERVAL + 1):
+    misses = 2 * HAAR_FALLBACK_INTERVAL + 1
+    for _ in range(misses):
         assert detector.detect(empty) == []
+        if detector._haar_pending is not None:
+            detector._haar_pending.result()  # counted before the next frame: the count is the test's
     assert len(haar_runs) == 3, "the first frame of each run of misses, then every interval"
+    assert len(far_runs) == -(-misses // FULL_RANGE_INTERVAL), "full range on one miss in FULL_RANGE_INTERVAL"
     assert detector.detect(_first_frame(astronaut_clip)), "BlazeFace finds the face and ends the run"
     detector.detect(empty)
+    detector._haar_pending.result()
     assert len(haar_runs) == 4, "a new run of misses starts with the fallback"
     for _ in range(3):
         detector.detect(empty, thorough=True)
-    assert len(haar_runs) == 7, "a still image always gets it"
+    assert len(haar_runs) == 7, "a still image always gets it, in the call"
+
+
+def test_the_video_fallback_runs_beside_the_video_and_its_faces_come_with_a_later_frame(monkeypatch):
+    import threading
+
+    from stream_cari.types import FaceBox
+    from stream_cari.vision.detect import FaceDetector, HaarDetector
+
+    release = threading.Event()
+    box = FaceBox(10.0, 20.0, 30.0, 30.0, 0.5)
+
+    def slow(self, image):
+        release.wait(5.0)
+        return [box]
+
+    monkeypatch.setattr(HaarDetector, "detect", slow)
+    detector = FaceDetector()
+    empty = np.full((240, 320, 3), 128, np.uint8)
+    assert detector.detect(empty) == [], "the call does not wait for the cascade"
+    assert detector.detect(empty) == []
+    release.set()
+    detector._haar_pending.result()
+    assert detector.detect(empty) == [box], "the finished run's faces come with the next frame"
+    assert detector.detect(empty) == [], "once"
 
 
 def test_thorough_detection_finds_every_manually_annotated_face(shared):

@@ -17,6 +17,7 @@ is the last resort.
 
 from __future__ import annotations
 
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -221,19 +222,27 @@ class HaarDetector:
 #: A full-range box is re-detected by the short-range model in a square crop
 #: this many times its side, where the face is as large as that model expects.
 REFINE_CROP_SCALE = 2.0
-#: In video the Haar fallback (0.2–0.3 s on a 640 × 480 frame, on one core) runs on the first of
+#: In video the Haar fallback (0.15–0.3 s on a 640 × 480 frame, on one core) runs on the first of
 #: every this many frames in a row where BlazeFace finds nothing: a face only Haar finds is rare,
 #: and finding it a second late beats three frames a second while nobody is in view.
 HAAR_FALLBACK_INTERVAL = 30
+#: In video the full-range model (13 ms at 640 × 480, three times the short-range one) runs on one
+#: in this many frames in a row where neither model finds a face: a small face that comes into view
+#: is found a frame later, and frames with nobody in view cost a third less.
+FULL_RANGE_INTERVAL = 2
 
 
 class FaceDetector:
     """The configured detector: BlazeFace short range, then full range, then Haar.
 
-    In video each stage runs only when the ones before it found nothing, and
-    Haar only on one in ``HAAR_FALLBACK_INTERVAL`` such frames in a row; a
-    still image (``thorough=True``) gets both BlazeFace models and Haar, so a
-    small face beside a large one is found too. A full-range
+    In video each stage runs only when the ones before it found nothing: the
+    full-range model on one in ``FULL_RANGE_INTERVAL`` of the frames in a row
+    without a face, and Haar on one in ``HAAR_FALLBACK_INTERVAL``, on a
+    thread of its own, so a video never stalls for it: its faces are returned
+    by the first call after it finishes (they are where the face was a few
+    frames before, near enough for the landmark network to take over). A
+    still image (``thorough=True``) gets both BlazeFace models and Haar, in
+    the call, so a small face beside a large one is found too. A full-range
     box on a face of a few dozen pixels is too loose for the landmark network
     (its crop then scores as "no face"), so each one is re-detected by the
     short-range model in a crop around it, which gives a tight box and key
@@ -247,11 +256,32 @@ class FaceDetector:
             self._near = BlazeFaceDetector(config, SHORT_RANGE)
             self._far = BlazeFaceDetector(config, FULL_RANGE)
         self._haar = HaarDetector(config)
+        self._haar_worker: ThreadPoolExecutor | None = None
         self.reset()
 
     def reset(self) -> None:
         """A new video: its first frame without a BlazeFace face gets the Haar fallback."""
         self._frames_missed = 0
+        # A fallback still running on the last video's frame is left to finish and forgotten.
+        self._haar_pending: Future | None = None
+
+    def _background_haar(self, image_bgr: np.ndarray) -> list[FaceBox]:
+        """Faces of a finished fallback run (started on an earlier frame), or []; starts one when due."""
+        pending = self._haar_pending
+        if pending is not None and pending.done():
+            self._haar_pending = None
+            faces = pending.result()
+            if faces:
+                self._frames_missed = 0
+                return faces
+        if self._haar_pending is None and (self._frames_missed - 1) % HAAR_FALLBACK_INTERVAL == 0:
+            if self._haar_worker is None:
+                self._haar_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stream-cari-haar")
+                # A cascade of its own: a still image's call may run the other one meanwhile.
+                self._background_cascade = HaarDetector(self.config)
+            # A copy: the caller may reuse the frame's buffer while the cascade reads it.
+            self._haar_pending = self._haar_worker.submit(self._background_cascade.detect, image_bgr.copy())
+        return []
 
     def detect(self, image_bgr: np.ndarray, thorough: bool = False) -> list[FaceBox]:
         """All faces found, ordered for :func:`choose_face`.
@@ -268,7 +298,8 @@ class FaceDetector:
             if faces and not thorough:
                 self._frames_missed = 0
                 return faces
-            for far in self._far.detect(image_bgr):
+            far_range = thorough or self._frames_missed % FULL_RANGE_INTERVAL == 0
+            for far in self._far.detect(image_bgr) if far_range else []:
                 refined = self._refine(image_bgr, far)
                 corners = np.array([refined.x, refined.y, refined.x + refined.width,
                                     refined.y + refined.height])
@@ -279,8 +310,8 @@ class FaceDetector:
                 self._frames_missed = 0
                 return faces
             self._frames_missed += 1
-            if not thorough and (self._frames_missed - 1) % HAAR_FALLBACK_INTERVAL:
-                return []
+            if not thorough:
+                return self._background_haar(image_bgr)
         return self._haar.detect(image_bgr)
 
     def _refine(self, image_bgr: np.ndarray, face: FaceBox) -> FaceBox:
