@@ -312,10 +312,11 @@ def _run_bench(args: argparse.Namespace) -> int:
           f"{result['fps']:.1f} fps end to end{interval_text}")
     for name, figures in result["stages"].items():
         print(f"  {name:<11} median {figures['median_ms']:6.2f} ms   p95 {figures['p95_ms']:6.2f} ms")
-    latency = result["decode_to_output"]
-    if latency:
-        print(f"  decode to output: median {latency['median_ms']:.1f} ms ({latency['median_frames']:.2f} frames), "
-              f"p95 {latency['p95_ms']:.1f} ms")
+    for label, key in (("decode to processed", "decode_to_processed"), ("decode to encoded", "decode_to_output")):
+        latency = result[key]
+        if latency:
+            print(f"  {label}: median {latency['median_ms']:.1f} ms ({latency['median_frames']:.2f} frames), "
+                  f"p95 {latency['p95_ms']:.1f} ms")
     tps = result["tps"]
     print(f"  TPS over the {tps['vertices']} drawn vertices: cached {tps['cached_ms']:.3f} ms, "
           f"naive re-solve {tps['naive_ms']:.2f} ms "

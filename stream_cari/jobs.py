@@ -57,6 +57,9 @@ class JobReport:
     #: Per frame, from the end of its decoding to the end of its encoding (the pipeline works ahead), or
     #: to its hand-over when nothing is encoded.
     latency_ms: list[float] = field(default_factory=list)
+    #: Per frame, from the end of its decoding to its coming out of the pipeline (into the encoder's
+    #: queue): what a camera's frame waits before a virtual camera could show it.
+    processed_ms: list[float] = field(default_factory=list)
     #: ``time.perf_counter()`` when each frame came out of the pipeline.
     output_at: list[float] = field(default_factory=list)
     wall_s: float = 0.0
@@ -72,6 +75,7 @@ class JobReport:
                 "frames_with_face": self.frames_with_face, "detections": self.detections,
                 "frames_in_header": self.frames_in_header, "warnings": self.warnings, "stages": stages,
                 "decode_to_output": median_p95(self.latency_ms),
+                "decode_to_processed": median_p95(self.processed_ms),
                 "frame_interval": median_p95((np.diff(self.output_at) * 1e3).tolist()), "wall_s": self.wall_s,
                 "fps": self.frames_in / self.wall_s if self.wall_s > 0 else 0.0}
 
@@ -150,6 +154,7 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
                 # One image comes out per frame, in order: this one was decoded first of those waiting.
                 decoded = decoded_at.popleft()
                 report.output_at.append(time.perf_counter())
+                report.processed_ms.append((report.output_at[-1] - decoded) * 1e3)
                 if sink is not None and image is not None:
                     sink.write(image)
                     encoded_decode_times.append(decoded)
@@ -414,9 +419,10 @@ def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
 
     Returns (and writes to ``json_path``) per-stage median and p95 ms,
     end-to-end fps with the median and p95 time between output frames
-    (``frame_interval``), each frame's decode-to-output latency (ms, and in frames
-    of the output rate), and the cached-vs-naive TPS ratio measured in the
-    same run.
+    (``frame_interval``), each frame's latency from its decoding to its
+    coming out of the pipeline (``decode_to_processed``) and to the end of its
+    encoding (``decode_to_output``), in ms and in frames of the output rate,
+    and the cached-vs-naive TPS ratio measured in the same run.
     """
     path = Path(input_path) if input_path is not None else DEFAULT_BENCH_INPUT
     source = open_source(path)
@@ -427,14 +433,15 @@ def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
         _drive(sized, report, _caricature_images(pipeline, report), Path(scratch) / "bench.mp4", frames, None)
         tps = tps_speed(pipeline.caricature.builder.tps)
     summary = report.summary()
-    latency = summary["decode_to_output"]
-    if latency and summary["fps"] > 0:
-        # In frames of the measured output rate: how many frames behind the input the output runs.
-        latency["median_frames"] = latency["median_ms"] * summary["fps"] / 1e3
+    for latency in (summary["decode_to_processed"], summary["decode_to_output"]):
+        if latency and summary["fps"] > 0:
+            # In frames of the measured output rate: how many frames behind the input the output runs.
+            latency["median_frames"] = latency["median_ms"] * summary["fps"] / 1e3
     result = {"input": str(path), "size": list(size or source.size), "frames": report.frames_in,
               "frames_with_face": report.frames_with_face, "fps": summary["fps"],
               "frame_interval": summary["frame_interval"], "stages": summary["stages"],
-              "decode_to_output": latency, "tps": tps | {"vertices": int(pipeline.caricature.builder.rows.size)}}
+              "decode_to_processed": summary["decode_to_processed"], "decode_to_output": summary["decode_to_output"],
+              "tps": tps | {"vertices": int(pipeline.caricature.builder.rows.size)}}
     if json_path is not None:
         write_json_atomic(json_path, result)
     return result

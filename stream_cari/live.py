@@ -40,10 +40,6 @@ TAKE_TIMEOUT_S = 0.5
 JOIN_TIMEOUT_S = 5.0
 #: Default pause between attempts to reopen a lost input.
 RETRY_DELAY_S = 1.0
-#: Frames rendering while the next one is tracked, when the camera is ahead of the pipeline: one
-#: overlaps the two cores' work for one frame of latency (the file jobs' two buy a little more
-#: throughput for another). When the next frame is not there yet, the last one is finished first.
-LIVE_STREAM_DEPTH = 1
 #: Capture-to-output latencies are counted in bins this wide, up to this long.
 LATENCY_BIN_MS = 0.5
 LATENCY_RANGE_MS = 10_000.0
@@ -361,8 +357,9 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
             frames = live_frames()
             while True:
                 try:
-                    for rendered in pipeline.process_stream(frames, depth=LIVE_STREAM_DEPTH,
-                                                            next_ready=slot.waiting):
+                    # One frame renders while the next is tracked when the camera is ahead of the
+                    # pipeline; when the next frame is not there yet, the last one is finished first.
+                    for rendered in pipeline.process_stream(frames, next_ready=slot.waiting):
                         for output in (sink, webcam, server):
                             if output is not None:
                                 output.write(rendered.image)

@@ -60,9 +60,11 @@ BAKE_MAX_INTERVAL = 15
 BAKE_MIN_INTERVAL = 3
 #: Views remembered for that test (the oldest are forgotten): a few seconds of turning.
 BAKED_VIEWS_KEPT = 256
-#: Frames handed to the GL thread ahead of the one being returned by ``process_stream``: two keep
-#: both cores busy (``stream-cari bench``: 58–59 fps at one, 61–63 at two) for a frame more of latency.
-STREAM_DEPTH = 2
+#: Frames handed to the GL thread ahead of the one being returned by ``process_stream``. Two kept
+#: both cores busier, 3–7 % more frames a second (``stream-cari bench``: astronaut 68 against 67,
+#: video_retalking_2 62 against 60), for a frame more of latency: 3.1 frames from decoding to
+#: encoded against 2.1.
+STREAM_DEPTH = 1
 
 
 class LandmarkStage:

@@ -208,10 +208,12 @@ def test_bench_reports_every_stage_and_the_tps_ratio(tmp_path, astronaut_clip, f
         assert result["stages"][stage]["median_ms"] > 0, stage
     assert result["tps"]["naive_over_cached"] > 1 and result["tps"]["max_difference_cm"] < 1e-9
     # Each frame waits behind at most the frames the pipeline works ahead on (two) and its own.
-    latency = result["decode_to_output"]
-    assert 0 < latency["median_ms"] <= latency["p95_ms"]
-    assert latency["median_frames"] == pytest.approx(latency["median_ms"] * result["fps"] / 1e3)
-    assert latency["median_frames"] < 4
+    processed, encoded = result["decode_to_processed"], result["decode_to_output"]
+    for latency in (processed, encoded):
+        assert 0 < latency["median_ms"] <= latency["p95_ms"]
+        assert latency["median_frames"] == pytest.approx(latency["median_ms"] * result["fps"] / 1e3)
+    assert processed["median_ms"] < encoded["median_ms"], "encoding comes after the frame leaves the pipeline"
+    assert encoded["median_frames"] < 4
     # Eleven gaps between twelve output frames; the mean gap is the wall time's share per frame.
     interval = result["frame_interval"]
     assert 0 < interval["median_ms"] <= interval["p95_ms"]
