@@ -37,7 +37,7 @@ from stream_cari.vision.landmarks import use_one_opencv_thread
 from stream_cari.vision.tracking import FaceTracker, box_around
 from stream_cari.warp.caricature import CaricatureParams, caricature_sparse
 from stream_cari.warp.dense import DenseFaceBuilder
-from stream_cari.warp.texture import FaceTexture
+from stream_cari.warp.texture import FaceTexture, push_pull_fill
 
 #: Per-frame stages, in order, as the reports name them.
 STAGES = ("decode", "detect", "landmarks", "smoothing", "fit", "dense", "exaggerate", "tps", "texture", "render",
@@ -65,6 +65,10 @@ BAKED_VIEWS_KEPT = 256
 #: video_retalking_2 62 against 60), for a frame more of latency: 3.1 frames from decoding to
 #: encoded against 2.1.
 STREAM_DEPTH = 1
+#: A refresh of the texture's fill (eq. 11–12, about 6 ms) runs beside the GL thread and is taken
+#: this many drawn frames after it started, waited for if it is not done: a bake frame no longer
+#: pays for it, and the output does not depend on how the threads were scheduled.
+FILL_LAG_FRAMES = 2
 
 
 class LandmarkStage:
@@ -346,11 +350,15 @@ class RenderStage:
         self._background_picture = self._load_background(config)
         self._uploaded_texture = -1
         self.bakes = BakeSchedule()
+        self._fill_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stream-cari-fill")
         self.reset()
 
     def reset(self) -> None:
         """Forget the person's texture and the last avatar."""
         self.texture.reset()
+        # A fill still running is for the last person: it finishes and is dropped.
+        self._pending_fill: Future | None = None
+        self._draws_since_fill = 0
         self._last_avatar: np.ndarray | None = None
         self.bakes.reset()
         self._last: tuple[FitResult, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]] | None = None
@@ -362,7 +370,27 @@ class RenderStage:
         self.settings = settings
 
     def release(self) -> None:
+        self._fill_worker.shutdown(wait=True)
         self.renderer.release()
+
+    def _refresh_fill(self) -> None:
+        """Take a finished fill when its frame has come; start the next when one is due.
+
+        The first fill of a person is made at once: until it lands, the unseen
+        side of the head would be drawn black.
+        """
+        texture = self.texture
+        self._draws_since_fill += 1
+        if self._pending_fill is not None and self._draws_since_fill >= FILL_LAG_FRAMES:
+            texture.apply_fill(self._pending_fill.result())
+            self._pending_fill = None
+        if self._pending_fill is None and texture.fill_due():
+            inputs = texture.fill_inputs()
+            if texture.filled_once:
+                self._pending_fill = self._fill_worker.submit(push_pull_fill, *inputs)
+                self._draws_since_fill = 0
+            else:
+                texture.apply_fill(push_pull_fill(*inputs))
 
     def draw(self, job: DrawJob) -> RenderedFrame:
         """Bake (when due), update the texture and draw one frame."""
@@ -383,7 +411,8 @@ class RenderStage:
             seen = facing_camera(fitted_face_normals, fit.pose.rotation)
             self.texture.update(self.renderer.bake(frame.image, job.fitted, fitted_normals, fit.pose, seen))
         self.bakes.record(bake, fit.pose.rotation, fit.expression)
-        atlas = self.texture.texture()
+        self._refresh_fill()
+        atlas = self.texture.current()
         if self.texture.version != self._uploaded_texture:
             self.renderer.set_texture(atlas)
             self._uploaded_texture = self.texture.version

@@ -66,3 +66,29 @@ def test_never_seen_texels_are_filled_and_reset_forgets():
     np.testing.assert_allclose(texture.texture()[5, 15], SKIN_RGB, atol=2)
     texture.reset()
     assert not texture.texture().any()
+
+
+def test_a_fill_taken_late_leaves_what_was_seen_meanwhile():
+    inner = np.zeros((16, 16), bool)
+    inner[:, :4] = True
+    left = np.s_[:, :8]
+    now, late = FaceTexture(inner), FaceTexture(inner)
+    for texture in (now, late):
+        texture.update(observation((16, 16), SKIN_RGB, 0.3, np.s_[:, :2]))
+        texture.texture()  # the first fill
+        texture.update(observation((16, 16), SKIN_RGB, 0.5, left))
+        assert texture.fill_due(), "a sixth of the texels changed"
+    inputs = late.fill_inputs()
+    assert not late.fill_due(), "a started fill is not due again"
+    np.testing.assert_array_equal(inputs[1][:, :8], True)
+    # Texels 8-11 come into view before the fill started above is taken.
+    seen_later = observation((16, 16), (200, 150, 90), 0.9, np.s_[:, 8:12])
+    for texture in (now, late):
+        texture.update(seen_later)
+    late.apply_fill(push_pull_fill(*inputs))
+    result = late.current()
+    np.testing.assert_array_equal(result[:, 8:12], np.broadcast_to((200, 150, 90), (16, 4, 3)))
+    np.testing.assert_array_equal(result[:, :8], np.broadcast_to(SKIN_RGB, (16, 8, 3)))
+    # The unseen side is filled from skin, as a fill made now would be (near enough).
+    np.testing.assert_allclose(result[:, 12:], now.texture()[:, 12:], atol=40)
+    assert (result[:, 12:] > 0).all()

@@ -187,10 +187,55 @@ class FaceTexture:
         self._changed_since_fill += replaced.size
         return int(replaced.size)
 
+    @property
+    def filled_once(self) -> bool:
+        """Whether the unseen texels have been filled at least once since the last reset."""
+        return self._filled_once
+
+    def fill_due(self) -> bool:
+        """Whether the fill (eq. 11–12) should be refreshed (see ``FILL_INTERVAL``)."""
+        due = (self._updates_since_fill >= FILL_INTERVAL
+               or self._changed_since_fill > FILL_CHANGE_FRACTION * self._inner.size
+               or not self._filled_once)
+        return bool(due and self._trusted.any())
+
+    def fill_inputs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of what the fill reads, for :func:`push_pull_fill`; the fill counts as started.
+
+        Returns
+        -------
+        colour : ndarray, shape (H, W, 3), float32
+        known : ndarray, shape (H, W), bool
+        """
+        height, width = self.inner_face.shape
+        self._updates_since_fill = 0
+        self._changed_since_fill = 0
+        return self.colour.reshape(height, width, 3).copy(), self._trusted.reshape(height, width).copy()
+
+    def apply_fill(self, filled: np.ndarray) -> None:
+        """Take a fill computed from :meth:`fill_inputs`, perhaps a few updates ago.
+
+        Only the texels not trusted now take it: the trusted ones show their
+        latest colour already, including any seen since the fill's inputs
+        were taken.
+
+        Parameters
+        ----------
+        filled : ndarray, shape (H, W, 3), float32
+        """
+        unknown = ~self._trusted
+        self._output[unknown] = np.clip(filled.reshape(-1, 3)[unknown], 0, 255).astype(np.uint8)
+        self.version += 1
+        self._filled_once = True
+
+    def current(self) -> np.ndarray:
+        """The texture as it is, without refreshing the fill; (H, W, 3) uint8 RGB, bottom row first, a view."""
+        return self._output.reshape(*self.inner_face.shape, 3)
+
     def texture(self) -> np.ndarray:
         """The texture to render: seen skin and inner face as kept, the rest filled.
 
-        The fill (eq. 11–12) is refreshed when due (see ``FILL_INTERVAL``);
+        The fill (eq. 11–12) is refreshed here when due (see ``FILL_INTERVAL``);
         between refreshes the kept texels still show their latest colour.
 
         Returns
@@ -198,15 +243,6 @@ class FaceTexture:
         ndarray, shape (H, W, 3), uint8
             RGB, bottom row first (GL order). A view of internal state: copy it to keep it.
         """
-        due = (self._updates_since_fill >= FILL_INTERVAL
-               or self._changed_since_fill > FILL_CHANGE_FRACTION * self._inner.size
-               or not self._filled_once)
-        if due and self._trusted.any():
-            height, width = self.inner_face.shape
-            filled = push_pull_fill(self.colour.reshape(height, width, 3), self._trusted.reshape(height, width))
-            self._output[:] = np.clip(filled.reshape(-1, 3), 0, 255).astype(np.uint8)
-            self.version += 1
-            self._updates_since_fill = 0
-            self._changed_since_fill = 0
-            self._filled_once = True
-        return self._output.reshape(*self.inner_face.shape, 3)
+        if self.fill_due():
+            self.apply_fill(push_pull_fill(*self.fill_inputs()))
+        return self.current()
