@@ -261,7 +261,9 @@ class PipelineConfig:
 class DrawJob:
     """What the front of the pipeline hands the render stage for one frame.
 
-    ``fit`` is falsy when there is no face; the meshes are then None.
+    ``fit`` is falsy when there is no face; the meshes are then None. ``normals`` are the
+    caricature's vertex and drawn-triangle normals, made on the front's thread: the GL thread
+    is the longer of the two.
     """
 
     frame: Frame
@@ -272,6 +274,7 @@ class DrawJob:
     settings: RenderConfig
     stage_ms: dict[str, float]
     reason: str = ""
+    normals: tuple[np.ndarray, np.ndarray] | None = None
 
 
 class BakeSchedule:
@@ -402,9 +405,6 @@ class RenderStage:
             # A new person: their texture starts empty (filled from what the first bake sees).
             self.reset()
         start = time.perf_counter()
-        normals = self.normals.with_faces(job.caricature)
-        timings["dense"] = timings.get("dense", 0.0) + (time.perf_counter() - start) * 1e3
-        start = time.perf_counter()
         bake = self.bakes.due(fit.pose.rotation, fit.expression)
         if bake:
             fitted_normals, fitted_face_normals = self.normals.with_faces(job.fitted)
@@ -417,7 +417,7 @@ class RenderStage:
             self.renderer.set_texture(atlas)
             self._uploaded_texture = self.texture.version
         timings["texture"] = (time.perf_counter() - start) * 1e3
-        self._last = (fit, job.fitted, job.caricature, normals)
+        self._last = (fit, job.fitted, job.caricature, job.normals)
         image = self.draw_again(frame, job.settings)
         timings["render"] = self.renderer.last_draw_ms
         timings["readback"] = self.renderer.last_readback_ms
@@ -661,4 +661,7 @@ class Pipeline:
         self._track_id = result.face.track_id
         fitted, caricature = self.caricature(fit)
         timings.update(self.caricature.last_ms)
-        return DrawJob(frame, fit, fitted, caricature, new_track, settings, timings)
+        start = time.perf_counter()
+        normals = self._render.normals.with_faces(caricature)
+        timings["dense"] = timings.get("dense", 0.0) + (time.perf_counter() - start) * 1e3
+        return DrawJob(frame, fit, fitted, caricature, new_track, settings, timings, normals=normals)
