@@ -31,6 +31,12 @@ from stream_cari.model.sparse import ORGANS, SPARSE_POINT_COUNT
 #: The paper's threshold: 20 % of the largest difference on each axis.
 THRESHOLD_FRACTION = 0.2
 THRESHOLD_RULES = ("symmetric", "positive")
+#: The organs' points one organ after another, where each organ starts, and each point's organ:
+#: eq. 16's per-organ steps as whole-array operations (a loop over the seven cost 0.4 ms a frame).
+_ORGAN_POINTS = np.concatenate(list(ORGANS.values()))
+_ORGAN_SIZES = np.array([len(points) for points in ORGANS.values()])
+_ORGAN_STARTS = np.concatenate([[0], np.cumsum(_ORGAN_SIZES)[:-1]])
+_ORGAN_OF_POINT = np.repeat(np.arange(len(ORGANS)), _ORGAN_SIZES)
 #: Presets of the local weight w (eq. 16).
 STYLES = {"global": 0.0, "local": 1.0, "balanced": 0.5}
 
@@ -121,7 +127,11 @@ def passes_threshold(difference: np.ndarray, threshold: str) -> np.ndarray:
 
     ``"symmetric"`` tests |D| > T, ``"positive"`` D > T as printed; (n, 3) → (n, 3) bool.
     """
-    limit = THRESHOLD_FRACTION * np.abs(difference).max(axis=0)
+    return _passes(difference, THRESHOLD_FRACTION * np.abs(difference).max(axis=0), threshold)
+
+
+def _passes(difference: np.ndarray, limit: np.ndarray, threshold: str) -> np.ndarray:
+    """The threshold rule for limits given per axis (3,) or per point and axis (n, 3)."""
     return np.abs(difference) > limit if threshold == "symmetric" else difference > limit
 
 
@@ -143,8 +153,15 @@ def caricature_sparse(mean: np.ndarray, person: np.ndarray, params: CaricaturePa
             raise ValueError(f"{name} must have shape ({SPARSE_POINT_COUNT}, 3), got {points.shape}")
     strengths = params.point_strengths()
     global_shape = exaggerate_difference(mean, person, strengths, params.threshold)
-    local_shape = person.copy()
-    for points in ORGANS.values():
-        organ_mean = mean[points] - mean[points].mean(axis=0) + person[points].mean(axis=0)
-        local_shape[points] = exaggerate_difference(organ_mean, person[points], strengths[points], params.threshold)
+    # Each organ: the mean organ moved onto the person's organ centroid, its difference exaggerated
+    # past the organ's own threshold.
+    organ_mean, organ_person = mean[_ORGAN_POINTS], person[_ORGAN_POINTS]
+    centroid_shift = (np.add.reduceat(organ_person - organ_mean, _ORGAN_STARTS, axis=0)
+                      / _ORGAN_SIZES[:, None])[_ORGAN_OF_POINT]
+    organ_mean = organ_mean + centroid_shift
+    difference = organ_person - organ_mean
+    limit = THRESHOLD_FRACTION * np.maximum.reduceat(np.abs(difference), _ORGAN_STARTS, axis=0)[_ORGAN_OF_POINT]
+    exaggerated = organ_mean + (1.0 + strengths[_ORGAN_POINTS, None]) * difference
+    local_shape = np.empty_like(person)
+    local_shape[_ORGAN_POINTS] = np.where(_passes(difference, limit, params.threshold), exaggerated, organ_person)
     return (1.0 - params.local_weight) * global_shape + params.local_weight * local_shape
