@@ -80,6 +80,7 @@ def drawn_box(pose: Pose, vertices: np.ndarray, margin_cm: float,
 
 
 def _inside(box: tuple[int, int, int, int], outer: tuple[int, int, int, int] | None) -> bool:
+    """Whether pixel box ``box`` (x0, y0, x1, y1) lies within ``outer`` (False for no outer box)."""
     return outer is not None and outer[0] <= box[0] and outer[1] <= box[1] and box[2] <= outer[2] and box[3] <= outer[3]
 
 

@@ -1,10 +1,11 @@
-"""The GL calls that wait, made without holding Python's GIL.
+"""The GL calls that wait or copy, made without holding Python's GIL.
 
 moderngl holds the GIL for the whole of every call. On a software
 rasteriser two calls take most of a frame: a draw (llvmpipe shades the
 vertices and bins the triangles in the calling thread) and the finish that
-waits for its rasteriser threads. Held, they stall the thread that tracks and
-fits the next frame; made through ctypes, which releases the GIL for every
+waits for its rasteriser threads; the frame box's upload and read-back take
+another millisecond or so. Held, they stall the thread that tracks and fits
+the next frame; made through ctypes, which releases the GIL for every
 foreign call, they let it run. Everything else (resources, uniforms, state)
 stays with moderngl; these act on the context current in the calling thread.
 """

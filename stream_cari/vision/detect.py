@@ -256,7 +256,10 @@ class FaceDetector:
             self._near = BlazeFaceDetector(config, SHORT_RANGE)
             self._far = BlazeFaceDetector(config, FULL_RANGE)
         self._haar = HaarDetector(config)
+        # Video's fallback runs on a worker with a cascade of its own (a still image's call may run the
+        # other one meanwhile); both are made when first needed.
         self._haar_worker: ThreadPoolExecutor | None = None
+        self._background_cascade: HaarDetector | None = None
         self.reset()
 
     def reset(self) -> None:
@@ -277,7 +280,6 @@ class FaceDetector:
         if self._haar_pending is None and (self._frames_missed - 1) % HAAR_FALLBACK_INTERVAL == 0:
             if self._haar_worker is None:
                 self._haar_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stream-cari-haar")
-                # A cascade of its own: a still image's call may run the other one meanwhile.
                 self._background_cascade = HaarDetector(self.config)
             # A copy: the caller may reuse the frame's buffer while the cascade reads it.
             self._haar_pending = self._haar_worker.submit(self._background_cascade.detect, image_bgr.copy())
