@@ -101,16 +101,20 @@ class CaricatureParams:
         return strengths
 
 
-def exaggerate_difference(mean: np.ndarray, person: np.ndarray, strengths: np.ndarray, threshold: str) -> np.ndarray:
+def exaggerate_difference(mean: np.ndarray, person: np.ndarray, strengths: np.ndarray, threshold: str,
+                          limit: np.ndarray | None = None) -> np.ndarray:
     """Eq. 13–15 on one point set: push coordinates whose difference passes the threshold.
 
     Parameters
     ----------
     mean, person : ndarray, shape (n, 3)
-        S_a and S_p (or an organ of each, centroid-aligned), cm.
+        S_a and S_p (or organs of each, centroid-aligned), cm.
     strengths : ndarray, shape (n,)
         b − 1 per point.
     threshold : {"symmetric", "positive"}
+    limit : ndarray, shape (3,) or (n, 3), optional
+        The threshold T per axis, or per point and axis (each organ's own);
+        default: 20 % of this set's largest |difference| on each axis.
 
     Returns
     -------
@@ -118,8 +122,10 @@ def exaggerate_difference(mean: np.ndarray, person: np.ndarray, strengths: np.nd
         S_a + b D where the difference passes, S_p elsewhere.
     """
     difference = person - mean
+    if limit is None:
+        limit = THRESHOLD_FRACTION * np.abs(difference).max(axis=0)
     exaggerated = mean + (1.0 + strengths[:, None]) * difference
-    return np.where(passes_threshold(difference, threshold), exaggerated, person)
+    return np.where(_passes(difference, limit, threshold), exaggerated, person)
 
 
 def passes_threshold(difference: np.ndarray, threshold: str) -> np.ndarray:
@@ -159,9 +165,9 @@ def caricature_sparse(mean: np.ndarray, person: np.ndarray, params: CaricaturePa
     centroid_shift = (np.add.reduceat(organ_person - organ_mean, _ORGAN_STARTS, axis=0)
                       / _ORGAN_SIZES[:, None])[_ORGAN_OF_POINT]
     organ_mean = organ_mean + centroid_shift
-    difference = organ_person - organ_mean
-    limit = THRESHOLD_FRACTION * np.maximum.reduceat(np.abs(difference), _ORGAN_STARTS, axis=0)[_ORGAN_OF_POINT]
-    exaggerated = organ_mean + (1.0 + strengths[_ORGAN_POINTS, None]) * difference
+    limit = THRESHOLD_FRACTION * np.maximum.reduceat(np.abs(organ_person - organ_mean), _ORGAN_STARTS,
+                                                      axis=0)[_ORGAN_OF_POINT]
     local_shape = np.empty_like(person)
-    local_shape[_ORGAN_POINTS] = np.where(_passes(difference, limit, params.threshold), exaggerated, organ_person)
+    local_shape[_ORGAN_POINTS] = exaggerate_difference(organ_mean, organ_person, strengths[_ORGAN_POINTS],
+                                                       params.threshold, limit)
     return (1.0 - params.local_weight) * global_shape + params.local_weight * local_shape
