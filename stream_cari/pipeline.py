@@ -14,6 +14,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
+from contextlib import nullcontext
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
@@ -139,16 +140,21 @@ class FitStage:
         Default: :func:`stream_cari.assets.load_face_model`.
     smoothing : SmoothingConfig
         ``enabled=False`` passes pose and expression through as fitted.
+    limit_blas : bool
+        Hold BLAS to one thread during each fit (OpenBLAS's threads only
+        wait on a 100-column problem). False when the caller already holds
+        the limit around whole frames, as :class:`Pipeline` does: setting it
+        costs about 20 µs a call.
     """
 
     def __init__(self, config: FitConfig = FitConfig(), face_model: FaceModel | None = None,
-                 smoothing: SmoothingConfig = SmoothingConfig()) -> None:
+                 smoothing: SmoothingConfig = SmoothingConfig(), limit_blas: bool = True) -> None:
         self.face_model = face_model or load_face_model()
         self.sparse_model = SparseModel.from_face_model(self.face_model)
         self.fitter = MorphableFitter(self.sparse_model, config)
         self.smoothing = smoothing
         self.smoother = PoseExpressionSmoother(smoothing)
-        self._blas = ThreadpoolController()
+        self._blas = ThreadpoolController() if limit_blas else None
         self._track_id: int | None = None
         self.last_fit_ms = 0.0
 
@@ -169,7 +175,7 @@ class FitStage:
                 self.fitter.reset()
                 self.smoother.reset()
                 self._track_id = face.track_id
-            with self._blas.limit(limits=1, user_api="blas"):
+            with self._blas.limit(limits=1, user_api="blas") if self._blas else nullcontext():
                 fit = self.fitter.fit(face.sparse60, accumulate=accumulate)
                 if fit and self.smoothing.enabled:
                     fit = self._smoothed(fit, timestamp_s)
@@ -508,7 +514,8 @@ class Pipeline:
         self.config = config
         use_one_opencv_thread()
         self.landmarks = LandmarkStage(config.tracking)
-        self.fit = FitStage(config.fit, face_model, config.tracking.smoothing)
+        # Every entry point below holds BLAS to one thread around its whole frame.
+        self.fit = FitStage(config.fit, face_model, config.tracking.smoothing, limit_blas=False)
         model = self.fit.face_model
         self._blas = ThreadpoolController()
         self._gl = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stream-cari-gl")

@@ -55,6 +55,28 @@ def test_nearest_rotation_fixes_a_reflection():
     assert np.linalg.det(rotation) == pytest.approx(1.0)
 
 
+def svd_nearest_rotation(matrix):
+    u, _, vt = np.linalg.svd(matrix)
+    return u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+
+
+@pytest.mark.parametrize("noise", [0.0, 1e-6, 1e-3, 0.05, 0.3])
+def test_nearest_rotation_equals_the_svd_solution(noise):
+    # The Newton iteration for near rotations, the SVD for the rest: the same answer either way.
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        matrix = rotation_from_euler(*rng.uniform(-170, 170, 3)) + rng.normal(0.0, noise, (3, 3))
+        rotation = nearest_rotation(matrix)
+        np.testing.assert_allclose(rotation, svd_nearest_rotation(matrix), atol=1e-12)
+        np.testing.assert_allclose(rotation @ rotation.T, np.eye(3), atol=1e-12)
+
+
+def test_nearest_rotation_of_a_singular_matrix_is_a_rotation():
+    rotation = nearest_rotation(np.diag([1.0, 1.0, 0.0]))
+    np.testing.assert_allclose(rotation @ rotation.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(rotation) == pytest.approx(1.0)
+
+
 def test_zero_weights_drop_points():
     points = cloud(3)
     truth = Pose(rotation_from_euler(15, 5, 0), np.array([50.0, 60.0]), 8.0)

@@ -98,8 +98,42 @@ def rotation_from_vector(rotation_vector: np.ndarray) -> np.ndarray:
     ])
 
 
+#: Newton steps of :func:`nearest_rotation` before it gives up and uses the SVD.
+POLAR_NEWTON_STEPS = 8
+
+
 def nearest_rotation(matrix: np.ndarray) -> np.ndarray:
-    """The rotation closest to ``matrix`` in Frobenius norm (SVD, determinant +1)."""
+    """The rotation closest to ``matrix`` in Frobenius norm, (3, 3) → (3, 3).
+
+    For a matrix near a rotation (a smoothed one, every frame) Newton's
+    iteration for the polar factor, X ← (X + X⁻ᵀ)/2 (Higham 1986), converges
+    quadratically to the same rotation as the SVD, in scalar arithmetic: the
+    SVD's per-call cost is ten times the 3 × 3 work. Anything else (a
+    reflection, a singular or far-off matrix) takes the SVD, determinant +1.
+    """
+    a, b, c, d, e, f, g, h, i = np.asarray(matrix, np.float64).reshape(-1).tolist()
+    for _ in range(POLAR_NEWTON_STEPS):
+        # X⁻ᵀ = cofactor(X) / det(X).
+        ca, cb, cc = e * i - f * h, f * g - d * i, d * h - e * g
+        cd, ce, cf = c * h - b * i, a * i - c * g, b * g - a * h
+        cg, ch, ci = b * f - c * e, c * d - a * f, a * e - b * d
+        determinant = a * ca + b * cb + c * cc
+        if not determinant > 1e-6:
+            break
+        k = 1.0 / determinant
+        change = max(abs(a - ca * k), abs(b - cb * k), abs(c - cc * k), abs(d - cd * k), abs(e - ce * k),
+                     abs(f - cf * k), abs(g - cg * k), abs(h - ch * k), abs(i - ci * k))
+        a, b, c = 0.5 * (a + ca * k), 0.5 * (b + cb * k), 0.5 * (c + cc * k)
+        d, e, f = 0.5 * (d + cd * k), 0.5 * (e + ce * k), 0.5 * (f + cf * k)
+        g, h, i = 0.5 * (g + cg * k), 0.5 * (h + ch * k), 0.5 * (i + ci * k)
+        # The step is half the distance between X and X⁻ᵀ, and the error after it is of the order
+        # of that distance squared: below 1e-8 the result is a rotation to rounding.
+        if change <= 1e-8:
+            return np.array([[a, b, c], [d, e, f], [g, h, i]])
+    return _nearest_rotation_svd(matrix)
+
+
+def _nearest_rotation_svd(matrix: np.ndarray) -> np.ndarray:
     u, _, vt = np.linalg.svd(matrix)
     fix = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
     return u @ fix @ vt

@@ -196,7 +196,9 @@ class MorphableFitter:
     @property
     def identity_estimate(self) -> np.ndarray:
         """The identity the accumulated evidence alone gives; shape (100,)."""
-        estimate = cholesky_solve(cholesky(self._normal + np.eye(self._rhs.size)), self._rhs)
+        posterior = self._normal.copy()
+        posterior.flat[:: self._rhs.size + 1] += 1.0
+        estimate = cholesky_solve(cholesky(posterior), self._rhs)
         return np.clip(estimate, -self.config.identity_limit, self.config.identity_limit)
 
     def shape(self, identity: np.ndarray, expression: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:

@@ -122,7 +122,8 @@ def solve_box_qp(hessian: np.ndarray, linear: np.ndarray, lower: np.ndarray, upp
             # Predict the active sets from x and the multiplier estimate (the gradient).
             new_lower = gradient - diagonal * (x - lower) > 0
             new_upper = gradient + diagonal * (upper - x) < 0
-            settled = np.array_equal(new_lower, at_lower) and np.array_equal(new_upper & ~new_lower, at_upper)
+            # XOR of the boolean sets: np.array_equal's checks cost more than comparing 50 flags.
+            settled = not ((new_lower ^ at_lower).any() or ((new_upper & ~new_lower) ^ at_upper).any())
             if step > 0 and settled:
                 return x
         at_lower, at_upper = new_lower, new_upper & ~new_lower
