@@ -18,6 +18,22 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 RESULTS_DIR = REPO_ROOT / "benchmarks" / "results"
 
 
+def similarity_aligned(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """``source`` moved by the least-squares similarity onto ``target`` (Umeyama 1991)."""
+    source_mean, target_mean = source.mean(0), target.mean(0)
+    a, b = source - source_mean, target - target_mean
+    u, singular, vt = np.linalg.svd(a.T @ b)
+    fix = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    rotation = (u @ fix @ vt).T
+    scale = float((singular * np.diag(fix)).sum() / (a ** 2).sum())
+    return scale * a @ rotation.T + target_mean
+
+
+def aligned_error_mm(estimate: np.ndarray, truth: np.ndarray) -> float:
+    """Mean point distance after aligning ``estimate`` onto ``truth`` (both cm), in mm."""
+    return float(np.linalg.norm(similarity_aligned(estimate, truth) - truth, axis=1).mean() * 10.0)
+
+
 def shared_dir() -> Path:
     """The test-data folder: ``$STREAM_CARI_SHARED``, default ``../shared`` beside the repo."""
     return Path(os.environ.get(SHARED_ENV, REPO_ROOT.parent / "shared"))

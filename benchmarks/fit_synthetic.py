@@ -28,7 +28,7 @@ import numpy as np
 from scipy.interpolate import RBFInterpolator
 from threadpoolctl import threadpool_limits
 
-from benchmarks.common import write_json
+from benchmarks.common import aligned_error_mm, write_json
 from stream_cari.assets import load_drawn_mesh, load_face_model
 from stream_cari.config import FitConfig, RenderConfig
 from stream_cari.fitting.camera import Pose, estimate_pose, rotation_from_euler
@@ -42,21 +42,6 @@ from stream_cari.warp.dense import DenseFaceBuilder
 SCALE_PX_PER_CM = 20.0
 IMAGE_CENTRE = np.array([320.0, 240.0])
 NOISE_PX = (0.0, 1.0, 2.0)
-
-
-def similarity_aligned(source: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """``source`` moved by the least-squares similarity onto ``target`` (Umeyama 1991)."""
-    source_mean, target_mean = source.mean(0), target.mean(0)
-    a, b = source - source_mean, target - target_mean
-    u, singular, vt = np.linalg.svd(a.T @ b)
-    fix = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
-    rotation = (u @ fix @ vt).T
-    scale = float((singular * np.diag(fix)).sum() / (a ** 2).sum())
-    return scale * a @ rotation.T + target_mean
-
-
-def aligned_error_mm(estimate: np.ndarray, truth: np.ndarray) -> float:
-    return float(np.linalg.norm(similarity_aligned(estimate, truth) - truth, axis=1).mean() * 10.0)
 
 
 def rotation_error_deg(estimate: np.ndarray, truth: np.ndarray) -> float:

@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from benchmarks.fit_synthetic import similarity_aligned
+from benchmarks.common import similarity_aligned
 from stream_cari.config import FitConfig
 from stream_cari.fitting.camera import Pose, rotation_from_euler
 from stream_cari.fitting.morphable import MorphableFitter, projected_basis
