@@ -197,8 +197,9 @@ def refine_scale_translation(image_points: np.ndarray, model_points: np.ndarray,
     mean_rotated = weights @ rotated / total
     mean_image = weights @ image_points / total
     centred_r, centred_i = rotated - mean_rotated, image_points - mean_image
-    denominator = float(weights @ np.einsum("ij,ij->i", centred_r, centred_r))
-    scale = float(weights @ np.einsum("ij,ij->i", centred_r, centred_i)) / denominator if denominator > 0 else 0.0
+    weighted_r = centred_r * weights[:, None]
+    denominator = float(np.vdot(weighted_r, centred_r))
+    scale = float(np.vdot(weighted_r, centred_i)) / denominator if denominator > 0 else 0.0
     if scale <= 0.0:
         raise ValueError("degenerate correspondences: no positive scale fits the points")
     return Pose(rotation=rotation, translation=mean_image - scale * mean_rotated, scale=scale)

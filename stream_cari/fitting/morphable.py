@@ -367,10 +367,12 @@ class MorphableFitter:
         previous_pose, rows, identity = self._previous
         expression = self._last_expression
         shape = self.shape(identity, expression)
-        pose = refine_scale_translation(targets, shape[rows], previous_pose.rotation, valid.astype(np.float64))
-        if median(image_distances(pose, shape[rows], targets)[valid]) > WARM_START_MAX_CM * pose.scale:
+        points = shape[rows]
+        pose = refine_scale_translation(targets, points, previous_pose.rotation, valid.astype(np.float64))
+        error = image_distances(pose, points, targets)
+        if median(error[valid]) > WARM_START_MAX_CM * pose.scale:
             return None
-        weights = self._robust_weights(targets, valid, pose, shape[rows])
+        weights = self._robust_weights(targets, valid, pose, points, error)
         return pose, rows, identity, expression, shape, weights
 
     def _designs(self, targets, weights, pose, rows):
@@ -497,9 +499,10 @@ class MorphableFitter:
             raise ValueError("the paper's solution gives the mean face no weight")
         return np.clip(samples.T @ combination / mean_weight, -self.config.identity_limit, self.config.identity_limit)
 
-    def _robust_weights(self, targets, valid, pose, shape) -> np.ndarray:
-        """Huber weights from the reprojection error; 0 for missing landmarks."""
-        error = image_distances(pose, shape, targets)
+    def _robust_weights(self, targets, valid, pose, shape, error=None) -> np.ndarray:
+        """Huber weights from the reprojection error (given, or of ``shape`` at ``pose``); 0 for missing landmarks."""
+        if error is None:
+            error = image_distances(pose, shape, targets)
         scale = max(MAD_TO_SIGMA * median(error[valid]), ROBUST_SCALE_FLOOR_PX)
         threshold = self.config.robust_threshold * scale
         weights = np.minimum(1.0, threshold / np.maximum(error, 1e-12))

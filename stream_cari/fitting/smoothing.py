@@ -73,7 +73,9 @@ class OneEuroFilter:
         dt = max(timestamp_s - self._time, 1e-3)
         self._time = timestamp_s
         config = self.config
-        raw_speed = float(np.linalg.norm(points - self._value, axis=1).mean()) / (dt * max(scale, 1e-9))
+        # Row lengths by hand: np.linalg.norm's axis handling costs more than the arithmetic on 12–53 rows.
+        offset = points - self._value
+        raw_speed = float(np.sqrt((offset * offset).sum(axis=1)).mean()) / (dt * max(scale, 1e-9))
         alpha_d = smoothing_factor(config.derivative_cutoff_hz, dt)
         self._speed = alpha_d * raw_speed + (1.0 - alpha_d) * self._speed
         cutoff = config.min_cutoff_hz + config.beta * self._speed
