@@ -182,6 +182,9 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if not rows:
+        print("error: no face was tracked in the embedded clips' frames to render", file=sys.stderr)
+        return 1
     for row in rows:
         print(f"{Path(row['photo']).name}: reprojection {row['reprojection_px']:.2f} px")
         print_row("fit", row["fit"])
