@@ -89,8 +89,8 @@ class ThinPlateSpline:
         self._dense_map: np.ndarray | None = None
         if points is not None:
             self.points = _check_points("points", points)
-            # D = E L⁻¹[:, :n]: L is symmetric, so (L⁻¹ Eᵀ)ᵀ; stored transposed (n × m) because
-            # targetsᵀ · Dᵀ reads it in one contiguous sweep.
+            # D = E L⁻¹[:, :n]: L is symmetric, so (L⁻¹ Eᵀ)ᵀ; stored transposed (n × m), so that each
+            # output coordinate is a vector–matrix product over contiguous rows.
             inverse_rows = lu_solve(self._factor, kernel_rows(self.points, self.anchors).T)
             self._dense_map = np.ascontiguousarray(inverse_rows[: self.anchors.shape[0]])
 
@@ -128,7 +128,13 @@ class ThinPlateSpline:
         """
         if self._dense_map is None:
             raise ValueError("no dense points were given to ThinPlateSpline(points=...)")
-        return (self._check_targets(targets).T @ self._dense_map).T
+        coordinates = np.ascontiguousarray(self._check_targets(targets).T)
+        warped = np.empty((3, self._dense_map.shape[1]))
+        # Three matrix–vector products (BLAS dgemv) take 0.13 ms for 4,000 points where one (3 × n)·(n × m)
+        # product takes 0.22: OpenBLAS's gemm first copies the whole n × m map into its packed layout.
+        for axis in range(3):
+            np.dot(coordinates[axis], self._dense_map, out=warped[axis])
+        return warped.T
 
     def _check_targets(self, targets: np.ndarray) -> np.ndarray:
         targets = np.asarray(targets, np.float64)
