@@ -37,6 +37,16 @@ def test_image_convention_is_pinned():
     np.testing.assert_array_equal(projected, [[100, 50], [102, 50], [100, 48], [100, 50]])
 
 
+def test_projection_is_s_pi_r_x_plus_t_and_its_matrix_cannot_be_changed():
+    pose = Pose(rotation_from_euler(20, -8, 3), np.array([40.0, 30.0]), 3.5)
+    points = cloud(3, 10)
+    flip = np.diag([1.0, -1.0, 1.0])[:2]
+    np.testing.assert_allclose(pose.project(points), pose.scale * (flip @ pose.rotation @ points.T).T + pose.translation,
+                               atol=1e-12)
+    with pytest.raises(ValueError, match="read-only"):
+        pose.projection_matrix()[0, 0] = 0.0
+
+
 def test_positive_yaw_turns_the_face_towards_image_right():
     nose = np.array([[0.0, 0.0, 10.0]])
     pose = Pose(rotation_from_euler(30, 0, 0), np.zeros(2), 1.0)

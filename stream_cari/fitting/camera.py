@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -47,11 +48,18 @@ class Pose:
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """Image positions of model points; (N, 3) cm → (N, 2) pixels, y down."""
-        return self.scale * (np.asarray(points, np.float64) @ self.rotation.T) @ FLIP_Y.T + self.translation
+        return np.asarray(points, np.float64) @ self._linear.T + self.translation
 
     def projection_matrix(self) -> np.ndarray:
-        """``s Π R``, shape (2, 3): the linear part of :meth:`project`."""
-        return self.scale * FLIP_Y @ self.rotation
+        """``s Π R``, shape (2, 3): the linear part of :meth:`project` (read-only)."""
+        return self._linear
+
+    @cached_property
+    def _linear(self) -> np.ndarray:
+        # A fit projects through one pose half a dozen times a frame: s Π R once, then one product each.
+        linear = self.scale * FLIP_Y @ self.rotation
+        linear.flags.writeable = False
+        return linear
 
     def euler_degrees(self) -> tuple[float, float, float]:
         """Yaw (about y), pitch (about x) and roll (about z), degrees.
