@@ -8,7 +8,7 @@ import pytest
 from benchmarks.common import similarity_aligned
 from stream_cari.config import FitConfig
 from stream_cari.fitting.camera import Pose, rotation_from_euler
-from stream_cari.fitting.morphable import MorphableFitter, projected_basis
+from stream_cari.fitting.morphable import MorphableFitter, image_residual, projected_basis
 from stream_cari.model.sparse import SLIDING_CONTOUR, SPARSE_POINT_COUNT
 
 
@@ -84,7 +84,7 @@ def test_paper_eq6_is_singular_with_200_samples(sparse_model):
     samples = sparse_model.sample_faces(200)
     assert samples.shape == (200, SPARSE_POINT_COUNT, 3)
     # S: one column per sample face, its orthographic projection (eq. 2): 120 rows.
-    design = projected_basis(samples.transpose(1, 2, 0), pose)
+    design = projected_basis(samples.transpose(2, 1, 0), pose)
     assert design.shape == (2 * SPARSE_POINT_COUNT, 200)
     normal = design.T @ design
     assert np.linalg.matrix_rank(normal) <= 2 * SPARSE_POINT_COUNT < normal.shape[0]
@@ -163,6 +163,32 @@ def test_identity_evidence_accumulates_and_resets(sparse_model):
     assert identity_error(last.identity) < 0.8 * np.mean(single_errors)
     fitter.reset()
     assert fitter.frames_accumulated == 0 and not np.any(fitter.identity_estimate)
+
+
+def test_identity_evidence_from_the_whole_face_equals_the_direct_normal_equations(sparse_model):
+    # The evidence is built from the residual of the face with its identity and corrected by Aα; the
+    # direct form builds the residual to mean + Cβ and the weighted design row by row.
+    identity, expression, pose = synthetic(sparse_model, seed=8)
+    fitter = MorphableFitter(sparse_model)
+    rows = fitter.silhouette_rows(pose, fitter.shape(identity, expression))
+    targets = fitter.project_landmarks(pose, identity, expression) + np.random.default_rng(8).normal(0, 2.0, (60, 2))
+    weights = np.random.default_rng(9).uniform(0.2, 1.0, 60)
+    residual = image_residual(pose, fitter.shape(identity, expression, rows), targets)
+    normal, rhs = fitter._identity_evidence(residual, weights, pose, rows, identity)
+
+    sigma = FitConfig().landmark_sigma_cm
+    linear = (np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]) @ pose.rotation)
+    base = fitter.shape(np.zeros_like(identity), expression, rows)
+    design, direct_residual = [], []
+    for point, row in enumerate(rows):
+        projected = linear @ sparse_model.identity[:, row].T
+        offset = (targets[point] - pose.project(base[point][None])[0]) / pose.scale
+        for axis in range(2):
+            design.append(np.sqrt(weights[point]) / sigma * projected[axis])
+            direct_residual.append(np.sqrt(weights[point]) / sigma * offset[axis])
+    design, direct_residual = np.array(design), np.array(direct_residual)
+    np.testing.assert_allclose(normal, design.T @ design, rtol=1e-10, atol=1e-8)
+    np.testing.assert_allclose(rhs, design.T @ direct_residual, rtol=1e-10, atol=1e-8)
 
 
 def test_a_video_solves_the_identity_every_interval_and_it_still_settles(sparse_model):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
-from stream_cari.fitting.qp import solve_box_qp
+from stream_cari.fitting.qp import add_to_diagonal, clip, solve_box_qp
 
 
 def problem(seed, rows=120, columns=53):
@@ -49,3 +49,24 @@ def test_bad_arguments_are_named():
         solve_box_qp(np.eye(3), np.zeros(4), np.zeros(4), np.ones(4))
     with pytest.raises(ValueError, match="lower"):
         solve_box_qp(np.eye(2), np.zeros(2), np.ones(2), np.zeros(2))
+
+
+def test_add_to_diagonal_touches_only_its_range_and_refuses_a_copy():
+    matrix = np.arange(25.0).reshape(5, 5)
+    expected = matrix.copy()
+    expected[[1, 2, 3], [1, 2, 3]] += 0.5
+    add_to_diagonal(matrix, 0.5, start=1, stop=4)
+    np.testing.assert_array_equal(matrix, expected)
+    add_to_diagonal(matrix, 1.0)
+    np.testing.assert_array_equal(np.diag(matrix), np.diag(expected) + 1.0)
+    with pytest.raises(ValueError, match="C-contiguous"):
+        add_to_diagonal(np.zeros((6, 6))[::2, ::2], 1.0)
+    with pytest.raises(ValueError, match="square"):
+        add_to_diagonal(np.zeros((3, 4)), 1.0)
+
+
+def test_clip_equals_numpy_clip():
+    values = np.random.default_rng(0).normal(size=50)
+    lower, upper = np.full(50, -0.5), np.linspace(0.0, 1.0, 50)
+    np.testing.assert_array_equal(clip(values, lower, upper), np.clip(values, lower, upper))
+    np.testing.assert_array_equal(clip(values, -0.2, 0.3), np.clip(values, -0.2, 0.3))

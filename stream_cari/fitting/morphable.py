@@ -55,7 +55,7 @@ import numpy as np
 from stream_cari.config import FitConfig
 from stream_cari.fitting.camera import (Pose, estimate_pose, refine_scale_translation,
                                        rotation_from_vector)
-from stream_cari.fitting.qp import cholesky, cholesky_solve, solve_box_qp, whiten
+from stream_cari.fitting.qp import add_to_diagonal, cholesky, cholesky_solve, clip, solve_box_qp, whiten
 from stream_cari.model.sparse import SLIDING_CONTOUR, SPARSE_POINT_COUNT, SparseModel
 
 #: A fit needs at least this many usable landmarks (a pose has 6 degrees of freedom).
@@ -115,6 +115,20 @@ class FitResult:
         return self.pose is not None
 
 
+def root_weights(weights: np.ndarray) -> np.ndarray:
+    """√w per image row in the order of :func:`image_residual`; (n,) → (2n,)."""
+    root = np.sqrt(weights)
+    return np.concatenate((root, root))
+
+
+def image_residual(pose: Pose, points: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Targets minus projected points over the pose scale, in model cm; (n, 3), (n, 2) → (2n,).
+
+    Rows x0, …, x_{n−1}, then y0, …, y_{n−1}: the order of :func:`projected_basis`.
+    """
+    return ((targets - pose.project(points)) / pose.scale).T.reshape(-1)
+
+
 def image_distances(pose: Pose, points: np.ndarray, targets: np.ndarray) -> np.ndarray:
     """Pixel distance of each projected model point from its target; (n, 3), (n, 2) → (n,)."""
     offset = pose.project(points) - targets
@@ -133,17 +147,20 @@ def projected_basis(basis: np.ndarray, pose: Pose) -> np.ndarray:
 
     Parameters
     ----------
-    basis : ndarray, shape (n, 3, K)
-        Modes at n model rows, coefficient axis last.
+    basis : ndarray, shape (3, n, K)
+        Modes at n model rows by axis: ``basis[a, i, k]`` is coordinate a of row i in mode k.
     pose : Pose
 
     Returns
     -------
     ndarray, shape (2n, K)
-        Rows ordered (x0, y0, x1, y1, …); divided by the pose scale, so in cm.
+        Rows x0, …, x_{n−1}, then y0, …, y_{n−1} (as :func:`image_residual`); divided by the
+        pose scale, so in cm.
     """
     linear = pose.projection_matrix() / pose.scale
-    return np.matmul(linear, basis).reshape(-1, basis.shape[2])
+    # One (2 × 3)·(3 × nK) product: by axis, every row and mode is projected at once. (Gather the rows
+    # with ``take``: ``basis[:, rows]`` is a non-contiguous view that the reshape would copy again.)
+    return (linear @ basis.reshape(3, -1)).reshape(-1, basis.shape[2])
 
 
 class MorphableFitter:
@@ -161,8 +178,11 @@ class MorphableFitter:
         # Coefficient axis last and contiguous: a shape at any rows is one matrix product.
         self._identity = np.ascontiguousarray(model.identity.transpose(1, 2, 0))
         self._expression = np.ascontiguousarray(model.expression.transpose(1, 2, 0))
-        # Both together, for the Gauss–Newton design: one product projects every mode.
-        self._modes = np.concatenate([self._identity, self._expression], axis=2)
+        # The same by axis, (3, R, K), for projections (see ``projected_basis``); identity and expression
+        # together for the Gauss–Newton design.
+        self._identity_by_axis = np.ascontiguousarray(model.identity.transpose(2, 1, 0))
+        self._expression_by_axis = np.ascontiguousarray(model.expression.transpose(2, 1, 0))
+        self._modes_by_axis = np.concatenate([self._identity_by_axis, self._expression_by_axis], axis=2)
         self._candidates = np.concatenate(model.candidate_rows)
         # Per sliding contour point, its candidates' positions in ``_candidates``, padded with its last one
         # (a repeat never wins argmax over the first occurrence), and the side of the face it is on.
@@ -197,9 +217,9 @@ class MorphableFitter:
     def identity_estimate(self) -> np.ndarray:
         """The identity the accumulated evidence alone gives; shape (100,)."""
         posterior = self._normal.copy()
-        posterior.flat[:: self._rhs.size + 1] += 1.0
+        add_to_diagonal(posterior, 1.0)
         estimate = cholesky_solve(cholesky(posterior), self._rhs)
-        return np.clip(estimate, -self.config.identity_limit, self.config.identity_limit)
+        return clip(estimate, -self.config.identity_limit, self.config.identity_limit)
 
     def shape(self, identity: np.ndarray, expression: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Model shape at ``rows`` (default: every row of the SMM); shape (n, 3), cm."""
@@ -281,7 +301,7 @@ class MorphableFitter:
         points = np.asarray(points, np.float64)
         if points.shape != (SPARSE_POINT_COUNT, 2):
             raise ValueError(f"points must have shape ({SPARSE_POINT_COUNT}, 2), got {points.shape}")
-        valid = np.all(np.isfinite(points), axis=1)
+        valid = np.isfinite(points).all(axis=1)
         if np.count_nonzero(valid) < MIN_LANDMARKS:
             return FitResult(pose=None, reason=f"only {np.count_nonzero(valid)} usable landmarks "
                                                f"(need {MIN_LANDMARKS})")
@@ -302,7 +322,7 @@ class MorphableFitter:
                 # Down-weight wild landmarks before they shape anything: re-weighted pose solves.
                 for _ in range(ROBUST_POSE_ROUNDS):
                     pose = estimate_pose(targets, shape[rows], weights)
-                    weights = self._robust_weights(targets, valid, pose, shape[rows])
+                    weights = self._robust_weights(valid, image_distances(pose, shape[rows], targets))
             # A warm video frame fits pose and expression to the settled identity; the identity follows the
             # evidence accumulated below.
             solve_identity = start is None
@@ -316,10 +336,11 @@ class MorphableFitter:
                     pose, identity, expression, evidence = self._gauss_newton_step(
                         targets, weights, pose, rows, shape[rows], identity, expression, solve_identity)
                 shape = self.shape(identity, expression)
-                weights = self._robust_weights(targets, valid, pose, shape[rows])
+                residual = image_residual(pose, shape[rows], targets)
+                weights = self._robust_weights(valid, pose.scale * np.hypot(residual[:rows.size], residual[rows.size:]))
             if (accumulate and not solve_identity and config.identity_method == "map"
                     and self._frames_since_evidence + 1 >= config.identity_interval):
-                evidence = self._identity_evidence(targets, weights, pose, rows, expression)
+                evidence = self._identity_evidence(residual, weights, pose, rows, identity)
         except (ValueError, np.linalg.LinAlgError) as exc:
             return FitResult(pose=None, reason=f"the fit failed: {exc}")
         self._last_expression = expression
@@ -340,17 +361,20 @@ class MorphableFitter:
         error = image_distances(pose, shape[rows], targets)[valid]
         return FitResult(pose=pose, identity=identity, expression=expression,
                          sparse60=shape[model.sparse_rows], ibug68=shape[model.landmark_rows],
-                         contour_rows=rows, reprojection_px=float(error.mean()), weights=weights)
+                         contour_rows=rows, reprojection_px=float(error.sum()) / error.size, weights=weights)
 
-    def _identity_evidence(self, targets, weights, pose, rows, expression):
-        """This frame's identity normal equations with its pose and expression held: (AᵀWA/σ², AᵀWr/σ²)."""
-        root_w = np.repeat(np.sqrt(weights), 2)
-        count = self.model.identity_count
-        base = self._shape_with(self._expression, expression, rows)
-        residual = root_w * ((targets - pose.project(base)) / pose.scale).reshape(-1)
-        design = root_w[:, None] * projected_basis(self._identity[rows], pose).reshape(-1, count)
-        inverse_variance = 1.0 / self.config.landmark_sigma_cm ** 2
-        return inverse_variance * (design.T @ design), inverse_variance * (design.T @ residual)
+    def _identity_evidence(self, residual, weights, pose, rows, identity):
+        """This frame's identity normal equations with its pose and expression held: (AᵀWA/σ², AᵀWr/σ²).
+
+        r is the residual to the face without its identity, mean + Cβ. It is found from the residual
+        of the whole face fitted with ``identity`` (α), which the robust weights needed anyway:
+        r = residual + Aα, so AᵀWr/σ² = AᵀW residual/σ² + (AᵀWA/σ²) α.
+        """
+        # √(w/σ²), so that the products come out divided by σ².
+        root_w = root_weights(weights) / self.config.landmark_sigma_cm
+        design = root_w[:, None] * projected_basis(self._identity_by_axis.take(rows, axis=1), pose)
+        normal = design.T @ design
+        return normal, design.T @ (root_w * residual) + normal @ identity
 
     def _evidence_decay(self) -> float:
         """How much the accumulated evidence fades by this frame: ``forgetting`` per frame since it was added."""
@@ -372,15 +396,15 @@ class MorphableFitter:
         error = image_distances(pose, points, targets)
         if median(error[valid]) > WARM_START_MAX_CM * pose.scale:
             return None
-        weights = self._robust_weights(targets, valid, pose, points, error)
+        weights = self._robust_weights(valid, error)
         return pose, rows, identity, expression, shape, weights
 
     def _designs(self, targets, weights, pose, rows):
         """√w-weighted residual to the mean face and the identity and expression designs, in cm."""
-        root_w = np.repeat(np.sqrt(weights), 2)
-        residual = root_w * ((targets - pose.project(self.model.mean[rows])) / pose.scale).reshape(-1)
-        identity_design = root_w[:, None] * projected_basis(self._identity[rows], pose)
-        expression_design = root_w[:, None] * projected_basis(self._expression[rows], pose)
+        root_w = root_weights(weights)
+        residual = root_w * image_residual(pose, self.model.mean[rows], targets)
+        identity_design = root_w[:, None] * projected_basis(self._identity_by_axis.take(rows, axis=1), pose)
+        expression_design = root_w[:, None] * projected_basis(self._expression_by_axis.take(rows, axis=1), pose)
         return root_w, residual, identity_design, expression_design
 
     def _gauss_newton_step(self, targets, weights, pose, rows, current, identity, expression, solve_identity=True):
@@ -405,45 +429,46 @@ class MorphableFitter:
         """
         config = self.config
         count = rows.size
-        root_w = np.repeat(np.sqrt(weights), 2)
+        # √(w/σ²): the Gram matrix and right-hand side come out divided by σ².
+        root_w = root_weights(weights) / config.landmark_sigma_cm
         if solve_identity:
-            modes, base = self._modes, self.model.mean[rows]
+            modes, base = self._modes_by_axis, self.model.mean[rows]
         else:
-            modes = self._expression
+            modes = self._expression_by_axis
             base = self._neutral(identity)[rows]
-        residual = root_w * ((targets - pose.project(base)) / pose.scale).reshape(-1)
+        residual = root_w * image_residual(pose, base, targets)
         # Columns: pose increments (ω₀, ω₁, ω₂, δ, Δt/s), identity modes (when solved), expression
-        # blendshapes; rows (x0, y0, x1, y1, …), image plane, y down.
+        # blendshapes; rows x0, …, x_{n−1}, y0, …, y_{n−1}, image plane, y down.
         design = np.empty((2 * count, POSE_PARAMETERS + modes.shape[2]))
-        pose_block = design[:, :POSE_PARAMETERS].reshape(count, 2, POSE_PARAMETERS)
+        pose_block = design[:, :POSE_PARAMETERS].reshape(2, count, POSE_PARAMETERS)
         vx, vy, vz = (current @ pose.rotation.T).T
         # Π(e_k × v) for ω, Πv for δ, the identity for Δt/s.
-        pose_block[:, 0] = 0.0
-        pose_block[:, 1] = 0.0
-        pose_block[:, 0, 1], pose_block[:, 0, 2], pose_block[:, 0, 3], pose_block[:, 0, 4] = vz, -vy, vx, 1.0
-        pose_block[:, 1, 0], pose_block[:, 1, 2], pose_block[:, 1, 3], pose_block[:, 1, 5] = vz, -vx, -vy, 1.0
-        design[:, POSE_PARAMETERS:] = projected_basis(modes[rows], pose)
+        pose_block[0, :, 0], pose_block[0, :, 1], pose_block[0, :, 2] = 0.0, vz, -vy
+        pose_block[0, :, 3], pose_block[0, :, 4], pose_block[0, :, 5] = vx, 1.0, 0.0
+        pose_block[1, :, 0], pose_block[1, :, 1], pose_block[1, :, 2] = vz, 0.0, -vx
+        pose_block[1, :, 3], pose_block[1, :, 4], pose_block[1, :, 5] = -vy, 0.0, 1.0
+        design[:, POSE_PARAMETERS:] = projected_basis(modes.take(rows, axis=1), pose)
         design *= root_w[:, None]
-        inverse_variance = 1.0 / config.landmark_sigma_cm ** 2
-        gram = inverse_variance * (design.T @ design)
-        linear = inverse_variance * (design.T @ residual)
+        gram = design.T @ design
+        linear = design.T @ residual
         free = POSE_PARAMETERS + (identity.size if solve_identity else 0)
         identity_block = slice(POSE_PARAMETERS, free)
         free_hessian = gram[:free, :free].copy()
-        free_hessian[np.arange(POSE_PARAMETERS), np.arange(POSE_PARAMETERS)] += POSE_RIDGE
+        add_to_diagonal(free_hessian, POSE_RIDGE, stop=POSE_PARAMETERS)
         free_linear = linear[:free].copy()
         if solve_identity:
             identity_normal = gram[identity_block, identity_block].copy()
             decay = self._evidence_decay()
-            free_hessian[identity_block, identity_block] += decay * self._normal + np.eye(identity.size)
+            free_hessian[identity_block, identity_block] += decay * self._normal
+            add_to_diagonal(free_hessian, 1.0, start=POSE_PARAMETERS)
             free_linear[identity_block] += decay * self._rhs
         cross = gram[:free, free:]
         factor = cholesky(free_hessian)
         if config.fit_expression:
             # Schur complement of the free block, Cᵀ F⁻¹ C = WᵀW with W = U⁻ᵀ C (F = UᵀU).
             whitened_cross = whiten(factor, cross)
-            expression_hessian = (gram[free:, free:] + config.expression_prior * np.eye(expression.size)
-                                  - whitened_cross.T @ whitened_cross)
+            expression_hessian = gram[free:, free:] - whitened_cross.T @ whitened_cross
+            add_to_diagonal(expression_hessian, config.expression_prior)
             expression_linear = linear[free:] - whitened_cross.T @ whiten(factor, free_linear)
             expression = solve_box_qp(expression_hessian, expression_linear, self._expression_lower,
                                       self._expression_upper, start=expression)
@@ -457,7 +482,7 @@ class MorphableFitter:
         new_pose = Pose(rotation, pose.translation + pose.scale * shift, pose.scale * (1.0 + delta))
         if not solve_identity:
             return new_pose, identity, expression, None
-        identity = np.clip(solution[POSE_PARAMETERS:], -config.identity_limit, config.identity_limit)
+        identity = clip(solution[POSE_PARAMETERS:], -config.identity_limit, config.identity_limit)
         # Aᵀ W (r − J Δpose − C β)/σ², from the Gram's blocks instead of the design.
         explained = linear[identity_block] - gram[identity_block, :POSE_PARAMETERS] @ pose_step \
             - gram[identity_block, free:] @ expression
@@ -476,8 +501,8 @@ class MorphableFitter:
 
     def _solve_expression(self, design, residual, inverse_variance, start) -> np.ndarray:
         """Bounded ridge least squares for β ∈ [0, 1] alone (the paper mode's step)."""
-        count = design.shape[1]
-        hessian = inverse_variance * design.T @ design + self.config.expression_prior * np.eye(count)
+        hessian = inverse_variance * design.T @ design
+        add_to_diagonal(hessian, self.config.expression_prior)
         return solve_box_qp(hessian, inverse_variance * design.T @ residual,
                             self._expression_lower, self._expression_upper, start=start)
 
@@ -489,7 +514,7 @@ class MorphableFitter:
         coefficients Cᵀa / Σa and let the camera scale absorb Σa.
         """
         samples = self._sample_coefficients
-        mean_projected = root_w * projected_basis(self.model.mean[rows][:, :, None], pose)[:, 0]
+        mean_projected = root_w * projected_basis(self.model.mean[rows].T[:, :, None], pose)[:, 0]
         # Columns: each sample face projected without translation (eq. 2), in cm.
         design = mean_projected[:, None] + identity_design @ samples.T
         # residual is the landmarks minus the projected mean: add the mean back for S a.
@@ -497,12 +522,10 @@ class MorphableFitter:
         mean_weight = combination.sum()
         if abs(mean_weight) < 1e-6:
             raise ValueError("the paper's solution gives the mean face no weight")
-        return np.clip(samples.T @ combination / mean_weight, -self.config.identity_limit, self.config.identity_limit)
+        return clip(samples.T @ combination / mean_weight, -self.config.identity_limit, self.config.identity_limit)
 
-    def _robust_weights(self, targets, valid, pose, shape, error=None) -> np.ndarray:
-        """Huber weights from the reprojection error (given, or of ``shape`` at ``pose``); 0 for missing landmarks."""
-        if error is None:
-            error = image_distances(pose, shape, targets)
+    def _robust_weights(self, valid, error) -> np.ndarray:
+        """Huber weights from the reprojection errors (pixels, (n,)); 0 for missing landmarks."""
         scale = max(MAD_TO_SIGMA * median(error[valid]), ROBUST_SCALE_FLOOR_PX)
         threshold = self.config.robust_threshold * scale
         weights = np.minimum(1.0, threshold / np.maximum(error, 1e-12))

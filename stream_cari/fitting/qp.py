@@ -28,6 +28,30 @@ MAX_BACKTRACKS = 30
 GRADIENT_TOLERANCE = 1e-10
 
 
+def clip(values: np.ndarray, lower, upper) -> np.ndarray:
+    """``values`` limited to ``[lower, upper]`` (arrays or scalars): ``np.clip`` without its
+    argument handling, which costs twice the arithmetic on the fit's 50–100 values."""
+    return np.minimum(np.maximum(values, lower), upper)
+
+
+def add_to_diagonal(matrix: np.ndarray, value, start: int = 0, stop: int | None = None) -> None:
+    """``matrix[i, i] += value`` for ``start <= i < stop`` (default: all), in place.
+
+    Through a strided view of the diagonal: for a prior or ridge on a 50–110-row
+    matrix, adding ``value * np.eye(n)`` costs more than the rest of the update.
+
+    Raises
+    ------
+    ValueError
+        When ``matrix`` is not square and C-contiguous (the view would be a copy).
+    """
+    size = matrix.shape[0]
+    if matrix.shape != (size, size) or not matrix.flags.c_contiguous:
+        raise ValueError(f"matrix must be square and C-contiguous, got shape {matrix.shape}")
+    stop = size if stop is None else stop
+    matrix.reshape(-1)[start * (size + 1): stop * (size + 1): size + 1] += value
+
+
 def cholesky(matrix: np.ndarray) -> np.ndarray:
     """The upper Cholesky factor of a symmetric positive definite matrix, (n, n) float64.
 
@@ -67,13 +91,14 @@ def whiten(factor: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 
 def _solve_with_bounds(hessian, linear, x, at_bound):
     """x with the ``at_bound`` entries kept and the others minimising the objective."""
-    free = np.flatnonzero(~at_bound)
+    free = (~at_bound).nonzero()[0]
     result = x.copy()
     if free.size:
         # Only held entries away from zero move the rest (most expression weights sit at 0).
-        pushing = np.flatnonzero(at_bound & (x != 0.0))
-        rhs = linear[free] - hessian[free[:, None], pushing] @ x[pushing]
-        result[free] = cholesky_solve(cholesky(hessian[free[:, None], free]), rhs)
+        pushing = (at_bound & (x != 0.0)).nonzero()[0]
+        free_rows = hessian.take(free, axis=0)
+        rhs = linear[free] - free_rows.take(pushing, axis=1) @ x[pushing]
+        result[free] = cholesky_solve(cholesky(free_rows.take(free, axis=1)), rhs)
     return result
 
 
@@ -107,11 +132,11 @@ def solve_box_qp(hessian: np.ndarray, linear: np.ndarray, lower: np.ndarray, upp
         raise ValueError(f"hessian must have shape ({n}, {n}), got {hessian.shape}")
     if lower.shape != (n,) or upper.shape != (n,):
         raise ValueError(f"lower and upper must have shape ({n},), got {lower.shape} and {upper.shape}")
-    if np.any(lower > upper):
+    if (lower > upper).any():
         raise ValueError("lower must be <= upper everywhere")
-    diagonal = np.diag(hessian).copy()
+    diagonal = hessian.diagonal().copy()
     tolerance = GRADIENT_TOLERANCE * max(float(diagonal.max()), 1.0)
-    x = np.clip(start if start is not None else np.zeros(n), lower, upper)
+    x = clip(start if start is not None else np.zeros(n), lower, upper)
     at_lower = at_upper = np.zeros(n, bool)
     for step in range(MAX_STEPS):
         if step == 0 and start is not None:
@@ -134,7 +159,7 @@ def solve_box_qp(hessian: np.ndarray, linear: np.ndarray, lower: np.ndarray, upp
         kkt = np.where(x <= lower, np.minimum(gradient, 0), np.where(x >= upper, np.maximum(gradient, 0), gradient))
         if np.max(np.abs(kkt)) <= tolerance:
             return x
-    return _projected_newton(hessian, linear, lower, upper, np.clip(x, lower, upper))
+    return _projected_newton(hessian, linear, lower, upper, clip(x, lower, upper))
 
 
 def _projected_newton(hessian, linear, lower, upper, x):
@@ -146,7 +171,7 @@ def _projected_newton(hessian, linear, lower, upper, x):
         direction = _solve_with_bounds(hessian, linear, x, held) - x
         step = 1.0
         for _ in range(MAX_BACKTRACKS):
-            candidate = np.clip(x + step * direction, lower, upper)
+            candidate = clip(x + step * direction, lower, upper)
             candidate_value = _objective(hessian, linear, candidate)
             if candidate_value <= value:
                 break

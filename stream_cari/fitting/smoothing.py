@@ -16,11 +16,13 @@ face's size in the frame. Only past samples are used: no look-ahead.
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
 
 from stream_cari.config import SmoothingConfig
+from stream_cari.fitting.qp import clip
 
 
 def smoothing_factor(cutoff_hz: np.ndarray | float, dt_s: float) -> np.ndarray | float:
@@ -73,14 +75,17 @@ class OneEuroFilter:
         dt = max(timestamp_s - self._time, 1e-3)
         self._time = timestamp_s
         config = self.config
-        # Row lengths by hand: np.linalg.norm's axis handling costs more than the arithmetic on 12–53 rows.
+        # Row lengths and their mean by hand: np.linalg.norm's axis handling and np.mean's cost more than
+        # the arithmetic on 12–53 rows.
         offset = points - self._value
-        raw_speed = float(np.sqrt((offset * offset).sum(axis=1)).mean()) / (dt * max(scale, 1e-9))
+        mean_speed = float(np.sqrt((offset * offset).sum(axis=1)).sum()) / offset.shape[0]
+        raw_speed = mean_speed / (dt * max(scale, 1e-9))
         alpha_d = smoothing_factor(config.derivative_cutoff_hz, dt)
         self._speed = alpha_d * raw_speed + (1.0 - alpha_d) * self._speed
         cutoff = config.min_cutoff_hz + config.beta * self._speed
         alpha = smoothing_factor(cutoff, dt)
-        self._value = alpha * points + (1.0 - alpha) * self._value
+        # x̂_{i−1} + α (x_i − x̂_{i−1}): the same low-pass with one product fewer.
+        self._value = self._value + alpha * offset
         return self._value.copy()
 
 
@@ -125,8 +130,8 @@ class PoseExpressionSmoother:
         if self._face_px is None:
             self._face_px = scale * FACE_SIZE_CM
         face_px = self._face_px
-        pose = np.concatenate([rotation.reshape(-1), np.asarray(translation) / face_px, [np.log(scale)]])
+        pose = np.concatenate([rotation.reshape(-1), np.asarray(translation) / face_px, [math.log(scale)]])
         smooth = self.pose_filter(pose[:, None], timestamp_s, 1.0)[:, 0]
-        smooth_scale = float(np.exp(smooth[11]))
+        smooth_scale = math.exp(smooth[11])
         smooth_expression = self.expression_filter(np.asarray(expression)[:, None], timestamp_s, 1.0)[:, 0]
-        return smooth[:9].reshape(3, 3), smooth[9:11] * face_px, smooth_scale, np.clip(smooth_expression, 0.0, 1.0)
+        return smooth[:9].reshape(3, 3), smooth[9:11] * face_px, smooth_scale, clip(smooth_expression, 0.0, 1.0)
