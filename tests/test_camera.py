@@ -41,8 +41,8 @@ def test_projection_is_s_pi_r_x_plus_t_and_its_matrix_cannot_be_changed():
     pose = Pose(rotation_from_euler(20, -8, 3), np.array([40.0, 30.0]), 3.5)
     points = cloud(3, 10)
     flip = np.diag([1.0, -1.0, 1.0])[:2]
-    np.testing.assert_allclose(pose.project(points), pose.scale * (flip @ pose.rotation @ points.T).T + pose.translation,
-                               atol=1e-12)
+    expected = pose.scale * (flip @ pose.rotation @ points.T).T + pose.translation
+    np.testing.assert_allclose(pose.project(points), expected, atol=1e-12)
     with pytest.raises(ValueError, match="read-only"):
         pose.projection_matrix()[0, 0] = 0.0
 
