@@ -16,8 +16,11 @@ REQUIRED_GL = 330
 GL_PACKAGES = "libegl1 libgl1 libgbm1 libgl1-mesa-dri"
 #: llvmpipe's rasteriser threads (read when Mesa starts; the environment's value wins). The other
 #: core already tracks the next frame and encodes the last: with one thread the caricature job runs
-#: about 2 fps faster on two cores than with llvmpipe's default of one per core. No effect on a GPU.
-LLVMPIPE_THREADS = "1"
+#: about 2 fps faster on two cores than with llvmpipe's default of one per core, and with none
+#: (0: the GL thread rasterises itself when it waits for the drawing, without the GIL, see
+#: ``render/unlocked.py``) 1–2 fps faster again where the face fills the frame (liveportrait_d3:
+#: 60.0–61.5 against 57.5–60.1, alternating runs), as fast elsewhere. No effect on a GPU.
+LLVMPIPE_THREADS = "0"
 
 
 def create_context() -> moderngl.Context:
