@@ -38,6 +38,10 @@ VIDEO_CRF = "18"
 #: for files about twice as large at the same quality factor; "ultrafast" would save 1.5 ms
 #: more for files twice as large again.
 VIDEO_PRESET = "superfast"
+#: x264 options beyond the preset. Adaptive quantisation off: at CRF 18 it cost 0.46 ms of 4.6 per
+#: 640×480 frame (liveportrait_d3, 200 frames) for files 22 % larger and an SSIM of 0.9901 against
+#: 0.9897 without it (PSNR 48.3 against 48.5 dB).
+VIDEO_X264_PARAMS = "aq-mode=0"
 #: Audio codecs MP4/MKV/MOV can carry as they are; others are re-encoded to AAC.
 COPYABLE_AUDIO = {"aac", "mp3", "opus", "alac", "ac3", "eac3", "flac"}
 
@@ -183,7 +187,7 @@ class VideoFileSink(_AtomicSink):
             self._video.width = self.size[0] + self._pad[0]
             self._video.height = self.size[1] + self._pad[1]
             self._video.pix_fmt = VIDEO_PIXEL_FORMAT
-            self._video.options = {"crf": VIDEO_CRF, "preset": VIDEO_PRESET}
+            self._video.options = {"crf": VIDEO_CRF, "preset": VIDEO_PRESET, "x264-params": VIDEO_X264_PARAMS}
             self._video.codec_context.time_base = Fraction(1, 1) / rate
             self._add_audio_stream()
         except (av.FFmpegError, OSError) as exc:
