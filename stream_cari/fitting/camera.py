@@ -40,6 +40,9 @@ class Pose:
         Image position (pixels, y down) of the model origin.
     scale : float
         Pixels per centimetre (the weak-perspective scale of the frame).
+
+    Like the dataclass, its arrays are not to be changed in place: the
+    projection matrix is computed from them once.
     """
 
     rotation: np.ndarray

@@ -78,8 +78,8 @@ class OneEuroFilter:
         # Row lengths and their mean by hand: np.linalg.norm's axis handling and np.mean's cost more than
         # the arithmetic on 12–53 rows.
         offset = points - self._value
-        mean_speed = float(np.sqrt((offset * offset).sum(axis=1)).sum()) / offset.shape[0]
-        raw_speed = mean_speed / (dt * max(scale, 1e-9))
+        mean_offset = float(np.sqrt((offset * offset).sum(axis=1)).sum()) / offset.shape[0]
+        raw_speed = mean_offset / (dt * max(scale, 1e-9))
         alpha_d = smoothing_factor(config.derivative_cutoff_hz, dt)
         self._speed = alpha_d * raw_speed + (1.0 - alpha_d) * self._speed
         cutoff = config.min_cutoff_hz + config.beta * self._speed
