@@ -237,16 +237,11 @@ class MorphableFitter:
         """
         cached = self._neutral_cache
         if cached is None or not np.array_equal(cached[0], identity):
-            cached = self._neutral_cache = (np.array(identity, np.float64), self._shape_with(self._identity, identity, None))
+            # As one (3R × K) matrix–vector product: numpy's stacked (R, 3, K) @ (K,) is twice as slow.
+            offset = self._identity.reshape(-1, identity.size) @ identity
+            neutral = (self.model.mean.reshape(-1) + offset).reshape(-1, 3)
+            cached = self._neutral_cache = (np.array(identity, np.float64), neutral)
         return cached[1]
-
-    def _shape_with(self, modes: np.ndarray, coefficients: np.ndarray, rows: np.ndarray | None) -> np.ndarray:
-        """Mean plus ``modes`` (R, 3, K) times ``coefficients`` (K,) at ``rows`` (all when None); (n, 3)."""
-        mean = self.model.mean
-        if rows is not None:
-            modes, mean = modes[rows], mean[rows]
-        # As one (3n × K) matrix–vector product: numpy's stacked (n, 3, K) @ (K,) is twice as slow.
-        return (mean.reshape(-1) + modes.reshape(-1, modes.shape[2]) @ coefficients).reshape(-1, 3)
 
     def silhouette_rows(self, pose: Pose, shape: np.ndarray) -> np.ndarray:
         """Model rows for the 60 landmarks, each sliding contour point on the silhouette.
