@@ -33,6 +33,7 @@ from stream_cari.model.geometry import VertexNormals, facing_camera, live_region
 from stream_cari.model.layouts import IBUG_LEFT_EYE_OUTER, IBUG_RIGHT_EYE_OUTER
 from stream_cari.model.sparse import SparseModel, face_region_vertices, sparse_vertex_ids
 from stream_cari.render.renderer import FaceRenderer
+from stream_cari.threads import lower_current_thread_priority
 from stream_cari.types import FaceResult, Frame, RenderedFrame, TrackedFace
 from stream_cari.vision.landmarks import use_one_opencv_thread
 from stream_cari.vision.tracking import FaceTracker, box_around
@@ -359,7 +360,9 @@ class RenderStage:
         self._background_picture = self._load_background(config)
         self._uploaded_texture = -1
         self.bakes = BakeSchedule()
-        self._fill_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stream-cari-fill")
+        # Below the frame's threads: the fill is taken FILL_LAG_FRAMES later (see stream_cari.threads).
+        self._fill_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stream-cari-fill",
+                                               initializer=lower_current_thread_priority)
         self.reset()
 
     def reset(self) -> None:

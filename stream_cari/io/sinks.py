@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 
 from stream_cari.errors import OutputError
+from stream_cari.threads import lower_current_thread_priority
 
 log = logging.getLogger(__name__)
 
@@ -373,6 +374,9 @@ class BackgroundSink(_ClosedOnExit):
         return self.sink.frames_written
 
     def _run(self) -> None:
+        # Encoding waits in the queue while tracking and rendering need the cores (x264's own
+        # threads, started by the first write here, inherit this).
+        lower_current_thread_priority()
         while (image := self._queue.get()) is not None:
             if self._error is not None:
                 continue

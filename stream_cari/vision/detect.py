@@ -25,6 +25,7 @@ import numpy as np
 
 from stream_cari import assets
 from stream_cari.config import DetectorConfig
+from stream_cari.threads import lower_current_thread_priority
 from stream_cari.types import FaceBox
 
 
@@ -279,7 +280,9 @@ class FaceDetector:
                 return faces
         if self._haar_pending is None and (self._frames_missed - 1) % HAAR_FALLBACK_INTERVAL == 0:
             if self._haar_worker is None:
-                self._haar_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stream-cari-haar")
+                # Below the frame's threads: its faces are taken whenever it finishes.
+                self._haar_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stream-cari-haar",
+                                                       initializer=lower_current_thread_priority)
                 self._background_cascade = HaarDetector(self.config)
             # A copy: the caller may reuse the frame's buffer while the cascade reads it.
             self._haar_pending = self._haar_worker.submit(self._background_cascade.detect, image_bgr.copy())

@@ -1,0 +1,74 @@
+"""Background threads run below the frame's threads (Linux: nice is per thread)."""
+
+import os
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stream_cari.io.sinks import BackgroundSink, VideoFileSink
+from stream_cari.threads import BACKGROUND_NICE_INCREMENT, MAX_NICE, lower_current_thread_priority
+
+linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread nice values are Linux's")
+
+
+def thread_nice() -> int:
+    return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+
+def in_thread(function):
+    """``function()``'s result, called on a new thread."""
+    results = []
+    thread = threading.Thread(target=lambda: results.append(function()))
+    thread.start()
+    thread.join()
+    return results[0]
+
+
+@linux_only
+def test_only_the_calling_thread_is_lowered_and_never_past_the_maximum():
+    caller = thread_nice()
+
+    def lowered():
+        assert lower_current_thread_priority()
+        return thread_nice()
+
+    assert in_thread(lowered) == min(caller + BACKGROUND_NICE_INCREMENT, MAX_NICE)
+    assert thread_nice() == caller
+
+    def lowered_too_far():
+        lower_current_thread_priority(MAX_NICE + 5)
+        return thread_nice()
+
+    assert in_thread(lowered_too_far) == MAX_NICE
+
+
+def test_a_negative_increment_is_refused():
+    with pytest.raises(ValueError, match="increment must be >= 0"):
+        lower_current_thread_priority(-1)
+
+
+class NiceRecordingSink(VideoFileSink):
+    """A real video file sink that notes the nice value of the thread each frame is encoded on."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(path, (32, 32), 10.0)
+        self.encoded_at_nice: list[int] = []
+
+    def write(self, image: np.ndarray) -> None:
+        self.encoded_at_nice.append(thread_nice())
+        super().write(image)
+
+
+@linux_only
+def test_background_sink_encodes_below_the_caller(tmp_path):
+    caller = thread_nice()
+    sink = NiceRecordingSink(tmp_path / "lowered.mp4")
+    with BackgroundSink(sink) as background:
+        for _ in range(3):
+            background.write(np.zeros((32, 32, 3), np.uint8))
+    assert sink.encoded_at_nice == [min(caller + BACKGROUND_NICE_INCREMENT, MAX_NICE)] * 3
+    assert thread_nice() == caller
+    assert (tmp_path / "lowered.mp4").stat().st_size > 0
