@@ -92,3 +92,18 @@ def test_a_fill_taken_late_leaves_what_was_seen_meanwhile():
     # The unseen side is filled from skin, as a fill made now would be (near enough).
     np.testing.assert_allclose(result[:, 12:], now.texture()[:, 12:], atol=40)
     assert (result[:, 12:] > 0).all()
+
+
+def test_apply_fill_replaces_exactly_the_untrusted_texels_clipped_to_bytes():
+    rng = np.random.default_rng(3)
+    inner = rng.random((12, 20)) < 0.3
+    texture = FaceTexture(inner)
+    texture.update(observation((12, 20), SKIN_RGB, 0.8, np.s_[:, :9]))
+    before = texture.current().copy()
+    trusted = before.any(axis=2)
+    filled = rng.uniform(-40.0, 300.0, (12, 20, 3)).astype(np.float32)
+    texture.apply_fill(filled)
+    expected = before.copy()
+    for row, column in zip(*np.nonzero(~trusted)):
+        expected[row, column] = [min(max(int(value), 0), 255) for value in filled[row, column]]
+    np.testing.assert_array_equal(texture.current(), expected)
