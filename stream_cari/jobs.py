@@ -199,6 +199,13 @@ def _build(source, make: Callable):
         raise
 
 
+def _warm_up(pipeline: Pipeline, source) -> None:
+    """Compile the renderer's shaders at the source's size before its first frame (a still's one frame
+    would wait as long either way)."""
+    if not source.is_still:
+        pipeline.warm_up(source.size)
+
+
 def _caricature_images(pipeline: Pipeline, report: JobReport) -> Callable[[Iterator[Frame]], Iterator[np.ndarray]]:
     """The ``stream`` of :func:`_drive` for caricature jobs: streamed frames, their figures into ``report``."""
     def stream(frames: Iterator[Frame]) -> Iterator[np.ndarray]:
@@ -313,6 +320,7 @@ def run_process(input_path: str | Path | None = None, camera: int | None = None,
     tracking = _for_source(config.tracking, source)
     pipeline = _build(source, lambda: Pipeline(replace(config, tracking=tracking)))
     with pipeline:
+        _warm_up(pipeline, source)
         _drive(source, report, _caricature_images(pipeline, report), output_path, max_frames, progress)
     return report
 
@@ -430,6 +438,7 @@ def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
     pipeline = _build(source, lambda: Pipeline(config))
     with pipeline, tempfile.TemporaryDirectory() as scratch:
         sized = source if size is None else ResizedSource(source, size)
+        _warm_up(pipeline, sized)
         _drive(sized, report, _caricature_images(pipeline, report), Path(scratch) / "bench.mp4", frames, None)
         tps = tps_speed(pipeline.caricature.builder.tps)
     summary = report.summary()

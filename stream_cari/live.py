@@ -329,6 +329,8 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
     started = time.perf_counter()
     with pipeline:
         try:
+            # Before the camera starts: its first frame would otherwise wait for the shaders to compile.
+            pipeline.warm_up(source.size)
             if virtual_camera is not None:
                 webcam = VirtualCameraSink(virtual_camera.size or source.size, virtual_camera.fps or source.fps,
                                            virtual_camera.device)

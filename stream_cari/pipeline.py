@@ -352,6 +352,7 @@ class RenderStage:
         # Normals and facing of the drawn triangles, the decimated ones the renderer draws.
         self.normals = VertexNormals(self.renderer.triangles, self.mesh_rows.size)
         head = model.neutral
+        self._neutral_rows = np.asarray(head[self.mesh_rows], np.float32)
         self._head_centre_y = float(head[:, 1].min() + head[:, 1].max()) / 2.0
         self._head_height = float(head[:, 1].max() - head[:, 1].min())
         self.settings = config
@@ -374,6 +375,25 @@ class RenderStage:
         self._last_avatar: np.ndarray | None = None
         self.bakes.reset()
         self._last: tuple[FitResult, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]] | None = None
+
+    def warm_up(self, frame_size: tuple[int, int]) -> None:
+        """Bake and draw the mean head once over a blank picture of ``frame_size`` (width, height).
+
+        llvmpipe compiles a shader for each state it is drawn in at the first
+        such draw (16 ms for the bake's and the render's on this machine), and
+        the frame-sized textures are made at the first frame of a size: both
+        happen here instead of on the first frame. Nothing of it is kept: the
+        person's texture and the bake schedule are not touched.
+        """
+        width, height = frame_size
+        picture = np.full((height, width, 3), 128, np.uint8)
+        head = self._neutral_rows
+        normals, face_normals = self.normals.with_faces(head)
+        pose = self._centred_pose(np.eye(3), frame_size)
+        seen = facing_camera(face_normals, pose.rotation)
+        self.renderer.bake(picture, head, normals, pose, seen)
+        self.renderer.render(head, normals, pose, self.settings, picture, seen, frame_bgr=picture, fitted=head,
+                             fit_pose=pose)
 
     def set_render(self, settings: RenderConfig) -> None:
         """New drawing settings (the background picture is read now, so a bad path fails here)."""
@@ -480,9 +500,13 @@ class RenderStage:
                                    0.0, 0.0)
         if settings.camera == "follow":
             return Pose(pose.rotation @ turn, pose.translation, pose.scale)
-        width, height = frame.size
+        return self._centred_pose(turn, frame.size)
+
+    def _centred_pose(self, rotation: np.ndarray, frame_size: tuple[int, int]) -> Pose:
+        """The head turned by ``rotation`` in the middle of the frame, AVATAR_HEAD_FRACTION of its height."""
+        width, height = frame_size
         scale = AVATAR_HEAD_FRACTION * height / self._head_height
-        return Pose(turn, np.array([width / 2.0, height / 2.0 + scale * self._head_centre_y]), scale)
+        return Pose(rotation, np.array([width / 2.0, height / 2.0 + scale * self._head_centre_y]), scale)
 
 
 class Pipeline:
@@ -570,6 +594,15 @@ class Pipeline:
         if not self.last_fit:
             return None
         return self.caricature.full_caricature(self.last_fit)
+
+    def warm_up(self, frame_size: tuple[int, int]) -> None:
+        """Do now what the first frame of ``frame_size`` (width, height) would otherwise wait for.
+
+        The renderer's shaders are compiled and its frame-sized textures made
+        (see :meth:`RenderStage.warm_up`); what is tracked stays as it was.
+        A camera's first frame comes back about 20 ms sooner.
+        """
+        self._gl.submit(self._render.warm_up, frame_size).result()
 
     def set_caricature(self, params: CaricatureParams) -> None:
         """Change the exaggeration from the next frame on."""

@@ -170,6 +170,20 @@ def test_stream_gives_the_same_frames_in_order_as_one_by_one(pipeline, frames):
         np.testing.assert_array_equal(a.image, b.image)
 
 
+def test_a_warm_up_changes_no_frame_before_or_during_a_video(pipeline, frames):
+    pipeline.reset()
+    pipeline.set_caricature(CaricatureParams())
+    cold = [pipeline.process(frame).image for frame in frames[:6]]
+    pipeline.reset()
+    pipeline.warm_up(frames[0].size)
+    warmed = [pipeline.process(frame).image for frame in frames[:3]]
+    # Mid-video and at another size: the person's texture and bakes go on as they were.
+    pipeline.warm_up((320, 240))
+    warmed += [pipeline.process(frame).image for frame in frames[3:6]]
+    for index, (a, b) in enumerate(zip(cold, warmed)):
+        np.testing.assert_array_equal(a, b, err_msg=f"frame {index}")
+
+
 def test_a_stream_whose_next_frame_is_not_ready_gives_each_frame_back_first(pipeline, frames):
     pulled = []
 

@@ -105,6 +105,10 @@ class FaceMeshNetwork:
         path = model_path or assets.network_path(assets.LANDMARK_NETWORK)
         self._net = cv2.dnn.readNetFromTFLite(str(path))
         self._outputs = list(self._net.getUnconnectedOutLayersNames())
+        # The first forward allocates the network's buffers (3 ms more than the next): done here,
+        # not on the first frame.
+        self._net.setInput(np.zeros((1, 3, MESH_INPUT_SIZE, MESH_INPUT_SIZE), np.float32))
+        self._net.forward(self._outputs)
 
     def run(self, image_bgr: np.ndarray, roi: FaceRoi) -> tuple[np.ndarray, float]:
         """Landmarks of the face inside ``roi``.
