@@ -19,7 +19,13 @@ const float LEVELS = 5.0;
 const vec3 LUMA = vec3(0.299, 0.587, 0.114);
 
 void main() {
+#ifdef OPAQUE
+    // Compiled for the triangles whose corners all have seam weight 1: they hide the picture under
+    // them wholly, and its fetch would be a third of the shader's cost.
+    vec3 under = vec3(0.0);
+#else
     vec3 under = texelFetch(picture, ivec2(gl_FragCoord.xy), 0).rgb;
+#endif
     float seam_weight = weights.x;
     if (outline) {
         colour = vec4(mix(under, vec3(0.05), seam_weight), 1.0);

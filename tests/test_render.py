@@ -8,7 +8,7 @@ from stream_cari.config import RenderConfig
 from stream_cari.errors import RenderError
 from stream_cari.fitting.camera import Pose
 from stream_cari.render.renderer import model_to_clip
-from stream_cari.render.shaders import describe_compile_error, load_program, shader_source
+from stream_cari.render.shaders import describe_compile_error, load_program, shader_source, with_defines
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +65,17 @@ def test_shader_compile_errors_name_file_and_line(ctx):
         ctx.program(vertex_shader=shader_source("mask.vert"), fragment_shader=broken)
     message = describe_compile_error(str(caught.value), ("mask.vert", "broken.frag"))
     assert message.startswith("shaders/broken.frag:4:") and "undefined_name" in message
+
+
+def test_defines_switch_code_and_keep_the_files_line_numbers(ctx):
+    source = ("#version 330\nout vec4 colour;\n#ifdef BROKEN\nvoid main() { colour = undefined_name; }\n"
+              "#else\nvoid main() { colour = vec4(1.0); }\n#endif\n")
+    assert with_defines(source, ()) == source
+    ctx.program(vertex_shader=shader_source("mask.vert"), fragment_shader=with_defines(source, ("OTHER",))).release()
+    with pytest.raises(moderngl.Error) as caught:
+        ctx.program(vertex_shader=shader_source("mask.vert"), fragment_shader=with_defines(source, ("BROKEN",)))
+    message = describe_compile_error(str(caught.value), ("mask.vert", "switched.frag"))
+    assert message.startswith("shaders/switched.frag:4:") and "undefined_name" in message
 
 
 def test_missing_shader_is_a_render_error(ctx):
@@ -193,19 +204,23 @@ def test_unlocked_draw_matches_moderngl(ctx):
     indices = ctx.buffer(np.array([0, 1, 2, 4, 2, 3], "i4").tobytes())
     vao = ctx.vertex_array(program, [(points, "2f", "p")], indices, index_element_size=4)
     target = ctx.simple_framebuffer((32, 32))
-    pictures = []
-    for draw in ("moderngl", "unlocked"):
-        target.use()
-        target.clear(0.0, 0.0, 0.0, 0.0)
-        if draw == "moderngl":
-            vao.render(moderngl.TRIANGLES, vertices=3)
-        else:
-            gl = UnlockedGL()
-            gl.draw_triangles(vao, program, 3)
-            gl.finish()
-        pictures.append(np.frombuffer(target.read(components=4), np.uint8).reshape(32, 32, 4))
-    assert 0 < pictures[0][..., 3].mean() / 255 < 1, "three indices draw one triangle, not the quad"
-    np.testing.assert_array_equal(pictures[0], pictures[1])
+    gl = UnlockedGL()
+    for first in (0, 3):
+        pictures = []
+        for draw in ("moderngl", "unlocked"):
+            target.use()
+            target.clear(0.0, 0.0, 0.0, 0.0)
+            if draw == "moderngl":
+                vao.render(moderngl.TRIANGLES, vertices=3, first=first)
+            else:
+                gl.draw_triangles(vao, program, 3, first)
+                gl.finish()
+            pictures.append(np.frombuffer(target.read(components=4), np.uint8).reshape(32, 32, 4))
+        assert 0 < pictures[0][..., 3].mean() / 255 < 1, "three indices draw one triangle, not the quad"
+        np.testing.assert_array_equal(pictures[0], pictures[1])
+        if first == 0:
+            first_triangle = pictures[0]
+    assert not np.array_equal(first_triangle, pictures[0]), "indices 3-5 are the other triangle"
 
     # The target stays: it is the bound framebuffer, and moderngl rebinds the bound one after creating
     # another, which is a GL error once it is released.

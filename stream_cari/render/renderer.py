@@ -143,7 +143,7 @@ class FaceRenderer:
         self._normal = ctx.buffer(reserve=count * 12, dynamic=True)
         uv = ctx.buffer(atlas.uvs[uv_ids].astype("f4").tobytes())
         overlay_seam_buffer = ctx.buffer(np.asarray(overlay_seam, "f4")[vertex_ids].tobytes())
-        opaque = ctx.buffer(np.ones(count, "f4").tobytes())
+        seam_everywhere = ctx.buffer(np.ones(count, "f4").tobytes())
         live_buffer = ctx.buffer(np.asarray(live, "f4")[vertex_ids].tobytes())
         self._frame_uv = ctx.buffer(reserve=count * 8, dynamic=True)
         # One index buffer rewritten per draw with the triangles that draw needs (the mode's part of
@@ -160,7 +160,12 @@ class FaceRenderer:
 
         self._depth_program = load_program(ctx, "depth.vert", "depth.frag")
         self._bake_program = load_program(ctx, "bake.vert", "bake.frag")
-        self._shade_program = load_program(ctx, "shade.vert", "shade.frag")
+        # The shading program twice: blending over the picture under it, and without the picture
+        # ("opaque") for the triangles whose corners all have seam weight 1 (four fifths of overlay
+        # mode's face, all of avatar mode's): llvmpipe runs both sides of a branch, and without the
+        # fetch liveportrait_d3's face draws in 7.7 ms instead of 8.3.
+        self._shade_programs = {"blended": load_program(ctx, "shade.vert", "shade.frag"),
+                                "opaque": load_program(ctx, "shade.vert", "shade.frag", ("OPAQUE",))}
         self._mask_program = load_program(ctx, "mask.vert", "mask.frag")
         drawn = self._drawn
         self._depth_vao = ctx.vertex_array(self._depth_program, [(self._position, "3f", "position")], drawn)
@@ -168,11 +173,14 @@ class FaceRenderer:
             (self._position, "3f", "position"), (self._normal, "3f", "normal"), (uv, "2f", "atlas_uv")], drawn)
         shade_inputs = [(self._position, "3f", "position"), (self._normal, "3f", "normal"), (uv, "2f", "atlas_uv"),
                         (self._frame_uv, "2f", "frame_uv"), (live_buffer, "f", "live")]
+        overlay_seam_input = (overlay_seam_buffer, "f", "seam")
         self._shade_vaos = {
-            "overlay": ctx.vertex_array(self._shade_program, [*shade_inputs, (overlay_seam_buffer, "f", "seam")],
-                                        drawn),
-            "avatar": ctx.vertex_array(self._shade_program, [*shade_inputs, (opaque, "f", "seam")], drawn),
-        }
+            ("overlay", build): ctx.vertex_array(program, [*shade_inputs, overlay_seam_input], drawn)
+            for build, program in self._shade_programs.items()}
+        self._shade_vaos["avatar", "opaque"] = ctx.vertex_array(
+            self._shade_programs["opaque"], [*shade_inputs, (seam_everywhere, "f", "seam")], drawn)
+        #: Per drawn triangle, whether overlay mode draws it opaque (every corner's seam weight 1).
+        self._overlay_opaque = (np.asarray(overlay_seam, np.float32)[vertex_ids][faces] >= 1.0).all(axis=1)
         self._mask_uv = uv
 
         width, height = atlas.size
@@ -222,11 +230,16 @@ class FaceRenderer:
         self._position.write(np.ascontiguousarray(vertices[self._vertex_ids], "f4"))
         self._normal.write(np.ascontiguousarray(normals[self._vertex_ids], "f4"))
 
-    def _select(self, triangles: np.ndarray | None) -> int:
-        """Write the chosen triangles into the index buffer; the count of indices to draw."""
-        chosen = self._faces if triangles is None else self._faces[triangles]
-        self._drawn.write(np.ascontiguousarray(chosen))
-        return int(chosen.size)
+    def _select(self, *parts: np.ndarray | None) -> list[tuple[int, int]]:
+        """Write the chosen triangles (per part a mask over :attr:`triangles`, None for all) into the
+        index buffer, one part after the other; each part's first index and count of indices."""
+        chosen = [self._faces if part is None else self._faces[part] for part in parts]
+        self._drawn.write(np.ascontiguousarray(np.concatenate(chosen)))
+        ranges, first = [], 0
+        for part in chosen:
+            ranges.append((first, int(part.size)))
+            first += part.size
+        return ranges
 
     def _upload_frame(self, frame_bgr: np.ndarray, fitted: np.ndarray, pose: Pose) -> None:
         """Upload the part of the frame the given (fitted) vertices cover: the only texels a pass samples."""
@@ -271,7 +284,7 @@ class FaceRenderer:
         self._depth_target.clear(depth=1.0)
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
-        indices = self._select(facing)
+        [(_, indices)] = self._select(facing)
         self._unlocked.draw_triangles(self._depth_vao, self._depth_program, indices)
 
         program = self._bake_program
@@ -359,17 +372,31 @@ class FaceRenderer:
         self._output.clear(depth=1.0)
         self._output.color_mask = (True, True, True, True)
         self._output.use()
-        program = self._shade_program
-        program["model_to_clip"].write(_matrix_bytes(model_to_clip(pose, self._frame_size)))
-        program["rotation"].write(_matrix_bytes(pose.rotation))
-        program["use_frame"].value = live
-        program["fit_rotation"].write(_matrix_bytes(fit_pose.rotation if live else pose.rotation))
-        program["light_direction"].value = LIGHT_DIRECTION
-        program["ambient"].value = settings.ambient
-        program["cartoon"].value = settings.style == "cartoon"
-        program["atlas"].value = 0
-        program["frame"].value = 1
-        program["picture"].value = 2
+        overlay = settings.mode == "overlay"
+        outline = settings.style == "cartoon" and settings.outline_cm > 0.0
+        triangles = self._overlay_triangles if overlay else np.ones(len(self._faces), bool)
+        if facing is not None and not outline:
+            triangles = triangles & facing
+        if overlay:
+            builds = ("opaque", "blended")
+            ranges = self._select(triangles & self._overlay_opaque, triangles & ~self._overlay_opaque)
+        else:
+            builds = ("opaque",)
+            ranges = self._select(triangles)
+        transform = _matrix_bytes(model_to_clip(pose, self._frame_size))
+        for build in builds:
+            program = self._shade_programs[build]
+            program["model_to_clip"].write(transform)
+            program["rotation"].write(_matrix_bytes(pose.rotation))
+            program["use_frame"].value = live
+            program["fit_rotation"].write(_matrix_bytes(fit_pose.rotation if live else pose.rotation))
+            program["light_direction"].value = LIGHT_DIRECTION
+            program["ambient"].value = settings.ambient
+            program["cartoon"].value = settings.style == "cartoon"
+            program["atlas"].value = 0
+            program["frame"].value = 1
+            if build == "blended":
+                program["picture"].value = 2
         self._atlas_texture.use(0)
         self._frame_texture.use(1)
         self._linear.use(1)
@@ -378,24 +405,14 @@ class FaceRenderer:
         # The nearest surface wins by depth and blends over the base by its seam weight.
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
-        vao = self._shade_vaos[settings.mode]
-        outline = settings.style == "cartoon" and settings.outline_cm > 0.0
-        triangles = self._overlay_triangles if settings.mode == "overlay" else np.ones(len(self._faces), bool)
-        if facing is not None and not outline:
-            triangles = triangles & facing
-        indices = self._select(triangles)
         if outline:
             # Inverted hull: the mesh pushed out along its normals, only its back faces drawn, in black.
             ctx.enable(moderngl.CULL_FACE)
             ctx.cull_face = "front"
-            program["outline"].value = True
-            program["outline_width"].value = settings.outline_cm
-            self._unlocked.draw_triangles(vao, program, indices)
+            self._draw_shaded(settings.mode, builds, ranges, settings.outline_cm)
             ctx.cull_face = "back"
             ctx.disable(moderngl.CULL_FACE)
-        program["outline"].value = False
-        program["outline_width"].value = 0.0
-        self._unlocked.draw_triangles(vao, program, indices)
+        self._draw_shaded(settings.mode, builds, ranges, 0.0)
         self._linear.clear(1)
         self._nearest.clear(2)
         # The caller may reuse the array for the next frame: the next render uploads again.
@@ -409,6 +426,17 @@ class FaceRenderer:
         self.last_draw_ms = (drawn - started) * 1e3
         return image
 
+    def _draw_shaded(self, mode: str, builds: tuple[str, ...], ranges: list[tuple[int, int]],
+                     outline_cm: float) -> None:
+        """Draw each build's index range; ``outline_cm`` > 0 draws the outline's hull instead of the surface."""
+        for build, (first, count) in zip(builds, ranges):
+            if count == 0:
+                continue
+            program = self._shade_programs[build]
+            program["outline"].value = outline_cm > 0.0
+            program["outline_width"].value = outline_cm
+            self._unlocked.draw_triangles(self._shade_vaos[mode, build], program, count, first)
+
     def atlas_mask(self, vertex_flags: np.ndarray) -> np.ndarray:
         """Rasterise a per-vertex flag into the atlas; (V,) → (atlas H, atlas W) bool, bottom row first."""
         ctx = self.ctx
@@ -418,7 +446,8 @@ class FaceRenderer:
         self._bake_target.use()
         self._bake_target.clear(0.0, 0.0, 0.0, 0.0)
         ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND | moderngl.CULL_FACE)
-        vao.render(moderngl.TRIANGLES, vertices=self._select(None))
+        [(_, indices)] = self._select(None)
+        vao.render(moderngl.TRIANGLES, vertices=indices)
         width, height = self.atlas_size
         red = np.frombuffer(self._bake_target.read(components=4), np.uint8).reshape(height, width, 4)[..., 0]
         vao.release()

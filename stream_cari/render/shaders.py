@@ -50,8 +50,20 @@ def describe_compile_error(message: str, names: tuple[str, ...]) -> str:
     return message.strip().splitlines()[-1] if message.strip() else "unknown error"
 
 
-def load_program(ctx: moderngl.Context, vertex: str, fragment: str) -> moderngl.Program:
-    """Compile and link ``shaders/<vertex>`` with ``shaders/<fragment>``.
+def with_defines(source: str, defines: tuple[str, ...]) -> str:
+    """``source`` with ``#define NAME`` for each of ``defines`` after its ``#version`` line.
+
+    A ``#line 2`` follows them, so the compiler still numbers the file's own
+    lines as the file does.
+    """
+    if not defines:
+        return source
+    version, rest = source.split("\n", 1)
+    return "\n".join([version, *(f"#define {name}" for name in defines), "#line 2", rest])
+
+
+def load_program(ctx: moderngl.Context, vertex: str, fragment: str, defines: tuple[str, ...] = ()) -> moderngl.Program:
+    """Compile and link ``shaders/<vertex>`` with ``shaders/<fragment>``, both with ``defines`` set.
 
     Raises
     ------
@@ -59,6 +71,7 @@ def load_program(ctx: moderngl.Context, vertex: str, fragment: str) -> moderngl.
         With ``shaders/<file>:<line>: <message>`` for each reported problem.
     """
     try:
-        return ctx.program(vertex_shader=shader_source(vertex), fragment_shader=shader_source(fragment))
+        return ctx.program(vertex_shader=with_defines(shader_source(vertex), defines),
+                           fragment_shader=with_defines(shader_source(fragment), defines))
     except moderngl.Error as exc:
         raise RenderError(f"shader compile failed: {describe_compile_error(str(exc), (vertex, fragment))}") from exc

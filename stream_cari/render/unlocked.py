@@ -86,11 +86,12 @@ class UnlockedGL:
         """Wait for every GL command so far (``ctx.finish()``, with the GIL released)."""
         self._finish()
 
-    def draw_triangles(self, vao: moderngl.VertexArray, program: moderngl.Program, index_count: int) -> None:
-        """``vao.render(TRIANGLES, vertices=index_count)`` for a VAO with a 4-byte index buffer."""
+    def draw_triangles(self, vao: moderngl.VertexArray, program: moderngl.Program, index_count: int,
+                       first_index: int = 0) -> None:
+        """``vao.render(TRIANGLES, vertices=index_count, first=first_index)`` for a VAO with a 4-byte index buffer."""
         self._use_program(program.glo)
         self._bind_vertex_array(vao.glo)
-        self._draw_elements(GL_TRIANGLES, index_count, GL_UNSIGNED_INT, None)
+        self._draw_elements(GL_TRIANGLES, index_count, GL_UNSIGNED_INT, ctypes.c_void_p(4 * first_index))
 
     def copy_box(self, source: moderngl.Texture, target: moderngl.Renderbuffer,
                  box: tuple[int, int, int, int]) -> None:
