@@ -177,3 +177,47 @@ def test_thorough_detection_finds_every_manually_annotated_face(shared):
     assert all(found for found, face in zip(thorough, faces) if face.manual)
     # Group photos: the small faces beside the largest one are found too.
     assert sum(thorough) >= plain + 10
+
+
+def test_a_rejected_full_range_face_is_passed_over_for_a_while(astronaut_clip, monkeypatch):
+    from stream_cari.vision.detect import FULL_RANGE_INTERVAL, REJECTED_FOR_FRAMES, FaceDetector, HaarDetector
+
+    # The background cascade's own schedule is tested above; here it finds nothing.
+    monkeypatch.setattr(HaarDetector, "detect", lambda self, image: [])
+    portrait = _first_frame(astronaut_clip)[100:320, 170:390]
+    canvas = np.full((1280, 1280, 3), 90, np.uint8)
+    canvas[900:1120, 1000:1220] = portrait  # found by the full-range model only
+    detector = FaceDetector()
+    refinements = []
+    real_refine = detector._refine
+    detector._refine = lambda image, face: refinements.append(face) or real_refine(image, face)
+    [face] = detector.detect(canvas)
+    detector.reject(face)
+    results = [detector.detect(canvas) for _ in range(REJECTED_FOR_FRAMES - 1)]
+    assert results == [[]] * (REJECTED_FOR_FRAMES - 1) and len(refinements) == 1, "passed over, not refined"
+    found_again = [detector.detect(canvas) for _ in range(FULL_RANGE_INTERVAL)]
+    assert any(found_again), "tried again once the rejection is old"
+    detector.reject(face)
+    assert detector.detect(canvas, thorough=True), "a still image's thorough search ignores rejections"
+    detector.reset()
+    assert detector.detect(canvas), "a new video forgets them"
+
+
+def test_the_tracker_rejects_a_detection_the_landmark_network_finds_no_face_in():
+    from stream_cari.vision.detect import FaceDetector
+    from stream_cari.vision.tracking import FaceTracker
+
+    false_positive = FaceBox(200.0, 150.0, 120.0, 120.0, 0.9)
+
+    class SeesAFaceInGrey(FaceDetector):
+        """A real detector that also reports a face on a blank frame, as a false detection would."""
+
+        def detect(self, image_bgr, thorough=False):
+            found = super().detect(image_bgr, thorough)
+            return found or [false_positive]
+
+    detector = SeesAFaceInGrey()
+    tracker = FaceTracker(detector=detector)
+    result = tracker.track(np.full((480, 640, 3), 128, np.uint8))
+    assert result.face is None and result.reason.startswith("face lost")
+    assert detector._was_rejected(false_positive)

@@ -231,6 +231,13 @@ HAAR_FALLBACK_INTERVAL = 30
 #: in this many frames in a row where neither model finds a face: a small face that comes into view
 #: is found a frame later, and frames with nobody in view cost a third less.
 FULL_RANGE_INTERVAL = 2
+#: In video a full-range face the landmark network then found no face in (:meth:`FaceDetector.reject`)
+#: is passed over on the next this many frames the detector runs on, while the full-range model keeps
+#: finding it there (its box's centre inside the rejected box): a false detection (a pattern, a
+#: poster) or a face too small to track cost a refinement and a landmark pass each time, 28 ms on
+#: one frame in three of hamilton_stage while nobody is tracked (its bench: 71–74 fps against 69–70,
+#: p95 21.6–23.3 ms against 23.3–25.1). A second later it is tried again.
+REJECTED_FOR_FRAMES = 30
 
 
 class FaceDetector:
@@ -247,7 +254,9 @@ class FaceDetector:
     box on a face of a few dozen pixels is too loose for the landmark network
     (its crop then scores as "no face"), so each one is re-detected by the
     short-range model in a crop around it, which gives a tight box and key
-    points.
+    points. In video, a full-range face the landmark network then found no
+    face in (:meth:`reject`) is passed over for the next
+    ``REJECTED_FOR_FRAMES`` frames the detector runs on.
     """
 
     def __init__(self, config: DetectorConfig = DetectorConfig()) -> None:
@@ -266,6 +275,9 @@ class FaceDetector:
     def reset(self) -> None:
         """A new video: its first frame without a BlazeFace face gets the Haar fallback."""
         self._frames_missed = 0
+        self._frames_seen = 0
+        #: Corners (x0, y0, x1, y1) of rejected full-range faces, with the frame each was rejected on.
+        self._rejected: list[tuple[np.ndarray, int]] = []
         # A fallback still running on the last video's frame is left to finish and forgotten.
         self._haar_pending: Future | None = None
 
@@ -298,6 +310,7 @@ class FaceDetector:
             Run the full-range model even when the short-range one found a
             face, and keep its faces that no short-range box already covers.
         """
+        self._frames_seen += 1
         if self._near is not None:
             faces = self._near.detect(image_bgr)
             if faces and not thorough:
@@ -305,6 +318,8 @@ class FaceDetector:
                 return faces
             far_range = thorough or self._frames_missed % FULL_RANGE_INTERVAL == 0
             for far in self._far.detect(image_bgr) if far_range else []:
+                if not thorough and self._was_rejected(far):
+                    continue
                 refined = self._refine(image_bgr, far)
                 corners = np.array([refined.x, refined.y, refined.x + refined.width,
                                     refined.y + refined.height])
@@ -318,6 +333,28 @@ class FaceDetector:
             if not thorough:
                 return self._background_haar(image_bgr)
         return self._haar.detect(image_bgr)
+
+    def reject(self, face: FaceBox) -> None:
+        """The landmark network found no face in ``face``, from the last :meth:`detect`.
+
+        On the next ``REJECTED_FOR_FRAMES`` calls a full-range face centred
+        inside it is passed over (short-range faces are always returned: a
+        face that comes close is found at once).
+        """
+        corners = np.array([face.x, face.y, face.x + face.width, face.y + face.height])
+        self._forget_old_rejections()
+        self._rejected.append((corners, self._frames_seen))
+
+    def _forget_old_rejections(self) -> None:
+        """Keep the rejections of the last REJECTED_FOR_FRAMES frames only (at most one a frame)."""
+        self._rejected = [(corners, at) for corners, at in self._rejected
+                          if self._frames_seen - at < REJECTED_FOR_FRAMES]
+
+    def _was_rejected(self, face: FaceBox) -> bool:
+        """Whether a full-range face is centred inside a face rejected in the last REJECTED_FOR_FRAMES."""
+        self._forget_old_rejections()
+        centre_x, centre_y = face.x + face.width / 2.0, face.y + face.height / 2.0
+        return any(x0 <= centre_x <= x1 and y0 <= centre_y <= y1 for (x0, y0, x1, y1), _ in self._rejected)
 
     def _refine(self, image_bgr: np.ndarray, face: FaceBox) -> FaceBox:
         """The short-range detection inside a crop around a full-range box, else the box."""

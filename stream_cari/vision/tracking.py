@@ -96,7 +96,11 @@ class FaceTracker:
         face = self._detect(image_bgr, thorough)
         if face is None:
             return FaceResult(None, True, "no face detected")
-        return self.start_from(image_bgr, face)
+        result = self.start_from(image_bgr, face)
+        if result.face is None:
+            # The landmark network saw no face there: the detector passes it over for a while.
+            self.detector.reject(face)
+        return result
 
     def _detect(self, image_bgr: np.ndarray, thorough: bool) -> FaceBox | None:
         self.detections_run += 1
