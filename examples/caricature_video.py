@@ -28,6 +28,8 @@ def main() -> int:
     config = PipelineConfig(caricature=CaricatureParams.from_style("local", strength=args.strength),
                             render=RenderConfig(mode="avatar", style="cartoon", turntable_deg=25.0))
     with open_source(args.input) as source, Pipeline(config) as pipeline:
+        # Shaders compile now rather than on the first frame.
+        pipeline.warm_up(source.size)
         sink = open_sink(args.output, source.size, source.fps, audio_from=source.audio_path)
         try:
             # process_stream renders on the pipeline's GL thread while it tracks the next frames.
