@@ -68,6 +68,11 @@ class FaceBox:
     def area(self) -> float:
         return self.width * self.height
 
+    @property
+    def corners(self) -> np.ndarray:
+        """``[x0, y0, x1, y1]``, shape (4,), float64, image pixels (what :func:`stream_cari.vision.detect.box_iou` takes)."""
+        return np.array([self.x, self.y, self.x + self.width, self.y + self.height], np.float64)
+
     def as_list(self) -> list[float]:
         """``[x, y, w, h]`` as plain floats (for JSON)."""
         return [float(self.x), float(self.y), float(self.width), float(self.height)]

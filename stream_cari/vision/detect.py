@@ -321,10 +321,8 @@ class FaceDetector:
                 if not thorough and self._was_rejected(far):
                     continue
                 refined = self._refine(image_bgr, far)
-                corners = np.array([refined.x, refined.y, refined.x + refined.width,
-                                    refined.y + refined.height])
-                known = np.array([[f.x, f.y, f.x + f.width, f.y + f.height] for f in faces]).reshape(-1, 4)
-                if not faces or box_iou(corners, known).max() <= self.config.nms_iou:
+                known = np.array([f.corners for f in faces]).reshape(-1, 4)
+                if not faces or box_iou(refined.corners, known).max() <= self.config.nms_iou:
                     faces.append(refined)
             if faces:
                 self._frames_missed = 0
@@ -341,9 +339,8 @@ class FaceDetector:
         inside it is passed over (short-range faces are always returned: a
         face that comes close is found at once).
         """
-        corners = np.array([face.x, face.y, face.x + face.width, face.y + face.height])
         self._forget_old_rejections()
-        self._rejected.append((corners, self._frames_seen))
+        self._rejected.append((face.corners, self._frames_seen))
 
     def _forget_old_rejections(self) -> None:
         """Keep the rejections of the last REJECTED_FOR_FRAMES frames only (at most one a frame)."""
