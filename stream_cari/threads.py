@@ -5,8 +5,10 @@ of work need not run the moment they are ready: the video encoder (its
 queue holds a few frames), the refresh of the texture's fill (taken two
 frames after it starts) and the background Haar fallback (its answer is
 used whenever it comes). At a lower priority they take the time the frame's
-own threads leave idle instead of preempting them, and nothing waits longer:
-a frame that needs their result blocks, which leaves them the core.
+own threads leave idle instead of preempting them, and no frame waits longer
+for them: one that needs their result blocks, which leaves them the core.
+What grows is how long a frame sits in the encoder's queue (decode to
+encoded 2.3–4.2 frames against 2.1–2.3; to leaving the pipeline unchanged).
 ``stream-cari bench`` at 640×480, alternating runs against the same code
 with every thread at one priority: liveportrait_d3 64.1–65.0 fps against
 61.4–62.1, astronaut 78.2–79.4 against 75.1, hamilton_stage 67.7–70.3
