@@ -25,7 +25,7 @@ from stream_cari.fitting.morphable import FitResult
 from stream_cari.io.mesh import check_mesh_path, write_mesh
 from stream_cari.io.overlay import draw_landmarks
 from stream_cari.io.sinks import BackgroundSink, open_sink, write_file_atomic
-from stream_cari.io.sources import ResizedSource, open_source
+from stream_cari.io.sources import open_source
 from stream_cari.pipeline import STAGES, FitStage, LandmarkStage, Pipeline, PipelineConfig
 from stream_cari.types import Frame, TrackedFace
 from stream_cari.warp.tps import ThinPlateSpline
@@ -433,13 +433,12 @@ def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
     and the cached-vs-naive TPS ratio measured in the same run.
     """
     path = Path(input_path) if input_path is not None else DEFAULT_BENCH_INPUT
-    source = open_source(path)
+    source = open_source(path, size=size)
     report = _report_for(source)
     pipeline = _build(source, lambda: Pipeline(config))
     with pipeline, tempfile.TemporaryDirectory() as scratch:
-        sized = source if size is None else ResizedSource(source, size)
-        _warm_up(pipeline, sized)
-        _drive(sized, report, _caricature_images(pipeline, report), Path(scratch) / "bench.mp4", frames, None)
+        _warm_up(pipeline, source)
+        _drive(source, report, _caricature_images(pipeline, report), Path(scratch) / "bench.mp4", frames, None)
         tps = tps_speed(pipeline.caricature.builder.tps)
     summary = report.summary()
     for latency in (summary["decode_to_processed"], summary["decode_to_output"]):

@@ -167,6 +167,34 @@ def test_truncated_video_is_refused(tmp_path, astronaut_clip):
     assert frames < source.frames_in_header
 
 
+def test_sources_deliver_frames_at_the_size_asked_for(tmp_path):
+    """A video scales while decoding, other sources afterwards; either way the picture is the same one."""
+    frames = synthetic_frames(4, (96, 64))
+    video = tmp_path / "big.mp4"
+    with VideoFileSink(video, (96, 64), 25.0) as sink:
+        for frame in frames:
+            sink.write(frame)
+    with open_source(video) as source:
+        full = [frame.image for frame in source]
+    with open_source(video, size=(48, 40)) as source:
+        assert source.size == (48, 40)
+        scaled = list(source)
+    assert [frame.index for frame in scaled] == [0, 1, 2, 3]
+    for image, full_image in zip((frame.image for frame in scaled), full):
+        assert image.shape == (40, 48, 3) and image.dtype == np.uint8
+        expected = cv2.resize(full_image, (48, 40), interpolation=cv2.INTER_AREA).astype(int)
+        assert np.abs(image.astype(int) - expected).mean() < 2
+    # The red quarter stays where it was: the scaling ignores the aspect ratio rather than cropping.
+    assert scaled[0].image[5, 5, 2] > 180 and scaled[0].image[35, 40, 2] < 20
+    still = tmp_path / "still.png"
+    cv2.imwrite(str(still), frames[0])
+    with open_source(still, size=(48, 40)) as source:
+        assert source.size == (48, 40) and source.is_still
+        assert next(iter(source)).image.shape == (40, 48, 3)
+    with pytest.raises(InputError, match="at least 16x16, got 8x40"):
+        open_source(video, size=(8, 40))
+
+
 def test_image_folder_source(tmp_path):
     folder = tmp_path / "imgs"
     folder.mkdir()

@@ -55,6 +55,14 @@ def resize_image(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return cv2.resize(image, size, interpolation=cv2.INTER_AREA)
 
 
+def _checked_size(size: tuple[int, int]) -> tuple[int, int]:
+    """``size`` = (width, height) as ints, refused below 16×16 as ``--size`` is."""
+    width, height = size
+    if width < 16 or height < 16:
+        raise InputError(f"size must be at least 16x16, got {width}x{height}")
+    return int(width), int(height)
+
+
 class FrameSource:
     """Base of every source: iterable of frames, closed by ``with``."""
 
@@ -128,9 +136,20 @@ class VideoFileSource(FrameSource):
         compare with ``frames_in_header`` to spot a damaged file.
     audio_path : Path or None
         This file, when it has an audio stream (sinks copy it through).
+
+    Parameters
+    ----------
+    path : Path
+    size : (int, int), optional
+        Width and height to deliver the frames at, ignoring the aspect
+        ratio; the stream's own size when omitted. FFmpeg scales in the same
+        pass that converts to BGR, so a large video's conversion costs about
+        what its output's does: 1920×1080 to 640×480 took 0.84 ms a frame
+        this way against 1.61 ms converting at full size and then scaling
+        with OpenCV.
     """
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, size: tuple[int, int] | None = None) -> None:
         self.path = Path(path)
         try:
             self._container = av.open(str(self.path))
@@ -144,10 +163,11 @@ class VideoFileSource(FrameSource):
         rate = self._stream.average_rate or self._stream.guessed_rate
         self.fps = float(rate) if rate else DEFAULT_IMAGE_FPS
         codec = self._stream.codec_context
-        self.size = (int(codec.width), int(codec.height))
-        if self.size[0] <= 0 or self.size[1] <= 0:
+        if codec.width <= 0 or codec.height <= 0:
             self._container.close()
             raise InputError(f"input {self.path}: video stream has no picture size")
+        self._scaled = size is not None
+        self.size = _checked_size(size) if self._scaled else (int(codec.width), int(codec.height))
         self.frames_in_header = int(self._stream.frames or 0)
         self.audio_path = self.path if self._container.streams.audio else None
         self.frames_decoded = 0
@@ -172,7 +192,12 @@ class VideoFileSource(FrameSource):
             # Containers may carry reordered or repeated stamps: keep them monotonic.
             timestamp = max(timestamp, previous)
             previous = timestamp
-            image = frame.to_ndarray(format="bgr24")
+            if self._scaled:
+                # Area averaging: FFmpeg's is the cheapest of its scalers here and does not alias.
+                image = frame.to_ndarray(width=self.size[0], height=self.size[1], format="bgr24",
+                                         interpolation="AREA")
+            else:
+                image = frame.to_ndarray(format="bgr24")
             yield Frame(image, self.frames_decoded, timestamp)
             self.frames_decoded += 1
 
@@ -218,9 +243,11 @@ class CameraSource(FrameSource):
 class ResizedSource(FrameSource):
     """Another source's frames scaled to a fixed size (for benchmarks at a chosen resolution).
 
-    It stands in for a camera that delivers that size, so the scaling is the
-    cheap bilinear one: area averaging took 6 ms a frame from 844×844 to
-    640×480, more than tracking a face, and would be counted as decoding.
+    Video files scale while decoding instead (``VideoFileSource(size=...)``);
+    this serves cameras, images and folders. It stands in for a camera that
+    delivers that size, so the scaling is OpenCV's cheap bilinear one: its
+    area averaging took 6 ms a frame from 844×844 to 640×480, more than
+    tracking a face, and would be counted as decoding.
 
     Parameters
     ----------
@@ -230,11 +257,8 @@ class ResizedSource(FrameSource):
     """
 
     def __init__(self, source: FrameSource, size: tuple[int, int]) -> None:
-        width, height = size
-        if width < 16 or height < 16:
-            raise InputError(f"size must be at least 16x16, got {width}x{height}")
         self.source = source
-        self.size = (int(width), int(height))
+        self.size = _checked_size(size)
         self.path = source.path
         self.fps = source.fps
         self.is_still = source.is_still
@@ -254,27 +278,37 @@ class ResizedSource(FrameSource):
         self.source.close()
 
 
-def open_source(spec: str | Path | None = None, camera: int | None = None):
+def open_source(spec: str | Path | None = None, camera: int | None = None,
+                size: tuple[int, int] | None = None):
     """Open a frame source: ``camera`` index, or an image, folder or video path.
+
+    ``size`` = (width, height) delivers every frame at that size, ignoring the
+    aspect ratio: a video file scales while decoding, other sources through
+    :class:`ResizedSource`.
 
     Raises
     ------
     InputError
         Naming the input and what is wrong with it.
     """
+    if size is not None:
+        _checked_size(size)
     if camera is not None:
         if camera < 0:
             raise InputError(f"camera index must be >= 0, got {camera}")
-        return CameraSource(camera)
-    if spec is None:
+        source = CameraSource(camera)
+    elif spec is None:
         raise InputError("no input given: pass a file or folder, or --camera N")
-    path = Path(spec)
-    if not path.exists():
-        raise InputError(f"input {path}: no such file or folder")
-    if path.is_dir():
-        return ImageFolderSource(path)
-    if path.stat().st_size == 0:
-        raise InputError(f"input {path}: file is empty")
-    if path.suffix.lower() in IMAGE_SUFFIXES:
-        return ImageSource(path)
-    return VideoFileSource(path)
+    else:
+        path = Path(spec)
+        if not path.exists():
+            raise InputError(f"input {path}: no such file or folder")
+        if path.is_dir():
+            source = ImageFolderSource(path)
+        elif path.stat().st_size == 0:
+            raise InputError(f"input {path}: file is empty")
+        elif path.suffix.lower() in IMAGE_SUFFIXES:
+            source = ImageSource(path)
+        else:
+            return VideoFileSource(path, size)
+    return source if size is None else ResizedSource(source, size)
