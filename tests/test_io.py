@@ -176,16 +176,18 @@ def test_sources_deliver_frames_at_the_size_asked_for(tmp_path):
             sink.write(frame)
     with open_source(video) as source:
         full = [frame.image for frame in source]
-    with open_source(video, size=(48, 40)) as source:
-        assert source.size == (48, 40)
-        scaled = list(source)
-    assert [frame.index for frame in scaled] == [0, 1, 2, 3]
-    for image, full_image in zip((frame.image for frame in scaled), full):
-        assert image.shape == (40, 48, 3) and image.dtype == np.uint8
-        expected = cv2.resize(full_image, (48, 40), interpolation=cv2.INTER_AREA).astype(int)
-        assert np.abs(image.astype(int) - expected).mean() < 2
+    # Shrunk by area averaging, enlarged by bilinear interpolation.
+    for size, interpolation in (((48, 40), cv2.INTER_AREA), ((128, 80), cv2.INTER_LINEAR)):
+        with open_source(video, size=size) as source:
+            assert source.size == size
+            scaled = list(source)
+        assert [frame.index for frame in scaled] == [0, 1, 2, 3]
+        for image, full_image in zip((frame.image for frame in scaled), full):
+            assert image.shape == (size[1], size[0], 3) and image.dtype == np.uint8
+            expected = cv2.resize(full_image, size, interpolation=interpolation).astype(int)
+            assert np.abs(image.astype(int) - expected).mean() < 2
     # The red quarter stays where it was: the scaling ignores the aspect ratio rather than cropping.
-    assert scaled[0].image[5, 5, 2] > 180 and scaled[0].image[35, 40, 2] < 20
+    assert scaled[0].image[5, 5, 2] > 180 and scaled[0].image[75, 120, 2] < 20
     still = tmp_path / "still.png"
     cv2.imwrite(str(still), frames[0])
     with open_source(still, size=(48, 40)) as source:

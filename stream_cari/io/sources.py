@@ -168,6 +168,10 @@ class VideoFileSource(FrameSource):
             raise InputError(f"input {self.path}: video stream has no picture size")
         self._scaled = size is not None
         self.size = _checked_size(size) if self._scaled else (int(codec.width), int(codec.height))
+        # Shrinking, area averaging does not alias; enlarging, plain bilinear interpolation (as
+        # OpenCV's resize) is FFmpeg's cheapest, and its "BILINEAR" filter blurs more.
+        shrinks = self.size[0] <= codec.width and self.size[1] <= codec.height
+        self._interpolation = "AREA" if shrinks else "FAST_BILINEAR"
         self.frames_in_header = int(self._stream.frames or 0)
         self.audio_path = self.path if self._container.streams.audio else None
         self.frames_decoded = 0
@@ -193,9 +197,8 @@ class VideoFileSource(FrameSource):
             timestamp = max(timestamp, previous)
             previous = timestamp
             if self._scaled:
-                # Area averaging: FFmpeg's is the cheapest of its scalers here and does not alias.
                 image = frame.to_ndarray(width=self.size[0], height=self.size[1], format="bgr24",
-                                         interpolation="AREA")
+                                         interpolation=self._interpolation)
             else:
                 image = frame.to_ndarray(format="bgr24")
             yield Frame(image, self.frames_decoded, timestamp)
