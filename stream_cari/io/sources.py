@@ -69,6 +69,10 @@ class FrameSource:
     is_still = False
     audio_path: Path | None = None
 
+    def scaled(self, size: tuple[int, int]) -> FrameSource:
+        """A source of these frames at ``size`` = (width, height), ignoring the aspect ratio."""
+        return ResizedSource(self, size)
+
     def close(self) -> None:
         """Release the device or file; nothing to do for images held in memory."""
 
@@ -128,7 +132,8 @@ class VideoFileSource(FrameSource):
     fps : float
         The video stream's average frame rate.
     size : (int, int)
-        Width and height.
+        Width and height of the frames delivered: the stream's own, or what
+        :meth:`scaled` set.
     frames_in_header : int
         What the container claims (0 when unknown).
     frames_decoded : int
@@ -136,20 +141,9 @@ class VideoFileSource(FrameSource):
         compare with ``frames_in_header`` to spot a damaged file.
     audio_path : Path or None
         This file, when it has an audio stream (sinks copy it through).
-
-    Parameters
-    ----------
-    path : Path
-    size : (int, int), optional
-        Width and height to deliver the frames at, ignoring the aspect
-        ratio; the stream's own size when omitted. FFmpeg scales in the same
-        pass that converts to BGR, so a large video's conversion costs about
-        what its output's does: 1920×1080 to 640×480 took 0.84 ms a frame
-        this way against 1.61 ms converting at full size and then scaling
-        with OpenCV.
     """
 
-    def __init__(self, path: Path, size: tuple[int, int] | None = None) -> None:
+    def __init__(self, path: Path) -> None:
         self.path = Path(path)
         try:
             self._container = av.open(str(self.path))
@@ -166,12 +160,9 @@ class VideoFileSource(FrameSource):
         if codec.width <= 0 or codec.height <= 0:
             self._container.close()
             raise InputError(f"input {self.path}: video stream has no picture size")
-        self._scaled = size is not None
-        self.size = _checked_size(size) if self._scaled else (int(codec.width), int(codec.height))
-        # Shrinking, area averaging does not alias; enlarging, plain bilinear interpolation (as
-        # OpenCV's resize) is FFmpeg's cheapest, and its "BILINEAR" filter blurs more.
-        shrinks = self.size[0] <= codec.width and self.size[1] <= codec.height
-        self._interpolation = "AREA" if shrinks else "FAST_BILINEAR"
+        self._stream_size = self.size = (int(codec.width), int(codec.height))
+        # Set by scaled(); None: frames at the stream's own size.
+        self._interpolation: str | None = None
         self.frames_in_header = int(self._stream.frames or 0)
         self.audio_path = self.path if self._container.streams.audio else None
         self.frames_decoded = 0
@@ -196,13 +187,28 @@ class VideoFileSource(FrameSource):
             # Containers may carry reordered or repeated stamps: keep them monotonic.
             timestamp = max(timestamp, previous)
             previous = timestamp
-            if self._scaled:
+            if self._interpolation is not None:
                 image = frame.to_ndarray(width=self.size[0], height=self.size[1], format="bgr24",
                                          interpolation=self._interpolation)
             else:
                 image = frame.to_ndarray(format="bgr24")
             yield Frame(image, self.frames_decoded, timestamp)
             self.frames_decoded += 1
+
+    def scaled(self, size: tuple[int, int]) -> VideoFileSource:
+        """This source, with the frames it decodes from now on at ``size`` = (width, height).
+
+        FFmpeg scales in the same pass that converts to BGR, so a large
+        video's conversion costs about what its output's does: 1920×1080 to
+        640×480 took 0.84 ms a frame this way against 1.61 ms converting at
+        full size and then scaling with OpenCV.
+        """
+        self.size = _checked_size(size)
+        # Shrinking, area averaging does not alias; enlarging, plain bilinear interpolation (as
+        # OpenCV's resize) is FFmpeg's cheapest, and its "BILINEAR" filter blurs more.
+        shrinks = self.size[0] <= self._stream_size[0] and self.size[1] <= self._stream_size[1]
+        self._interpolation = "AREA" if shrinks else "FAST_BILINEAR"
+        return self
 
     def close(self) -> None:
         self._container.close()
@@ -246,7 +252,7 @@ class CameraSource(FrameSource):
 class ResizedSource(FrameSource):
     """Another source's frames scaled to a fixed size (for benchmarks at a chosen resolution).
 
-    Video files scale while decoding instead (``VideoFileSource(size=...)``);
+    Video files scale while decoding instead (:meth:`VideoFileSource.scaled`);
     this serves cameras, images and folders. It stands in for a camera that
     delivers that size, so the scaling is OpenCV's cheap bilinear one: its
     area averaging took 6 ms a frame from 844×844 to 640×480, more than
@@ -286,8 +292,8 @@ def open_source(spec: str | Path | None = None, camera: int | None = None,
     """Open a frame source: ``camera`` index, or an image, folder or video path.
 
     ``size`` = (width, height) delivers every frame at that size, ignoring the
-    aspect ratio: a video file scales while decoding, other sources through
-    :class:`ResizedSource`.
+    aspect ratio (:meth:`FrameSource.scaled`): a video file scales while
+    decoding, other sources through :class:`ResizedSource`.
 
     Raises
     ------
@@ -313,5 +319,5 @@ def open_source(spec: str | Path | None = None, camera: int | None = None,
         elif path.suffix.lower() in IMAGE_SUFFIXES:
             source = ImageSource(path)
         else:
-            return VideoFileSource(path, size)
-    return source if size is None else ResizedSource(source, size)
+            source = VideoFileSource(path)
+    return source if size is None else source.scaled(size)
