@@ -199,7 +199,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("input", nargs="?", type=Path, help="a video (default: the embedded recordings/astronaut.mp4)")
     bench.add_argument("--frames", type=_non_negative_int, default=300, metavar="N", help="frames at most (300)")
     bench.add_argument("--size", type=_frame_size, default=(640, 480), metavar="WxH",
-                       help="scale the frames to this size (default 640x480)")
+                       help="scale the frames to this size, turned for a portrait input (default 640x480; "
+                            "480x640 for a portrait video)")
     bench.add_argument("--json", type=Path, metavar="OUT.json", help="write the figures")
     _add_detection_arguments(bench)
     _add_fit_arguments(bench)

@@ -393,6 +393,21 @@ DEFAULT_BENCH_INPUT = Path(__file__).resolve().parent.parent / "recordings" / "a
 TPS_REPEATS = 50
 
 
+def turned_upright(size: tuple[int, int], source_size: tuple[int, int]) -> tuple[int, int]:
+    """``size`` = (width, height) turned to the source's orientation, as a camera held upright.
+
+    A landscape size becomes portrait for a portrait source (taller than
+    wide) and the other way round; a square one, or any size for a square
+    source, stays as it is. A 1080×1920 phone clip squeezed into 640×480 had
+    a face found on 3 of its 125 frames, and on all of them at 480×640.
+    """
+    width, height = size
+    source_width, source_height = source_size
+    if width == height or source_width == source_height or (width > height) == (source_width > source_height):
+        return width, height
+    return height, width
+
+
 def tps_speed(builder_tps: ThinPlateSpline, repeats: int = TPS_REPEATS) -> dict:
     """The cached dense warp against a naive re-solve (system and evaluation matrix built anew), timed now.
 
@@ -423,7 +438,7 @@ def _tps_speed(builder_tps: ThinPlateSpline, repeats: int) -> dict:
 def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
               size: tuple[int, int] | None = (640, 480), config: PipelineConfig = PipelineConfig(),
               json_path: Path | None = None) -> dict:
-    """The whole job's speed on one input, frames scaled to ``size``, the encoder included.
+    """The whole job's speed on one input, frames scaled to ``size`` (:func:`turned_upright`), the encoder included.
 
     Returns (and writes to ``json_path``) per-stage median and p95 ms,
     end-to-end fps with the median and p95 time between output frames
@@ -433,7 +448,10 @@ def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
     and the cached-vs-naive TPS ratio measured in the same run.
     """
     path = Path(input_path) if input_path is not None else DEFAULT_BENCH_INPUT
-    source = open_source(path, size=size)
+    source = open_source(path)
+    if size is not None:
+        size = turned_upright(size, source.size)
+        source = _build(source, lambda: source.scaled(size))
     report = _report_for(source)
     pipeline = _build(source, lambda: Pipeline(config))
     with pipeline, tempfile.TemporaryDirectory() as scratch:

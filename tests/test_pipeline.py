@@ -235,6 +235,29 @@ def test_bench_reports_every_stage_and_the_tps_ratio(tmp_path, astronaut_clip, f
     assert 60 <= result["tps"]["vertices"] < 16434
 
 
+def test_bench_turns_its_size_upright_for_a_portrait_video(tmp_path, astronaut_clip, face_model_available):
+    from stream_cari.io.sinks import open_sink
+    from stream_cari.jobs import turned_upright
+
+    assert turned_upright((640, 480), (1080, 1920)) == (480, 640)
+    assert turned_upright((480, 640), (1920, 1080)) == (640, 480)
+    assert turned_upright((640, 480), (1920, 1080)) == (640, 480)
+    assert turned_upright((640, 480), (512, 512)) == (640, 480)
+    assert turned_upright((300, 300), (1080, 1920)) == (300, 300)
+    # A phone held upright: the middle of the astronaut clip at 9:16, face and all.
+    portrait = tmp_path / "portrait.mp4"
+    with open_source(astronaut_clip) as source, open_sink(portrait, (270, 480), source.fps) as sink:
+        for frame in source:
+            if frame.index == 8:
+                break
+            sink.write(np.ascontiguousarray(frame.image[:, 185:455]))
+    out = tmp_path / "bench.json"
+    assert main(["bench", str(portrait), "--size", "320x240", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["size"] == [240, 320] and result["frames"] == 8
+    assert result["frames_with_face"] == 8
+
+
 def test_bench_rejects_a_bad_size(capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(["bench", "--size", "640by480"])
