@@ -8,7 +8,6 @@ uniform sampler2D atlas;
 uniform sampler2D frame;
 uniform sampler2D picture;  // the picture under the caricature, raw B, G, R, in frame pixels
 uniform float ambient;
-uniform bool cartoon;
 uniform bool outline;
 in vec4 coordinates;        // atlas uv, frame uv
 in vec3 weights;            // seam weight, frame weight, diffuse light
@@ -34,12 +33,13 @@ void main() {
     vec3 kept = texture(atlas, coordinates.xy).rgb;
     vec3 base = mix(kept, texture(frame, coordinates.zw).rgb, weights.y);
     float diffuse = weights.z;
-    if (cartoon) {
-        diffuse = ceil(diffuse * BANDS) / BANDS;  // the band facing the light keeps its colour
-        // Posterise brightness only, keeping each texel's hue (per-channel steps shift hues).
-        float luma = max(dot(base, LUMA), 1e-3);
-        base *= (floor(luma * LEVELS) + 0.5) / LEVELS / luma;
-    }
+#ifdef CARTOON
+    // A build of its own rather than a branch: llvmpipe would run these lines for every style.
+    diffuse = ceil(diffuse * BANDS) / BANDS;  // the band facing the light keeps its colour
+    // Posterise brightness only, keeping each texel's hue (per-channel steps shift hues).
+    float luma = max(dot(base, LUMA), 1e-3);
+    base *= (floor(luma * LEVELS) + 0.5) / LEVELS / luma;
+#endif
     vec3 lit = base * (ambient + (1.0 - ambient) * diffuse);
     colour = vec4(mix(under, lit.bgr, seam_weight), 1.0);
 }

@@ -183,6 +183,28 @@ def test_inner_face_takes_the_current_frame(renderer, face_model):
     assert without[nose[1], nose[0], 1] > 200, "without a frame the kept texture shows"
 
 
+@pytest.mark.parametrize("mode", ["avatar", "overlay"])
+def test_cartoon_posterises_what_the_textured_style_shades_smoothly(renderer, face_model, mode):
+    # A texture whose green ramps across the atlas, lit evenly: smooth when textured, five levels at most
+    # when cartoon (a shader build of its own), with its outline pass drawn.
+    background = np.full((64, 64, 3), 255, np.uint8)
+    width, height = renderer.atlas_size
+    texture = np.zeros((height, width, 3), np.uint8)
+    texture[..., 1] = np.linspace(40, 220, width).astype(np.uint8)
+    renderer.set_texture(texture)
+    normals = np.tile([0.0, 0.0, 1.0], (face_model.vertex_count, 1))
+    pose = Pose(np.eye(3), np.array([32.0, 32.0]), 2.0)
+    textured, cartoon = (renderer.render(face_model.neutral, normals, pose,
+                                         RenderConfig(mode=mode, style=style, outline_cm=0.5), background)
+                         for style in ("textured", "cartoon"))
+    # Pixels the head covers wholly (the texture's green alone, not blended with the white picture).
+    opaque = (textured[..., 0] == 0) & (textured[..., 2] == 0) & (textured[..., 1] > 0)
+    assert opaque.sum() > 500 and len(np.unique(textured[opaque][:, 1])) > 50
+    outline = (cartoon < 20).all(axis=2)
+    assert outline.sum() > 20 and not (textured < 20).all(axis=2).any(), "only the cartoon has the outline's black"
+    assert len(np.unique(cartoon[opaque & ~outline][:, 1])) <= 5
+
+
 def test_atlas_scale_keeps_the_layout(face_model):
     from stream_cari.model.atlas import build_atlas
 

@@ -18,7 +18,7 @@ import time
 import moderngl
 import numpy as np
 
-from stream_cari.config import RenderConfig
+from stream_cari.config import RENDER_STYLES, RenderConfig
 from stream_cari.fitting.camera import Pose
 from stream_cari.model.atlas import Atlas
 from stream_cari.model.drawn_mesh import DrawnMesh, full_mesh
@@ -160,12 +160,15 @@ class FaceRenderer:
 
         self._depth_program = load_program(ctx, "depth.vert", "depth.frag")
         self._bake_program = load_program(ctx, "bake.vert", "bake.frag")
-        # The shading program twice: blending over the picture under it, and without the picture
-        # ("opaque") for the triangles whose corners all have seam weight 1 (four fifths of overlay
-        # mode's face, all of avatar mode's): llvmpipe runs both sides of a branch, and without the
-        # fetch liveportrait_d3's face draws in 7.7 ms instead of 8.3.
-        self._shade_programs = {"blended": load_program(ctx, "shade.vert", "shade.frag"),
-                                "opaque": load_program(ctx, "shade.vert", "shade.frag", ("OPAQUE",))}
+        # The shading program in four builds, keyed (build, style): blending over the picture under
+        # it, or without the picture ("opaque") for the triangles whose corners all have seam weight 1
+        # (four fifths of overlay mode's face, all of avatar mode's); each textured or cartoon.
+        # llvmpipe runs both sides of a branch: without the fetch liveportrait_d3's face draws in
+        # 7.7 ms instead of 8.3, and without the cartoon's lines in 7.4 instead of 7.7.
+        self._shade_programs = {
+            (build, style): load_program(ctx, "shade.vert", "shade.frag", defines)
+            for build, build_defines in (("blended", ()), ("opaque", ("OPAQUE",)))
+            for style, defines in (("textured", build_defines), ("cartoon", (*build_defines, "CARTOON")))}
         self._mask_program = load_program(ctx, "mask.vert", "mask.frag")
         drawn = self._drawn
         self._depth_vao = ctx.vertex_array(self._depth_program, [(self._position, "3f", "position")], drawn)
@@ -175,10 +178,11 @@ class FaceRenderer:
                         (self._frame_uv, "2f", "frame_uv"), (live_buffer, "f", "live")]
         overlay_seam_input = (overlay_seam_buffer, "f", "seam")
         self._shade_vaos = {
-            ("overlay", build): ctx.vertex_array(program, [*shade_inputs, overlay_seam_input], drawn)
-            for build, program in self._shade_programs.items()}
-        self._shade_vaos["avatar", "opaque"] = ctx.vertex_array(
-            self._shade_programs["opaque"], [*shade_inputs, (seam_everywhere, "f", "seam")], drawn)
+            ("overlay", build, style): ctx.vertex_array(program, [*shade_inputs, overlay_seam_input], drawn)
+            for (build, style), program in self._shade_programs.items()}
+        for style in RENDER_STYLES:
+            self._shade_vaos["avatar", "opaque", style] = ctx.vertex_array(
+                self._shade_programs["opaque", style], [*shade_inputs, (seam_everywhere, "f", "seam")], drawn)
         #: Per drawn triangle, whether overlay mode draws it opaque (every corner's seam weight 1).
         self._overlay_opaque = (np.asarray(overlay_seam, np.float32)[vertex_ids][faces] >= 1.0).all(axis=1)
         self._mask_uv = uv
@@ -385,14 +389,13 @@ class FaceRenderer:
             ranges = self._select(triangles)
         transform = _matrix_bytes(model_to_clip(pose, self._frame_size))
         for build in builds:
-            program = self._shade_programs[build]
+            program = self._shade_programs[build, settings.style]
             program["model_to_clip"].write(transform)
             program["rotation"].write(_matrix_bytes(pose.rotation))
             program["use_frame"].value = live
             program["fit_rotation"].write(_matrix_bytes(fit_pose.rotation if live else pose.rotation))
             program["light_direction"].value = LIGHT_DIRECTION
             program["ambient"].value = settings.ambient
-            program["cartoon"].value = settings.style == "cartoon"
             program["atlas"].value = 0
             program["frame"].value = 1
             if build == "blended":
@@ -409,10 +412,10 @@ class FaceRenderer:
             # Inverted hull: the mesh pushed out along its normals, only its back faces drawn, in black.
             ctx.enable(moderngl.CULL_FACE)
             ctx.cull_face = "front"
-            self._draw_shaded(settings.mode, builds, ranges, settings.outline_cm)
+            self._draw_shaded(settings, builds, ranges, settings.outline_cm)
             ctx.cull_face = "back"
             ctx.disable(moderngl.CULL_FACE)
-        self._draw_shaded(settings.mode, builds, ranges, 0.0)
+        self._draw_shaded(settings, builds, ranges, 0.0)
         self._linear.clear(1)
         self._nearest.clear(2)
         # The caller may reuse the array for the next frame: the next render uploads again.
@@ -426,16 +429,18 @@ class FaceRenderer:
         self.last_draw_ms = (drawn - started) * 1e3
         return image
 
-    def _draw_shaded(self, mode: str, builds: tuple[str, ...], ranges: list[tuple[int, int]],
+    def _draw_shaded(self, settings: RenderConfig, builds: tuple[str, ...], ranges: list[tuple[int, int]],
                      outline_cm: float) -> None:
-        """Draw each build's index range; ``outline_cm`` > 0 draws the outline's hull instead of the surface."""
+        """Draw each build's index range in the settings' mode and style; ``outline_cm`` > 0 draws the
+        outline's hull instead of the surface."""
         for build, (first, count) in zip(builds, ranges):
             if count == 0:
                 continue
-            program = self._shade_programs[build]
+            program = self._shade_programs[build, settings.style]
             program["outline"].value = outline_cm > 0.0
             program["outline_width"].value = outline_cm
-            self._unlocked.draw_triangles(self._shade_vaos[mode, build], program, count, first)
+            self._unlocked.draw_triangles(self._shade_vaos[settings.mode, build, settings.style], program, count,
+                                          first)
 
     def atlas_mask(self, vertex_flags: np.ndarray) -> np.ndarray:
         """Rasterise a per-vertex flag into the atlas; (V,) → (atlas H, atlas W) bool, bottom row first."""
