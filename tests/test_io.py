@@ -178,7 +178,7 @@ def test_sources_deliver_frames_at_the_size_asked_for(tmp_path):
         full = [frame.image for frame in source]
     # Shrunk by area averaging, enlarged by bilinear interpolation.
     for size, interpolation in (((48, 40), cv2.INTER_AREA), ((128, 80), cv2.INTER_LINEAR)):
-        with open_source(video, size=size) as source:
+        with open_source(video).scaled(size) as source:
             assert source.size == size
             scaled = list(source)
         assert [frame.index for frame in scaled] == [0, 1, 2, 3]
@@ -190,11 +190,11 @@ def test_sources_deliver_frames_at_the_size_asked_for(tmp_path):
     assert scaled[0].image[5, 5, 2] > 180 and scaled[0].image[75, 120, 2] < 20
     still = tmp_path / "still.png"
     cv2.imwrite(str(still), frames[0])
-    with open_source(still, size=(48, 40)) as source:
+    with open_source(still).scaled((48, 40)) as source:
         assert source.size == (48, 40) and source.is_still
         assert next(iter(source)).image.shape == (40, 48, 3)
-    with pytest.raises(InputError, match="at least 16x16, got 8x40"):
-        open_source(video, size=(8, 40))
+    with open_source(video) as source, pytest.raises(InputError, match="at least 16x16, got 8x40"):
+        source.scaled((8, 40))
 
 
 def test_image_folder_source(tmp_path):

@@ -287,37 +287,27 @@ class ResizedSource(FrameSource):
         self.source.close()
 
 
-def open_source(spec: str | Path | None = None, camera: int | None = None,
-                size: tuple[int, int] | None = None):
+def open_source(spec: str | Path | None = None, camera: int | None = None):
     """Open a frame source: ``camera`` index, or an image, folder or video path.
-
-    ``size`` = (width, height) delivers every frame at that size, ignoring the
-    aspect ratio (:meth:`FrameSource.scaled`): a video file scales while
-    decoding, other sources through :class:`ResizedSource`.
 
     Raises
     ------
     InputError
         Naming the input and what is wrong with it.
     """
-    if size is not None:
-        _checked_size(size)
     if camera is not None:
         if camera < 0:
             raise InputError(f"camera index must be >= 0, got {camera}")
-        source = CameraSource(camera)
-    elif spec is None:
+        return CameraSource(camera)
+    if spec is None:
         raise InputError("no input given: pass a file or folder, or --camera N")
-    else:
-        path = Path(spec)
-        if not path.exists():
-            raise InputError(f"input {path}: no such file or folder")
-        if path.is_dir():
-            source = ImageFolderSource(path)
-        elif path.stat().st_size == 0:
-            raise InputError(f"input {path}: file is empty")
-        elif path.suffix.lower() in IMAGE_SUFFIXES:
-            source = ImageSource(path)
-        else:
-            source = VideoFileSource(path)
-    return source if size is None else source.scaled(size)
+    path = Path(spec)
+    if not path.exists():
+        raise InputError(f"input {path}: no such file or folder")
+    if path.is_dir():
+        return ImageFolderSource(path)
+    if path.stat().st_size == 0:
+        raise InputError(f"input {path}: file is empty")
+    if path.suffix.lower() in IMAGE_SUFFIXES:
+        return ImageSource(path)
+    return VideoFileSource(path)
