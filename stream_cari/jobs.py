@@ -119,13 +119,16 @@ def write_json_atomic(path: Path, data: dict) -> None:
 def _timed_frames(source, report: JobReport, decoded_at: deque[float]) -> Iterator[Frame]:
     """The frames of ``source``, their decode times into ``report``, when each was ready into ``decoded_at``."""
     frames = iter(source)
+    # A video file decodes its first frame when it is opened (for its display rotation): counted here.
+    decoded_before_s = getattr(source, "first_decode_s", 0.0)
     while True:
         start = time.perf_counter()
         frame = next(frames, None)
         if frame is None:
             return
         decoded_at.append(time.perf_counter())
-        report.stage_ms["decode"].append((decoded_at[-1] - start) * 1e3)
+        report.stage_ms["decode"].append((decoded_at[-1] - start + decoded_before_s) * 1e3)
+        decoded_before_s = 0.0
         yield frame
 
 
@@ -180,7 +183,8 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
     if max_frames is None and report.frames_in_header and report.frames_in != report.frames_in_header:
         report.warnings.append(f"the container claims {report.frames_in_header} frames; "
                                f"{report.frames_in} decoded and processed")
-    report.wall_s = time.perf_counter() - started
+    # With the first frame's decoding at the file's opening, as _timed_frames counts it.
+    report.wall_s = time.perf_counter() - started + getattr(source, "first_decode_s", 0.0)
 
 
 def _for_source(config: TrackingConfig, source) -> TrackingConfig:

@@ -35,6 +35,25 @@ def write_wav(path: Path, seconds: float) -> Path:
     return path
 
 
+def write_rotated_video(path: Path, degrees: int, count: int = 3) -> Path:
+    """A 64 × 48 H.264 clip stored as a phone stores a turned one: a display rotation of ``degrees``
+    counter-clockwise. Each stored frame is black with a red 20 × 16 block in its top-left corner."""
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("libx264", rate=25)
+        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
+        stream.set_display_rotation(degrees)
+        image = np.zeros((48, 64, 3), np.uint8)
+        image[:16, :20, 2] = 255
+        for index in range(count):
+            frame = av.VideoFrame.from_ndarray(image, format="bgr24")
+            frame.pts = index
+            for packet in stream.encode(frame):
+                container.mux(packet)
+        for packet in stream.encode(None):
+            container.mux(packet)
+    return path
+
+
 def read_back(path: Path) -> dict:
     """Frame count, size and stream kinds of a video file, by decoding it."""
     with av.open(str(path)) as container:

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from media import read_back, synthetic_frames, write_wav
+from media import read_back, synthetic_frames, write_rotated_video, write_wav
 from stream_cari.errors import InputError, OutputError
 from stream_cari.io.sinks import BACKGROUND_QUEUE_FRAMES, BackgroundSink, VideoFileSink, open_sink
 from stream_cari.io.sources import VideoFileSource, open_source
@@ -195,6 +195,29 @@ def test_sources_deliver_frames_at_the_size_asked_for(tmp_path):
         assert next(iter(source)).image.shape == (40, 48, 3)
     with open_source(video) as source, pytest.raises(InputError, match="at least 16x16, got 8x40"):
         source.scaled((8, 40))
+
+
+@pytest.mark.parametrize(("degrees", "size", "red_corner"), [
+    (90, (48, 64), (-4, 4)),     # a quarter turn counter-clockwise: the top-left corner goes to the bottom left
+    (-90, (48, 64), (4, -4)),    # clockwise: to the top right
+    (180, (64, 48), (-4, -4)),
+    (0, (64, 48), (4, 4)),
+])
+def test_a_turned_video_comes_out_as_a_player_shows_it(tmp_path, degrees, size, red_corner):
+    video = write_rotated_video(tmp_path / f"turned{degrees}.mp4", degrees)
+    with open_source(video) as source:
+        assert source.size == size
+        frames = list(source)
+    assert len(frames) == 3
+    image = frames[0].image
+    assert image.shape == (size[1], size[0], 3)
+    row, column = red_corner
+    assert image[row, column, 2] > 200 and image[-1 - row, column, 2] < 50, "red in that corner alone"
+    # Scaled, it is scaled as stored and then turned: the same picture, smaller.
+    half = (size[0] // 2, size[1] // 2)
+    with open_source(video).scaled(half) as source:
+        small = next(iter(source)).image
+    assert small.shape == (half[1], half[0], 3) and small[row // 2, column // 2, 2] > 200
 
 
 def test_image_folder_source(tmp_path):

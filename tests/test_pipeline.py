@@ -285,6 +285,31 @@ def test_a_4k_input_is_processed(tmp_path, face_model_available):
     assert read_back(out)["frames"] == 3 and read_back(out)["size"] == (3840, 2160)
 
 
+def test_a_phone_video_stored_sideways_is_processed_upright(tmp_path, astronaut_clip, face_model_available):
+    import cv2
+
+    # Stored turned a quarter clockwise, with the display rotation that turns it back.
+    sideways = tmp_path / "phone.mp4"
+    with av.open(str(astronaut_clip)) as original, av.open(str(sideways), "w") as container:
+        stream = container.add_stream("libx264", rate=30)
+        stream.width, stream.height, stream.pix_fmt = 480, 640, "yuv420p"
+        stream.set_display_rotation(90)
+        for index, decoded in zip(range(4), original.decode(video=0)):
+            stored = cv2.rotate(decoded.to_ndarray(format="bgr24"), cv2.ROTATE_90_CLOCKWISE)
+            picture = av.VideoFrame.from_ndarray(stored, format="bgr24")
+            picture.pts = index
+            for packet in stream.encode(picture):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    out, report = tmp_path / "upright.mp4", tmp_path / "report.json"
+    assert main(["process", str(sideways), "-o", str(out), "--report", str(report)]) == 0
+    assert json.loads(report.read_text())["frames_with_face"] == 4
+    assert read_back(out)["size"] == (640, 480)
+    with av.open(str(out)) as written:
+        assert next(written.decode(video=0)).rotation == 0, "written upright, without a rotation to apply"
+
+
 def test_a_full_disk_fails_cleanly_and_leaves_nothing(tmp_path, astronaut_clip, monkeypatch, capsys,
                                                      face_model_available):
     import errno

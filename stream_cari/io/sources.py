@@ -25,6 +25,9 @@ log = logging.getLogger(__name__)
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"}
 #: Frame rate given to image folders (and single images) when none is asked for.
 DEFAULT_IMAGE_FPS = 25.0
+#: OpenCV's rotation for each number of counter-clockwise quarter turns (PyAV's ``VideoFrame.rotation``
+#: is the display matrix's counter-clockwise angle).
+UPRIGHT_ROTATIONS = {1: cv2.ROTATE_90_COUNTERCLOCKWISE, 2: cv2.ROTATE_180, 3: cv2.ROTATE_90_CLOCKWISE}
 
 
 def load_colour_image(path: Path) -> np.ndarray:
@@ -141,6 +144,13 @@ class VideoFileSource(FrameSource):
         compare with ``frames_in_header`` to spot a damaged file.
     audio_path : Path or None
         This file, when it has an audio stream (sinks copy it through).
+    first_decode_s : float
+        Seconds the first frame took to decode, at opening.
+
+    Frames come out as a player shows them: a phone's portrait video, stored
+    sideways with a display rotation, is turned upright (and its ``size`` is
+    the upright one), so faces are found in it and the output plays the
+    right way up without the rotation.
     """
 
     def __init__(self, path: Path) -> None:
@@ -160,40 +170,60 @@ class VideoFileSource(FrameSource):
         if codec.width <= 0 or codec.height <= 0:
             self._container.close()
             raise InputError(f"input {self.path}: video stream has no picture size")
-        self._stream_size = self.size = (int(codec.width), int(codec.height))
-        # Set by scaled(); None: frames at the stream's own size.
-        self._interpolation: str | None = None
         self.frames_in_header = int(self._stream.frames or 0)
         self.audio_path = self.path if self._container.streams.audio else None
         self.frames_decoded = 0
         self.decode_error: str | None = None
+        self._frames = self._container.decode(self._stream)
+        # Decoded now: the display rotation comes with the frames, not with the stream, and it
+        # decides the size of the frames delivered.
+        started = time.perf_counter()
+        self._first = self._next_frame()
+        self.first_decode_s = time.perf_counter() - started
+        rotation = self._first.rotation if self._first is not None else 0
+        #: Counter-clockwise quarter turns that put a stored frame upright.
+        self._quarter_turns = round(rotation / 90) % 4
+        if rotation % 90:
+            log.warning("input %s: display rotation %s° taken as %d°", self.path, rotation, self._quarter_turns * 90)
+        width, height = int(codec.width), int(codec.height)
+        self._stream_size = self.size = (height, width) if self._quarter_turns % 2 else (width, height)
+        # Set by scaled(); None: frames at the stream's own size.
+        self._interpolation: str | None = None
+
+    def _next_frame(self) -> av.VideoFrame | None:
+        """The next decoded frame; None at the end, or where the stream is damaged (``decode_error``)."""
+        try:
+            return next(self._frames)
+        except StopIteration:
+            return None
+        except av.FFmpegError as exc:
+            # A damaged stream ends here; the caller reports how far it got
+            # (run_landmarks puts it in the report the CLI prints).
+            self.decode_error = str(exc)
+            log.debug("input %s: decoding stopped after %d frames: %s", self.path, self.frames_decoded, exc)
+            return None
+
+    def _image(self, frame: av.VideoFrame) -> np.ndarray:
+        """``frame`` as BGR uint8 of :attr:`size`, upright."""
+        if self._interpolation is None:
+            image = frame.to_ndarray(format="bgr24")
+        else:
+            # Scaled as stored, then turned.
+            width, height = self.size[::-1] if self._quarter_turns % 2 else self.size
+            image = frame.to_ndarray(width=width, height=height, format="bgr24", interpolation=self._interpolation)
+        return image if self._quarter_turns == 0 else cv2.rotate(image, UPRIGHT_ROTATIONS[self._quarter_turns])
 
     def __iter__(self) -> Iterator[Frame]:
         previous = -np.inf
-        frames = self._container.decode(self._stream)
-        while True:
-            try:
-                frame = next(frames)
-            except StopIteration:
-                return
-            except av.FFmpegError as exc:
-                # A damaged stream ends here; the caller reports how far it got
-                # (run_landmarks puts it in the report the CLI prints).
-                self.decode_error = str(exc)
-                log.debug("input %s: decoding stopped after %d frames: %s",
-                          self.path, self.frames_decoded, exc)
-                return
+        frame, self._first = self._first, None
+        while frame is not None:
             timestamp = float(frame.time) if frame.time is not None else self.frames_decoded / self.fps
             # Containers may carry reordered or repeated stamps: keep them monotonic.
             timestamp = max(timestamp, previous)
             previous = timestamp
-            if self._interpolation is not None:
-                image = frame.to_ndarray(width=self.size[0], height=self.size[1], format="bgr24",
-                                         interpolation=self._interpolation)
-            else:
-                image = frame.to_ndarray(format="bgr24")
-            yield Frame(image, self.frames_decoded, timestamp)
+            yield Frame(self._image(frame), self.frames_decoded, timestamp)
             self.frames_decoded += 1
+            frame = self._next_frame()
 
     def scaled(self, size: tuple[int, int]) -> VideoFileSource:
         """This source, with the frames it decodes from now on at ``size`` = (width, height).
