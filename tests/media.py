@@ -22,36 +22,45 @@ def synthetic_frames(count: int, size: tuple[int, int]) -> list[np.ndarray]:
     return frames
 
 
+def _encode_all(container, stream, frames) -> None:
+    """Encode and mux ``frames``, then flush the encoder."""
+    for frame in [*frames, None]:
+        for packet in stream.encode(frame):
+            container.mux(packet)
+
+
 def write_wav(path: Path, seconds: float) -> Path:
     samples = (np.sin(2 * np.pi * 440 * np.arange(int(seconds * AUDIO_RATE)) / AUDIO_RATE) * 8000).astype(np.int16)
     with av.open(str(path), "w", format="wav") as container:
         stream = container.add_stream("pcm_s16le", rate=AUDIO_RATE, layout="mono")
         frame = av.AudioFrame.from_ndarray(samples[None], format="s16", layout="mono")
         frame.sample_rate = AUDIO_RATE
-        for packet in stream.encode(frame):
-            container.mux(packet)
-        for packet in stream.encode(None):
-            container.mux(packet)
+        _encode_all(container, stream, [frame])
+    return path
+
+
+def write_h264(path: Path, images: list[np.ndarray], fps: int = 30, display_rotation: int = 0) -> Path:
+    """BGR uint8 images of one size as H.264, with a display rotation of ``display_rotation`` degrees
+    counter-clockwise (as a phone stores a turned clip) unless 0."""
+    height, width = images[0].shape[:2]
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("libx264", rate=fps)
+        stream.width, stream.height, stream.pix_fmt = width, height, "yuv420p"
+        if display_rotation:
+            stream.set_display_rotation(display_rotation)
+        frames = [av.VideoFrame.from_ndarray(image, format="bgr24") for image in images]
+        for index, frame in enumerate(frames):
+            frame.pts = index
+        _encode_all(container, stream, frames)
     return path
 
 
 def write_rotated_video(path: Path, degrees: int, count: int = 3) -> Path:
-    """A 64 × 48 H.264 clip stored as a phone stores a turned one: a display rotation of ``degrees``
-    counter-clockwise. Each stored frame is black with a red 20 × 16 block in its top-left corner."""
-    with av.open(str(path), "w") as container:
-        stream = container.add_stream("libx264", rate=25)
-        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
-        stream.set_display_rotation(degrees)
-        image = np.zeros((48, 64, 3), np.uint8)
-        image[:16, :20, 2] = 255
-        for index in range(count):
-            frame = av.VideoFrame.from_ndarray(image, format="bgr24")
-            frame.pts = index
-            for packet in stream.encode(frame):
-                container.mux(packet)
-        for packet in stream.encode(None):
-            container.mux(packet)
-    return path
+    """A 64 × 48 clip stored with a display rotation of ``degrees`` counter-clockwise; each stored frame
+    is black with a red 20 × 16 block in its top-left corner."""
+    image = np.zeros((48, 64, 3), np.uint8)
+    image[:16, :20, 2] = 255
+    return write_h264(path, [image] * count, fps=25, display_rotation=degrees)
 
 
 def read_back(path: Path) -> dict:

@@ -7,7 +7,7 @@ import av
 import numpy as np
 import pytest
 
-from media import read_back
+from media import read_back, write_h264
 from stream_cari.cli import main
 from stream_cari.config import RenderConfig
 from stream_cari.io.sources import open_source
@@ -264,22 +264,12 @@ def test_bench_rejects_a_bad_size(capsys):
     assert exit_info.value.code == 2 and "WIDTHxHEIGHT" in capsys.readouterr().err
 
 
-def test_a_4k_input_is_processed(tmp_path, face_model_available):
+def test_a_4k_input_is_processed(tmp_path, astronaut_clip, face_model_available):
     import cv2
 
-    source_clip = tmp_path / "uhd.mp4"
-    with av.open(str(Path(__file__).resolve().parent.parent / "recordings" / "astronaut.mp4")) as original, \
-            av.open(str(source_clip), "w") as container:
-        stream = container.add_stream("libx264", rate=30)
-        stream.width, stream.height, stream.pix_fmt = 3840, 2160, "yuv420p"
-        for index, decoded in zip(range(3), original.decode(video=0)):
-            image = cv2.resize(decoded.to_ndarray(format="bgr24"), (3840, 2160))
-            picture = av.VideoFrame.from_ndarray(image, format="bgr24")
-            picture.pts = index
-            for packet in stream.encode(picture):
-                container.mux(packet)
-        for packet in stream.encode():
-            container.mux(packet)
+    with open_source(astronaut_clip) as source:
+        images = [cv2.resize(frame.image, (3840, 2160)) for frame, _ in zip(source, range(3))]
+    source_clip = write_h264(tmp_path / "uhd.mp4", images)
     out = tmp_path / "uhd_out.mp4"
     assert main(["process", str(source_clip), "-o", str(out)]) == 0
     assert read_back(out)["frames"] == 3 and read_back(out)["size"] == (3840, 2160)
@@ -289,19 +279,9 @@ def test_a_phone_video_stored_sideways_is_processed_upright(tmp_path, astronaut_
     import cv2
 
     # Stored turned a quarter clockwise, with the display rotation that turns it back.
-    sideways = tmp_path / "phone.mp4"
-    with av.open(str(astronaut_clip)) as original, av.open(str(sideways), "w") as container:
-        stream = container.add_stream("libx264", rate=30)
-        stream.width, stream.height, stream.pix_fmt = 480, 640, "yuv420p"
-        stream.set_display_rotation(90)
-        for index, decoded in zip(range(4), original.decode(video=0)):
-            stored = cv2.rotate(decoded.to_ndarray(format="bgr24"), cv2.ROTATE_90_CLOCKWISE)
-            picture = av.VideoFrame.from_ndarray(stored, format="bgr24")
-            picture.pts = index
-            for packet in stream.encode(picture):
-                container.mux(packet)
-        for packet in stream.encode():
-            container.mux(packet)
+    with open_source(astronaut_clip) as source:
+        stored = [cv2.rotate(frame.image, cv2.ROTATE_90_CLOCKWISE) for frame, _ in zip(source, range(4))]
+    sideways = write_h264(tmp_path / "phone.mp4", stored, display_rotation=90)
     out, report = tmp_path / "upright.mp4", tmp_path / "report.json"
     assert main(["process", str(sideways), "-o", str(out), "--report", str(report)]) == 0
     assert json.loads(report.read_text())["frames_with_face"] == 4
