@@ -120,7 +120,7 @@ def _timed_frames(source, report: JobReport, decoded_at: deque[float]) -> Iterat
     """The frames of ``source``, their decode times into ``report``, when each was ready into ``decoded_at``."""
     frames = iter(source)
     # A video file decodes its first frame when it is opened (for its display rotation): counted here.
-    decoded_before_s = getattr(source, "first_decode_s", 0.0)
+    decoded_before_s = source.first_decode_s
     while True:
         start = time.perf_counter()
         frame = next(frames, None)
@@ -184,7 +184,7 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
         report.warnings.append(f"the container claims {report.frames_in_header} frames; "
                                f"{report.frames_in} decoded and processed")
     # With the first frame's decoding at the file's opening, as _timed_frames counts it.
-    report.wall_s = time.perf_counter() - started + getattr(source, "first_decode_s", 0.0)
+    report.wall_s = time.perf_counter() - started + source.first_decode_s
 
 
 def _for_source(config: TrackingConfig, source) -> TrackingConfig:
@@ -402,7 +402,7 @@ def turned_upright(size: tuple[int, int], source_size: tuple[int, int]) -> tuple
 
     A landscape size becomes portrait for a portrait source (taller than
     wide) and the other way round; a square one, or any size for a square
-    source, stays as it is. A 1080×1920 phone clip squeezed into 640×480 had
+    source, stays as it is. A 1080×1920 portrait clip squeezed into 640×480 had
     a face found on 3 of its 125 frames, and on all of them at 480×640.
     """
     width, height = size

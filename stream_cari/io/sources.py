@@ -71,6 +71,8 @@ class FrameSource:
 
     is_still = False
     audio_path: Path | None = None
+    #: Seconds spent decoding the first frame when the source was opened (a video file's; see there).
+    first_decode_s = 0.0
 
     def scaled(self, size: tuple[int, int]) -> FrameSource:
         """A source of these frames at ``size`` = (width, height), ignoring the aspect ratio."""
@@ -149,8 +151,8 @@ class VideoFileSource(FrameSource):
 
     Frames come out as a player shows them: a phone's portrait video, stored
     sideways with a display rotation, is turned upright (and its ``size`` is
-    the upright one), so faces are found in it and the output plays the
-    right way up without the rotation.
+    the upright one), so the caricature is drawn on the person as they
+    stand and the output plays the right way up without the rotation.
     """
 
     def __init__(self, path: Path) -> None:
@@ -186,7 +188,7 @@ class VideoFileSource(FrameSource):
         if rotation % 90:
             log.warning("input %s: display rotation %s° taken as %d°", self.path, rotation, self._quarter_turns * 90)
         width, height = int(codec.width), int(codec.height)
-        self._stream_size = self.size = (height, width) if self._quarter_turns % 2 else (width, height)
+        self._upright_size = self.size = (height, width) if self._quarter_turns % 2 else (width, height)
         # Set by scaled(); None: frames at the stream's own size.
         self._interpolation: str | None = None
 
@@ -236,7 +238,7 @@ class VideoFileSource(FrameSource):
         self.size = _checked_size(size)
         # Shrinking, area averaging does not alias; enlarging, plain bilinear interpolation (as
         # OpenCV's resize) is FFmpeg's cheapest, and its "BILINEAR" filter blurs more.
-        shrinks = self.size[0] <= self._stream_size[0] and self.size[1] <= self._stream_size[1]
+        shrinks = self.size[0] <= self._upright_size[0] and self.size[1] <= self._upright_size[1]
         self._interpolation = "AREA" if shrinks else "FAST_BILINEAR"
         return self
 
@@ -303,6 +305,7 @@ class ResizedSource(FrameSource):
         self.is_still = source.is_still
         self.audio_path = source.audio_path
         self.frames_in_header = getattr(source, "frames_in_header", 0)
+        self.first_decode_s = source.first_decode_s
 
     @property
     def decode_error(self):
