@@ -18,7 +18,7 @@ import time
 import moderngl
 import numpy as np
 
-from stream_cari.config import RENDER_STYLES, RenderConfig
+from stream_cari.config import RenderConfig
 from stream_cari.fitting.camera import Pose
 from stream_cari.model.atlas import Atlas
 from stream_cari.model.drawn_mesh import DrawnMesh, full_mesh
@@ -180,9 +180,9 @@ class FaceRenderer:
         self._shade_vaos = {
             ("overlay", build, style): ctx.vertex_array(program, [*shade_inputs, overlay_seam_input], drawn)
             for (build, style), program in self._shade_programs.items()}
-        for style in RENDER_STYLES:
-            self._shade_vaos["avatar", "opaque", style] = ctx.vertex_array(
-                self._shade_programs["opaque", style], [*shade_inputs, (seam_everywhere, "f", "seam")], drawn)
+        self._shade_vaos.update({
+            ("avatar", build, style): ctx.vertex_array(program, [*shade_inputs, (seam_everywhere, "f", "seam")], drawn)
+            for (build, style), program in self._shade_programs.items() if build == "opaque"})
         #: Per drawn triangle, whether overlay mode draws it opaque (every corner's seam weight 1).
         self._overlay_opaque = (np.asarray(overlay_seam, np.float32)[vertex_ids][faces] >= 1.0).all(axis=1)
         self._mask_uv = uv
