@@ -39,9 +39,11 @@ def write_wav(path: Path, seconds: float) -> Path:
     return path
 
 
-def write_h264(path: Path, images: list[np.ndarray], fps: int = 30, display_rotation: int = 0) -> Path:
+def write_h264(path: Path, images: list[np.ndarray], fps: int = 30, display_rotation: int = 0,
+               hidden: int = 0) -> Path:
     """BGR uint8 images of one size as H.264, with a display rotation of ``display_rotation`` degrees
-    counter-clockwise (as a phone stores a turned clip) unless 0."""
+    counter-clockwise (as a phone stores a turned clip) unless 0; the first ``hidden`` images stamped
+    before time 0, so the file's edit list hides them (as in a clip cut without re-encoding)."""
     height, width = images[0].shape[:2]
     with av.open(str(path), "w") as container:
         stream = container.add_stream("libx264", rate=fps)
@@ -50,7 +52,7 @@ def write_h264(path: Path, images: list[np.ndarray], fps: int = 30, display_rota
             stream.set_display_rotation(display_rotation)
         frames = [av.VideoFrame.from_ndarray(image, format="bgr24") for image in images]
         for index, frame in enumerate(frames):
-            frame.pts = index
+            frame.pts = index - hidden
         _encode_all(container, stream, frames)
     return path
 

@@ -2,11 +2,12 @@ import os
 import shutil
 from pathlib import Path
 
+import av
 import cv2
 import numpy as np
 import pytest
 
-from media import read_back, synthetic_frames, write_rotated_video, write_wav
+from media import read_back, synthetic_frames, write_h264, write_rotated_video, write_wav
 from stream_cari.errors import InputError, OutputError
 from stream_cari.io.sinks import BACKGROUND_QUEUE_FRAMES, BackgroundSink, VideoFileSink, open_sink
 from stream_cari.io.sources import VideoFileSource, open_source
@@ -218,6 +219,23 @@ def test_a_turned_video_comes_out_as_a_player_shows_it(tmp_path, degrees, size, 
     with open_source(video).scaled(half) as source:
         small = next(iter(source)).image
     assert small.shape == (half[1], half[0], 3) and small[row // 2, column // 2, 2] > 200
+
+
+def test_frames_an_edit_list_hides_are_not_shown_and_the_rest_are_decoded_whole(tmp_path):
+    # B-frames nothing refers to are skipped among the hidden ones; skipped among the shown ones,
+    # frames would go missing.
+    images = synthetic_frames(40, (64, 48))
+    video = write_h264(tmp_path / "cut.mp4", images, fps=25, hidden=25)
+    with av.open(str(video)) as container:
+        assert sum(packet.is_discard for packet in container.demux(video=0)) == 25, "an edit list hides 25"
+    with av.open(str(video)) as container:
+        shown = [frame.to_ndarray(format="bgr24") for frame in container.decode(video=0)]
+    with open_source(video) as source:
+        frames = list(source)
+    assert len(shown) == 15 and len(frames) == 15
+    assert all(np.array_equal(frame.image, image) for frame, image in zip(frames, shown))
+    assert frames[0].timestamp_s == pytest.approx(0.0)
+    assert np.abs(frames[0].image.astype(int) - images[25]).max() < 12, "the first frame shown is the 26th"
 
 
 def test_image_folder_source(tmp_path):
