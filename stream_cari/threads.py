@@ -1,19 +1,24 @@
 """Scheduling priority of the threads that work beside a frame rather than on it.
 
-On two cores every thread competes with tracking and rendering. Three kinds
+On two cores every thread competes with tracking and rendering. Four kinds
 of work need not run the moment they are ready: the video encoder (its
 queue holds a few frames), the refresh of the texture's fill (taken two
-frames after it starts) and the background Haar fallback (its answer is
-used whenever it comes). At a lower priority they take the time the frame's
-own threads leave idle instead of preempting them, and no frame waits longer
-for them: one that needs their result blocks, which leaves them the core.
+frames after it starts), the background Haar fallback (its answer is
+used whenever it comes) and FFmpeg's decoding threads (they work on the
+next frames while this one is tracked). At a lower priority they take the
+time the frame's own threads leave idle instead of preempting them, and no
+frame waits longer for them: one that needs their result blocks, which
+leaves them the core.
 What grows is how long a frame sits in the encoder's queue (decode to
 encoded 2.3–4.2 frames against 2.1–2.3; to leaving the pipeline unchanged).
 ``stream-cari bench`` at 640×480, alternating runs against the same code
 with every thread at one priority: liveportrait_d3 64.1–65.0 fps against
 61.4–62.1, astronaut 78.2–79.4 against 75.1, hamilton_stage 67.7–70.3
 against 65.4–67.0 (p95 frame interval 22.6–23.2 ms against 24.7–26.2),
-liveportrait_d0 58.1–58.5 against 57.0–57.9.
+liveportrait_d0 58.1–58.5 against 57.0–57.9. Lowering the decoder's threads
+as well, against the encoder, fill and fallback alone: a 1920×1080 copy of
+hamilton_stage 60.3–61.1 fps against 56.6–59.4, liveportrait_d0 61.5–64.4
+against 61.2–63.1, obama 52.0–53.0 against 51.3–51.9.
 """
 
 from __future__ import annotations
@@ -22,8 +27,12 @@ import logging
 import os
 import sys
 import threading
+from collections.abc import Callable
+from typing import TypeVar
 
 log = logging.getLogger(__name__)
+
+Result = TypeVar("Result")
 
 #: How much lower (in nice steps, at most 19 in all) background threads run than the thread that
 #: starts them: 10 gave the figures above; 5 gave about half the gain, 19 no more.
@@ -57,3 +66,29 @@ def lower_current_thread_priority(increment: int = BACKGROUND_NICE_INCREMENT) ->
         log.debug("could not lower thread %d's priority: %s", thread_id, exc)
         return False
     return True
+
+
+def call_at_background_priority(function: Callable[[], Result]) -> Result:
+    """``function()``, called on a short-lived thread whose priority is lowered first.
+
+    For work that starts long-lived threads of its own, which inherit that
+    priority: FFmpeg starts a decoder's threads when the codec opens, at the
+    first frame decoded. The calling thread's priority is not touched;
+    what ``function`` raises is raised here.
+    """
+    outcome: list = []
+
+    def lowered() -> None:
+        lower_current_thread_priority()
+        try:
+            outcome.append((True, function()))
+        except BaseException as exc:  # handed to the caller's thread, raised there
+            outcome.append((False, exc))
+
+    thread = threading.Thread(target=lowered, name="stream-cari-lowered")
+    thread.start()
+    thread.join()
+    [(returned, value)] = outcome
+    if not returned:
+        raise value
+    return value

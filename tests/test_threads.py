@@ -8,8 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from media import synthetic_frames, write_h264
 from stream_cari.io.sinks import BackgroundSink, VideoFileSink
-from stream_cari.threads import BACKGROUND_NICE_INCREMENT, MAX_NICE, lower_current_thread_priority
+from stream_cari.io.sources import VideoFileSource
+from stream_cari.threads import (BACKGROUND_NICE_INCREMENT, MAX_NICE, call_at_background_priority,
+                                 lower_current_thread_priority)
 
 linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread nice values are Linux's")
 
@@ -43,6 +46,40 @@ def test_only_the_calling_thread_is_lowered_and_never_past_the_maximum():
         return thread_nice()
 
     assert in_thread(lowered_too_far) == MAX_NICE
+
+
+@linux_only
+def test_a_call_at_background_priority_runs_lowered_and_hands_back_its_result_or_error():
+    caller = thread_nice()
+    assert call_at_background_priority(thread_nice) == min(caller + BACKGROUND_NICE_INCREMENT, MAX_NICE)
+    assert thread_nice() == caller
+
+    def fails():
+        raise KeyError("from the lowered thread")
+
+    with pytest.raises(KeyError, match="from the lowered thread"):
+        call_at_background_priority(fails)
+
+
+def process_threads() -> dict[int, int]:
+    """This process's threads: native id → nice value."""
+    return {int(task): os.getpriority(os.PRIO_PROCESS, int(task)) for task in os.listdir("/proc/self/task")}
+
+
+@linux_only
+def test_a_video_decodes_on_threads_below_the_caller(tmp_path):
+    video = write_h264(tmp_path / "clip.mp4", synthetic_frames(12, (320, 240)))
+    caller = thread_nice()
+    before = process_threads()
+    source = VideoFileSource(video)
+    try:
+        decoder_threads = {task: nice for task, nice in process_threads().items() if task not in before}
+        assert len(list(source)) == 12
+    finally:
+        source.close()
+    assert decoder_threads, "FFmpeg decodes H.264 on threads of its own"
+    assert set(decoder_threads.values()) == {min(caller + BACKGROUND_NICE_INCREMENT, MAX_NICE)}
+    assert thread_nice() == caller
 
 
 def test_a_negative_increment_is_refused():

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from stream_cari.errors import InputError
+from stream_cari.threads import call_at_background_priority
 from stream_cari.types import Frame
 
 log = logging.getLogger(__name__)
@@ -178,9 +179,10 @@ class VideoFileSource(FrameSource):
         self.decode_error: str | None = None
         self._frames = self._decoded_frames()
         # Decoded now: the display rotation comes with the frames, not with the stream, and it
-        # decides the size of the frames delivered.
+        # decides the size of the frames delivered. The codec opens with it and starts FFmpeg's
+        # decoding threads, which are to run below tracking and rendering (stream_cari.threads).
         started = time.perf_counter()
-        self._first = self._next_frame()
+        self._first = call_at_background_priority(self._next_frame)
         self.first_decode_s = time.perf_counter() - started
         rotation = self._first.rotation if self._first is not None else 0
         #: Counter-clockwise quarter turns that put a stored frame upright.
