@@ -64,7 +64,7 @@ def main() -> int:
         output = Path(scratch) / "soak.mp4"
         sink = BackgroundSink(open_sink(output, size, fps))
         for rendered in pipeline.process_stream(islice(looped(args.clip), args.frames)):
-            sink.write(rendered.image)
+            sink.write(rendered.image, rendered.timestamp_s)
             written += 1
             if written % SAMPLE_EVERY == 0:
                 samples.append((written, resident_mib()))

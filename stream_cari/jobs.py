@@ -116,8 +116,9 @@ def write_json_atomic(path: Path, data: dict) -> None:
     write_file_atomic(path, json.dumps(data).encode())
 
 
-def _timed_frames(source, report: JobReport, decoded_at: deque[float]) -> Iterator[Frame]:
-    """The frames of ``source``, their decode times into ``report``, when each was ready into ``decoded_at``."""
+def _timed_frames(source, report: JobReport, decoded_at: deque[tuple[float, float]]) -> Iterator[Frame]:
+    """The frames of ``source``, their decode times into ``report``; (when each was ready, its timestamp)
+    into ``decoded_at``."""
     frames = iter(source)
     # A video file decodes its first frame when it is opened (for its display rotation): counted here.
     decoded_before_s = source.first_decode_s
@@ -126,8 +127,9 @@ def _timed_frames(source, report: JobReport, decoded_at: deque[float]) -> Iterat
         frame = next(frames, None)
         if frame is None:
             return
-        decoded_at.append(time.perf_counter())
-        report.stage_ms["decode"].append((decoded_at[-1] - start + decoded_before_s) * 1e3)
+        ready = time.perf_counter()
+        decoded_at.append((ready, frame.timestamp_s))
+        report.stage_ms["decode"].append((ready - start + decoded_before_s) * 1e3)
         decoded_before_s = 0.0
         yield frame
 
@@ -149,17 +151,18 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
             sink = BackgroundSink(open_sink(video_path, source.size, source.fps, audio_from=source.audio_path,
                                             single_frame=source.is_still), timed=True)
         try:
-            decoded_at: deque[float] = deque()
+            decoded_at: deque[tuple[float, float]] = deque()
             encoded_decode_times: list[float] = []
             frames = islice(_timed_frames(source, report, decoded_at), max_frames)
             for image in stream(frames):
                 report.frames_in += 1
                 # One image comes out per frame, in order: this one was decoded first of those waiting.
-                decoded = decoded_at.popleft()
+                decoded, timestamp_s = decoded_at.popleft()
                 report.output_at.append(time.perf_counter())
                 report.processed_ms.append((report.output_at[-1] - decoded) * 1e3)
                 if sink is not None and image is not None:
-                    sink.write(image)
+                    # At the frame's own time: a variable-rate video keeps in step with its sound.
+                    sink.write(image, timestamp_s)
                     encoded_decode_times.append(decoded)
                     report.frames_out += 1
                 else:

@@ -362,7 +362,11 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
                     # One frame renders while the next is tracked when the camera is ahead of the
                     # pipeline; when the next frame is not there yet, the last one is finished first.
                     for rendered in pipeline.process_stream(frames, next_ready=slot.waiting):
-                        for output in (sink, webcam, server):
+                        if sink is not None:
+                            # At its timestamp (the camera's clock, or the file's): frames dropped as
+                            # stale leave a gap, so the recording plays in real time.
+                            sink.write(rendered.image, rendered.timestamp_s)
+                        for output in (webcam, server):
                             if output is not None:
                                 output.write(rendered.image)
                         while captured_at[0][0] != rendered.index:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from fractions import Fraction
 from pathlib import Path
 
 import av
@@ -40,19 +41,25 @@ def write_wav(path: Path, seconds: float) -> Path:
 
 
 def write_h264(path: Path, images: list[np.ndarray], fps: int = 30, display_rotation: int = 0,
-               hidden: int = 0) -> Path:
+               hidden: int = 0, times_ms: list[int] | None = None) -> Path:
     """BGR uint8 images of one size as H.264, with a display rotation of ``display_rotation`` degrees
     counter-clockwise (as a phone stores a turned clip) unless 0; the first ``hidden`` images stamped
-    before time 0, so the file's edit list hides them (as in a clip cut without re-encoding)."""
+    before time 0, so the file's edit list hides them (as in a clip cut without re-encoding); at
+    ``times_ms`` (a variable frame rate, as a phone records in low light) rather than at ``fps``."""
     height, width = images[0].shape[:2]
     with av.open(str(path), "w") as container:
         stream = container.add_stream("libx264", rate=fps)
         stream.width, stream.height, stream.pix_fmt = width, height, "yuv420p"
+        if times_ms is not None:
+            stream.codec_context.time_base = Fraction(1, 1000)
         if display_rotation:
             stream.set_display_rotation(display_rotation)
         frames = [av.VideoFrame.from_ndarray(image, format="bgr24") for image in images]
         for index, frame in enumerate(frames):
-            frame.pts = index - hidden
+            if times_ms is None:
+                frame.pts = index - hidden
+            else:
+                frame.pts, frame.time_base = times_ms[index], Fraction(1, 1000)
         _encode_all(container, stream, frames)
     return path
 
@@ -72,3 +79,9 @@ def read_back(path: Path) -> dict:
         frames = sum(1 for _ in container.decode(video))
         return {"frames": frames, "size": (video.codec_context.width, video.codec_context.height),
                 "audio": [s.codec_context.name for s in container.streams.audio]}
+
+
+def frame_times_s(path: Path) -> list[float]:
+    """When each frame of a video file is shown, in seconds, by decoding it."""
+    with av.open(str(path)) as container:
+        return [float(frame.time) for frame in container.decode(video=0)]

@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from media import read_back
+from media import frame_times_s, read_back, synthetic_frames, write_h264
 from stream_cari.cli import main
 
 
@@ -83,6 +83,16 @@ def test_broken_file_processes_what_decodes(shared, tmp_path, capsys, face_model
     assert main(["process", str(shared / "recordings" / "obama.mp4"), "-o", str(out)]) == 0
     assert read_back(out)["frames"] == 55 and read_back(out)["audio"] == ["aac"]
     assert "claims 158 frames; 55 decoded" in capsys.readouterr().err
+
+
+def test_a_variable_frame_rate_video_comes_out_with_its_timing(tmp_path):
+    # As a phone records in low light: the rate halves for a while. Spread evenly, the frames
+    # would drift up to 150 ms from the sound copied beside them.
+    times_ms = [0, 33, 67, 100, 133, 233, 333, 433, 533, 567, 600, 633, 667, 700]
+    clip = write_h264(tmp_path / "vfr.mp4", synthetic_frames(len(times_ms), (64, 48)), times_ms=times_ms)
+    out = tmp_path / "drawn.mp4"
+    assert main(["landmarks", str(clip), "--draw", str(out)]) == 0
+    assert frame_times_s(out) == pytest.approx([t / 1000 for t in times_ms], abs=1e-4)
 
 
 def test_python_dash_m_entry_point():

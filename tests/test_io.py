@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from media import read_back, synthetic_frames, write_h264, write_rotated_video, write_wav
+from media import frame_times_s, read_back, synthetic_frames, write_h264, write_rotated_video, write_wav
 from stream_cari.errors import InputError, OutputError
 from stream_cari.io.sinks import BACKGROUND_QUEUE_FRAMES, BackgroundSink, VideoFileSink, open_sink
 from stream_cari.io.sources import VideoFileSource, open_source
@@ -22,6 +22,7 @@ def test_video_written_and_read_back_keeps_count_size_and_audio(tmp_path):
             sink.write(frame)
     info = read_back(out)
     assert info == {"frames": 25, "size": (64, 48), "audio": ["aac"]}
+    assert frame_times_s(out) == pytest.approx([index / 25 for index in range(25)], abs=1e-4)
     with open_source(out) as source:
         decoded = list(source)
     assert [f.index for f in decoded] == list(range(25))
@@ -82,6 +83,18 @@ def test_background_sink_writes_every_frame_in_order(tmp_path):
     assert len(decoded) == len(frames)
     for index, frame in enumerate(decoded):
         assert abs(int(frame.image[40, 60, 1]) - (index * 37) % 256) <= 3, f"frame {index} out of order"
+
+
+@pytest.mark.parametrize("in_background", [False, True])
+def test_frames_are_shown_at_their_timestamps_after_the_first_and_none_is_lost(tmp_path, in_background):
+    # A variable rate, then a repeated stamp: that frame is kept, one 90 kHz tick later.
+    stamps = [2.0, 2.04, 2.1, 2.1, 2.5, 2.533]
+    out = tmp_path / "timed.mp4"
+    sink = VideoFileSink(out, (32, 32), 25.0)
+    with BackgroundSink(sink) if in_background else sink as writer:
+        for frame, stamp in zip(synthetic_frames(len(stamps), (32, 32)), stamps):
+            writer.write(frame, stamp)
+    assert frame_times_s(out) == pytest.approx([0.0, 0.04, 0.1, 0.1 + 1 / 90000, 0.5, 0.533], abs=1e-6)
 
 
 def test_background_sink_abort_and_writer_errors_leave_nothing(tmp_path):

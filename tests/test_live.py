@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from media import read_back
+from media import frame_times_s, read_back
 from stream_cari.cli import main
 from stream_cari.errors import InputError
 from stream_cari.io.sources import FrameSource
@@ -48,7 +48,7 @@ def test_realtime_file_run_counts_add_up_and_the_recording_is_valid(tmp_path, as
     assert read_back(record)["frames"] == 40
 
 
-def test_an_exception_inside_a_frame_is_counted_and_the_loop_goes_on(monkeypatch, astronaut_clip, caplog,
+def test_an_exception_inside_a_frame_is_counted_and_the_loop_goes_on(monkeypatch, astronaut_clip, caplog, tmp_path,
                                                                        face_model_available):
     from stream_cari.pipeline import Pipeline
 
@@ -61,9 +61,15 @@ def test_an_exception_inside_a_frame_is_counted_and_the_loop_goes_on(monkeypatch
         return original(self, frame)
 
     monkeypatch.setattr(Pipeline, "_front", flaky)
-    report = run_live(astronaut_clip, realtime=True, max_frames=10)
+    record = tmp_path / "gap.mp4"
+    report = run_live(astronaut_clip, realtime=True, max_frames=10, record_path=record)
     assert report.frame_errors == 1 and report.frames_processed == 10
     assert "injected failure" in caplog.text and "Traceback" in caplog.text
+    # The recording keeps real time: where the failed frame (or one dropped as stale) was, a gap.
+    processed = [index for index in calls if index != calls[2]]
+    clip_times = frame_times_s(astronaut_clip)
+    expected = [clip_times[index] - clip_times[processed[0]] for index in processed]
+    assert frame_times_s(record) == pytest.approx(expected, abs=1e-4)
 
 
 def test_a_missing_camera_is_one_line_and_exit_2(capsys):

@@ -94,9 +94,9 @@ class NiceRecordingSink(VideoFileSink):
         super().__init__(path, (32, 32), 10.0)
         self.encoded_at_nice: list[int] = []
 
-    def write(self, image: np.ndarray) -> None:
+    def write(self, image: np.ndarray, timestamp_s: float | None = None) -> None:
         self.encoded_at_nice.append(thread_nice())
-        super().write(image)
+        super().write(image, timestamp_s)
 
 
 @linux_only

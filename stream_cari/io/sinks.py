@@ -43,6 +43,9 @@ VIDEO_PRESET = "superfast"
 #: 640×480 frame (liveportrait_d3, 200 frames) for files 22 % larger and an SSIM of 0.9901 against
 #: 0.9897 without it (PSNR 48.3 against 48.5 dB).
 VIDEO_X264_PARAMS = "aq-mode=0"
+#: Time base of the video's timestamps: MPEG's 90 kHz clock holds the common frame rates' steps
+#: (1/25, 1001/30000 s, a phone's 1/600 ticks) exactly, so a variable-rate input keeps its timing.
+VIDEO_TIME_BASE = Fraction(1, 90000)
 #: Audio codecs MP4/MKV/MOV can carry as they are; others are re-encoded to AAC.
 COPYABLE_AUDIO = {"aac", "mp3", "opus", "alac", "ac3", "eac3", "flac"}
 
@@ -155,7 +158,13 @@ class _AtomicSink(_ClosedOnExit):
 
 
 class VideoFileSink(_AtomicSink):
-    """H.264 video through PyAV, at the input's frame rate, audio copied through.
+    """H.264 video through PyAV, each frame at its input's time, audio copied through.
+
+    A frame written with a timestamp is shown at that time after the first
+    frame's, so a variable-rate input (a phone's, slower in low light) stays
+    in step with its copied sound, and a live recording that dropped frames
+    still plays in real time; without one, frames follow each other at
+    ``fps``.
 
     Parameters
     ----------
@@ -181,6 +190,8 @@ class VideoFileSink(_AtomicSink):
         self.fps = fps
         self.audio_from = audio_from
         self._pad = (self.size[0] % 2, self.size[1] % 2)
+        self._first_timestamp_s: float | None = None
+        self._next_pts = 0
         try:
             self._container = av.open(str(self.temp_path), mode="w", format=self._format())
             rate = Fraction(fps).limit_denominator(1001)
@@ -189,7 +200,7 @@ class VideoFileSink(_AtomicSink):
             self._video.height = self.size[1] + self._pad[1]
             self._video.pix_fmt = VIDEO_PIXEL_FORMAT
             self._video.options = {"crf": VIDEO_CRF, "preset": VIDEO_PRESET, "x264-params": VIDEO_X264_PARAMS}
-            self._video.codec_context.time_base = Fraction(1, 1) / rate
+            self._video.codec_context.time_base = VIDEO_TIME_BASE
             self._add_audio_stream()
         except (av.FFmpegError, OSError) as exc:
             self._discard()
@@ -198,14 +209,26 @@ class VideoFileSink(_AtomicSink):
     def _format(self) -> str:
         return {".mp4": "mp4", ".mov": "mov", ".mkv": "matroska"}[self.path.suffix.lower()]
 
-    def write(self, image: np.ndarray) -> None:
-        """Append one BGR uint8 frame of the sink's size."""
+    def write(self, image: np.ndarray, timestamp_s: float | None = None) -> None:
+        """Append one BGR uint8 frame of the sink's size, shown at ``timestamp_s`` (seconds, the input's clock).
+
+        A timestamp not after the last frame's (a container's repeated stamp)
+        is moved one tick on: every frame is kept.
+        """
         _check_frame(image, self.size)
         if any(self._pad):
             image = cv2.copyMakeBorder(image, 0, self._pad[1], 0, self._pad[0], cv2.BORDER_REPLICATE)
         # OpenCV's BT.601 conversion is about a millisecond faster per 640×480 frame than swscale's.
         frame = av.VideoFrame.from_ndarray(cv2.cvtColor(image, cv2.COLOR_BGR2YUV_I420), format=VIDEO_PIXEL_FORMAT)
-        frame.pts = self.frames_written
+        if timestamp_s is None:
+            seconds = self.frames_written / self.fps
+        else:
+            if self._first_timestamp_s is None:
+                self._first_timestamp_s = timestamp_s
+            seconds = timestamp_s - self._first_timestamp_s
+        frame.pts = max(round(seconds / VIDEO_TIME_BASE), self._next_pts)
+        frame.time_base = VIDEO_TIME_BASE
+        self._next_pts = frame.pts + 1
         try:
             for packet in self._video.encode(frame):
                 self._container.mux(packet)
@@ -283,7 +306,8 @@ class ImageFileSink(_AtomicSink):
         super().__init__(path, Path(path).suffix)
         self.size = tuple(size)
 
-    def write(self, image: np.ndarray) -> None:
+    def write(self, image: np.ndarray, timestamp_s: float | None = None) -> None:
+        """Write the one BGR uint8 frame (a picture has no time: ``timestamp_s`` is not kept)."""
         _check_frame(image, self.size)
         if self.frames_written:
             raise OutputError(f"output {self.path}: a single image cannot hold a second frame")
@@ -311,7 +335,8 @@ class PngSequenceSink(_AtomicSink):
         self.frames_written = 0
         self._closed = False
 
-    def write(self, image: np.ndarray) -> None:
+    def write(self, image: np.ndarray, timestamp_s: float | None = None) -> None:
+        """Write the next BGR uint8 frame as a numbered PNG (``timestamp_s`` is not kept: the numbers order them)."""
         _check_frame(image, self.size)
         target = self.temp_path / f"frame_{self.frames_written:06d}.png"
         if not cv2.imwrite(str(target), image):
@@ -363,7 +388,7 @@ class BackgroundSink(_ClosedOnExit):
         self.timed = timed
         self.write_ms: list[float] = []
         self.written_at: list[float] = []
-        self._queue: queue.Queue[np.ndarray | None] = queue.Queue(maxsize=BACKGROUND_QUEUE_FRAMES)
+        self._queue: queue.Queue[tuple[np.ndarray, float | None] | None] = queue.Queue(maxsize=BACKGROUND_QUEUE_FRAMES)
         self._error: BaseException | None = None
         self._closed = False
         self._thread = threading.Thread(target=self._run, name="stream-cari-writer", daemon=True)
@@ -377,12 +402,12 @@ class BackgroundSink(_ClosedOnExit):
         # Encoding waits in the queue while tracking and rendering need the cores (x264's own
         # threads, started by the first write here, inherit this).
         lower_current_thread_priority()
-        while (image := self._queue.get()) is not None:
+        while (item := self._queue.get()) is not None:
             if self._error is not None:
                 continue
             start = time.perf_counter()
             try:
-                self.sink.write(image)
+                self.sink.write(*item)
             except BaseException as exc:  # handed to the caller's thread by write() or close()
                 self._error = exc
             if self.timed:
@@ -393,11 +418,12 @@ class BackgroundSink(_ClosedOnExit):
         if self._error is not None:
             raise self._error
 
-    def write(self, image: np.ndarray) -> None:
-        """Queue one BGR uint8 frame of the sink's size; the caller must not change it afterwards."""
+    def write(self, image: np.ndarray, timestamp_s: float | None = None) -> None:
+        """Queue one BGR uint8 frame of the sink's size (and its time, as the wrapped sink's ``write``
+        takes it); the caller must not change the image afterwards."""
         self._raise_error()
         _check_frame(image, self.sink.size)
-        self._queue.put(image)
+        self._queue.put((image, timestamp_s))
 
     def _stop(self) -> None:
         self._queue.put(None)
