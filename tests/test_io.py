@@ -97,6 +97,33 @@ def test_frames_are_shown_at_their_timestamps_after_the_first_and_none_is_lost(t
     assert frame_times_s(out) == pytest.approx([0.0, 0.04, 0.1, 0.1 + 1 / 90000, 0.5, 0.533], abs=1e-6)
 
 
+def first_sound_s(path: Path) -> float:
+    """When a file's first audio packet is played, seconds."""
+    with av.open(str(path)) as container:
+        packet = next(packet for packet in container.demux(audio=0) if packet.pts is not None)
+        return float(packet.pts * packet.time_base)
+
+
+@pytest.mark.parametrize("audio_kind", ["re-encoded", "copied"])
+def test_the_sound_moves_with_the_first_frame(tmp_path, audio_kind):
+    # The input's first frame came 0.5 s into it: the output shows it at 0, so its sound must come
+    # 0.5 s earlier than where a first frame at 0 leaves it, for PCM (re-encoded) and AAC (copied).
+    sound = write_wav(tmp_path / "tone.wav", 2.0)
+    if audio_kind == "copied":
+        with VideoFileSink(tmp_path / "with_aac.mp4", (32, 32), 10.0, audio_from=sound) as sink:
+            for frame in synthetic_frames(20, (32, 32)):
+                sink.write(frame)
+        sound = sink.path
+    outputs = {}
+    for start_s in (0.0, 0.5):
+        outputs[start_s] = tmp_path / f"start_{start_s}.mp4"
+        with VideoFileSink(outputs[start_s], (32, 32), 10.0, audio_from=sound) as sink:
+            for index, frame in enumerate(synthetic_frames(10, (32, 32))):
+                sink.write(frame, start_s + index / 10)
+        assert frame_times_s(outputs[start_s])[0] == pytest.approx(0.0)
+    assert first_sound_s(outputs[0.5]) == pytest.approx(first_sound_s(outputs[0.0]) - 0.5, abs=0.002)
+
+
 def test_background_sink_abort_and_writer_errors_leave_nothing(tmp_path):
     out = tmp_path / "dropped.mp4"
     sink = BackgroundSink(VideoFileSink(out, (32, 32), 10.0))

@@ -253,21 +253,37 @@ class VideoFileSink(_AtomicSink):
             self._audio_out = self._container.add_stream("aac", rate=self._audio_in.codec_context.sample_rate)
 
     def _copy_audio(self) -> None:
-        """Mux the audio after the video: MP4, MKV and MOV do not need interleaving."""
+        """Mux the audio after the video: MP4, MKV and MOV do not need interleaving.
+
+        The video's first frame is shown at 0, whatever its input time was:
+        the sound is moved by as much, so each sound stays with its picture
+        (sound from before the first frame gets negative times, which the
+        container's edit list skips).
+        """
         if self._audio_out is None:
             return
+        origin_s = self._first_timestamp_s or 0.0
         if self._audio_in.codec_context.name in COPYABLE_AUDIO:
+            origin_ticks = round(origin_s / self._audio_in.time_base)
             for packet in self._audio_source.demux(self._audio_in):
                 if packet.dts is None:
                     continue
+                packet.dts -= origin_ticks
+                if packet.pts is not None:
+                    packet.pts -= origin_ticks
                 packet.stream = self._audio_out
                 self._container.mux(packet)
             return
-        resampler = av.AudioResampler(format="fltp", layout=self._audio_in.codec_context.layout,
-                                      rate=self._audio_in.codec_context.sample_rate)
+        rate = self._audio_in.codec_context.sample_rate
+        resampler = av.AudioResampler(format="fltp", layout=self._audio_in.codec_context.layout, rate=rate)
+        # In samples from the first frame, counted on from the input's first sound.
+        next_pts: int | None = None
         for frame in self._audio_source.decode(self._audio_in):
+            if next_pts is None:
+                next_pts = round(((float(frame.time) if frame.time is not None else 0.0) - origin_s) * rate)
             for converted in resampler.resample(frame):
-                converted.pts = None
+                converted.pts, converted.time_base = next_pts, Fraction(1, rate)
+                next_pts += converted.samples
                 for packet in self._audio_out.encode(converted):
                     self._container.mux(packet)
         for packet in self._audio_out.encode(None):
