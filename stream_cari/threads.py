@@ -18,7 +18,9 @@ against 65.4–67.0 (p95 frame interval 22.6–23.2 ms against 24.7–26.2),
 liveportrait_d0 58.1–58.5 against 57.0–57.9. Lowering the decoder's threads
 as well, against the encoder, fill and fallback alone: a 1920×1080 copy of
 hamilton_stage 60.3–61.1 fps against 56.6–59.4, liveportrait_d0 61.5–64.4
-against 61.2–63.1, obama 52.0–53.0 against 51.3–51.9.
+against 61.2–63.1, obama 52.0–53.0 against 51.3–51.9; the encoder, now sharing the
+lower priority with the decoder, holds a frame longer (liveportrait_d3's decode to
+encoded 3.4–3.6 frames before, 3.7–5.0 after).
 """
 
 from __future__ import annotations
