@@ -29,12 +29,8 @@ import logging
 import os
 import sys
 import threading
-from collections.abc import Callable
-from typing import TypeVar
 
 log = logging.getLogger(__name__)
-
-Result = TypeVar("Result")
 
 #: How much lower (in nice steps, at most 19 in all) background threads run than the thread that
 #: starts them: 10 gave the figures above; 5 gave about half the gain, 19 no more.
@@ -69,28 +65,3 @@ def lower_current_thread_priority(increment: int = BACKGROUND_NICE_INCREMENT) ->
         return False
     return True
 
-
-def call_at_background_priority(function: Callable[[], Result]) -> Result:
-    """``function()``, called on a short-lived thread whose priority is lowered first.
-
-    For work that starts long-lived threads of its own, which inherit that
-    priority: FFmpeg starts a decoder's threads when the codec opens, at the
-    first frame decoded. The calling thread's priority is not touched;
-    what ``function`` raises is raised here.
-    """
-    outcome: list = []
-
-    def lowered() -> None:
-        lower_current_thread_priority()
-        try:
-            outcome.append((True, function()))
-        except BaseException as exc:  # handed to the caller's thread, raised there
-            outcome.append((False, exc))
-
-    thread = threading.Thread(target=lowered, name="stream-cari-lowered")
-    thread.start()
-    thread.join()
-    [(returned, value)] = outcome
-    if not returned:
-        raise value
-    return value

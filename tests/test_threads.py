@@ -11,8 +11,7 @@ import pytest
 from media import synthetic_frames, write_h264
 from stream_cari.io.sinks import BackgroundSink, VideoFileSink
 from stream_cari.io.sources import VideoFileSource
-from stream_cari.threads import (BACKGROUND_NICE_INCREMENT, MAX_NICE, call_at_background_priority,
-                                 lower_current_thread_priority)
+from stream_cari.threads import BACKGROUND_NICE_INCREMENT, MAX_NICE, lower_current_thread_priority
 
 linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread nice values are Linux's")
 
@@ -46,19 +45,6 @@ def test_only_the_calling_thread_is_lowered_and_never_past_the_maximum():
         return thread_nice()
 
     assert in_thread(lowered_too_far) == MAX_NICE
-
-
-@linux_only
-def test_a_call_at_background_priority_runs_lowered_and_hands_back_its_result_or_error():
-    caller = thread_nice()
-    assert call_at_background_priority(thread_nice) == min(caller + BACKGROUND_NICE_INCREMENT, MAX_NICE)
-    assert thread_nice() == caller
-
-    def fails():
-        raise KeyError("from the lowered thread")
-
-    with pytest.raises(KeyError, match="from the lowered thread"):
-        call_at_background_priority(fails)
 
 
 def process_threads() -> dict[int, int]:

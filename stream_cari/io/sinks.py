@@ -256,9 +256,9 @@ class VideoFileSink(_AtomicSink):
         """Mux the audio after the video: MP4, MKV and MOV do not need interleaving.
 
         The video's first frame is shown at 0, whatever its input time was:
-        the sound is moved by as much, so each sound stays with its picture
-        (sound from before the first frame gets negative times, which the
-        container's edit list skips).
+        the sound is moved by as much, so each sound stays with its picture.
+        Sound from before the first frame gets negative times: MP4 and MOV
+        skip it by an edit list, Matroska starts both streams that much later.
         """
         if self._audio_out is None:
             return

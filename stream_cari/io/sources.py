@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import av
@@ -18,7 +19,7 @@ import cv2
 import numpy as np
 
 from stream_cari.errors import InputError
-from stream_cari.threads import call_at_background_priority
+from stream_cari.threads import lower_current_thread_priority
 from stream_cari.types import Frame
 
 log = logging.getLogger(__name__)
@@ -182,7 +183,8 @@ class VideoFileSource(FrameSource):
         # decides the size of the frames delivered. The codec opens with it and starts FFmpeg's
         # decoding threads, which are to run below tracking and rendering (stream_cari.threads).
         started = time.perf_counter()
-        self._first = call_at_background_priority(self._next_frame)
+        with ThreadPoolExecutor(max_workers=1, initializer=lower_current_thread_priority) as opener:
+            self._first = opener.submit(self._next_frame).result()
         self.first_decode_s = time.perf_counter() - started
         rotation = self._first.rotation if self._first is not None else 0
         #: Counter-clockwise quarter turns that put a stored frame upright.
