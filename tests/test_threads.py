@@ -49,7 +49,13 @@ def test_only_the_calling_thread_is_lowered_and_never_past_the_maximum():
 
 def process_threads() -> dict[int, int]:
     """This process's threads: native id → nice value."""
-    return {int(task): os.getpriority(os.PRIO_PROCESS, int(task)) for task in os.listdir("/proc/self/task")}
+    nice_values = {}
+    for task in map(int, os.listdir("/proc/self/task")):
+        try:
+            nice_values[task] = os.getpriority(os.PRIO_PROCESS, task)
+        except ProcessLookupError:  # it ended in between
+            continue
+    return nice_values
 
 
 @linux_only
