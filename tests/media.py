@@ -64,6 +64,31 @@ def write_h264(path: Path, images: list[np.ndarray], fps: int = 30, display_rota
     return path
 
 
+def write_joined_segments(path: Path, segments: int = 2, frames: int = 25) -> Path:
+    """MPEG-TS segments of ``frames`` 64 × 48 frames at 25 fps and a second of AAC each, joined end to end
+    as an HLS download is: every segment's clock starts again at 0."""
+    parts = []
+    for _ in range(segments):
+        segment = path.with_name(f"{path.stem}.part{len(parts)}.ts")
+        with av.open(str(segment), "w", format="mpegts") as container:
+            video = container.add_stream("libx264", rate=25)
+            video.width, video.height, video.pix_fmt = 64, 48, "yuv420p"
+            audio = container.add_stream("aac", rate=AUDIO_RATE, layout="mono")
+            pictures = [av.VideoFrame.from_ndarray(image, format="bgr24")
+                        for image in synthetic_frames(frames, (64, 48))]
+            for index, picture in enumerate(pictures):
+                picture.pts = index
+            _encode_all(container, video, pictures)
+            samples = (np.sin(2 * np.pi * 440 * np.arange(AUDIO_RATE) / AUDIO_RATE) * 8000).astype(np.int16)
+            sound = av.AudioFrame.from_ndarray(samples[None], format="s16", layout="mono")
+            sound.sample_rate, sound.pts = AUDIO_RATE, 0
+            _encode_all(container, audio, [sound])
+        parts.append(segment.read_bytes())
+        segment.unlink()
+    path.write_bytes(b"".join(parts))
+    return path
+
+
 def write_rotated_video(path: Path, degrees: int, count: int = 3) -> Path:
     """A 64 × 48 clip stored with a display rotation of ``degrees`` counter-clockwise; each stored frame
     is black with a red 20 × 16 block in its top-left corner."""

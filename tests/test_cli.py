@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from media import frame_times_s, read_back, synthetic_frames, write_h264
+from media import frame_times_s, read_back, synthetic_frames, write_h264, write_joined_segments
 from stream_cari.cli import main
 
 
@@ -93,6 +93,18 @@ def test_a_variable_frame_rate_video_comes_out_with_its_timing(tmp_path):
     out = tmp_path / "drawn.mp4"
     assert main(["landmarks", str(clip), "--draw", str(out)]) == 0
     assert frame_times_s(out) == pytest.approx([t / 1000 for t in times_ms], abs=1e-4)
+
+
+def test_joined_segments_with_sound_come_out_whole_and_in_step(tmp_path):
+    # Their sound's clock goes back at each join too: copied as it was, no MP4 would take it.
+    clip = write_joined_segments(tmp_path / "joined.ts", segments=2, frames=25)
+    out = tmp_path / "joined.mp4"
+    assert main(["landmarks", str(clip), "--draw", str(out)]) == 0
+    assert frame_times_s(out) == pytest.approx([index / 25 for index in range(50)], abs=1e-4)
+    with av.open(str(out)) as container:
+        sound = [packet for packet in container.demux(audio=0) if packet.dts is not None]
+    sound_s = [float(packet.dts * packet.time_base) for packet in sound]
+    assert np.all(np.diff(sound_s) > 0) and sound_s[-1] > 1.9, "two seconds of sound, in order"
 
 
 def test_python_dash_m_entry_point():

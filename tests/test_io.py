@@ -7,8 +7,10 @@ import cv2
 import numpy as np
 import pytest
 
-from media import frame_times_s, read_back, synthetic_frames, write_h264, write_rotated_video, write_wav
+from media import (frame_times_s, read_back, synthetic_frames, write_h264, write_joined_segments,
+                   write_rotated_video, write_wav)
 from stream_cari.errors import InputError, OutputError
+from stream_cari.io.clock import RestartingClock
 from stream_cari.io.sinks import BACKGROUND_QUEUE_FRAMES, BackgroundSink, VideoFileSink, open_sink
 from stream_cari.io.sources import VideoFileSource, open_source
 
@@ -276,6 +278,22 @@ def test_frames_an_edit_list_hides_are_not_shown_and_the_rest_are_decoded_whole(
     assert all(np.array_equal(frame.image, image) for frame, image in zip(frames, shown))
     assert frames[0].timestamp_s == pytest.approx(0.0)
     assert np.abs(frames[0].image.astype(int) - images[25]).max() < 12, "the first frame shown is the 26th"
+
+
+def test_segments_joined_end_to_end_carry_on_their_time(tmp_path):
+    # Each segment's clock starts at 0 again: its frames go on one frame after the last.
+    video = write_joined_segments(tmp_path / "joined.ts", segments=3, frames=25)
+    with open_source(video) as source:
+        stamps = [frame.timestamp_s for frame in source]
+    assert len(stamps) == 75
+    assert np.diff(stamps) == pytest.approx(np.full(74, 1 / 25), abs=1e-6)
+
+
+def test_a_restarted_clock_carries_on_one_step_after_the_last_stamp():
+    clock = RestartingClock()
+    assert [clock(stamp, 1.0) for stamp in (5.0, 6.0, 7.0, 0.0, 1.0)] == [5.0, 6.0, 7.0, 8.0, 9.0]
+    # A small step back is no restart: it is passed on for the caller to order.
+    assert clock(0.8, 1.0) == pytest.approx(8.8) and clock(2.0, 1.0) == pytest.approx(10.0)
 
 
 def test_image_folder_source(tmp_path):

@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 
 from stream_cari.errors import OutputError
+from stream_cari.io.clock import RestartingClock
 from stream_cari.threads import lower_current_thread_priority
 
 log = logging.getLogger(__name__)
@@ -264,13 +265,18 @@ class VideoFileSink(_AtomicSink):
             return
         origin_s = self._first_timestamp_s or 0.0
         if self._audio_in.codec_context.name in COPYABLE_AUDIO:
-            origin_ticks = round(origin_s / self._audio_in.time_base)
+            # On the clock the video's frames were given (the source carries it across restarts).
+            clock, time_base, last_dts = RestartingClock(), self._audio_in.time_base, None
             for packet in self._audio_source.demux(self._audio_in):
                 if packet.dts is None:
                     continue
-                packet.dts -= origin_ticks
+                step_s = float((packet.duration or 0) * time_base)
+                dts = round((clock(float(packet.dts * time_base), step_s) - origin_s) / time_base)
+                if last_dts is not None and dts <= last_dts:
+                    continue  # a repeated packet: the container takes no step back
                 if packet.pts is not None:
-                    packet.pts -= origin_ticks
+                    packet.pts += dts - packet.dts
+                packet.dts, last_dts = dts, dts
                 packet.stream = self._audio_out
                 self._container.mux(packet)
             return

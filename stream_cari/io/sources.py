@@ -2,8 +2,9 @@
 
 Every source is an iterable of :class:`~stream_cari.types.Frame` and a context
 manager. Timestamps are seconds, never decreasing: the container's
-presentation time for video files, a monotonic clock for cameras, ``index /
-fps`` for images.
+presentation time for video files (carried on across a restart of its clock,
+:mod:`stream_cari.io.clock`), a monotonic clock for cameras, ``index / fps``
+for images.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import cv2
 import numpy as np
 
 from stream_cari.errors import InputError
+from stream_cari.io.clock import RestartingClock
 from stream_cari.threads import lower_current_thread_priority
 from stream_cari.types import Frame
 
@@ -239,10 +241,11 @@ class VideoFileSource(FrameSource):
         return image if self._quarter_turns == 0 else cv2.rotate(image, UPRIGHT_ROTATIONS[self._quarter_turns])
 
     def __iter__(self) -> Iterator[Frame]:
-        previous = -np.inf
+        previous, clock = -np.inf, RestartingClock()
         frame, self._first = self._first, None
         while frame is not None:
-            timestamp = float(frame.time) if frame.time is not None else self.frames_decoded / self.fps
+            stamp = float(frame.time) if frame.time is not None else self.frames_decoded / self.fps
+            timestamp = clock(stamp, 1.0 / self.fps)
             # Containers may carry reordered or repeated stamps: keep them monotonic.
             timestamp = max(timestamp, previous)
             previous = timestamp
