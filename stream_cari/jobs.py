@@ -148,8 +148,10 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
         sink = None
         if video_path is not None:
             # Encoded on a thread of its own, overlapping the next frames' tracking and rendering.
+            # A job told to stop after some frames keeps the sound of those frames only.
             sink = BackgroundSink(open_sink(video_path, source.size, source.fps, audio_from=source.audio_path,
-                                            single_frame=source.is_still), timed=True)
+                                            single_frame=source.is_still,
+                                            sound_ends_with_picture=max_frames is not None), timed=True)
         try:
             decoded_at: deque[tuple[float, float]] = deque()
             encoded_decode_times: list[float] = []

@@ -107,6 +107,16 @@ def test_joined_segments_with_sound_come_out_whole_and_in_step(tmp_path):
     assert np.all(np.diff(sound_s) > 0) and sound_s[-1] > 1.9, "two seconds of sound, in order"
 
 
+def test_a_job_stopped_after_some_frames_keeps_their_sound_only(tmp_path):
+    clip = write_joined_segments(tmp_path / "with_sound.ts", segments=1, frames=25)
+    out = tmp_path / "first_ten.mp4"
+    assert main(["landmarks", str(clip), "--draw", str(out), "--max-frames", "10"]) == 0
+    assert read_back(out)["frames"] == 10
+    with av.open(str(out)) as container:
+        sound = [packet for packet in container.demux(audio=0) if packet.pts is not None]
+    assert float((sound[-1].pts + sound[-1].duration) * sound[-1].time_base) < 0.4 + 0.13, "10 frames: 0.4 s"
+
+
 def test_python_dash_m_entry_point():
     done = subprocess.run([sys.executable, "-m", "stream_cari", "--version"], capture_output=True, text=True)
     assert done.returncode == 0 and done.stdout.startswith("stream-cari ")

@@ -126,6 +126,34 @@ def test_the_sound_moves_with_the_first_frame(tmp_path, audio_kind):
     assert first_sound_s(outputs[0.5]) == pytest.approx(first_sound_s(outputs[0.0]) - 0.5, abs=0.002)
 
 
+def sound_span_s(path: Path) -> float:
+    """From the first audio packet's start to the last one's end, seconds."""
+    with av.open(str(path)) as container:
+        packets = [packet for packet in container.demux(audio=0) if packet.pts is not None]
+    return float((packets[-1].pts + packets[-1].duration - packets[0].pts) * packets[0].time_base)
+
+
+@pytest.mark.parametrize("audio_kind", ["re-encoded", "copied"])
+def test_the_sound_can_end_with_the_last_frame(tmp_path, audio_kind):
+    # Two seconds of sound, one second of frames: all of it, or up to the last frame's end.
+    sound = write_wav(tmp_path / "tone.wav", 2.0)
+    if audio_kind == "copied":
+        with VideoFileSink(tmp_path / "with_aac.mp4", (32, 32), 10.0, audio_from=sound) as sink:
+            for frame in synthetic_frames(20, (32, 32)):
+                sink.write(frame)
+        sound = sink.path
+    spans = {}
+    for ends_with_picture in (False, True):
+        out = tmp_path / f"cut_{ends_with_picture}.mp4"
+        with VideoFileSink(out, (32, 32), 10.0, audio_from=sound, sound_ends_with_picture=ends_with_picture) as sink:
+            for index, frame in enumerate(synthetic_frames(10, (32, 32))):
+                sink.write(frame, index / 10)
+        spans[ends_with_picture] = sound_span_s(out)
+    aac_packet_s = 1024 / 16000
+    assert spans[False] > 2.0 - aac_packet_s
+    assert 1.0 - aac_packet_s < spans[True] <= 1.0 + 2 * aac_packet_s
+
+
 def test_background_sink_abort_and_writer_errors_leave_nothing(tmp_path):
     out = tmp_path / "dropped.mp4"
     sink = BackgroundSink(VideoFileSink(out, (32, 32), 10.0))

@@ -9,6 +9,7 @@ left under the output's name.
 from __future__ import annotations
 
 import logging
+import math
 import os
 import queue
 import shutil
@@ -178,10 +179,13 @@ class VideoFileSink(_AtomicSink):
     audio_from : Path, optional
         A media file whose first audio stream is copied into the output
         (re-encoded to AAC when the container cannot carry its codec).
+    sound_ends_with_picture : bool
+        Copy the sound only up to the end of the last frame written (a job
+        stopped after its first frames), not to the end of ``audio_from``.
     """
 
     def __init__(self, path: Path, size: tuple[int, int], fps: float,
-                 audio_from: Path | None = None) -> None:
+                 audio_from: Path | None = None, sound_ends_with_picture: bool = False) -> None:
         if Path(path).suffix.lower() not in VIDEO_SUFFIXES:
             raise OutputError(f"output {path}: video outputs must end in {', '.join(sorted(VIDEO_SUFFIXES))}")
         if fps <= 0:
@@ -190,6 +194,7 @@ class VideoFileSink(_AtomicSink):
         self.size = tuple(size)
         self.fps = fps
         self.audio_from = audio_from
+        self.sound_ends_with_picture = sound_ends_with_picture
         self._pad = (self.size[0] % 2, self.size[1] % 2)
         self._first_timestamp_s: float | None = None
         self._next_pts = 0
@@ -264,6 +269,8 @@ class VideoFileSink(_AtomicSink):
         if self._audio_out is None:
             return
         origin_s = self._first_timestamp_s or 0.0
+        # Seconds after the first frame where the sound stops: the last frame's end.
+        end_s = (self._next_pts - 1) * VIDEO_TIME_BASE + 1.0 / self.fps if self.sound_ends_with_picture else math.inf
         if self._audio_in.codec_context.name in COPYABLE_AUDIO:
             # On the clock the video's frames were given (the source carries it across restarts).
             clock, time_base, last_dts = RestartingClock(), self._audio_in.time_base, None
@@ -272,6 +279,8 @@ class VideoFileSink(_AtomicSink):
                     continue
                 step_s = float((packet.duration or 0) * time_base)
                 dts = round((clock(float(packet.dts * time_base), step_s) - origin_s) / time_base)
+                if dts * time_base >= end_s:
+                    break
                 if last_dts is not None and dts <= last_dts:
                     continue  # a repeated packet: the container takes no step back
                 if packet.pts is not None:
@@ -287,6 +296,8 @@ class VideoFileSink(_AtomicSink):
         for frame in self._audio_source.decode(self._audio_in):
             if next_pts is None:
                 next_pts = round(((float(frame.time) if frame.time is not None else 0.0) - origin_s) * rate)
+            if next_pts / rate >= end_s:
+                break
             for converted in resampler.resample(frame):
                 converted.pts, converted.time_base = next_pts, Fraction(1, rate)
                 next_pts += converted.samples
@@ -477,8 +488,10 @@ class BackgroundSink(_ClosedOnExit):
 
 
 def open_sink(path: Path, size: tuple[int, int], fps: float, audio_from: Path | None = None,
-              single_frame: bool = False):
+              single_frame: bool = False, sound_ends_with_picture: bool = False):
     """The sink for an output path: by suffix a video or an image; no suffix, a PNG folder.
+
+    ``audio_from`` and ``sound_ends_with_picture`` are for a video (:class:`VideoFileSink`).
 
     Raises
     ------
@@ -488,7 +501,7 @@ def open_sink(path: Path, size: tuple[int, int], fps: float, audio_from: Path | 
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix in VIDEO_SUFFIXES:
-        return VideoFileSink(path, size, fps, audio_from)
+        return VideoFileSink(path, size, fps, audio_from, sound_ends_with_picture)
     if suffix in IMAGE_SUFFIXES:
         if not single_frame:
             raise OutputError(f"output {path}: a single image cannot hold a video; "
