@@ -46,6 +46,31 @@ def test_audio_stream_is_copied_without_reencoding(tmp_path):
     assert read_back(second)["audio"] == ["aac"]
 
 
+def test_mp3_sound_is_copied_though_its_decoder_has_another_name(tmp_path):
+    # FFmpeg reads mp3 with its "mp3float" decoder; the copy is decided by the codec, not that name.
+    try:
+        av.codec.Codec("libmp3lame", "w")
+    except av.FFmpegError:
+        pytest.skip("this FFmpeg has no MP3 encoder to make the input")
+    source = tmp_path / "with_mp3.mkv"
+    with av.open(str(source), "w") as container:
+        stream = container.add_stream("libmp3lame", rate=16000, layout="mono")
+        samples = np.zeros((1, 16000), np.int16)
+        frame = av.AudioFrame.from_ndarray(samples, format="s16", layout="mono")
+        frame.sample_rate = 16000
+        for packet in [*stream.encode(frame), *stream.encode(None)]:
+            container.mux(packet)
+    with av.open(str(source)) as container:
+        source_packets = [bytes(packet) for packet in container.demux(audio=0) if packet.size]
+    out = tmp_path / "out.mp4"
+    with VideoFileSink(out, (32, 32), 10.0, audio_from=source) as sink:
+        for frame in synthetic_frames(10, (32, 32)):
+            sink.write(frame)
+    with av.open(str(out)) as container:
+        assert container.streams.audio[0].codec_context.codec.id == av.codec.Codec("mp3", "r").id
+        assert [bytes(packet) for packet in container.demux(audio=0) if packet.size] == source_packets
+
+
 def test_odd_sizes_are_padded_to_even(tmp_path):
     out = tmp_path / "odd.mp4"
     with VideoFileSink(out, (33, 17), 10.0) as sink:

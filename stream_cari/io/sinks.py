@@ -50,6 +50,8 @@ VIDEO_X264_PARAMS = "aq-mode=0"
 VIDEO_TIME_BASE = Fraction(1, 90000)
 #: Audio codecs MP4/MKV/MOV can carry as they are; others are re-encoded to AAC.
 COPYABLE_AUDIO = {"aac", "mp3", "opus", "alac", "ac3", "eac3", "flac"}
+#: The same by codec id: the decoder reading a stream may have a name of its own (mp3's is "mp3float").
+_COPYABLE_AUDIO_IDS = frozenset(av.codec.Codec(name, "r").id for name in COPYABLE_AUDIO)
 
 
 def _check_frame(image: np.ndarray, size: tuple[int, int]) -> None:
@@ -253,7 +255,7 @@ class VideoFileSink(_AtomicSink):
             self._audio_source = None
             return
         self._audio_in = self._audio_source.streams.audio[0]
-        if self._audio_in.codec_context.name in COPYABLE_AUDIO:
+        if self._audio_in.codec_context.codec.id in _COPYABLE_AUDIO_IDS:
             self._audio_out = self._container.add_stream_from_template(self._audio_in)
         else:
             self._audio_out = self._container.add_stream("aac", rate=self._audio_in.codec_context.sample_rate)
@@ -271,7 +273,7 @@ class VideoFileSink(_AtomicSink):
         origin_s = self._first_timestamp_s or 0.0
         # Seconds after the first frame where the sound stops: the last frame's end.
         end_s = (self._next_pts - 1) * VIDEO_TIME_BASE + 1.0 / self.fps if self.sound_ends_with_picture else math.inf
-        if self._audio_in.codec_context.name in COPYABLE_AUDIO:
+        if self._audio_in.codec_context.codec.id in _COPYABLE_AUDIO_IDS:
             # On the clock the video's frames were given (the source carries it across restarts).
             clock, time_base, last_dts = RestartingClock(), self._audio_in.time_base, None
             for packet in self._audio_source.demux(self._audio_in):
