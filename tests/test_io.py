@@ -131,16 +131,22 @@ def first_sound_s(path: Path) -> float:
         return float(packet.pts * packet.time_base)
 
 
+def two_seconds_of_sound(folder: Path, audio_kind: str) -> Path:
+    """A file with two seconds of sound that a video sink re-encodes (PCM) or copies (AAC)."""
+    sound = write_wav(folder / "tone.wav", 2.0)
+    if audio_kind == "re-encoded":
+        return sound
+    with VideoFileSink(folder / "with_aac.mp4", (32, 32), 10.0, audio_from=sound) as sink:
+        for frame in synthetic_frames(20, (32, 32)):
+            sink.write(frame)
+    return sink.path
+
+
 @pytest.mark.parametrize("audio_kind", ["re-encoded", "copied"])
 def test_the_sound_moves_with_the_first_frame(tmp_path, audio_kind):
     # The input's first frame came 0.5 s into it: the output shows it at 0, so its sound must come
     # 0.5 s earlier than where a first frame at 0 leaves it, for PCM (re-encoded) and AAC (copied).
-    sound = write_wav(tmp_path / "tone.wav", 2.0)
-    if audio_kind == "copied":
-        with VideoFileSink(tmp_path / "with_aac.mp4", (32, 32), 10.0, audio_from=sound) as sink:
-            for frame in synthetic_frames(20, (32, 32)):
-                sink.write(frame)
-        sound = sink.path
+    sound = two_seconds_of_sound(tmp_path, audio_kind)
     outputs = {}
     for start_s in (0.0, 0.5):
         outputs[start_s] = tmp_path / f"start_{start_s}.mp4"
@@ -161,12 +167,7 @@ def sound_span_s(path: Path) -> float:
 @pytest.mark.parametrize("audio_kind", ["re-encoded", "copied"])
 def test_the_sound_can_end_with_the_last_frame(tmp_path, audio_kind):
     # Two seconds of sound, one second of frames: all of it, or up to the last frame's end.
-    sound = write_wav(tmp_path / "tone.wav", 2.0)
-    if audio_kind == "copied":
-        with VideoFileSink(tmp_path / "with_aac.mp4", (32, 32), 10.0, audio_from=sound) as sink:
-            for frame in synthetic_frames(20, (32, 32)):
-                sink.write(frame)
-        sound = sink.path
+    sound = two_seconds_of_sound(tmp_path, audio_kind)
     spans = {}
     for ends_with_picture in (False, True):
         out = tmp_path / f"cut_{ends_with_picture}.mp4"
