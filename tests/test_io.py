@@ -92,6 +92,8 @@ def test_wrong_frame_is_rejected_by_the_sink(tmp_path):
     with VideoFileSink(tmp_path / "x.mp4", (32, 32), 10.0) as sink:
         with pytest.raises(ValueError, match="32x32"):
             sink.write(np.zeros((16, 16, 3), np.uint8))
+        with pytest.raises(ValueError, match="timestamp_s must be a finite number of seconds, got nan"):
+            sink.write(np.zeros((32, 32, 3), np.uint8), float("nan"))
         sink.abort()
     assert list(tmp_path.iterdir()) == []
 

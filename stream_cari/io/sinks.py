@@ -224,16 +224,18 @@ class VideoFileSink(_AtomicSink):
         is moved one tick on: every frame is kept.
         """
         _check_frame(image, self.size)
+        if timestamp_s is None:
+            seconds = self.frames_written / self.fps
+        else:
+            if not math.isfinite(timestamp_s):
+                raise ValueError(f"timestamp_s must be a finite number of seconds, got {timestamp_s}")
+            if self._first_timestamp_s is None:
+                self._first_timestamp_s = timestamp_s
+            seconds = timestamp_s - self._first_timestamp_s
         if any(self._pad):
             image = cv2.copyMakeBorder(image, 0, self._pad[1], 0, self._pad[0], cv2.BORDER_REPLICATE)
         # OpenCV's BT.601 conversion is about a millisecond faster per 640×480 frame than swscale's.
         frame = av.VideoFrame.from_ndarray(cv2.cvtColor(image, cv2.COLOR_BGR2YUV_I420), format=VIDEO_PIXEL_FORMAT)
-        if timestamp_s is None:
-            seconds = self.frames_written / self.fps
-        else:
-            if self._first_timestamp_s is None:
-                self._first_timestamp_s = timestamp_s
-            seconds = timestamp_s - self._first_timestamp_s
         frame.pts = max(round(seconds / VIDEO_TIME_BASE), self._next_pts)
         frame.time_base = VIDEO_TIME_BASE
         self._next_pts = frame.pts + 1
