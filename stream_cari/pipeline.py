@@ -364,10 +364,23 @@ class RenderStage:
         # Below the frame's threads: the fill is taken FILL_LAG_FRAMES later (see stream_cari.threads).
         self._fill_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stream-cari-fill",
                                                initializer=lower_current_thread_priority)
+        # A bake's texels are taken into the kept texture (FaceTexture.update: 1.5 ms median, up to
+        # 4, on liveportrait_d3) below the frame's threads while the frame is drawn, and land at the
+        # next frame, waited for if not done; the texture is the worker's meanwhile.
+        self._update_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stream-cari-update",
+                                                 initializer=lower_current_thread_priority)
+        self._pending_update: Future | None = None
         self.reset()
+
+    def _take_update(self) -> None:
+        """Wait for the pending texture update, if any: from here on the texture is this thread's."""
+        if self._pending_update is not None:
+            self._pending_update.result()
+            self._pending_update = None
 
     def reset(self) -> None:
         """Forget the person's texture and the last avatar."""
+        self._take_update()
         self.texture.reset()
         # A fill still running is for the last person: it finishes and is dropped.
         self._pending_fill: Future | None = None
@@ -401,7 +414,13 @@ class RenderStage:
         self._background_key = None
         self.settings = settings
 
+    def texture_image(self) -> np.ndarray:
+        """The person's atlas texture with every bake so far taken in, RGB, bottom row first (a copy)."""
+        self._take_update()
+        return self.texture.texture().copy()
+
     def release(self) -> None:
+        self._update_worker.shutdown(wait=True)
         self._fill_worker.shutdown(wait=True)
         self.renderer.release()
 
@@ -425,7 +444,8 @@ class RenderStage:
                 texture.apply_fill(push_pull_fill(*inputs))
 
     def draw(self, job: DrawJob) -> RenderedFrame:
-        """Bake (when due), update the texture and draw one frame."""
+        """Bake (when due) and draw one frame; a bake's texels are in the texture from the next frame on
+        (a new person's first, at once)."""
         frame, fit, timings = job.frame, job.fit, dict(job.stage_ms)
         if not fit:
             return RenderedFrame(self._without_face(frame, job.settings), frame.index, frame.timestamp_s, False,
@@ -434,17 +454,24 @@ class RenderStage:
             # A new person: their texture starts empty (filled from what the first bake sees).
             self.reset()
         start = time.perf_counter()
+        self._take_update()
         bake = self.bakes.due(fit.pose.rotation, fit.expression)
         if bake:
             fitted_normals, fitted_face_normals = self.normals.with_faces(job.fitted)
             seen = facing_camera(fitted_face_normals, fit.pose.rotation)
-            self.texture.update(self.renderer.bake(frame.image, job.fitted, fitted_normals, fit.pose, seen))
+            observed = self.renderer.bake(frame.image, job.fitted, fitted_normals, fit.pose, seen)
+            if self.texture.filled_once:
+                self._pending_update = self._update_worker.submit(self.texture.update, observed)
+            else:
+                # A new person's first view: taken in at once, or the head would be drawn black.
+                self.texture.update(observed)
         self.bakes.record(bake, fit.pose.rotation, fit.expression)
-        self._refresh_fill()
-        atlas = self.texture.current()
-        if self.texture.version != self._uploaded_texture:
-            self.renderer.set_texture(atlas)
-            self._uploaded_texture = self.texture.version
+        if self._pending_update is None:
+            self._refresh_fill()
+            atlas = self.texture.current()
+            if self.texture.version != self._uploaded_texture:
+                self.renderer.set_texture(atlas)
+                self._uploaded_texture = self.texture.version
         timings["texture"] = (time.perf_counter() - start) * 1e3
         self._last = (fit, job.fitted, job.caricature, job.normals)
         image = self.draw_again(frame, job.settings)
@@ -616,7 +643,7 @@ class Pipeline:
 
     def texture_image(self) -> np.ndarray:
         """The person's current atlas texture, RGB, bottom row first (a copy)."""
-        return self._gl.submit(lambda: self._render.texture.texture().copy()).result()
+        return self._gl.submit(self._render.texture_image).result()
 
     def atlas_mask(self, vertex_flags: np.ndarray) -> np.ndarray:
         """A per-vertex flag rasterised into the atlas; see :meth:`FaceRenderer.atlas_mask`."""

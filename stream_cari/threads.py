@@ -1,11 +1,12 @@
 """Scheduling priority of the threads that work beside a frame rather than on it.
 
-On two cores every thread competes with tracking and rendering. Four kinds
+On two cores every thread competes with tracking and rendering. Five kinds
 of work need not run the moment they are ready: the video encoder (its
 queue holds a few frames), the refresh of the texture's fill (taken two
-frames after it starts), the background Haar fallback (its answer is
-used whenever it comes) and FFmpeg's decoding threads (they work on the
-next frames while this one is tracked). At a lower priority they take the
+frames after it starts), taking a bake's texels into the texture (taken at
+the next frame), the background Haar fallback (its answer is used whenever
+it comes) and FFmpeg's decoding threads (they work on the next frames while
+this one is tracked). At a lower priority they take the
 time the frame's own threads leave idle instead of preempting them, and no
 frame waits longer for them: one that needs their result blocks, which
 leaves them the core.

@@ -407,3 +407,32 @@ def test_bakes_come_for_new_views_not_for_a_head_swinging_between_old_ones():
     assert any(frame(0.0, smile) for _ in range(BAKE_MIN_INTERVAL))
     schedule.reset()
     assert frame(10.0), "a new person starts over"
+
+
+def test_later_bakes_are_taken_into_the_texture_beside_the_gl_thread_the_same_way_every_run(
+        pipeline, frames, monkeypatch):
+    import threading
+
+    from stream_cari.warp.texture import FaceTexture
+
+    update, updated_on = FaceTexture.update, []
+
+    def recorded(texture, observed):
+        updated_on.append(threading.current_thread().name)
+        return update(texture, observed)
+
+    monkeypatch.setattr(FaceTexture, "update", recorded)
+    pipeline.reset()
+    # The astronaut turns in her first frames: a bake at the first frame and at least one after it.
+    images = [rendered.image for rendered in pipeline.process_stream(iter(frames))]
+    assert len(updated_on) >= 2
+    # A new person's first view is taken in at once (or her head would be drawn black); the others
+    # on the update worker, the texture asked for afterwards having waited for the last of them.
+    assert updated_on[0].startswith("stream-cari-gl") and all(name.startswith("stream-cari-update")
+                                                              for name in updated_on[1:])
+    texture = pipeline.texture_image()
+    assert texture.any()
+    # The same frames again: when an update lands does not depend on the threads' timing.
+    pipeline.reset()
+    for index, rendered in enumerate(pipeline.process_stream(iter(frames))):
+        np.testing.assert_array_equal(rendered.image, images[index], err_msg=f"frame {index}")
