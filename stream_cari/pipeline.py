@@ -68,8 +68,9 @@ BAKED_VIEWS_KEPT = 256
 #: encoded against 2.1.
 STREAM_DEPTH = 1
 #: A refresh of the texture's fill (eq. 11–12, about 6 ms) runs beside the GL thread and is taken
-#: this many drawn frames after it started, waited for if it is not done: a bake frame no longer
-#: pays for it, and the output does not depend on how the threads were scheduled.
+#: this many drawn frames after it started (not counting those while a bake is taken in), waited
+#: for if it is not done: a bake frame no longer pays for it, and the output does not depend on how
+#: the threads were scheduled.
 FILL_LAG_FRAMES = 2
 
 

@@ -6,10 +6,10 @@ queue holds a few frames), the refresh of the texture's fill (taken two
 frames after it starts), taking a bake's texels into the texture (taken at
 the next frame), the background Haar fallback (its answer is used whenever
 it comes) and FFmpeg's decoding threads (they work on the next frames while
-this one is tracked). At a lower priority they take the
-time the frame's own threads leave idle instead of preempting them, and no
-frame waits longer for them: one that needs their result blocks, which
-leaves them the core.
+this one is tracked). At a lower priority they take the time the frame's
+own threads leave idle instead of preempting them, and no frame waits
+longer for them: one that needs their result blocks, which leaves them the
+core.
 What grows is how long a frame sits in the encoder's queue (decode to
 encoded 2.3–4.2 frames against 2.1–2.3; to leaving the pipeline unchanged).
 ``stream-cari bench`` at 640×480, alternating runs against the same code
