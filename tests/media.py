@@ -30,13 +30,18 @@ def _encode_all(container, stream, frames) -> None:
             container.mux(packet)
 
 
-def write_wav(path: Path, seconds: float) -> Path:
+def _tone(seconds: float) -> av.AudioFrame:
+    """A 440 Hz tone of ``seconds``, mono 16-bit at AUDIO_RATE, starting at time 0."""
     samples = (np.sin(2 * np.pi * 440 * np.arange(int(seconds * AUDIO_RATE)) / AUDIO_RATE) * 8000).astype(np.int16)
+    frame = av.AudioFrame.from_ndarray(samples[None], format="s16", layout="mono")
+    frame.sample_rate, frame.pts = AUDIO_RATE, 0
+    return frame
+
+
+def write_wav(path: Path, seconds: float) -> Path:
     with av.open(str(path), "w", format="wav") as container:
         stream = container.add_stream("pcm_s16le", rate=AUDIO_RATE, layout="mono")
-        frame = av.AudioFrame.from_ndarray(samples[None], format="s16", layout="mono")
-        frame.sample_rate = AUDIO_RATE
-        _encode_all(container, stream, [frame])
+        _encode_all(container, stream, [_tone(seconds)])
     return path
 
 
@@ -79,10 +84,7 @@ def write_joined_segments(path: Path, segments: int = 2, frames: int = 25) -> Pa
             for index, picture in enumerate(pictures):
                 picture.pts = index
             _encode_all(container, video, pictures)
-            samples = (np.sin(2 * np.pi * 440 * np.arange(AUDIO_RATE) / AUDIO_RATE) * 8000).astype(np.int16)
-            sound = av.AudioFrame.from_ndarray(samples[None], format="s16", layout="mono")
-            sound.sample_rate, sound.pts = AUDIO_RATE, 0
-            _encode_all(container, audio, [sound])
+            _encode_all(container, audio, [_tone(1.0)])
         parts.append(segment.read_bytes())
         segment.unlink()
     path.write_bytes(b"".join(parts))
