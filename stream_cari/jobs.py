@@ -120,8 +120,9 @@ def _timed_frames(source, report: JobReport, decoded_at: deque[tuple[float, floa
     """The frames of ``source``, their decode times into ``report``; (when each was ready, its timestamp)
     into ``decoded_at``."""
     frames = iter(source)
-    # A video file decodes its first frame when it is opened (for its display rotation): counted here.
-    decoded_before_s = source.first_decode_s
+    # A video file's first frame decodes from its opening on; what the job waited for it before this
+    # is counted here (a wait inside the iteration is timed with it).
+    decoded_before_s = source.first_frame_wait_s
     while True:
         start = time.perf_counter()
         frame = next(frames, None)
@@ -144,6 +145,7 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
     a container that claims more frames than decode is reported as a warning.
     """
     started = time.perf_counter()
+    waited_before_s = source.first_frame_wait_s
     with source:
         sink = None
         if video_path is not None:
@@ -188,8 +190,8 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
     if max_frames is None and report.frames_in_header and report.frames_in != report.frames_in_header:
         report.warnings.append(f"the container claims {report.frames_in_header} frames; "
                                f"{report.frames_in} decoded and processed")
-    # With the first frame's decoding at the file's opening, as _timed_frames counts it.
-    report.wall_s = time.perf_counter() - started + source.first_decode_s
+    # With the wait for the first frame before the start, as _timed_frames counts it.
+    report.wall_s = time.perf_counter() - started + waited_before_s
 
 
 def _for_source(config: TrackingConfig, source) -> TrackingConfig:
@@ -458,12 +460,13 @@ def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
     """
     path = Path(input_path) if input_path is not None else DEFAULT_BENCH_INPUT
     source = open_source(path)
-    if size is not None:
-        size = turned_upright(size, source.size)
-        source = _build(source, lambda: source.scaled(size))
-    report = _report_for(source)
+    # Set up as the process job is: the first frame decodes meanwhile.
     pipeline = _build(source, lambda: Pipeline(config))
     with pipeline, tempfile.TemporaryDirectory() as scratch:
+        if size is not None:
+            size = turned_upright(size, source.size)
+            source = _build(source, lambda: source.scaled(size))
+        report = _report_for(source)
         _warm_up(pipeline, source)
         _drive(source, report, _caricature_images(pipeline, report), Path(scratch) / "bench.mp4", frames, None)
         tps = tps_speed(pipeline.caricature.builder.tps)

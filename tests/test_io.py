@@ -336,6 +336,17 @@ def test_frames_an_edit_list_hides_are_not_shown_and_the_rest_are_decoded_whole(
     assert np.abs(frames[0].image.astype(int) - images[25]).max() < 12, "the first frame shown is the 26th"
 
 
+def test_a_video_closed_while_its_first_frame_decodes_waits_for_it(tmp_path):
+    # The first frame decodes beside the caller from the opening on, here behind 100 hidden ones:
+    # a container closed under FFmpeg's decoding would crash the process.
+    video = write_h264(tmp_path / "cut.mp4", synthetic_frames(120, (320, 240)), fps=25, hidden=100)
+    for _ in range(5):
+        open_source(video).close()
+    with open_source(video) as source:
+        assert source.size == (320, 240)
+        assert len(list(source)) == 20
+
+
 def test_segments_joined_end_to_end_carry_on_their_time(tmp_path):
     # Each segment's clock starts at 0 again: its frames go on one frame after the last.
     video = write_joined_segments(tmp_path / "joined.ts", segments=3, frames=25)

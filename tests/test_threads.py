@@ -65,6 +65,7 @@ def test_a_video_decodes_on_threads_below_the_caller(tmp_path):
     before = process_threads()
     source = VideoFileSource(video)
     try:
+        assert source.size == (320, 240)  # the first frame decoded, and with it the codec opened
         decoder_threads = {task: nice for task, nice in process_threads().items() if task not in before}
         assert len(list(source)) == 12
     finally:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import av
@@ -75,8 +75,8 @@ class FrameSource:
 
     is_still = False
     audio_path: Path | None = None
-    #: Seconds spent decoding the first frame when the source was opened (a video file's; see there).
-    first_decode_s = 0.0
+    #: Seconds a caller waited for the first frame's decoding, begun at the opening (a video file's; see there).
+    first_frame_wait_s = 0.0
 
     def scaled(self, size: tuple[int, int]) -> FrameSource:
         """A source of these frames at ``size`` = (width, height), ignoring the aspect ratio."""
@@ -150,8 +150,10 @@ class VideoFileSource(FrameSource):
         compare with ``frames_in_header`` to spot a damaged file.
     audio_path : Path or None
         This file, when it has an audio stream (sinks copy it through).
-    first_decode_s : float
-        Seconds the first frame took to decode, at opening.
+    first_frame_wait_s : float
+        Seconds a caller waited for the first frame. It decodes from the
+        opening on, beside whatever the caller does meanwhile (a pipeline's
+        set-up); ``size``, :meth:`scaled` and the iteration wait for it.
 
     Frames come out as a player shows them: a phone's portrait video, stored
     sideways with a display rotation, is turned upright (and its ``size`` is
@@ -181,22 +183,40 @@ class VideoFileSource(FrameSource):
         self.frames_decoded = 0
         self.decode_error: str | None = None
         self._frames = self._decoded_frames()
-        # Decoded now: the display rotation comes with the frames, not with the stream, and it
-        # decides the size of the frames delivered. The codec opens with it and starts FFmpeg's
-        # decoding threads, which are to run below tracking and rendering (stream_cari.threads).
-        started = time.perf_counter()
-        with ThreadPoolExecutor(max_workers=1, initializer=lower_current_thread_priority) as opener:
-            self._first = opener.submit(self._next_frame).result()
-        self.first_decode_s = time.perf_counter() - started
+        self._first: av.VideoFrame | None = None
+        #: Counter-clockwise quarter turns that put a stored frame upright (set with the first frame).
+        self._quarter_turns = 0
+        self._upright_size = self._size = (int(codec.width), int(codec.height))
+        # Set by scaled(); None: frames at the stream's own size.
+        self._interpolation: str | None = None
+        # The first frame's display rotation, which comes with the frames and not with the stream,
+        # decides the size of the frames delivered. It decodes beside the caller's next steps:
+        # an edit list's hidden frames make it slow (obama: 150 ms before its first shown frame).
+        # The codec opens with it and starts FFmpeg's decoding threads, which are to run below
+        # tracking and rendering (stream_cari.threads).
+        opener = ThreadPoolExecutor(max_workers=1, initializer=lower_current_thread_priority)
+        self._first_decoding: Future | None = opener.submit(self._next_frame)
+        opener.shutdown(wait=False)
+
+    def _await_first_frame(self) -> None:
+        """Wait (once) for the first frame's decoding, and take the turn and size it sets."""
+        if self._first_decoding is None:
+            return
+        waited_from = time.perf_counter()
+        self._first = self._first_decoding.result()
+        self._first_decoding = None
+        self.first_frame_wait_s = time.perf_counter() - waited_from
         rotation = self._first.rotation if self._first is not None else 0
-        #: Counter-clockwise quarter turns that put a stored frame upright.
         self._quarter_turns = round(rotation / 90) % 4
         if rotation % 90:
             log.warning("input %s: display rotation %s° taken as %d°", self.path, rotation, self._quarter_turns * 90)
-        width, height = int(codec.width), int(codec.height)
-        self._upright_size = self.size = (height, width) if self._quarter_turns % 2 else (width, height)
-        # Set by scaled(); None: frames at the stream's own size.
-        self._interpolation: str | None = None
+        width, height = self._upright_size
+        self._upright_size = self._size = (height, width) if self._quarter_turns % 2 else (width, height)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        self._await_first_frame()
+        return self._size
 
     def _decoded_frames(self) -> Iterator[av.VideoFrame]:
         """The stream's frames in display order, as ``container.decode`` gives them, with less work
@@ -241,6 +261,7 @@ class VideoFileSource(FrameSource):
         return image if self._quarter_turns == 0 else cv2.rotate(image, UPRIGHT_ROTATIONS[self._quarter_turns])
 
     def __iter__(self) -> Iterator[Frame]:
+        self._await_first_frame()
         previous, clock = -np.inf, RestartingClock()
         frame, self._first = self._first, None
         while frame is not None:
@@ -261,14 +282,19 @@ class VideoFileSource(FrameSource):
         640×480 took 0.84 ms a frame this way against 1.61 ms converting at
         full size and then scaling with OpenCV.
         """
-        self.size = _checked_size(size)
+        self._await_first_frame()
+        self._size = _checked_size(size)
         # Shrinking, area averaging does not alias; enlarging, plain bilinear interpolation (as
         # OpenCV's resize) is FFmpeg's cheapest, and its "BILINEAR" filter blurs more.
-        shrinks = self.size[0] <= self._upright_size[0] and self.size[1] <= self._upright_size[1]
+        shrinks = self._size[0] <= self._upright_size[0] and self._size[1] <= self._upright_size[1]
         self._interpolation = "AREA" if shrinks else "FAST_BILINEAR"
         return self
 
     def close(self) -> None:
+        if self._first_decoding is not None:
+            # Still decoding on the container: closing it under FFmpeg would crash. exception() only
+            # waits; whatever the decoding raised is of no use to a closed source.
+            self._first_decoding.exception()
         self._container.close()
 
 
@@ -331,11 +357,14 @@ class ResizedSource(FrameSource):
         self.is_still = source.is_still
         self.audio_path = source.audio_path
         self.frames_in_header = getattr(source, "frames_in_header", 0)
-        self.first_decode_s = source.first_decode_s
 
     @property
     def decode_error(self):
         return getattr(self.source, "decode_error", None)
+
+    @property
+    def first_frame_wait_s(self) -> float:
+        return self.source.first_frame_wait_s
 
     def __iter__(self):
         for frame in self.source:
