@@ -21,6 +21,7 @@ from pathlib import Path
 import av
 
 from benchmarks.common import REPO_ROOT, write_json
+from stream_cari.io.clock import RestartingClock
 from stream_cari.io.sinks import BackgroundSink, open_sink
 from stream_cari.io.sources import open_source
 from stream_cari.pipeline import Pipeline
@@ -39,15 +40,12 @@ def resident_mib() -> float:
 
 def looped(clip: Path) -> Iterator[Frame]:
     """The clip's frames over and over, with indices and timestamps running on."""
-    index, offset = count(), 0.0
+    index, clock = count(), RestartingClock()
     while True:
-        last = 0.0
         with open_source(clip) as source:
-            period = 1.0 / source.fps
             for frame in source:
-                last = frame.timestamp_s
-                yield Frame(frame.image, next(index), offset + frame.timestamp_s)
-        offset += last + period
+                yield Frame(frame.image, next(index), clock(frame.timestamp_s, 1.0 / source.fps))
+        clock.restart()
 
 
 def main() -> int:

@@ -25,6 +25,7 @@ import numpy as np
 
 from stream_cari.controls import LiveControls, LiveSettings
 from stream_cari.errors import StreamCariError
+from stream_cari.io.clock import RestartingClock
 from stream_cari.io.preview import PreviewServer
 from stream_cari.io.sinks import BackgroundSink, open_sink
 from stream_cari.io.sources import open_source
@@ -132,7 +133,7 @@ class CaptureThread(threading.Thread):
         self.reopened = 0
         self._clock_start = 0.0
         self._next_index = 0
-        self._time_offset_s = 0.0
+        self._clock = RestartingClock()
 
     def run(self) -> None:
         self._clock_start = time.perf_counter()
@@ -177,12 +178,11 @@ class CaptureThread(threading.Thread):
     def _deliver(self, source) -> tuple[int, str | None]:
         """Put every frame of ``source`` in the slot: (frames delivered, why the input was lost or None)."""
         delivered = 0
-        last_timestamp = self._time_offset_s
         try:
             for frame in source:
                 if self.stopping.is_set():
                     return delivered, None
-                timestamp = self._time_offset_s + frame.timestamp_s
+                timestamp = self._clock(frame.timestamp_s, 1.0 / source.fps)
                 if self.realtime:
                     delay = self._clock_start + timestamp - time.perf_counter()
                     if delay > 0:
@@ -190,12 +190,11 @@ class CaptureThread(threading.Thread):
                 self.slot.put(Frame(frame.image, self._next_index, timestamp), time.perf_counter())
                 self._next_index += 1
                 delivered += 1
-                last_timestamp = timestamp
         except Exception as exc:  # the device vanished or the file broke: end or retry, outputs stay valid
             return delivered, f"capture failed: {exc}"
         finally:
-            # The next pass starts one frame after this one's last.
-            self._time_offset_s = last_timestamp + 1.0 / source.fps
+            # A next pass, reopened, starts its clock again: one frame after this one's last.
+            self._clock.restart()
         if str(source.path).startswith("camera:"):
             return delivered, f"{source.path} stopped delivering frames"
         decode_error = getattr(source, "decode_error", None)

@@ -363,6 +363,15 @@ def test_a_restarted_clock_carries_on_one_step_after_the_last_stamp():
     assert clock(0.8, 1.0) == pytest.approx(8.8) and clock(2.0, 1.0) == pytest.approx(10.0)
 
 
+def test_a_clock_told_of_a_restart_carries_on_however_short_the_run_before_it():
+    # A looped clip of two frames goes back 0.04 s: too little to be seen as a restart.
+    clock = RestartingClock()
+    clock.restart()  # before any stamp: nothing to carry on from
+    assert [clock(stamp, 0.04) for stamp in (0.0, 0.04)] == [0.0, 0.04]
+    clock.restart()
+    assert [clock(stamp, 0.04) for stamp in (0.0, 0.04)] == pytest.approx([0.08, 0.12])
+
+
 def test_image_folder_source(tmp_path):
     folder = tmp_path / "imgs"
     folder.mkdir()
