@@ -311,6 +311,9 @@ def _run_bench(args: argparse.Namespace) -> int:
                      if interval else "")
     print(f"{result['input']} at {result['size'][0]}x{result['size'][1]}: {result['frames']} frames, "
           f"{result['fps']:.1f} fps end to end{interval_text}")
+    first = result["first_frame"]
+    print(f"  first frame decoded in {first['decode_ms']:.1f} ms beside the set-up, "
+          f"{first['waited_ms']:.1f} ms of it waited for")
     for name, figures in result["stages"].items():
         print(f"  {name:<11} median {figures['median_ms']:6.2f} ms   p95 {figures['p95_ms']:6.2f} ms")
     for label, key in (("decode to processed", "decode_to_processed"), ("decode to encoded", "decode_to_output")):

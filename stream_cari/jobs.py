@@ -456,7 +456,9 @@ def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
     (``frame_interval``), each frame's latency from its decoding to its
     coming out of the pipeline (``decode_to_processed``) and to the end of its
     encoding (``decode_to_output``), in ms and in frames of the output rate,
-    and the cached-vs-naive TPS ratio measured in the same run.
+    and the cached-vs-naive TPS ratio measured in the same run. ``first_frame``
+    says how long the first frame took to decode, beside the set-up, and
+    how much of it the job waited for (and counts).
     """
     path = Path(input_path) if input_path is not None else DEFAULT_BENCH_INPUT
     source = open_source(path)
@@ -479,6 +481,8 @@ def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
               "frames_with_face": report.frames_with_face, "fps": summary["fps"],
               "frame_interval": summary["frame_interval"], "stages": summary["stages"],
               "decode_to_processed": summary["decode_to_processed"], "decode_to_output": summary["decode_to_output"],
+              # Decoded beside the pipeline's set-up; the job counts only the wait.
+              "first_frame": {"decode_ms": source.first_decode_s * 1e3, "waited_ms": source.first_frame_wait_s * 1e3},
               "tps": tps | {"vertices": int(pipeline.caricature.builder.rows.size)}}
     if json_path is not None:
         write_json_atomic(json_path, result)

@@ -233,6 +233,8 @@ def test_bench_reports_every_stage_and_the_tps_ratio(tmp_path, astronaut_clip, f
     assert 0 < interval["median_ms"] <= interval["p95_ms"]
     assert interval["median_ms"] < 3 * 1e3 / result["fps"]
     assert 60 <= result["tps"]["vertices"] < 16434
+    first = result["first_frame"]
+    assert first["decode_ms"] > 0 and 0 <= first["waited_ms"] <= first["decode_ms"]
 
 
 def test_bench_turns_its_size_upright_for_a_portrait_video(tmp_path, astronaut_clip, face_model_available):

@@ -75,7 +75,9 @@ class FrameSource:
 
     is_still = False
     audio_path: Path | None = None
-    #: Seconds a caller waited for the first frame's decoding, begun at the opening (a video file's; see there).
+    #: Seconds the first frame took to decode, from the opening on, and how many of them a caller
+    #: waited for (a video file's; see there).
+    first_decode_s = 0.0
     first_frame_wait_s = 0.0
 
     def scaled(self, size: tuple[int, int]) -> FrameSource:
@@ -150,10 +152,11 @@ class VideoFileSource(FrameSource):
         compare with ``frames_in_header`` to spot a damaged file.
     audio_path : Path or None
         This file, when it has an audio stream (sinks copy it through).
-    first_frame_wait_s : float
-        Seconds a caller waited for the first frame. It decodes from the
-        opening on, beside whatever the caller does meanwhile (a pipeline's
-        set-up); ``size``, :meth:`scaled` and the iteration wait for it.
+    first_decode_s, first_frame_wait_s : float
+        Seconds the first frame took to decode, and how many of them a caller
+        waited for. It decodes from the opening on, beside whatever the
+        caller does meanwhile (a pipeline's set-up); ``size``,
+        :meth:`scaled` and the iteration wait for it.
 
     Frames come out as a player shows them: a phone's portrait video, stored
     sideways with a display rotation, is turned upright (and its ``size`` is
@@ -195,8 +198,14 @@ class VideoFileSource(FrameSource):
         # The codec opens with it and starts FFmpeg's decoding threads, which are to run below
         # tracking and rendering (stream_cari.threads).
         opener = ThreadPoolExecutor(max_workers=1, initializer=lower_current_thread_priority)
-        self._first_decoding: Future | None = opener.submit(self._next_frame)
+        self._first_decoding: Future | None = opener.submit(self._decode_first_frame)
         opener.shutdown(wait=False)
+
+    def _decode_first_frame(self) -> av.VideoFrame | None:
+        started = time.perf_counter()
+        frame = self._next_frame()
+        self.first_decode_s = time.perf_counter() - started
+        return frame
 
     def _await_first_frame(self) -> None:
         """Wait (once) for the first frame's decoding, and take the turn and size it sets."""
@@ -215,6 +224,7 @@ class VideoFileSource(FrameSource):
 
     @property
     def size(self) -> tuple[int, int]:
+        """(width, height) of the frames delivered, once the first frame has decoded."""
         self._await_first_frame()
         return self._size
 
@@ -361,6 +371,10 @@ class ResizedSource(FrameSource):
     @property
     def decode_error(self):
         return getattr(self.source, "decode_error", None)
+
+    @property
+    def first_decode_s(self) -> float:
+        return self.source.first_decode_s
 
     @property
     def first_frame_wait_s(self) -> float:
