@@ -69,18 +69,20 @@ def write_h264(path: Path, images: list[np.ndarray], fps: int = 30, display_rota
     return path
 
 
-def write_joined_segments(path: Path, segments: int = 2, frames: int = 25) -> Path:
-    """MPEG-TS segments of ``frames`` 64 × 48 frames at 25 fps and a second of AAC each, joined end to end
-    as an HLS download is: every segment's clock starts again at 0."""
+def write_joined_segments(path: Path, segments: int = 2, frames: int = 25,
+                          sizes: list[tuple[int, int]] | None = None) -> Path:
+    """MPEG-TS segments of ``frames`` frames at 25 fps and a second of AAC each, joined end to end
+    as an HLS download is: every segment's clock starts again at 0. The frames are 64 × 48, or each
+    segment's of ``sizes`` (an adaptive stream switching bitrate)."""
     parts = []
-    for _ in range(segments):
+    for width, height in sizes or [(64, 48)] * segments:
         segment = path.with_name(f"{path.stem}.part{len(parts)}.ts")
         with av.open(str(segment), "w", format="mpegts") as container:
             video = container.add_stream("libx264", rate=25)
-            video.width, video.height, video.pix_fmt = 64, 48, "yuv420p"
+            video.width, video.height, video.pix_fmt = width, height, "yuv420p"
             audio = container.add_stream("aac", rate=AUDIO_RATE, layout="mono")
             pictures = [av.VideoFrame.from_ndarray(image, format="bgr24")
-                        for image in synthetic_frames(frames, (64, 48))]
+                        for image in synthetic_frames(frames, (width, height))]
             for index, picture in enumerate(pictures):
                 picture.pts = index
             _encode_all(container, video, pictures)

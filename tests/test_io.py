@@ -1,3 +1,4 @@
+import logging
 import os
 import shutil
 from pathlib import Path
@@ -354,6 +355,25 @@ def test_segments_joined_end_to_end_carry_on_their_time(tmp_path):
         stamps = [frame.timestamp_s for frame in source]
     assert len(stamps) == 75
     assert np.diff(stamps) == pytest.approx(np.full(74, 1 / 25), abs=1e-6)
+
+
+def test_a_stream_that_changes_picture_size_is_delivered_at_its_first_size(tmp_path, caplog):
+    # An adaptive stream's download: 64x48, then 32x24 (same shape), then 48x48 (squarer).
+    video = write_joined_segments(tmp_path / "adaptive.ts", frames=10, sizes=[(64, 48), (32, 24), (48, 48)])
+    with caplog.at_level(logging.WARNING), open_source(video) as source:
+        frames = list(source)
+    assert len(frames) == 30 and {frame.image.shape for frame in frames} == {(48, 64, 3)}
+    smaller, square = frames[15].image.astype(int), frames[25].image.astype(int)
+    # Each picture's red top-left quarter at its place in the first size.
+    assert smaller[2:22, 2:30, 2].mean() > 150 and smaller[26:, :, 2].max() < 60
+    # The square one is not squeezed: 48x48 in the middle, black bars 8 wide either side.
+    assert square[:, :8].max() == 0 and square[:, 56:].max() == 0
+    assert square[2:22, 10:30, 2].mean() > 150 and square[2:22, 34:54, 2].max() < 60
+    told = [record.getMessage() for record in caplog.records if "changes size" in record.getMessage()]
+    assert len(told) == 2 and "from 64x48 to 32x24 at frame 10" in told[0] and "48x48 at frame 20" in told[1]
+    with open_source(video).scaled((128, 96)) as source:
+        square = [frame.image for frame in source][25]
+    assert square.shape == (96, 128, 3) and square[:, :16].max() == 0 and square[:, 112:].max() == 0
 
 
 def test_a_restarted_clock_carries_on_one_step_after_the_last_stamp():

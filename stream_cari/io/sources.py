@@ -70,6 +70,17 @@ def _checked_size(size: tuple[int, int]) -> tuple[int, int]:
     return int(width), int(height)
 
 
+def _scaling_interpolation(from_size: tuple[int, int], to_size: tuple[int, int]) -> str:
+    """FFmpeg's interpolation for scaling a picture of ``from_size`` to ``to_size`` (width, height).
+
+    Shrinking, area averaging does not alias; enlarging, plain bilinear
+    interpolation (as OpenCV's resize) is FFmpeg's cheapest, and its
+    "BILINEAR" filter blurs more.
+    """
+    shrinks = to_size[0] <= from_size[0] and to_size[1] <= from_size[1]
+    return "AREA" if shrinks else "FAST_BILINEAR"
+
+
 class FrameSource:
     """Base of every source: iterable of frames, closed by ``with``."""
 
@@ -189,7 +200,11 @@ class VideoFileSource(FrameSource):
         self._first: av.VideoFrame | None = None
         #: Counter-clockwise quarter turns that put a stored frame upright (set with the first frame).
         self._quarter_turns = 0
-        self._upright_size = self._size = (int(codec.width), int(codec.height))
+        #: The first frame's picture size as stored: (width, height) before any turn.
+        self._stored_size = (int(codec.width), int(codec.height))
+        self._upright_size = self._size = self._stored_size
+        # Picture sizes other than the first's met so far (each is told once).
+        self._other_sizes: set[tuple[int, int]] = set()
         # Set by scaled(); None: frames at the stream's own size.
         self._interpolation: str | None = None
         # The first frame's display rotation, which comes with the frames and not with the stream,
@@ -219,7 +234,9 @@ class VideoFileSource(FrameSource):
         self._quarter_turns = round(rotation / 90) % 4
         if rotation % 90:
             log.warning("input %s: display rotation %s° taken as %d°", self.path, rotation, self._quarter_turns * 90)
-        width, height = self._upright_size
+        if self._first is not None:
+            self._stored_size = (self._first.width, self._first.height)
+        width, height = self._stored_size
         self._upright_size = self._size = (height, width) if self._quarter_turns % 2 else (width, height)
 
     @property
@@ -262,13 +279,39 @@ class VideoFileSource(FrameSource):
 
     def _image(self, frame: av.VideoFrame) -> np.ndarray:
         """``frame`` as BGR uint8 of :attr:`size`, upright."""
-        if self._interpolation is None:
+        # Scaled as stored, then turned.
+        width, height = self._size[::-1] if self._quarter_turns % 2 else self._size
+        if (frame.width, frame.height) != self._stored_size:
+            image = self._fitted(frame, (width, height))
+        elif self._interpolation is None:
             image = frame.to_ndarray(format="bgr24")
         else:
-            # Scaled as stored, then turned.
-            width, height = self.size[::-1] if self._quarter_turns % 2 else self.size
             image = frame.to_ndarray(width=width, height=height, format="bgr24", interpolation=self._interpolation)
         return image if self._quarter_turns == 0 else cv2.rotate(image, UPRIGHT_ROTATIONS[self._quarter_turns])
+
+    def _fitted(self, frame: av.VideoFrame, size: tuple[int, int]) -> np.ndarray:
+        """A frame of another picture size than the first's, BGR uint8 of ``size`` (as stored).
+
+        An adaptive stream (an HLS download) switches size with its bitrate;
+        every frame must have the first's size for the tracker and the output.
+        The picture is scaled as the first's would be, its aspect ratio kept
+        (a face is not squeezed), with black bars where the shapes differ.
+        """
+        stored = (frame.width, frame.height)
+        if stored not in self._other_sizes:
+            self._other_sizes.add(stored)
+            log.warning("input %s: the picture changes size from %dx%d to %dx%d at frame %d; such frames are "
+                        "fitted into the first size", self.path, *self._stored_size, *stored, self.frames_decoded)
+        width, height = size
+        fit = min(self._stored_size[0] / frame.width, self._stored_size[1] / frame.height)
+        inner_width = max(1, round(frame.width * fit * width / self._stored_size[0]))
+        inner_height = max(1, round(frame.height * fit * height / self._stored_size[1]))
+        picture = frame.to_ndarray(width=inner_width, height=inner_height, format="bgr24",
+                                   interpolation=_scaling_interpolation(stored, (inner_width, inner_height)))
+        image = np.zeros((height, width, 3), np.uint8)
+        left, top = (width - inner_width) // 2, (height - inner_height) // 2
+        image[top:top + inner_height, left:left + inner_width] = picture
+        return image
 
     def __iter__(self) -> Iterator[Frame]:
         self._await_first_frame()
@@ -294,10 +337,7 @@ class VideoFileSource(FrameSource):
         """
         self._await_first_frame()
         self._size = _checked_size(size)
-        # Shrinking, area averaging does not alias; enlarging, plain bilinear interpolation (as
-        # OpenCV's resize) is FFmpeg's cheapest, and its "BILINEAR" filter blurs more.
-        shrinks = self._size[0] <= self._upright_size[0] and self._size[1] <= self._upright_size[1]
-        self._interpolation = "AREA" if shrinks else "FAST_BILINEAR"
+        self._interpolation = _scaling_interpolation(self._upright_size, self._size)
         return self
 
     def close(self) -> None:
