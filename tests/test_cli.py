@@ -107,6 +107,14 @@ def test_joined_segments_with_sound_come_out_whole_and_in_step(tmp_path):
     assert np.all(np.diff(sound_s) > 0) and sound_s[-1] > 1.9, "two seconds of sound, in order"
 
 
+def test_a_video_that_changes_picture_size_is_written_whole_at_its_first_size(tmp_path, caplog):
+    clip = write_joined_segments(tmp_path / "adaptive.ts", frames=10, sizes=[(64, 48), (32, 24)])
+    out = tmp_path / "adaptive.mp4"
+    assert main(["landmarks", str(clip), "--draw", str(out)]) == 0
+    assert read_back(out) | {"audio": None} == {"frames": 20, "size": (64, 48), "audio": None}
+    assert "changes size from 64x48 to 32x24 at frame 10" in caplog.text
+
+
 def test_a_job_stopped_after_some_frames_keeps_their_sound_only(tmp_path):
     clip = write_joined_segments(tmp_path / "with_sound.ts", segments=1, frames=25)
     out = tmp_path / "first_ten.mp4"
