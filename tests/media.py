@@ -46,15 +46,18 @@ def write_wav(path: Path, seconds: float) -> Path:
 
 
 def write_h264(path: Path, images: list[np.ndarray], fps: int = 30, display_rotation: int = 0,
-               hidden: int = 0, times_ms: list[int] | None = None) -> Path:
+               hidden: int = 0, times_ms: list[int] | None = None, pixel_aspect: Fraction | None = None) -> Path:
     """BGR uint8 images of one size as H.264, with a display rotation of ``display_rotation`` degrees
     counter-clockwise (as a phone stores a turned clip) unless 0; the first ``hidden`` images stamped
     before time 0, so the file's edit list hides them (as in a clip cut without re-encoding); at
-    ``times_ms`` (a variable frame rate, as a phone records in low light) rather than at ``fps``."""
+    ``times_ms`` (a variable frame rate, as a phone records in low light) rather than at ``fps``;
+    with pixels ``pixel_aspect`` times as wide as high when shown (as a DV recording's)."""
     height, width = images[0].shape[:2]
     with av.open(str(path), "w") as container:
         stream = container.add_stream("libx264", rate=fps)
         stream.width, stream.height, stream.pix_fmt = width, height, "yuv420p"
+        if pixel_aspect is not None:
+            stream.codec_context.sample_aspect_ratio = pixel_aspect
         if times_ms is not None:
             stream.codec_context.time_base = Fraction(1, 1000)
         if display_rotation:

@@ -1,6 +1,7 @@
 import logging
 import os
 import shutil
+from fractions import Fraction
 from pathlib import Path
 
 import av
@@ -374,6 +375,20 @@ def test_a_stream_that_changes_picture_size_is_delivered_at_its_first_size(tmp_p
     with open_source(video).scaled((128, 96)) as source:
         square = [frame.image for frame in source][25]
     assert square.shape == (96, 128, 3) and square[:, :16].max() == 0 and square[:, 112:].max() == 0
+
+
+def test_non_square_pixels_are_stretched_to_square_ones_as_a_player_shows_them(tmp_path):
+    # 48x48 stored pixels each 4/3 as wide as high: shown 64x48, the red stored square a 32x24 block.
+    image = np.zeros((48, 48, 3), np.uint8)
+    image[:24, :24, 2] = 255
+    video = write_h264(tmp_path / "dv.mp4", [image] * 3, pixel_aspect=Fraction(4, 3))
+    with open_source(video) as source:
+        assert source.size == (64, 48)
+        shown = [frame.image for frame in source][0].astype(int)
+    assert shown.shape == (48, 64, 3)
+    assert shown[2:22, 2:30, 2].min() > 200 and shown[2:22, 34:62, 2].max() < 50
+    with open_source(video).scaled((128, 96)) as source:
+        assert [frame.image for frame in source][0].shape == (96, 128, 3)
 
 
 def test_a_restarted_clock_carries_on_one_step_after_the_last_stamp():

@@ -172,7 +172,11 @@ class VideoFileSource(FrameSource):
     Frames come out as a player shows them: a phone's portrait video, stored
     sideways with a display rotation, is turned upright (and its ``size`` is
     the upright one), so the caricature is drawn on the person as they
-    stand and the output plays the right way up without the rotation.
+    stand and the output plays the right way up without the rotation; a
+    video of non-square pixels (a DV or DVD recording's 720 × 576 shown at
+    16:9) is stretched to square ones at the width it is shown at, so the
+    tracker and the fit see the face in its true proportions and the output
+    plays as the input did.
     """
 
     def __init__(self, path: Path) -> None:
@@ -193,6 +197,9 @@ class VideoFileSource(FrameSource):
             self._container.close()
             raise InputError(f"input {self.path}: video stream has no picture size")
         self.frames_in_header = int(self._stream.frames or 0)
+        # A pixel's width over its height, as the player stretches it.
+        pixel_aspect = self._stream.sample_aspect_ratio
+        self._pixel_aspect = float(pixel_aspect) if pixel_aspect and pixel_aspect > 0 else 1.0
         self.audio_path = self.path if self._container.streams.audio else None
         self.frames_decoded = 0
         self.decode_error: str | None = None
@@ -205,7 +212,7 @@ class VideoFileSource(FrameSource):
         self._upright_size = self._size = self._stored_size
         # Picture sizes other than the first's met so far (each is told once).
         self._other_sizes: set[tuple[int, int]] = set()
-        # Set by scaled(); None: frames at the stream's own size.
+        # Set by scaled() or for non-square pixels; None: frames at the stream's own size.
         self._interpolation: str | None = None
         # The first frame's display rotation, which comes with the frames and not with the stream,
         # decides the size of the frames delivered. It decodes beside the caller's next steps:
@@ -237,7 +244,10 @@ class VideoFileSource(FrameSource):
         if self._first is not None:
             self._stored_size = (self._first.width, self._first.height)
         width, height = self._stored_size
-        self._upright_size = self._size = (height, width) if self._quarter_turns % 2 else (width, height)
+        shown_width = max(1, round(width * self._pixel_aspect))
+        if shown_width != width:
+            self._interpolation = _scaling_interpolation(self._stored_size, (shown_width, height))
+        self._upright_size = self._size = (height, shown_width) if self._quarter_turns % 2 else (shown_width, height)
 
     @property
     def size(self) -> tuple[int, int]:
@@ -337,7 +347,8 @@ class VideoFileSource(FrameSource):
         """
         self._await_first_frame()
         self._size = _checked_size(size)
-        self._interpolation = _scaling_interpolation(self._upright_size, self._size)
+        as_stored = self._size[::-1] if self._quarter_turns % 2 else self._size
+        self._interpolation = _scaling_interpolation(self._stored_size, as_stored)
         return self
 
     def close(self) -> None:
