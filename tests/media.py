@@ -72,6 +72,25 @@ def write_h264(path: Path, images: list[np.ndarray], fps: int = 30, display_rota
     return path
 
 
+def write_with_a_still_stream_first(path: Path, images: list[np.ndarray], fps: int = 30) -> Path:
+    """An MKV whose first video stream is one small MJPEG picture (a cover, as some downloads carry)
+    and whose second is ``images`` as H.264."""
+    height, width = images[0].shape[:2]
+    with av.open(str(path), "w") as container:
+        cover = container.add_stream("mjpeg", rate=1)
+        cover.width, cover.height, cover.pix_fmt = 32, 32, "yuvj420p"
+        video = container.add_stream("libx264", rate=fps)
+        video.width, video.height, video.pix_fmt = width, height, "yuv420p"
+        picture = av.VideoFrame.from_ndarray(np.full((32, 32, 3), 90, np.uint8), format="bgr24")
+        picture.pts = 0
+        _encode_all(container, cover, [picture])
+        frames = [av.VideoFrame.from_ndarray(image, format="bgr24") for image in images]
+        for index, frame in enumerate(frames):
+            frame.pts = index
+        _encode_all(container, video, frames)
+    return path
+
+
 def write_joined_segments(path: Path, segments: int = 2, frames: int = 25,
                           sizes: list[tuple[int, int]] | None = None) -> Path:
     """MPEG-TS segments of ``frames`` frames at 25 fps and a second of AAC each, joined end to end

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from media import (frame_times_s, read_back, synthetic_frames, write_h264, write_joined_segments,
-                   write_rotated_video, write_wav)
+                   write_rotated_video, write_wav, write_with_a_still_stream_first)
 from stream_cari.errors import InputError, OutputError
 from stream_cari.io.clock import RestartingClock
 from stream_cari.io.sinks import BACKGROUND_QUEUE_FRAMES, BackgroundSink, VideoFileSink, open_sink
@@ -389,6 +389,12 @@ def test_non_square_pixels_are_stretched_to_square_ones_as_a_player_shows_them(t
     assert shown[2:22, 2:30, 2].min() > 200 and shown[2:22, 34:62, 2].max() < 50
     with open_source(video).scaled((128, 96)) as source:
         assert [frame.image for frame in source][0].shape == (96, 128, 3)
+
+
+def test_the_video_is_read_rather_than_a_cover_picture_stored_before_it(tmp_path):
+    video = write_with_a_still_stream_first(tmp_path / "cover_first.mkv", synthetic_frames(12, (64, 48)))
+    with open_source(video) as source:
+        assert source.size == (64, 48) and len(list(source)) == 12
 
 
 def test_a_restarted_clock_carries_on_one_step_after_the_last_stamp():

@@ -256,7 +256,8 @@ class VideoFileSink(_AtomicSink):
             self._audio_source.close()
             self._audio_source = None
             return
-        self._audio_in = self._audio_source.streams.audio[0]
+        # The one a player plays, as FFmpeg picks it.
+        self._audio_in = self._audio_source.streams.best("audio")
         if self._audio_in.codec_context.codec.id in _COPYABLE_AUDIO_IDS:
             self._audio_out = self._container.add_stream_from_template(self._audio_in)
         else:

@@ -188,7 +188,8 @@ class VideoFileSource(FrameSource):
         if not self._container.streams.video:
             self._container.close()
             raise InputError(f"input {self.path}: holds no video stream")
-        self._stream = self._container.streams.video[0]
+        # As FFmpeg picks: not a cover picture stored as a stream of its own ahead of the video.
+        self._stream = self._container.streams.best("video")
         self._stream.thread_type = "AUTO"
         rate = self._stream.average_rate or self._stream.guessed_rate
         self.fps = float(rate) if rate else DEFAULT_IMAGE_FPS
