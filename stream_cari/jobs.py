@@ -27,6 +27,7 @@ from stream_cari.io.overlay import draw_landmarks
 from stream_cari.io.sinks import BackgroundSink, open_sink, write_file_atomic
 from stream_cari.io.sources import open_source
 from stream_cari.pipeline import STAGES, FitStage, LandmarkStage, Pipeline, PipelineConfig
+from stream_cari.timings import Timings
 from stream_cari.types import Frame, TrackedFace
 from stream_cari.warp.tps import ThinPlateSpline
 
@@ -35,16 +36,9 @@ Progress = Callable[[int, int, float], None]
 PHOTO_TEXTURE_SCALE = 1.0
 
 
-def median_p95(values_ms: list[float]) -> dict[str, float]:
-    """``{"median_ms", "p95_ms"}`` of some timings (empty for none)."""
-    if not values_ms:
-        return {}
-    return {"median_ms": float(np.median(values_ms)), "p95_ms": float(np.percentile(values_ms, 95))}
-
-
 @dataclass
 class JobReport:
-    """What a run read, wrote and how long each stage took."""
+    """What a run read, wrote and how long each stage took (each series in constant memory)."""
 
     input: str
     frames_in: int = 0
@@ -53,16 +47,26 @@ class JobReport:
     detections: int = 0
     frames_in_header: int = 0
     warnings: list[str] = field(default_factory=list)
-    stage_ms: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
+    stage_ms: dict[str, Timings] = field(default_factory=lambda: defaultdict(Timings))
     #: Per frame, from the end of its decoding to the end of its encoding (the pipeline works ahead), or
     #: to its hand-over when nothing is encoded.
-    latency_ms: list[float] = field(default_factory=list)
+    latency_ms: Timings = field(default_factory=Timings)
     #: Per frame, from the end of its decoding to its coming out of the pipeline (into the encoder's
     #: queue): what a camera's frame waits before a virtual camera could show it.
-    processed_ms: list[float] = field(default_factory=list)
-    #: ``time.perf_counter()`` when each frame came out of the pipeline.
-    output_at: list[float] = field(default_factory=list)
+    processed_ms: Timings = field(default_factory=Timings)
+    #: Between one frame's coming out of the pipeline and the next's.
+    interval_ms: Timings = field(default_factory=Timings)
+    #: ``time.perf_counter()`` when the last frame came out of the pipeline (None before the first).
+    last_output_at: float | None = None
     wall_s: float = 0.0
+
+    def frame_out(self, decoded_at: float) -> None:
+        """Count a frame coming out of the pipeline now, decoded at ``decoded_at`` (``perf_counter``)."""
+        now = time.perf_counter()
+        self.processed_ms.add((now - decoded_at) * 1e3)
+        if self.last_output_at is not None:
+            self.interval_ms.add((now - self.last_output_at) * 1e3)
+        self.last_output_at = now
 
     def summary(self) -> dict:
         """JSON-ready figures: counts, per-stage median and p95 ms (in pipeline order), fps."""
@@ -70,13 +74,13 @@ class JobReport:
         for name in [*STAGES, *sorted(set(self.stage_ms) - set(STAGES))]:
             values = self.stage_ms.get(name)
             if values:
-                stages[name] = median_p95(values) | {"frames": len(values)}
+                stages[name] = values.median_p95() | {"frames": len(values)}
         return {"input": self.input, "frames_in": self.frames_in, "frames_out": self.frames_out,
                 "frames_with_face": self.frames_with_face, "detections": self.detections,
                 "frames_in_header": self.frames_in_header, "warnings": self.warnings, "stages": stages,
-                "decode_to_output": median_p95(self.latency_ms),
-                "decode_to_processed": median_p95(self.processed_ms),
-                "frame_interval": median_p95((np.diff(self.output_at) * 1e3).tolist()), "wall_s": self.wall_s,
+                "decode_to_output": self.latency_ms.median_p95(),
+                "decode_to_processed": self.processed_ms.median_p95(),
+                "frame_interval": self.interval_ms.median_p95(), "wall_s": self.wall_s,
                 "fps": self.frames_in / self.wall_s if self.wall_s > 0 else 0.0}
 
 
@@ -130,7 +134,7 @@ def _timed_frames(source, report: JobReport, decoded_at: deque[tuple[float, floa
             return
         ready = time.perf_counter()
         decoded_at.append((ready, frame.timestamp_s))
-        report.stage_ms["decode"].append((ready - start + decoded_before_s) * 1e3)
+        report.stage_ms["decode"].add((ready - start + decoded_before_s) * 1e3)
         decoded_before_s = 0.0
         yield frame
 
@@ -153,24 +157,21 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
             # A job told to stop after some frames keeps the sound of those frames only.
             sink = BackgroundSink(open_sink(video_path, source.size, source.fps, audio_from=source.audio_path,
                                             single_frame=source.is_still,
-                                            sound_ends_with_picture=max_frames is not None), timed=True)
+                                            sound_ends_with_picture=max_frames is not None))
         try:
             decoded_at: deque[tuple[float, float]] = deque()
-            encoded_decode_times: list[float] = []
             frames = islice(_timed_frames(source, report, decoded_at), max_frames)
             for image in stream(frames):
                 report.frames_in += 1
                 # One image comes out per frame, in order: this one was decoded first of those waiting.
                 decoded, timestamp_s = decoded_at.popleft()
-                report.output_at.append(time.perf_counter())
-                report.processed_ms.append((report.output_at[-1] - decoded) * 1e3)
+                report.frame_out(decoded)
                 if sink is not None and image is not None:
                     # At the frame's own time: a variable-rate video keeps in step with its sound.
-                    sink.write(image, timestamp_s)
-                    encoded_decode_times.append(decoded)
+                    sink.write(image, timestamp_s, latency_from=decoded)
                     report.frames_out += 1
                 else:
-                    report.latency_ms.append((time.perf_counter() - decoded) * 1e3)
+                    report.latency_ms.add((time.perf_counter() - decoded) * 1e3)
                 if progress is not None:
                     progress(report.frames_in, report.frames_in_header, time.perf_counter() - started)
             if report.frames_in == 0:
@@ -178,8 +179,7 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
             if sink is not None:
                 sink.close()
                 report.stage_ms["encode"].extend(sink.write_ms)
-                report.latency_ms.extend((written - decoded) * 1e3
-                                         for written, decoded in zip(sink.written_at, encoded_decode_times))
+                report.latency_ms.extend(sink.latency_ms)
         except BaseException:
             if sink is not None:
                 sink.abort()
@@ -224,7 +224,7 @@ def _caricature_images(pipeline: Pipeline, report: JobReport) -> Callable[[Itera
             report.frames_with_face += int(rendered.has_face)
             report.detections += int("detect" in rendered.stage_ms)
             for name, value in rendered.stage_ms.items():
-                report.stage_ms[name].append(value)
+                report.stage_ms[name].add(value)
             yield rendered.image
 
     return stream
@@ -279,10 +279,10 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
         report.detections += int(result.detected)
         report.frames_with_face += int(bool(result))
         for name, value in stage.timings(result).items():
-            report.stage_ms[name].append(value)
+            report.stage_ms[name].add(value)
         if fit_stage is not None:
             fit = fit_stage(result.face, timestamp_s=frame.timestamp_s)
-            report.stage_ms["fit"].append(fit_stage.last_fit_ms)
+            report.stage_ms["fit"].add(fit_stage.last_fit_ms)
             faces = [face_json(result.face) | fit_json(fit, fit_stage.sparse_model.expression_names)
                      ] if result else []
             frames_json.append({"index": frame.index, "timestamp_s": frame.timestamp_s, "faces": faces})
@@ -290,7 +290,7 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
             return None
         start = time.perf_counter()
         drawn = draw_landmarks(frame.image, result.face)
-        report.stage_ms["draw"].append((time.perf_counter() - start) * 1e3)
+        report.stage_ms["draw"].add((time.perf_counter() - start) * 1e3)
         return drawn
 
     _drive(source, report, lambda frames: map(handle, frames), video_path, max_frames, progress)

@@ -21,8 +21,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from stream_cari.controls import LiveControls, LiveSettings
 from stream_cari.errors import StreamCariError
 from stream_cari.io.clock import RestartingClock
@@ -31,6 +29,7 @@ from stream_cari.io.sinks import BackgroundSink, open_sink
 from stream_cari.io.sources import open_source
 from stream_cari.io.virtualcam import VirtualCameraSink
 from stream_cari.pipeline import Pipeline, PipelineConfig
+from stream_cari.timings import Timings
 from stream_cari.types import Frame
 
 log = logging.getLogger(__name__)
@@ -41,9 +40,6 @@ TAKE_TIMEOUT_S = 0.5
 JOIN_TIMEOUT_S = 5.0
 #: Default pause between attempts to reopen a lost input.
 RETRY_DELAY_S = 1.0
-#: Capture-to-output latencies are counted in bins this wide, up to this long.
-LATENCY_BIN_MS = 0.5
-LATENCY_RANGE_MS = 10_000.0
 
 
 @dataclass(frozen=True)
@@ -203,32 +199,6 @@ class CaptureThread(threading.Thread):
         return delivered, None
 
 
-class LatencyHistogram:
-    """Median and p95 of every frame's latency in constant memory, for runs of hours.
-
-    Latencies are counted in ``LATENCY_BIN_MS`` bins up to ``LATENCY_RANGE_MS``
-    (the last bin takes anything longer), so a quantile is exact to a bin.
-    """
-
-    def __init__(self) -> None:
-        self.counts = np.zeros(int(LATENCY_RANGE_MS / LATENCY_BIN_MS) + 1, np.int64)
-
-    def add(self, latency_ms: float) -> None:
-        self.counts[min(int(latency_ms / LATENCY_BIN_MS), self.counts.size - 1)] += 1
-
-    def median_p95(self) -> dict:
-        """``{"median_ms", "p95_ms"}`` at bin centres; empty before the first frame."""
-        total = int(self.counts.sum())
-        if not total:
-            return {}
-        cumulative = np.cumsum(self.counts)
-
-        def quantile(share: float) -> float:
-            return (int(np.searchsorted(cumulative, share * total)) + 0.5) * LATENCY_BIN_MS
-
-        return {"median_ms": quantile(0.5), "p95_ms": quantile(0.95)}
-
-
 @dataclass
 class LiveReport:
     """What a live run captured, processed and dropped, and how long each frame took to come out."""
@@ -242,7 +212,7 @@ class LiveReport:
     ended_because: str = ""
     reopened: int = 0
     preview_url: str | None = None
-    latency: LatencyHistogram = field(default_factory=LatencyHistogram)
+    latency: Timings = field(default_factory=Timings)
     wall_s: float = 0.0
 
     def summary(self) -> dict:

@@ -103,7 +103,7 @@ def test_wrong_frame_is_rejected_by_the_sink(tmp_path):
 def test_background_sink_writes_every_frame_in_order(tmp_path):
     frames = synthetic_frames(3 * BACKGROUND_QUEUE_FRAMES, (64, 48))
     out = tmp_path / "background.mp4"
-    with BackgroundSink(VideoFileSink(out, (64, 48), 25.0), timed=True) as sink:
+    with BackgroundSink(VideoFileSink(out, (64, 48), 25.0)) as sink:
         for frame in frames:
             sink.write(frame)
         with pytest.raises(ValueError, match="64x48"):

@@ -186,19 +186,3 @@ def test_virtual_camera_without_a_backend_names_what_to_set_up():
         pytest.skip("a video device exists here; this checks the message when there is none")
     with pytest.raises(OutputError, match="v4l2loopback"):
         VirtualCameraSink((64, 48), 30.0)
-
-
-def test_latency_quantiles_come_from_a_fixed_histogram():
-    from stream_cari.live import LATENCY_BIN_MS, LatencyHistogram
-
-    histogram = LatencyHistogram()
-    assert histogram.median_p95() == {}
-    values = np.random.default_rng(5).gamma(4.0, 6.0, 20_000)
-    size = histogram.counts.size
-    for value in values:
-        histogram.add(float(value))
-    histogram.add(1e6)  # a frame stuck for minutes lands in the last bin
-    figures = histogram.median_p95()
-    assert abs(figures["median_ms"] - np.median(values)) <= LATENCY_BIN_MS
-    assert abs(figures["p95_ms"] - np.percentile(values, 95)) <= LATENCY_BIN_MS
-    assert histogram.counts.size == size and histogram.counts.sum() == values.size + 1

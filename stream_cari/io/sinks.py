@@ -26,6 +26,7 @@ import numpy as np
 from stream_cari.errors import OutputError
 from stream_cari.io.clock import RestartingClock
 from stream_cari.threads import lower_current_thread_priority
+from stream_cari.timings import Timings
 
 log = logging.getLogger(__name__)
 
@@ -408,25 +409,23 @@ class BackgroundSink(_ClosedOnExit):
     ----------
     sink
         Any sink of :func:`open_sink`; this object owns it from now on.
-    timed : bool
-        Keep each frame's write time (a file job's report); off for a live
-        recording, which may run for hours.
 
     Attributes
     ----------
-    write_ms : list of float
-        Milliseconds each frame took in the wrapped sink's ``write`` (when ``timed``).
-    written_at : list of float
-        ``time.perf_counter()`` when each frame's write ended (when ``timed``).
+    write_ms : Timings
+        Milliseconds each frame took in the wrapped sink's ``write``.
+    latency_ms : Timings
+        Milliseconds from each frame's ``latency_from`` (see :meth:`write`) to
+        the end of its write, for the frames given one.
     """
 
-    def __init__(self, sink, timed: bool = False) -> None:
+    def __init__(self, sink) -> None:
         self.sink = sink
         self.path = sink.path
-        self.timed = timed
-        self.write_ms: list[float] = []
-        self.written_at: list[float] = []
-        self._queue: queue.Queue[tuple[np.ndarray, float | None] | None] = queue.Queue(maxsize=BACKGROUND_QUEUE_FRAMES)
+        self.write_ms = Timings()
+        self.latency_ms = Timings()
+        self._queue: queue.Queue[tuple[np.ndarray, float | None, float | None] | None] = queue.Queue(
+            maxsize=BACKGROUND_QUEUE_FRAMES)
         self._error: BaseException | None = None
         self._closed = False
         self._thread = threading.Thread(target=self._run, name="stream-cari-writer", daemon=True)
@@ -443,25 +442,28 @@ class BackgroundSink(_ClosedOnExit):
         while (item := self._queue.get()) is not None:
             if self._error is not None:
                 continue
+            image, timestamp_s, latency_from = item
             start = time.perf_counter()
             try:
-                self.sink.write(*item)
+                self.sink.write(image, timestamp_s)
             except BaseException as exc:  # handed to the caller's thread by write() or close()
                 self._error = exc
-            if self.timed:
-                self.written_at.append(time.perf_counter())
-                self.write_ms.append((self.written_at[-1] - start) * 1e3)
+            written = time.perf_counter()
+            self.write_ms.add((written - start) * 1e3)
+            if latency_from is not None:
+                self.latency_ms.add((written - latency_from) * 1e3)
 
     def _raise_error(self) -> None:
         if self._error is not None:
             raise self._error
 
-    def write(self, image: np.ndarray, timestamp_s: float | None = None) -> None:
+    def write(self, image: np.ndarray, timestamp_s: float | None = None, latency_from: float | None = None) -> None:
         """Queue one BGR uint8 frame of the sink's size (and its time, as the wrapped sink's ``write``
-        takes it); the caller must not change the image afterwards."""
+        takes it); the caller must not change the image afterwards. ``latency_from``, a
+        ``time.perf_counter()`` (the frame's decoding), starts its count in ``latency_ms``."""
         self._raise_error()
         _check_frame(image, self.sink.size)
-        self._queue.put((image, timestamp_s))
+        self._queue.put((image, timestamp_s, latency_from))
 
     def _stop(self) -> None:
         self._queue.put(None)
