@@ -24,7 +24,7 @@ from stream_cari.errors import InputError
 from stream_cari.fitting.morphable import FitResult
 from stream_cari.io.mesh import check_mesh_path, write_mesh
 from stream_cari.io.overlay import draw_landmarks
-from stream_cari.io.sinks import BackgroundSink, open_sink, write_file_atomic
+from stream_cari.io.sinks import BackgroundSink, open_sink, refuse_overwriting_input, write_file_atomic
 from stream_cari.io.sources import open_source
 from stream_cari.pipeline import STAGES, FitStage, LandmarkStage, Pipeline, PipelineConfig
 from stream_cari.timings import Timings
@@ -267,6 +267,7 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
     OutputError
         An output that cannot be written; no partial file is left behind.
     """
+    refuse_overwriting_input(input_path, json_path, video_path)
     source = open_source(input_path, camera)
     report = _report_for(source)
     stage, fit_stage = _build(source, lambda: (
@@ -326,6 +327,7 @@ def run_process(input_path: str | Path | None = None, camera: int | None = None,
     InputError, OutputError, RenderError
         Nothing is left under ``output_path``.
     """
+    refuse_overwriting_input(input_path, output_path)
     source = open_source(input_path, camera)
     report = _report_for(source)
     tracking = _for_source(config.tracking, source)
@@ -366,6 +368,7 @@ def run_photo(image_path: str | Path, *, config: PipelineConfig = PipelineConfig
         An output that cannot be written; nothing is left under its name.
     """
     check_mesh_path(mesh_path)
+    refuse_overwriting_input(image_path, json_path, output_path, mesh_path)
     source = open_source(image_path)
     with source:
         if not source.is_still:

@@ -25,7 +25,7 @@ from stream_cari.controls import LiveControls, LiveSettings
 from stream_cari.errors import StreamCariError
 from stream_cari.io.clock import RestartingClock
 from stream_cari.io.preview import PreviewServer
-from stream_cari.io.sinks import BackgroundSink, open_sink
+from stream_cari.io.sinks import BackgroundSink, open_sink, refuse_overwriting_input
 from stream_cari.io.sources import open_source
 from stream_cari.io.virtualcam import VirtualCameraSink
 from stream_cari.pipeline import Pipeline, PipelineConfig
@@ -270,10 +270,13 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
     ------
     InputError
         A bad input, or a preview port in use; nothing was started.
+    OutputError
+        A recording that cannot be written, or named as the input.
     """
     def reopen():
         return open_source(input_path, camera)
 
+    refuse_overwriting_input(input_path, record_path)
     source = reopen()
     report = LiveReport(input=str(source.path))
     controls = LiveControls(LiveSettings(config.caricature, config.render))

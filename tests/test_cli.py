@@ -58,6 +58,22 @@ def test_bad_input_is_one_line_exit_2_and_no_output(tmp_path, capsys, make_input
     assert list(out.parent.iterdir()) == []
 
 
+@pytest.mark.parametrize("arguments", [
+    lambda clip: ["process", str(clip), "-o", str(clip)],
+    lambda clip: ["landmarks", str(clip), "--json", str(clip)],
+    lambda clip: ["landmarks", str(clip), "--draw", str(clip)],
+    lambda clip: ["live", "--input", str(clip), "-o", str(clip)],
+    lambda clip: ["photo", str(clip), "--mesh", str(clip.with_suffix(".obj")), "-o", str(clip)],
+], ids=["process", "landmarks-json", "landmarks-draw", "live", "photo"])
+def test_an_output_named_as_the_input_is_refused_and_the_input_kept(tmp_path, capsys, arguments):
+    clip = write_h264(tmp_path / "keep.mp4", synthetic_frames(5, (64, 48)))
+    kept = clip.read_bytes()
+    assert main(arguments(clip)) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"output {clip}" in err[0] and "is the input itself" in err[0]
+    assert clip.read_bytes() == kept and sorted(tmp_path.iterdir()) == [clip]
+
+
 def test_zero_frame_video_fails_without_output(tmp_path, capsys):
     empty = tmp_path / "zero.mp4"
     with av.open(str(empty), "w") as container:

@@ -70,6 +70,23 @@ def publish(temp_path: Path, path: Path) -> None:
     os.replace(temp_path, path)
 
 
+def refuse_overwriting_input(input_path: str | Path | None, *output_paths: Path | None) -> None:
+    """Refuse any of ``output_paths`` that is ``input_path`` itself (a link to it included): renamed
+    into place when complete, it would replace the input the user meant to keep.
+
+    Raises
+    ------
+    OutputError
+        Naming the output.
+    """
+    if input_path is None or not Path(input_path).exists():
+        return
+    for output in output_paths:
+        if output is not None and Path(output).exists() and os.path.samefile(input_path, output):
+            raise OutputError(f"output {output}: is the input itself, which it would replace; "
+                              "write to another name")
+
+
 def _writable_parent(path: Path) -> Path:
     parent = path.resolve().parent
     if not parent.is_dir():
