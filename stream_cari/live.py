@@ -360,11 +360,14 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
                 sink.abort()
             raise
         finally:
+            # The run's time and the capture end here: frames captured while the outputs close
+            # would be counted as dropped.
+            report.wall_s = time.perf_counter() - started
+            capture.stopping.set()
             if server is not None:
                 server.close()
             if webcam is not None:
                 webcam.close()
-            capture.stopping.set()
             if capture.ident is not None:
                 capture.join(JOIN_TIMEOUT_S)
             else:
@@ -372,7 +375,6 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
             report.frames_captured, report.frames_dropped = slot.captured, slot.dropped
             report.reopened = capture.reopened
             report.ended_because = slot.ended or "stopped"
-            report.wall_s = time.perf_counter() - started
     return report
 
 

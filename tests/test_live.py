@@ -2,11 +2,13 @@
 
 import json
 import time
+from itertools import islice
 
+import av
 import numpy as np
 import pytest
 
-from media import frame_times_s, read_back
+from media import frame_times_s, read_back, write_h264
 from stream_cari.cli import main
 from stream_cari.errors import InputError
 from stream_cari.io.sources import FrameSource
@@ -186,3 +188,14 @@ def test_virtual_camera_without_a_backend_names_what_to_set_up():
         pytest.skip("a video device exists here; this checks the message when there is none")
     with pytest.raises(OutputError, match="v4l2loopback"):
         VirtualCameraSink((64, 48), 30.0)
+
+
+def test_frames_captured_while_the_outputs_close_are_not_counted_as_dropped(astronaut_clip, face_model_available,
+                                                                            tmp_path):
+    # A 60 fps camera; the panel's server takes a moment to close, and the capture has stopped by then.
+    with av.open(str(astronaut_clip)) as container:
+        images = [frame.to_ndarray(format="bgr24") for frame in islice(container.decode(video=0), 120)]
+    camera = write_h264(tmp_path / "camera60.mp4", images, fps=60)
+    report = run_live(camera, realtime=True, preview=("127.0.0.1", 0), max_frames=30)
+    assert report.frames_processed == 30
+    assert report.frames_captured - report.frames_processed <= 4, report.summary()

@@ -38,6 +38,8 @@ JPEG_QUALITY = 80
 MJPEG_BOUNDARY = "stream-cari-frame"
 #: How long an MJPEG client waits for a new frame before checking whether the server is closing.
 FRAME_WAIT_S = 0.5
+#: How often the server checks whether it is to close (Python's default, 0.5 s, held up every live run's end).
+SHUTDOWN_POLL_S = 0.05
 #: Largest settings request body accepted.
 MAX_BODY_BYTES = 64 * 1024
 
@@ -94,8 +96,8 @@ class PreviewServer:
                                  f"pick another with --preview {host}:PORT") from None
             raise InputError(f"preview address {host}:{port} cannot be used: {exc.strerror or exc}") from None
         self._server.daemon_threads = True
-        self._thread = threading.Thread(target=self._server.serve_forever, name="stream-cari-preview",
-                                        daemon=True)
+        self._thread = threading.Thread(target=self._server.serve_forever, args=(SHUTDOWN_POLL_S,),
+                                        name="stream-cari-preview", daemon=True)
         self._thread.start()
 
     @property
