@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from stream_cari import __version__, assets
@@ -29,11 +30,23 @@ DESCRIPTION = ("Textured, exaggerated 3D caricatures of faces in video, images a
                "'3D Facial Caricaturing Based on Sparse Morphable Model' (2010).")
 
 
-def _non_negative_int(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
+def _int_at_least(smallest: int) -> Callable[[str], int]:
+    """An argparse type: a whole number >= ``smallest``, refused with a message saying so."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a whole number >= {smallest}, got {text!r}") from None
+        if value < smallest:
+            raise argparse.ArgumentTypeError(f"must be >= {smallest}, got {value}")
+        return value
+
+    return parse
+
+
+_non_negative_int = _int_at_least(0)
+#: Frame counts: none at all would end a job with "no frame could be decoded", about a good input.
+_positive_int = _int_at_least(1)
 
 
 def _non_negative_float(text: str) -> float:
@@ -96,7 +109,7 @@ def _add_input_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--camera", type=_non_negative_int, metavar="N", help="read camera N instead of a file")
     _add_detection_arguments(parser)
     parser.add_argument("--no-smooth", action="store_true", help="turn the One Euro landmark filter off")
-    parser.add_argument("--max-frames", type=_non_negative_int, metavar="N", help="stop after N frames")
+    parser.add_argument("--max-frames", type=_positive_int, metavar="N", help="stop after N frames")
 
 
 def _add_detection_arguments(parser: argparse.ArgumentParser) -> None:
@@ -187,7 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
     live.add_argument("--loop", action="store_true", help="start the --input file over when it ends")
     live.add_argument("--retry", type=_non_negative_int, default=0, metavar="N",
                       help="when the camera is lost, reopen it up to N times, a second apart (default 0: end)")
-    live.add_argument("--max-frames", type=_non_negative_int, metavar="N", help="stop after N processed frames")
+    live.add_argument("--max-frames", type=_positive_int, metavar="N", help="stop after N processed frames")
     live.add_argument("--report", type=Path, metavar="REPORT.json",
                       help="captured, processed and dropped frames, capture-to-output latency")
     _add_detection_arguments(live)
@@ -197,7 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = commands.add_parser("bench", help="the whole job's speed per stage on one input, at a chosen size")
     bench.add_argument("input", nargs="?", type=Path, help="a video (default: the embedded recordings/astronaut.mp4)")
-    bench.add_argument("--frames", type=_non_negative_int, default=300, metavar="N", help="frames at most (300)")
+    bench.add_argument("--frames", type=_positive_int, default=300, metavar="N", help="frames at most (300)")
     bench.add_argument("--size", type=_frame_size, default=(640, 480), metavar="WxH",
                        help="scale the frames to this size, turned for a portrait input (default 640x480; "
                             "480x640 for a portrait video)")

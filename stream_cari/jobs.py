@@ -120,6 +120,12 @@ def write_json_atomic(path: Path, data: dict) -> None:
     write_file_atomic(path, json.dumps(data).encode())
 
 
+def check_frame_count(name: str, count: int | None) -> None:
+    """A limit on frames (``max_frames``, ``frames``) must let at least one through; None is no limit."""
+    if count is not None and count < 1:
+        raise ValueError(f"{name} must be >= 1 (or None for every frame), got {count}")
+
+
 def _timed_frames(source, report: JobReport, decoded_at: deque[tuple[float, float]]) -> Iterator[Frame]:
     """The frames of ``source``, their decode times into ``report``; (when each was ready, its timestamp)
     into ``decoded_at``."""
@@ -267,6 +273,7 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
     OutputError
         An output that cannot be written; no partial file is left behind.
     """
+    check_frame_count("max_frames", max_frames)
     refuse_overwriting_input(input_path, json_path, video_path)
     source = open_source(input_path, camera)
     report = _report_for(source)
@@ -327,6 +334,7 @@ def run_process(input_path: str | Path | None = None, camera: int | None = None,
     InputError, OutputError, RenderError
         Nothing is left under ``output_path``.
     """
+    check_frame_count("max_frames", max_frames)
     refuse_overwriting_input(input_path, output_path)
     source = open_source(input_path, camera)
     report = _report_for(source)
@@ -463,6 +471,7 @@ def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
     says how long the first frame took to decode, beside the set-up, and
     how much of it the job waited for (and counts).
     """
+    check_frame_count("frames", frames)
     path = Path(input_path) if input_path is not None else DEFAULT_BENCH_INPUT
     source = open_source(path)
     # Set up as the process job is: the first frame decodes meanwhile.

@@ -28,6 +28,7 @@ from stream_cari.io.preview import PreviewServer
 from stream_cari.io.sinks import BackgroundSink, open_sink, refuse_overwriting_input
 from stream_cari.io.sources import open_source
 from stream_cari.io.virtualcam import VirtualCameraSink
+from stream_cari.jobs import check_frame_count
 from stream_cari.pipeline import Pipeline, PipelineConfig
 from stream_cari.timings import Timings
 from stream_cari.types import Frame
@@ -276,6 +277,7 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
     def reopen():
         return open_source(input_path, camera)
 
+    check_frame_count("max_frames", max_frames)
     refuse_overwriting_input(input_path, record_path)
     source = reopen()
     report = LiveReport(input=str(source.path))

@@ -141,6 +141,18 @@ def test_a_job_stopped_after_some_frames_keeps_their_sound_only(tmp_path):
     assert float((sound[-1].pts + sound[-1].duration) * sound[-1].time_base) < 0.4 + 0.13, "10 frames: 0.4 s"
 
 
+@pytest.mark.parametrize("job, limit", [("jobs.run_process", "max_frames"), ("jobs.run_landmarks", "max_frames"),
+                                        ("jobs.run_bench", "frames"), ("live.run_live", "max_frames")])
+def test_a_job_asked_for_no_frames_names_the_limit(tmp_path, job, limit):
+    import importlib
+
+    module, name = job.split(".")
+    run = getattr(importlib.import_module(f"stream_cari.{module}"), name)
+    arguments = {"output_path": tmp_path / "out.mp4"} if name == "run_process" else {}
+    with pytest.raises(ValueError, match=f"{limit} must be >= 1"):
+        run(tmp_path / "never_opened.mp4", **arguments, **{limit: 0})
+
+
 def test_python_dash_m_entry_point():
     done = subprocess.run([sys.executable, "-m", "stream_cari", "--version"], capture_output=True, text=True)
     assert done.returncode == 0 and done.stdout.startswith("stream-cari ")

@@ -128,7 +128,9 @@ def test_process_options(tmp_path, astronaut_clip, face_model_available, flags):
 
 @pytest.mark.parametrize("flags, message", [(["--strength", "-1"], "--strength"), (["--style", "cubist"], "--style"),
                                             (["--local-weight", "2"], "--local-weight"),
-                                            (["--organ", "ear=2"], "--organ")])
+                                            (["--organ", "ear=2"], "--organ"),
+                                            (["--max-frames", "0"], "--max-frames: must be >= 1, got 0"),
+                                            (["--max-frames", "ten"], "must be a whole number >= 1, got 'ten'")])
 def test_invalid_flag_values(tmp_path, astronaut_clip, capsys, flags, message):
     with pytest.raises(SystemExit) as exit_info:
         main(["process", str(astronaut_clip), "-o", str(tmp_path / "x.mp4"), *flags])
