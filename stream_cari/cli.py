@@ -59,6 +59,13 @@ def _non_negative_float(text: str) -> float:
     return value
 
 
+def _positive_float(text: str) -> float:
+    value = _non_negative_float(text)
+    if value == 0.0:
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
 def _unit_float(text: str) -> float:
     value = _non_negative_float(text)
     if value > 1.0:
@@ -192,7 +199,7 @@ def build_parser() -> argparse.ArgumentParser:
     live.add_argument("--virtual-cam", nargs="?", const="", metavar="DEVICE",
                       help="show the output as a webcam (pip install 'stream-cari[virtualcam]'); optional device")
     live.add_argument("--vc-size", type=_frame_size, metavar="WxH", help="virtual camera size (default: the input's)")
-    live.add_argument("--vc-fps", type=_non_negative_float, metavar="FPS",
+    live.add_argument("--vc-fps", type=_positive_float, metavar="FPS",
                       help="virtual camera rate (default: the input's)")
     live.add_argument("--preview", type=_preview_address, metavar="[HOST:]PORT",
                       help="serve the browser control panel (output and settings) on localhost:PORT, "

@@ -159,7 +159,8 @@ def test_without_retries_a_lost_camera_ends_the_run_saying_why(astronaut_clip):
 
 
 @pytest.mark.parametrize("flags", [["--strength", "-2"], ["--mode", "hologram"], ["--retry", "-1"],
-                                   ["--preview", "http"], ["--preview", "70000"], ["--max-frames", "0"]])
+                                   ["--preview", "http"], ["--preview", "70000"], ["--max-frames", "0"],
+                                   ["--vc-fps", "0"]])
 def test_live_rejects_bad_flags(flags):
     with pytest.raises(SystemExit) as exit_info:
         main(["live", "--input", "x.mp4", *flags])
