@@ -2,15 +2,19 @@
 
 The only module that prints to the terminal or exits the process. Errors that
 stream-cari raises on purpose become one line on stderr and exit status 2
-(argument errors too); an interrupted run exits 130.
+(argument errors too); an interrupted run exits 130 (SIGTERM interrupts as
+Ctrl-C does), except ``live``, which the first of either ends cleanly.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from stream_cari import __version__, assets
@@ -303,15 +307,36 @@ def _run_photo(args: argparse.Namespace) -> int:
     return 0
 
 
+@contextmanager
+def _signals_stop_the_run() -> Iterator[threading.Event]:
+    """An event that Ctrl-C or SIGTERM sets, ending ``live`` as its input's end would: the recording is
+    finished and kept. A second Ctrl-C interrupts at once (the recording is then discarded)."""
+    stop = threading.Event()
+
+    def stop_cleanly(signum, frame) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+        print("stream-cari: stopping (Ctrl-C again to abandon the recording)", file=sys.stderr, flush=True)
+
+    previous = {signum: signal.signal(signum, stop_cleanly) for signum in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
 def _run_live(args: argparse.Namespace) -> int:
     camera = args.camera if args.camera is not None or args.input is not None else 0
     webcam = None
     if args.virtual_cam is not None:
         webcam = VirtualCamera(device=args.virtual_cam or None, size=args.vc_size, fps=args.vc_fps or None)
-    report = run_live(args.input, camera, realtime=args.realtime, record_path=args.output, virtual_camera=webcam,
-                      preview=args.preview, config=_pipeline_config(args), max_frames=args.max_frames,
-                      loop=args.loop, retries=args.retry,
-                      announce=lambda line: print(line, file=sys.stderr, flush=True))
+    with _signals_stop_the_run() as stop:
+        report = run_live(args.input, camera, realtime=args.realtime, record_path=args.output,
+                          virtual_camera=webcam, preview=args.preview, config=_pipeline_config(args),
+                          max_frames=args.max_frames, loop=args.loop, retries=args.retry, stop=stop,
+                          announce=lambda line: print(line, file=sys.stderr, flush=True))
     summary = report.summary()
     if args.report is not None:
         write_json_atomic(args.report, summary)
@@ -382,10 +407,16 @@ def _run(args: argparse.Namespace) -> int:
     return _finish(report, args.report)
 
 
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
+    # SIGTERM (a service manager, `kill`) unwinds as Ctrl-C does: no temporary file is left behind.
+    previous_sigterm = signal.signal(signal.SIGTERM, _interrupt)
     try:
         return _run(args)
     except StreamCariError as exc:
@@ -396,6 +427,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("stream-cari: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    finally:
+        signal.signal(signal.SIGTERM, previous_sigterm)
 
 
 if __name__ == "__main__":

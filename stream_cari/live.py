@@ -82,11 +82,13 @@ class FrameSlot:
         with self._condition:
             return self._item is not None or self.ended is not None
 
-    def take(self, timeout_s: float = TAKE_TIMEOUT_S) -> tuple[Frame, float] | None:
-        """The newest frame and its capture time; None once capture ended and nothing is left."""
+    def take(self, stop: threading.Event | None = None,
+             timeout_s: float = TAKE_TIMEOUT_S) -> tuple[Frame, float] | None:
+        """The newest frame and its capture time; None once capture ended and nothing is left, or once
+        ``stop`` is set (looked at every ``timeout_s`` while no frame comes: a stalled camera)."""
         with self._condition:
             while self._item is None:
-                if self.ended is not None:
+                if self.ended is not None or (stop is not None and stop.is_set()):
                     return None
                 self._condition.wait(timeout_s)
             item, self._item = self._item, None
@@ -256,7 +258,8 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
         Reopen a lost input up to ``retries`` times in a row, this far apart,
         before ending; the recording stays open and valid meanwhile.
     stop : threading.Event, optional
-        Set it from another thread to end the run cleanly.
+        Set it from another thread (or a signal handler) to end the run
+        cleanly: the recording is finished and kept, as at the input's end.
     announce : callable
         Called with one line when the panel is up (its URL).
 
@@ -319,7 +322,7 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
                 """The slot's newest frames, with the panel's settings applied before each."""
                 nonlocal applied_version, taken
                 while (stop is None or not stop.is_set()) and (max_frames is None or taken - failed < max_frames):
-                    item = slot.take()
+                    item = slot.take(stop)
                     if item is None:
                         return
                     frame, at = item

@@ -1,8 +1,13 @@
 """Live mode: the one-frame slot, a file standing in for a camera, errors inside frames."""
 
 import json
+import signal
+import subprocess
+import sys
+import threading
 import time
 from itertools import islice
+from pathlib import Path
 
 import av
 import numpy as np
@@ -36,6 +41,45 @@ def test_slot_gives_a_pending_frame_before_reporting_the_end():
     slot.put(frame(7), 1.0)
     slot.end("stopped")
     assert slot.take()[0].index == 7 and slot.take() is None
+
+
+def test_a_stop_ends_the_wait_for_a_camera_that_delivers_nothing():
+    slot, stop = FrameSlot(), threading.Event()
+    stop.set()
+    assert slot.take(stop, timeout_s=0.01) is None and slot.ended is None
+
+
+def _started_job(arguments: list[str], folder: Path, settle_s: float) -> subprocess.Popen:
+    """``stream-cari ARGUMENTS`` in a process of its own, ``settle_s`` after its output's temporary file
+    appeared in ``folder`` (frames are being written)."""
+    job = subprocess.Popen([sys.executable, "-m", "stream_cari", *arguments], stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not list(folder.glob(".*")) and job.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    time.sleep(settle_s)
+    return job
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_a_live_run_stopped_by_a_signal_keeps_its_recording(tmp_path, astronaut_clip, face_model_available, signum):
+    record = tmp_path / "call.mp4"
+    job = _started_job(["live", "--input", str(astronaut_clip), "--realtime", "--loop", "-o", str(record)], tmp_path,
+                       settle_s=1.0)
+    job.send_signal(signum)
+    out, err = job.communicate(timeout=60)
+    assert job.returncode == 0, err
+    assert "stopping" in err and out.strip().endswith("; stopped")
+    assert read_back(record)["frames"] > 10 and sorted(tmp_path.iterdir()) == [record]
+
+
+def test_a_file_job_ended_by_sigterm_leaves_nothing(tmp_path, astronaut_clip, face_model_available):
+    # Signalled a moment into its 150 frames: the job was still running (it exits 0 once done).
+    job = _started_job(["process", str(astronaut_clip), "-o", str(tmp_path / "out.mp4")], tmp_path, settle_s=0.3)
+    job.send_signal(signal.SIGTERM)
+    _, err = job.communicate(timeout=60)
+    assert job.returncode == 130 and "interrupted" in err, err
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_realtime_file_run_counts_add_up_and_the_recording_is_valid(tmp_path, astronaut_clip, face_model_available):
