@@ -319,7 +319,9 @@ def _signals_stop_the_run() -> Iterator[threading.Event]:
         stop.set()
         print("stream-cari: stopping (Ctrl-C again to abandon the recording)", file=sys.stderr, flush=True)
 
-    previous = {signum: signal.signal(signum, stop_cleanly) for signum in (signal.SIGINT, signal.SIGTERM)}
+    # Python takes signals on the main thread only; called from another, the caller's handling stays.
+    signums = (signal.SIGINT, signal.SIGTERM) if threading.current_thread() is threading.main_thread() else ()
+    previous = {signum: signal.signal(signum, stop_cleanly) for signum in signums}
     try:
         yield stop
     finally:
@@ -416,7 +418,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     # SIGTERM (a service manager, `kill`) unwinds as Ctrl-C does: no temporary file is left behind.
-    previous_sigterm = signal.signal(signal.SIGTERM, _interrupt)
+    on_main_thread = threading.current_thread() is threading.main_thread()
+    previous_sigterm = signal.signal(signal.SIGTERM, _interrupt) if on_main_thread else None
     try:
         return _run(args)
     except StreamCariError as exc:
@@ -428,7 +431,8 @@ def main(argv: list[str] | None = None) -> int:
         print("stream-cari: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     finally:
-        signal.signal(signal.SIGTERM, previous_sigterm)
+        if on_main_thread:
+            signal.signal(signal.SIGTERM, previous_sigterm)
 
 
 if __name__ == "__main__":
