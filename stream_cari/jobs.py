@@ -24,7 +24,8 @@ from stream_cari.errors import InputError
 from stream_cari.fitting.morphable import FitResult
 from stream_cari.io.mesh import check_mesh_path, write_mesh
 from stream_cari.io.overlay import draw_landmarks
-from stream_cari.io.sinks import BackgroundSink, open_sink, refuse_overwriting_input, write_file_atomic
+from stream_cari.io.sinks import (BackgroundSink, JsonListFile, open_sink, refuse_overwriting_input,
+                                  write_file_atomic)
 from stream_cari.io.sources import open_source
 from stream_cari.pipeline import STAGES, FitStage, LandmarkStage, Pipeline, PipelineConfig
 from stream_cari.timings import Timings
@@ -280,7 +281,9 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
     stage, fit_stage = _build(source, lambda: (
         LandmarkStage(_for_source(config, source)),
         FitStage(fit_config, smoothing=config.smoothing) if json_path is not None else None))
-    frames_json = []
+    # Each frame's record written as it comes: a long video's would not fit in memory.
+    frames_file = _build(source, lambda: JsonListFile(json_path, {"input": str(source.path), "fps": source.fps},
+                                                      "frames")) if json_path is not None else None
 
     def handle(frame: Frame) -> np.ndarray | None:
         result = stage(frame)
@@ -293,7 +296,7 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
             report.stage_ms["fit"].add(fit_stage.last_fit_ms)
             faces = [face_json(result.face) | fit_json(fit, fit_stage.sparse_model.expression_names)
                      ] if result else []
-            frames_json.append({"index": frame.index, "timestamp_s": frame.timestamp_s, "faces": faces})
+            frames_file.write({"index": frame.index, "timestamp_s": frame.timestamp_s, "faces": faces})
         if video_path is None:
             return None
         start = time.perf_counter()
@@ -301,9 +304,14 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
         report.stage_ms["draw"].add((time.perf_counter() - start) * 1e3)
         return drawn
 
-    _drive(source, report, lambda frames: map(handle, frames), video_path, max_frames, progress)
-    if json_path is not None:
-        write_json_atomic(json_path, {"input": str(source.path), "fps": source.fps, "frames": frames_json})
+    try:
+        _drive(source, report, lambda frames: map(handle, frames), video_path, max_frames, progress)
+    except BaseException:
+        if frames_file is not None:
+            frames_file.abort()
+        raise
+    if frames_file is not None:
+        frames_file.close()
     return report
 
 

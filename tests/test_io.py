@@ -1,3 +1,4 @@
+import json
 import logging
 import os
 import shutil
@@ -13,7 +14,8 @@ from media import (frame_times_s, read_back, synthetic_frames, write_h264, write
                    write_rotated_video, write_wav, write_with_a_still_stream_first)
 from stream_cari.errors import InputError, OutputError
 from stream_cari.io.clock import RestartingClock
-from stream_cari.io.sinks import BACKGROUND_QUEUE_FRAMES, BackgroundSink, VideoFileSink, open_sink
+from stream_cari.io.sinks import (BACKGROUND_QUEUE_FRAMES, BackgroundSink, JsonListFile, VideoFileSink,
+                                  open_sink)
 from stream_cari.io.sources import VideoFileSource, open_source
 
 
@@ -97,6 +99,26 @@ def test_wrong_frame_is_rejected_by_the_sink(tmp_path):
         with pytest.raises(ValueError, match="timestamp_s must be a finite number of seconds, got nan"):
             sink.write(np.zeros((32, 32, 3), np.uint8), float("nan"))
         sink.abort()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_json_list_written_item_by_item_reads_as_the_whole_object_would(tmp_path):
+    head, items = {"input": "clip.mp4", "fps": 25.0}, [{"index": index, "faces": []} for index in range(3)]
+    out = tmp_path / "frames.json"
+    with JsonListFile(out, head, "frames") as records:
+        for item in items:
+            records.write(item)
+        assert not out.exists(), "under a temporary name until complete"
+    assert out.read_text() == json.dumps(head | {"frames": items}) and records.frames_written == 3
+    with JsonListFile(tmp_path / "empty.json", {}, "frames"):
+        pass
+    assert json.loads((tmp_path / "empty.json").read_text()) == {"frames": []}
+
+
+def test_a_json_list_abandoned_midway_leaves_nothing(tmp_path):
+    with pytest.raises(RuntimeError), JsonListFile(tmp_path / "frames.json", {"fps": 25.0}, "frames") as records:
+        records.write({"index": 0})
+        raise RuntimeError("the job failed")
     assert list(tmp_path.iterdir()) == []
 
 

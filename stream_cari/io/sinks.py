@@ -8,6 +8,7 @@ left under the output's name.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
@@ -177,6 +178,48 @@ class _AtomicSink(_ClosedOnExit):
 
     def _abort_writer(self) -> None:
         return None
+
+
+class JsonListFile(_AtomicSink):
+    """A JSON object whose last member is a list, written one item at a time.
+
+    A landmark job's records take about 60 KB a frame as Python objects: kept
+    for the end, an hour of 30 fps video would hold 6 GB. The text is what
+    ``json.dumps`` of the whole object gives, member order included.
+
+    Parameters
+    ----------
+    path : Path
+    head : dict
+        The members before the list, JSON-ready.
+    list_name : str
+        The list's member name.
+    """
+
+    def __init__(self, path: Path, head: dict, list_name: str) -> None:
+        super().__init__(path, ".part")
+        try:
+            self._file = open(self.temp_path, "w", encoding="utf-8")
+            self._file.write(json.dumps(head)[:-1] + (", " if head else "") + json.dumps(list_name) + ": [")
+        except OSError as exc:
+            self._discard()
+            raise OutputError(f"output {self.path}: could not be written ({exc})") from exc
+
+    def write(self, item: dict) -> None:
+        """Append one JSON-ready item to the list."""
+        try:
+            self._file.write((", " if self.frames_written else "") + json.dumps(item))
+        except OSError as exc:
+            raise OutputError(f"output {self.path}: could not be written ({exc})") from exc
+        self.frames_written += 1
+
+    def _finish(self) -> None:
+        self._file.write("]}")
+        self._file.close()
+
+    def _discard(self) -> None:
+        self._file.close()
+        super()._discard()
 
 
 class VideoFileSink(_AtomicSink):
