@@ -14,7 +14,7 @@ import signal
 import sys
 import threading
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 from stream_cari import __version__, assets
@@ -309,15 +309,15 @@ def _run_photo(args: argparse.Namespace) -> int:
 
 @contextmanager
 def _signals_stop_the_run() -> Iterator[threading.Event]:
-    """An event that Ctrl-C or SIGTERM sets, ending ``live`` as its input's end would: the recording is
-    finished and kept. A second Ctrl-C interrupts at once (the recording is then discarded)."""
+    """An event that Ctrl-C or SIGTERM sets, ending ``live`` or a camera's job as its input's end would:
+    the output is finished and kept. A second Ctrl-C interrupts at once (the output is then discarded)."""
     stop = threading.Event()
 
     def stop_cleanly(signum, frame) -> None:
         if stop.is_set():
             raise KeyboardInterrupt
         stop.set()
-        print("stream-cari: stopping (Ctrl-C again to abandon the recording)", file=sys.stderr, flush=True)
+        print("stream-cari: stopping (Ctrl-C again to abandon the output)", file=sys.stderr, flush=True)
 
     # Python takes signals on the main thread only; called from another, the caller's handling stays.
     signums = (signal.SIGINT, signal.SIGTERM) if threading.current_thread() is threading.main_thread() else ()
@@ -395,18 +395,20 @@ def _run(args: argparse.Namespace) -> int:
     if args.input is None and args.camera is None:
         raise StreamCariError("no input given: pass a file or folder, or --camera N")
     progress = Progress(sys.stderr.isatty())
-    if args.command == "landmarks":
-        if args.json is None and args.draw is None:
-            raise StreamCariError("landmarks: give --json OUT.json and/or --draw OUT.mp4")
-        report = run_landmarks(args.input, args.camera, config=_tracking_config(args), fit_config=_fit_config(args),
-                               json_path=args.json, video_path=args.draw, max_frames=args.max_frames,
-                               progress=progress)
-        progress.finish()
-        return _finish(report, None)
-    report = run_process(args.input, args.camera, output_path=args.output, config=_pipeline_config(args),
-                         max_frames=args.max_frames, progress=progress)
+    if args.command == "landmarks" and args.json is None and args.draw is None:
+        raise StreamCariError("landmarks: give --json OUT.json and/or --draw OUT.mp4")
+    # A camera has no end of its own: Ctrl-C or SIGTERM is its end, and the output is kept. A file's
+    # job interrupted is abandoned (its output would be cut short).
+    with _signals_stop_the_run() if args.camera is not None else nullcontext() as stop:
+        if args.command == "landmarks":
+            report = run_landmarks(args.input, args.camera, config=_tracking_config(args),
+                                   fit_config=_fit_config(args), json_path=args.json, video_path=args.draw,
+                                   max_frames=args.max_frames, progress=progress, stop=stop)
+        else:
+            report = run_process(args.input, args.camera, output_path=args.output, config=_pipeline_config(args),
+                                 max_frames=args.max_frames, progress=progress, stop=stop)
     progress.finish()
-    return _finish(report, args.report)
+    return _finish(report, args.report if args.command == "process" else None)
 
 
 def _interrupt(signum, frame) -> None:

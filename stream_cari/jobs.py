@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import tempfile
+import threading
 import time
 from collections import defaultdict, deque
 from collections.abc import Callable, Iterator
@@ -127,14 +128,15 @@ def check_frame_count(name: str, count: int | None) -> None:
         raise ValueError(f"{name} must be >= 1 (or None for every frame), got {count}")
 
 
-def _timed_frames(source, report: JobReport, decoded_at: deque[tuple[float, float]]) -> Iterator[Frame]:
-    """The frames of ``source``, their decode times into ``report``; (when each was ready, its timestamp)
-    into ``decoded_at``."""
+def _timed_frames(source, report: JobReport, decoded_at: deque[tuple[float, float]],
+                  stop: threading.Event | None) -> Iterator[Frame]:
+    """The frames of ``source`` until ``stop`` is set, their decode times into ``report``; (when each was
+    ready, its timestamp) into ``decoded_at``."""
     frames = iter(source)
     # A video file's first frame decodes from its opening on; what the job waited for it before this
     # is counted here (a wait inside the iteration is timed with it).
     decoded_before_s = source.first_frame_wait_s
-    while True:
+    while stop is None or not stop.is_set():
         start = time.perf_counter()
         frame = next(frames, None)
         if frame is None:
@@ -147,13 +149,16 @@ def _timed_frames(source, report: JobReport, decoded_at: deque[tuple[float, floa
 
 
 def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterator[np.ndarray | None]],
-           video_path: Path | None, max_frames: int | None, progress: Progress | None) -> None:
+           video_path: Path | None, max_frames: int | None, progress: Progress | None,
+           stop: threading.Event | None = None) -> None:
     """Every frame of ``source`` through ``stream``; its images to ``video_path`` with the audio kept.
 
     ``stream`` turns the frames into one image (or None, for no video) each,
     in order; it may work ahead. Nothing is left under ``video_path`` when
     anything fails; a source that yields no frame is an :class:`InputError`;
     a container that claims more frames than decode is reported as a warning.
+    ``stop``, once set, ends the input there as its end would (a camera's
+    job is finished, its output kept, the sound cut with the picture).
     """
     started = time.perf_counter()
     waited_before_s = source.first_frame_wait_s
@@ -164,10 +169,10 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
             # A job told to stop after some frames keeps the sound of those frames only.
             sink = BackgroundSink(open_sink(video_path, source.size, source.fps, audio_from=source.audio_path,
                                             single_frame=source.is_still,
-                                            sound_ends_with_picture=max_frames is not None))
+                                            sound_ends_with_picture=max_frames is not None or stop is not None))
         try:
             decoded_at: deque[tuple[float, float]] = deque()
-            frames = islice(_timed_frames(source, report, decoded_at), max_frames)
+            frames = islice(_timed_frames(source, report, decoded_at, stop), max_frames)
             for image in stream(frames):
                 report.frames_in += 1
                 # One image comes out per frame, in order: this one was decoded first of those waiting.
@@ -194,7 +199,8 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
     decode_error = getattr(source, "decode_error", None)
     if decode_error:
         report.warnings.append(f"decoding stopped after {report.frames_in} frames: {decode_error}")
-    if max_frames is None and report.frames_in_header and report.frames_in != report.frames_in_header:
+    stopped = stop is not None and stop.is_set()
+    if max_frames is None and not stopped and report.frames_in_header and report.frames_in != report.frames_in_header:
         report.warnings.append(f"the container claims {report.frames_in_header} frames; "
                                f"{report.frames_in} decoded and processed")
     # With the wait for the first frame before the start, as _timed_frames counts it.
@@ -244,7 +250,7 @@ def _report_for(source) -> JobReport:
 def run_landmarks(input_path: str | Path | None = None, camera: int | None = None, *,
                   config: TrackingConfig = TrackingConfig(), fit_config: FitConfig = FitConfig(),
                   json_path: Path | None = None, video_path: Path | None = None, max_frames: int | None = None,
-                  progress: Progress | None = None) -> JobReport:
+                  progress: Progress | None = None, stop: threading.Event | None = None) -> JobReport:
     """Track landmarks through an input; write JSON (with the fit) and/or a video with them drawn.
 
     Parameters
@@ -262,6 +268,10 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
         Stop after this many frames (cameras run until stopped otherwise).
     progress : callable, optional
         Called as ``progress(frames_done, frames_expected, elapsed_s)``.
+    stop : threading.Event, optional
+        Set it (from another thread, a signal handler) to end the input
+        there as its end would: what came so far is written and kept, as a
+        camera's job ends.
 
     Returns
     -------
@@ -305,7 +315,7 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
         return drawn
 
     try:
-        _drive(source, report, lambda frames: map(handle, frames), video_path, max_frames, progress)
+        _drive(source, report, lambda frames: map(handle, frames), video_path, max_frames, progress, stop)
     except BaseException:
         if frames_file is not None:
             frames_file.abort()
@@ -317,7 +327,7 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
 
 def run_process(input_path: str | Path | None = None, camera: int | None = None, *, output_path: Path,
                 config: PipelineConfig = PipelineConfig(), max_frames: int | None = None,
-                progress: Progress | None = None) -> JobReport:
+                progress: Progress | None = None, stop: threading.Event | None = None) -> JobReport:
     """Turn every frame of an input into its caricature; write the video (audio kept) or image.
 
     Frames without a face pass through unchanged (overlay) or repeat the last
@@ -330,7 +340,7 @@ def run_process(input_path: str | Path | None = None, camera: int | None = None,
     output_path : Path
         ``.mp4``/``.mkv``/``.mov``, an image, or a folder for PNG frames.
     config : PipelineConfig
-    max_frames, progress
+    max_frames, progress, stop
         As for :func:`run_landmarks`.
 
     Returns
@@ -350,7 +360,7 @@ def run_process(input_path: str | Path | None = None, camera: int | None = None,
     pipeline = _build(source, lambda: Pipeline(replace(config, tracking=tracking)))
     with pipeline:
         _warm_up(pipeline, source)
-        _drive(source, report, _caricature_images(pipeline, report), output_path, max_frames, progress)
+        _drive(source, report, _caricature_images(pipeline, report), output_path, max_frames, progress, stop)
     return report
 
 

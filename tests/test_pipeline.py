@@ -1,6 +1,7 @@
 """The caricature end to end: the Python API and `stream-cari process` on the embedded clips."""
 
 import json
+import threading
 from pathlib import Path
 
 import av
@@ -292,6 +293,25 @@ def test_a_phone_video_stored_sideways_is_processed_upright(tmp_path, astronaut_
     assert read_back(out)["size"] == (640, 480)
     with av.open(str(out)) as written:
         assert next(written.decode(video=0)).rotation == 0, "written upright, without a rotation to apply"
+
+
+def test_a_job_told_to_stop_keeps_what_came_so_far_with_its_sound(tmp_path, astronaut_clip, face_model_available):
+    # As Ctrl-C ends a camera's job: here set by the progress callback after 20 frames of 150.
+    from stream_cari.jobs import run_process
+
+    stop, out = threading.Event(), tmp_path / "stopped.mp4"
+
+    def progress(done: int, expected: int, elapsed_s: float) -> None:
+        if done == 20:
+            stop.set()
+
+    report = run_process(astronaut_clip, output_path=out, progress=progress, stop=stop)
+    written = read_back(out)
+    assert 20 <= report.frames_in == written["frames"] <= 23 and report.warnings == []
+    with av.open(str(out)) as container:
+        sound = [packet for packet in container.demux(audio=0) if packet.pts is not None]
+    end_s = float((sound[-1].pts + sound[-1].duration) * sound[-1].time_base)
+    assert end_s < written["frames"] / 30 + 0.1, "the sound ends with the picture"
 
 
 def test_a_full_disk_fails_cleanly_and_leaves_nothing(tmp_path, astronaut_clip, monkeypatch, capsys,
