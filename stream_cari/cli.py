@@ -3,7 +3,8 @@
 The only module that prints to the terminal or exits the process. Errors that
 stream-cari raises on purpose become one line on stderr and exit status 2
 (argument errors too); an interrupted run exits 130 (SIGTERM interrupts as
-Ctrl-C does), except ``live``, which the first of either ends cleanly.
+Ctrl-C does), except ``live`` and a camera's job, which the first of either
+ends cleanly, their output kept.
 """
 
 from __future__ import annotations

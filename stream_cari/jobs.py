@@ -158,7 +158,8 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
     anything fails; a source that yields no frame is an :class:`InputError`;
     a container that claims more frames than decode is reported as a warning.
     ``stop``, once set, ends the input there as its end would (a camera's
-    job is finished, its output kept, the sound cut with the picture).
+    job is finished, its output kept); with one given, the sound ends with
+    the picture, as with ``max_frames``.
     """
     started = time.perf_counter()
     waited_before_s = source.first_frame_wait_s
@@ -271,7 +272,8 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
     stop : threading.Event, optional
         Set it (from another thread, a signal handler) to end the input
         there as its end would: what came so far is written and kept, as a
-        camera's job ends.
+        camera's job ends. With one given, a video's sound ends with its
+        picture.
 
     Returns
     -------

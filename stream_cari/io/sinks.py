@@ -183,8 +183,8 @@ class _AtomicSink(_ClosedOnExit):
 class JsonListFile(_AtomicSink):
     """A JSON object whose last member is a list, written one item at a time.
 
-    A landmark job's records take about 60 KB a frame as Python objects: kept
-    for the end, an hour of 30 fps video would hold 6 GB. The text is what
+    A landmark job's records took 115 KB a frame as Python objects: kept for
+    the end, an hour of 30 fps video would hold 12 GB. The text is what
     ``json.dumps`` of the whole object gives, member order included.
 
     Parameters
@@ -198,6 +198,7 @@ class JsonListFile(_AtomicSink):
 
     def __init__(self, path: Path, head: dict, list_name: str) -> None:
         super().__init__(path, ".part")
+        self._file = None
         try:
             self._file = open(self.temp_path, "w", encoding="utf-8")
             self._file.write(json.dumps(head)[:-1] + (", " if head else "") + json.dumps(list_name) + ": [")
@@ -218,7 +219,8 @@ class JsonListFile(_AtomicSink):
         self._file.close()
 
     def _discard(self) -> None:
-        self._file.close()
+        if self._file is not None:
+            self._file.close()
         super()._discard()
 
 
