@@ -248,7 +248,12 @@ class VideoFileSource(FrameSource):
         shown_width = max(1, round(width * self._pixel_aspect))
         if shown_width != width:
             self._interpolation = _scaling_interpolation(self._stored_size, (shown_width, height))
-        self._upright_size = self._size = (height, shown_width) if self._quarter_turns % 2 else (shown_width, height)
+        self._upright_size = self._size = self._turned((shown_width, height))
+
+    def _turned(self, size: tuple[int, int]) -> tuple[int, int]:
+        """``size`` (width, height) with the sides swapped when the frames are turned a quarter: upright
+        from stored, and stored from upright (the swap is its own inverse)."""
+        return (size[1], size[0]) if self._quarter_turns % 2 else size
 
     @property
     def size(self) -> tuple[int, int]:
@@ -291,7 +296,7 @@ class VideoFileSource(FrameSource):
     def _image(self, frame: av.VideoFrame) -> np.ndarray:
         """``frame`` as BGR uint8 of :attr:`size`, upright."""
         # Scaled as stored, then turned.
-        width, height = self._size[::-1] if self._quarter_turns % 2 else self._size
+        width, height = self._turned(self._size)
         if (frame.width, frame.height) != self._stored_size:
             image = self._fitted(frame, (width, height))
         elif self._interpolation is None:
@@ -348,8 +353,7 @@ class VideoFileSource(FrameSource):
         """
         self._await_first_frame()
         self._size = _checked_size(size)
-        as_stored = self._size[::-1] if self._quarter_turns % 2 else self._size
-        self._interpolation = _scaling_interpolation(self._stored_size, as_stored)
+        self._interpolation = _scaling_interpolation(self._stored_size, self._turned(self._size))
         return self
 
     def close(self) -> None:
