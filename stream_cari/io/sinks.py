@@ -263,6 +263,8 @@ class VideoFileSink(_AtomicSink):
         self._pad = (self.size[0] % 2, self.size[1] % 2)
         self._first_timestamp_s: float | None = None
         self._next_pts = 0
+        self._audio_source = self._audio_in = self._audio_out = None
+        self._audio_declared = False
         try:
             self._container = av.open(str(self.temp_path), mode="w", format=self._format())
             rate = Fraction(fps).limit_denominator(1001)
@@ -272,7 +274,6 @@ class VideoFileSink(_AtomicSink):
             self._video.pix_fmt = VIDEO_PIXEL_FORMAT
             self._video.options = {"crf": VIDEO_CRF, "preset": VIDEO_PRESET, "x264-params": VIDEO_X264_PARAMS}
             self._video.codec_context.time_base = VIDEO_TIME_BASE
-            self._add_audio_stream()
         except (av.FFmpegError, OSError) as exc:
             self._discard()
             raise OutputError(f"output {path}: cannot start the video encoder ({exc})") from exc
@@ -302,6 +303,7 @@ class VideoFileSink(_AtomicSink):
         frame.pts = max(round(seconds / VIDEO_TIME_BASE), self._next_pts)
         frame.time_base = VIDEO_TIME_BASE
         self._next_pts = frame.pts + 1
+        self._declare_audio_stream()
         try:
             for packet in self._video.encode(frame):
                 self._container.mux(packet)
@@ -309,12 +311,23 @@ class VideoFileSink(_AtomicSink):
             raise OutputError(f"output {self.path}: encoding failed ({exc})") from exc
         self.frames_written += 1
 
-    def _add_audio_stream(self) -> None:
-        """Declare the output's audio stream now: FFmpeg needs every stream before the first packet."""
-        self._audio_source = self._audio_in = self._audio_out = None
+    def _declare_audio_stream(self) -> None:
+        """Declare the output's audio stream, once: FFmpeg needs every stream before the first packet.
+
+        Done at the first frame, not on opening: opening the input again for
+        its sound takes 11 ms (FFmpeg probes its streams, obama.mp4), which a
+        :class:`BackgroundSink` spends on its own thread, beside the first
+        frame's tracking, instead of before it.
+        """
+        if self._audio_declared:
+            return
+        self._audio_declared = True
         if self.audio_from is None:
             return
-        self._audio_source = av.open(str(self.audio_from))
+        try:
+            self._audio_source = av.open(str(self.audio_from))
+        except (av.FFmpegError, OSError) as exc:
+            raise OutputError(f"output {self.path}: cannot read the sound of {self.audio_from} ({exc})") from exc
         if not self._audio_source.streams.audio:
             self._audio_source.close()
             self._audio_source = None
@@ -379,6 +392,7 @@ class VideoFileSink(_AtomicSink):
             self._audio_source.close()
 
     def _finish(self) -> None:
+        self._declare_audio_stream()
         try:
             for packet in self._video.encode(None):
                 self._container.mux(packet)
