@@ -50,6 +50,17 @@ def test_audio_stream_is_copied_without_reencoding(tmp_path):
     assert read_back(second)["audio"] == ["aac"]
 
 
+def test_sound_that_cannot_be_read_is_an_output_error_naming_it_and_leaves_nothing(tmp_path):
+    # The sound's input is opened at the first frame (on a BackgroundSink's own thread).
+    gone = tmp_path / "gone.wav"
+    out = tmp_path / "out.mp4"
+    sink = VideoFileSink(out, (32, 32), 10.0, audio_from=gone)
+    with pytest.raises(OutputError, match=f"cannot read the sound of {gone}"):
+        sink.write(synthetic_frames(1, (32, 32))[0])
+    sink.abort()
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_mp3_sound_is_copied_though_its_decoder_has_another_name(tmp_path):
     # FFmpeg reads mp3 with its "mp3float" decoder; the copy is decided by the codec, not that name.
     try:
