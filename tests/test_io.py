@@ -446,6 +446,24 @@ def test_a_clock_told_of_a_restart_carries_on_however_short_the_run_before_it():
     assert [clock(stamp, 0.04) for stamp in (0.0, 0.04)] == pytest.approx([0.08, 0.12])
 
 
+@pytest.mark.parametrize("hidden", [0, 4])
+def test_a_rewound_video_gives_the_same_frames_again_and_ends_the_pass_under_way(tmp_path, hidden):
+    # With hidden frames, the keyframe the seek lands on is before the first frame shown.
+    clip = write_h264(tmp_path / "clip.mp4", synthetic_frames(20, (64, 48)), fps=25, hidden=hidden)
+    with open_source(clip) as source:
+        first = [(frame.index, frame.timestamp_s, frame.image) for frame in source]
+        source.rewind()
+        under_way = iter(source)
+        assert [next(under_way).index for _ in range(3)] == [0, 1, 2]
+        source.rewind()
+        assert list(under_way) == []
+        again = [(frame.index, frame.timestamp_s, frame.image) for frame in source]
+    assert len(first) == 20 - hidden and len(again) == len(first)
+    for (index, stamp, image), (index_again, stamp_again, image_again) in zip(first, again):
+        assert index == index_again and stamp == pytest.approx(stamp_again)
+        assert np.array_equal(image, image_again)
+
+
 def test_image_folder_source(tmp_path):
     folder = tmp_path / "imgs"
     folder.mkdir()
