@@ -3,9 +3,11 @@
 Every frame is encoded to a scratch video; the benchmark checks that every
 frame came out (none lost in file mode) and that resident memory after the
 warm-up stays flat: the growth from frame 500 to the end, in percent of the
-size at frame 500, must stay within 5 %.
+size at frame 500, must stay within 5 %. The clip is opened once and
+rewound at its end, as one long input (a camera, a long file) runs;
+``--reopen`` opens it again for each pass instead.
 
-    python -m benchmarks.soak [--frames 10000] [CLIP]
+    python -m benchmarks.soak [--frames 10000] [--reopen] [CLIP]
 """
 
 from __future__ import annotations
@@ -38,20 +40,31 @@ def resident_mib() -> float:
         return int(statm.read().split()[1]) * PAGE_BYTES / 2 ** 20
 
 
-def looped(clip: Path) -> Iterator[Frame]:
-    """The clip's frames over and over, with indices and timestamps running on."""
+def looped(clip: Path, reopen: bool = False) -> Iterator[Frame]:
+    """The clip's frames over and over, with indices and timestamps running on.
+
+    The video is opened once and rewound at its end, as one long input
+    runs; with ``reopen`` it is opened again for each pass instead.
+    """
     index, clock = count(), RestartingClock()
     while True:
         with open_source(clip) as source:
-            for frame in source:
-                yield Frame(frame.image, next(index), clock(frame.timestamp_s, 1.0 / source.fps))
-        clock.restart()
+            while True:
+                for frame in source:
+                    yield Frame(frame.image, next(index), clock(frame.timestamp_s, 1.0 / source.fps))
+                clock.restart()
+                if reopen:
+                    break
+                source.rewind()
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("clip", nargs="?", type=Path, default=REPO_ROOT / "recordings" / "astronaut.mp4")
     parser.add_argument("--frames", type=int, default=10_000)
+    parser.add_argument("--reopen", action="store_true",
+                        help="open the clip again for each pass instead of rewinding it (FFmpeg's decoding "
+                             "threads start anew each time)")
     args = parser.parse_args()
     with open_source(args.clip) as probe:
         size, fps = probe.size, probe.fps
@@ -61,7 +74,7 @@ def main() -> int:
         # As `stream-cari process` writes: the encoder on a thread of its own.
         output = Path(scratch) / "soak.mp4"
         sink = BackgroundSink(open_sink(output, size, fps))
-        for rendered in pipeline.process_stream(islice(looped(args.clip), args.frames)):
+        for rendered in pipeline.process_stream(islice(looped(args.clip, args.reopen), args.frames)):
             sink.write(rendered.image, rendered.timestamp_s)
             written += 1
             if written % SAMPLE_EVERY == 0:
@@ -72,7 +85,7 @@ def main() -> int:
             in_file = sum(1 for packet in container.demux(container.streams.video[0]) if packet.size)
     warm = [mib for frame, mib in samples if frame >= WARM_UP_FRAMES]
     growth = (warm[-1] - warm[0]) / warm[0] * 100 if len(warm) > 1 else float("nan")
-    report = {"clip": args.clip.name, "frames_in": args.frames, "frames_out": written,
+    report = {"clip": args.clip.name, "reopened_each_pass": args.reopen, "frames_in": args.frames, "frames_out": written,
               "frames_encoded": sink.frames_written, "frames_in_file": in_file, "wall_s": wall,
               "fps": written / wall, "rss_mib": samples, "growth_after_warm_up_pct": growth,
               "peak_after_warm_up_pct": (max(warm) - warm[0]) / warm[0] * 100 if warm else float("nan")}
