@@ -13,10 +13,10 @@ import av
 import numpy as np
 import pytest
 
-from media import frame_times_s, read_back, write_h264
+from media import frame_times_s, read_back, synthetic_frames, write_h264
 from stream_cari.cli import main
 from stream_cari.errors import InputError
-from stream_cari.io.sources import FrameSource
+from stream_cari.io.sources import FrameSource, open_source
 from stream_cari.live import CaptureThread, FrameSlot, run_live
 from stream_cari.types import Frame
 
@@ -190,6 +190,35 @@ def test_a_lost_camera_is_reopened_as_configured_then_the_run_ends(astronaut_cli
     assert indices == sorted(indices) and len(set(indices)) == len(indices)
     assert all(later > earlier for earlier, later in zip(stamps, stamps[1:]))
     assert slot.captured == 9
+
+
+@pytest.mark.parametrize("suffix, rewinds", [(".mp4", True), (".h264", False)])
+def test_a_looped_video_is_rewound_and_one_that_cannot_seek_is_opened_again(tmp_path, suffix, rewinds):
+    # Rewinding spares FFmpeg's decoding threads a new start each pass; raw H.264 cannot seek.
+    images = synthetic_frames(5, (64, 48))
+    clip = write_h264(tmp_path / f"clip{suffix}", images, fps=50)
+    opened = []
+
+    def reopen():
+        opened.append(open_source(clip))
+        return opened[-1]
+
+    slot = FrameSlot()
+    capture = CaptureThread(open_source(clip), slot, realtime=True, reopen=reopen, loop=True)
+    capture.start()
+    taken = []
+    while len(taken) < 13 and (item := slot.take(timeout_s=5.0)) is not None:
+        taken.append(item[0])
+    capture.stopping.set()
+    capture.join(5.0)
+    assert capture.reopened >= 2 and (opened == []) == rewinds
+    # Indices and times run on across the passes (a frame the test was too slow for is dropped).
+    for earlier, later in zip(taken, taken[1:]):
+        assert later.index > earlier.index and later.timestamp_s > earlier.timestamp_s
+    assert taken[-1].index >= 12
+    with open_source(clip) as source:
+        decoded = [frame.image for frame in source]
+    assert all(np.array_equal(frame.image, decoded[frame.index % 5]) for frame in taken)
 
 
 def test_without_retries_a_lost_camera_ends_the_run_saying_why(astronaut_clip):
