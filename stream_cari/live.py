@@ -146,7 +146,8 @@ class CaptureThread(threading.Thread):
                     source.close()
                     reason = "stopped"
                     break
-                if lost is None and self.loop:
+                # A pass that gave no frame ends the loop rather than spinning on it.
+                if lost is None and self.loop and delivered:
                     source = self._from_the_start(source)
                     self.reopened += 1
                     continue

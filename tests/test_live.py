@@ -221,6 +221,28 @@ def test_a_looped_video_is_rewound_and_one_that_cannot_seek_is_opened_again(tmp_
     assert all(np.array_equal(frame.image, decoded[frame.index % 5]) for frame in taken)
 
 
+class EmptyPass(FrameSource):
+    """A file that opens and then gives no frame (every real one that opens gives one: this stands in
+    for the input only, so the capture thread's own loop is what runs)."""
+
+    def __init__(self) -> None:
+        self.path, self.fps, self.closed = "clip.mp4", 25.0, False
+
+    def __iter__(self):
+        return iter(())
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def test_looping_an_input_that_gives_no_frame_ends_instead_of_spinning():
+    slot = FrameSlot()
+    capture = CaptureThread(EmptyPass(), slot, realtime=True, reopen=EmptyPass, loop=True)
+    capture.start()
+    capture.join(5.0)
+    assert not capture.is_alive() and slot.ended == "the input ended" and capture.reopened == 0
+
+
 def test_without_retries_a_lost_camera_ends_the_run_saying_why(astronaut_clip):
     slot = FrameSlot()
     capture = CaptureThread(UnpluggedCamera(_recording_frames(astronaut_clip, 2), OSError("device unplugged")),
