@@ -80,7 +80,7 @@ class JobReport:
         return {"input": self.input, "frames_in": self.frames_in, "frames_out": self.frames_out,
                 "frames_with_face": self.frames_with_face, "detections": self.detections,
                 "frames_in_header": self.frames_in_header, "warnings": self.warnings, "stages": stages,
-                "decode_to_output": self.latency_ms.median_p95(),
+                "decode_to_written": self.latency_ms.median_p95(),
                 "decode_to_processed": self.processed_ms.median_p95(),
                 "frame_interval": self.interval_ms.median_p95(), "wall_s": self.wall_s,
                 "fps": self.frames_in / self.wall_s if self.wall_s > 0 else 0.0}
@@ -486,7 +486,7 @@ def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
     end-to-end fps with the median and p95 time between output frames
     (``frame_interval``), each frame's latency from its decoding to its
     coming out of the pipeline (``decode_to_processed``) and to the end of its
-    encoding (``decode_to_output``), in ms and in frames of the output rate,
+    encoding (``decode_to_encoded``), in ms and in frames of the output rate,
     and the cached-vs-naive TPS ratio measured in the same run. ``first_frame``
     says how long the first frame took to decode, beside the set-up, and
     how much of it the job waited for (and counts).
@@ -505,14 +505,14 @@ def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
         _drive(source, report, _caricature_images(pipeline, report), Path(scratch) / "bench.mp4", frames, None)
         tps = tps_speed(pipeline.caricature.builder.tps)
     summary = report.summary()
-    for latency in (summary["decode_to_processed"], summary["decode_to_output"]):
+    for latency in (summary["decode_to_processed"], summary["decode_to_written"]):
         if latency and summary["fps"] > 0:
             # In frames of the measured output rate: how many frames behind the input the output runs.
             latency["median_frames"] = latency["median_ms"] * summary["fps"] / 1e3
     result = {"input": str(path), "size": list(size or source.size), "frames": report.frames_in,
               "frames_with_face": report.frames_with_face, "fps": summary["fps"],
               "frame_interval": summary["frame_interval"], "stages": summary["stages"],
-              "decode_to_processed": summary["decode_to_processed"], "decode_to_output": summary["decode_to_output"],
+              "decode_to_processed": summary["decode_to_processed"], "decode_to_encoded": summary["decode_to_written"],
               # Decoded beside the pipeline's set-up; the job counts only the wait.
               "first_frame": {"decode_ms": source.first_decode_s * 1e3, "waited_ms": source.first_frame_wait_s * 1e3},
               "tps": tps | {"vertices": int(pipeline.caricature.builder.rows.size)}}

@@ -225,7 +225,7 @@ def test_bench_reports_every_stage_and_the_tps_ratio(tmp_path, astronaut_clip, f
         assert result["stages"][stage]["median_ms"] > 0, stage
     assert result["tps"]["naive_over_cached"] > 1 and result["tps"]["max_difference_cm"] < 1e-9
     # Each frame waits behind at most the frames the pipeline works ahead on (two) and its own.
-    processed, encoded = result["decode_to_processed"], result["decode_to_output"]
+    processed, encoded = result["decode_to_processed"], result["decode_to_encoded"]
     for latency in (processed, encoded):
         assert 0 < latency["median_ms"] <= latency["p95_ms"]
         assert latency["median_frames"] == pytest.approx(latency["median_ms"] * result["fps"] / 1e3)
