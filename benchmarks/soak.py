@@ -47,15 +47,19 @@ def looped(clip: Path, reopen: bool = False) -> Iterator[Frame]:
     runs; with ``reopen`` it is opened again for each pass instead.
     """
     index, clock = count(), RestartingClock()
-    while True:
-        with open_source(clip) as source:
-            while True:
-                for frame in source:
-                    yield Frame(frame.image, next(index), clock(frame.timestamp_s, 1.0 / source.fps))
-                clock.restart()
-                if reopen:
-                    break
+    source = open_source(clip)
+    try:
+        while True:
+            for frame in source:
+                yield Frame(frame.image, next(index), clock(frame.timestamp_s, 1.0 / source.fps))
+            clock.restart()
+            if reopen:
+                source.close()
+                source = open_source(clip)
+            else:
                 source.rewind()
+    finally:
+        source.close()
 
 
 def main() -> int:
@@ -85,8 +89,8 @@ def main() -> int:
             in_file = sum(1 for packet in container.demux(container.streams.video[0]) if packet.size)
     warm = [mib for frame, mib in samples if frame >= WARM_UP_FRAMES]
     growth = (warm[-1] - warm[0]) / warm[0] * 100 if len(warm) > 1 else float("nan")
-    report = {"clip": args.clip.name, "reopened_each_pass": args.reopen, "frames_in": args.frames, "frames_out": written,
-              "frames_encoded": sink.frames_written, "frames_in_file": in_file, "wall_s": wall,
+    report = {"clip": args.clip.name, "reopened_each_pass": args.reopen, "frames_in": args.frames,
+              "frames_out": written, "frames_encoded": sink.frames_written, "frames_in_file": in_file, "wall_s": wall,
               "fps": written / wall, "rss_mib": samples, "growth_after_warm_up_pct": growth,
               "peak_after_warm_up_pct": (max(warm) - warm[0]) / warm[0] * 100 if warm else float("nan")}
     print(f"{args.frames} frames in, {written} out, {sink.frames_written} encoded, {in_file} in the file, "
