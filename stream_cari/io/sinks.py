@@ -261,6 +261,9 @@ class VideoFileSink(_AtomicSink):
         self.audio_from = audio_from
         self.sound_ends_with_picture = sound_ends_with_picture
         self._pad = (self.size[0] % 2, self.size[1] % 2)
+        # Every frame is converted into this one buffer: PyAV copies it into the frame it hands the
+        # encoder, so it is free again once write() returns.
+        self._yuv = np.empty(((self.size[1] + self._pad[1]) * 3 // 2, self.size[0] + self._pad[0]), np.uint8)
         self._first_timestamp_s: float | None = None
         self._next_pts = 0
         self._audio_source = self._audio_in = self._audio_out = None
@@ -299,7 +302,8 @@ class VideoFileSink(_AtomicSink):
         if any(self._pad):
             image = cv2.copyMakeBorder(image, 0, self._pad[1], 0, self._pad[0], cv2.BORDER_REPLICATE)
         # OpenCV's BT.601 conversion is about a millisecond faster per 640×480 frame than swscale's.
-        frame = av.VideoFrame.from_ndarray(cv2.cvtColor(image, cv2.COLOR_BGR2YUV_I420), format=VIDEO_PIXEL_FORMAT)
+        cv2.cvtColor(image, cv2.COLOR_BGR2YUV_I420, dst=self._yuv)
+        frame = av.VideoFrame.from_ndarray(self._yuv, format=VIDEO_PIXEL_FORMAT)
         frame.pts = max(round(seconds / VIDEO_TIME_BASE), self._next_pts)
         frame.time_base = VIDEO_TIME_BASE
         self._next_pts = frame.pts + 1
