@@ -142,19 +142,17 @@ class CaptureThread(threading.Thread):
         try:
             while source is not None:
                 delivered, lost = self._deliver(source)
-                if self.stopping.is_set():
-                    source.close()
-                    reason = "stopped"
-                    break
                 # A pass that gave no frame ends the loop rather than spinning on it.
-                if lost is None and self.loop and delivered:
+                if self.loop and lost is None and delivered and not self.stopping.is_set():
                     source = self._from_the_start(source)
                     self.reopened += 1
                     continue
-                if lost is None:
-                    source.close()
-                    break
                 source.close()
+                if self.stopping.is_set():
+                    reason = "stopped"
+                    break
+                if lost is None:
+                    break
                 # Retries count from the last frame that came through.
                 retries_used = 0 if delivered else retries_used
                 source, retries_used, reason = self._retry(lost, retries_used)
