@@ -14,7 +14,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import PIL.Image
-import trimesh
 
 from stream_cari.errors import OutputError
 from stream_cari.io.sinks import write_file_atomic
@@ -84,6 +83,10 @@ def write_mesh(path: Path, vertices_cm: np.ndarray, triangles: np.ndarray, trian
             write_file_atomic(path.with_name(library), material.encode())
         payload = obj_text(vertices_m, uvs, triangles, triangle_uvs, library).encode()
     else:
+        # Imported here, for the one output that needs it: importing trimesh took 0.17 s of
+        # every command's start-up (0.77 s of imports against 0.60 without it).
+        import trimesh
+
         vertex_ids, uv_ids, faces = split_seams(triangles, triangle_uvs)
         image = None if picture is None else PIL.Image.fromarray(picture)
         mesh = trimesh.Trimesh(vertices_m[vertex_ids], faces, process=False,
