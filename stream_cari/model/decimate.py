@@ -31,6 +31,8 @@ import math
 
 import numpy as np
 
+from stream_cari.model.geometry import mesh_edges
+
 #: Triangles thinner than this (twice the area over the squared longest edge) are not made.
 MIN_SHAPE = 1e-3
 
@@ -60,10 +62,9 @@ def _uv_area(a, b, c):
 
 def border_vertices(triangles: np.ndarray, vertex_count: int) -> np.ndarray:
     """Vertices on an open edge (used by one triangle only); shape (V,), bool."""
-    edges = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
-    unique, counts = np.unique(edges, axis=0, return_counts=True)
+    edges, counts = mesh_edges(triangles, vertex_count)
     border = np.zeros(vertex_count, bool)
-    border[unique[counts == 1].reshape(-1)] = True
+    border[edges[counts == 1].reshape(-1)] = True
     return border
 
 

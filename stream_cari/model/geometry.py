@@ -1,4 +1,4 @@
-"""Mesh geometry the renderer needs: vertex normals per frame, distances to a part's border.
+"""Mesh geometry the renderer needs: vertex normals per frame, distances to a part's border, edges.
 
 Pure numpy/scipy.
 """
@@ -10,6 +10,32 @@ from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 from stream_cari.model.face_model import FaceModel
+
+
+def mesh_edges(triangles: np.ndarray, vertex_count: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each undirected edge of ``triangles`` once, and how many of them share it.
+
+    Parameters
+    ----------
+    triangles : ndarray, shape (F, 3), int
+    vertex_count : int
+        More than the largest vertex id.
+
+    Returns
+    -------
+    edges : ndarray, shape (E, 2), int64
+        Smaller vertex id first, sorted by it and then by the other (as
+        ``np.unique(..., axis=0)`` sorts rows).
+    counts : ndarray, shape (E,), int64
+        Triangles on each edge: 1 on an open border.
+    """
+    corners = np.asarray(triangles, np.int64)
+    following = np.roll(corners, -1, axis=1)
+    # One integer per edge: sorting integers takes the ICT model's 32,716 triangles 3.9 ms, where
+    # np.unique over rows took 74 (twice at each start-up).
+    keys, counts = np.unique(np.minimum(corners, following) * vertex_count + np.maximum(corners, following),
+                             return_counts=True)
+    return np.column_stack(np.divmod(keys, vertex_count)), counts
 
 
 class VertexNormals:
@@ -81,8 +107,7 @@ def border_distance(model: FaceModel, triangles: np.ndarray) -> np.ndarray:
         0 on the border, growing inwards along the edges of the neutral mesh;
         ``inf`` for vertices the subset does not reach.
     """
-    edges = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
-    unique, counts = np.unique(edges, axis=0, return_counts=True)
+    unique, counts = mesh_edges(triangles, model.vertex_count)
     lengths = np.linalg.norm(model.neutral[unique[:, 0]] - model.neutral[unique[:, 1]], axis=1)
     shape = (model.vertex_count,) * 2
     open_edges = counts == 1
@@ -171,9 +196,7 @@ def live_region(model: FaceModel, inner_vertices: np.ndarray) -> np.ndarray:
     for part in ("mouth_socket", "eyeball_left", "eyeball_right"):
         start, stop = model.part_ranges[part]
         inside[start:stop] = True
-    edges = np.sort(np.concatenate([model.triangles[:, [0, 1]], model.triangles[:, [1, 2]],
-                                    model.triangles[:, [2, 0]]]), axis=1)
-    edges = np.unique(edges, axis=0)
+    edges, _ = mesh_edges(model.triangles, model.vertex_count)
     lengths = np.linalg.norm(model.neutral[edges[:, 0]] - model.neutral[edges[:, 1]], axis=1)
     graph = coo_matrix((lengths, tuple(edges.T)), shape=(model.vertex_count,) * 2).tocsr()
     distance = dijkstra(graph, directed=False, indices=np.flatnonzero(inside), min_only=True,
