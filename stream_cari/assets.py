@@ -9,7 +9,7 @@
   when set, else ``../shared/assets`` beside the repository, else the user
   cache folder (where :func:`download_face_model` puts it). Parsed once, it is
   cached as a compact ``.npz`` in the user cache folder, keyed by the source
-  files' content hashes.
+  files' content hashes (themselves kept by the files' sizes and times).
 * The decimated triangulation the renderer draws (seconds to build) is cached
   there too, keyed by the model, atlas and labels it is built from.
 """
@@ -23,12 +23,15 @@ import io
 import json
 import logging
 import os
+import re
 import shutil
 import tempfile
+import time
 import urllib.error
 import urllib.request
 import zipfile
 from pathlib import Path
+from typing import IO, Callable
 
 import numpy as np
 
@@ -58,6 +61,8 @@ ICT_IDENTITY_COUNT = 100
 
 #: Bumped whenever the cached arrays change meaning, so old caches are ignored.
 CACHE_FORMAT = 1
+#: Seconds a face-model file must be old before its content key is kept by its time (see _content_key).
+KEY_SETTLE_S = 2.0
 #: The same for the drawn mesh: bumped whenever :mod:`stream_cari.model.decimate` changes its result.
 DRAWN_MESH_FORMAT = 3
 
@@ -177,12 +182,39 @@ def _source_files(folder: Path) -> tuple[Path, Path, list[Path], list[Path], lis
 
 
 def _content_key(paths: list[Path]) -> str:
+    """The face-model cache's key: a digest of the cache format and the files' names and contents.
+
+    Reading the ICT model's 116 MB to hash it took 0.19 s of every start-up,
+    so the key is also kept in the cache folder, in a file named by the
+    files' sizes, modification times and inodes: while those stay, the files
+    are only looked at. A file written anew has a new modification time, so
+    another name, and is hashed again. Not kept while a file is younger than
+    ``KEY_SETTLE_S``: written again within the clock's tick, at the same size,
+    it would keep its time.
+    """
+    infos = [path.stat() for path in paths]
+    listing = [(path.name, info.st_size, info.st_mtime_ns, info.st_ino) for path, info in zip(paths, infos)]
+    listed = hashlib.blake2b(f"format {CACHE_FORMAT} {listing}".encode(), digest_size=16)
+    known_path = cache_dir() / f"ict-face-model-sources-{listed.hexdigest()}.key"
+    try:
+        known = known_path.read_text(encoding="ascii").strip()
+    except (OSError, UnicodeDecodeError):
+        known = ""
+    if re.fullmatch(r"[0-9a-f]{32}", known):
+        return known
     digest = hashlib.blake2b(f"format {CACHE_FORMAT}".encode(), digest_size=16)
     for path in paths:
         with open(path, "rb") as handle:
             digest.update(path.name.encode())
             digest.update(hashlib.file_digest(handle, "blake2b").digest())
-    return digest.hexdigest()
+    key = digest.hexdigest()
+    if time.time() - max(info.st_mtime for info in infos) < KEY_SETTLE_S:
+        return key
+    try:
+        _write_atomically(known_path, lambda handle: handle.write(key.encode("ascii")))
+    except OSError as exc:
+        log.debug("could not keep the face model's key in %s: %s", known_path.parent, exc)
+    return key
 
 
 #: What the face-model cache holds.
@@ -215,11 +247,16 @@ def _build_face_model(index: Path, neutral_path: Path, identities: list[Path],
     }
 
 
-def _atomic_savez(path: Path, arrays: dict) -> None:
+def _write_atomically(path: Path, write: Callable[[IO[bytes]], object]) -> None:
+    """``write`` into a temporary file beside ``path``, then renamed to it: a cache is whole or absent."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".npz.part", delete=False) as tmp:
-        np.savez(tmp, **arrays)
+    with tempfile.NamedTemporaryFile(dir=path.parent, suffix=path.suffix + ".part", delete=False) as tmp:
+        write(tmp)
     os.replace(tmp.name, path)
+
+
+def _atomic_savez(path: Path, arrays: dict) -> None:
+    _write_atomically(path, lambda handle: np.savez(handle, **arrays))
 
 
 def _read_cache(path: Path, names: tuple[str, ...]) -> dict | None:

@@ -1,4 +1,6 @@
 import gzip
+import os
+import time
 
 import numpy as np
 import pytest
@@ -104,3 +106,35 @@ def test_a_damaged_cache_is_built_again(face_model_available, tmp_path, monkeypa
     assert "damaged cache" in caplog.text
     np.testing.assert_array_equal(again.neutral, first.neutral)
     assert cached.stat().st_size > 0 and assets._read_cache(cached, assets.FACE_MODEL_ARRAYS) is not None
+
+
+def test_cache_key_follows_the_files_contents_and_is_kept_by_their_times(tmp_path, monkeypatch):
+    monkeypatch.setenv("STREAM_CARI_CACHE", str(tmp_path / "cache"))
+    hashed = []
+    real_digest = assets.hashlib.file_digest
+    monkeypatch.setattr(assets.hashlib, "file_digest", lambda handle, name: hashed.append(handle.name) or
+                        real_digest(handle, name))
+    an_hour_ago = time.time() - 3600
+    first, second = tmp_path / "a", tmp_path / "b"
+    for folder in (first, second):
+        folder.mkdir()
+        (folder / "neutral.obj").write_text(TINY_OBJ)
+        (folder / "index.json").write_text("{}")
+        for path in folder.iterdir():
+            os.utime(path, (an_hour_ago, an_hour_ago))
+    files, copies = sorted(first.iterdir()), sorted(second.iterdir())
+    key = assets._content_key(files)
+    assert len(hashed) == 2
+    # Files unchanged: the kept key, without reading them again.
+    assert assets._content_key(files) == key and len(hashed) == 2
+    # The same contents elsewhere (other inodes): hashed, and the same key.
+    assert assets._content_key(copies) == key and len(hashed) == 4
+    # Written again at the same size: another key, and one not kept while the file is new.
+    (first / "neutral.obj").write_text(TINY_OBJ.replace("v 2 0 0", "v 3 0 0"))
+    changed = assets._content_key(files)
+    assert changed != key and len(hashed) == 6
+    assert assets._content_key(files) == changed and len(hashed) == 8
+    # A kept key that is not one (a damaged file) is worked out again.
+    for kept in (tmp_path / "cache").glob("*.key"):
+        kept.write_bytes(b"\xff not a key")
+    assert assets._content_key(copies) == key and len(hashed) == 10
