@@ -186,14 +186,14 @@ def _content_key(paths: list[Path]) -> str:
 
     Reading the ICT model's 116 MB to hash it took 0.19 s of every start-up,
     so the key is also kept in the cache folder, in a file named by the
-    files' sizes, modification times and inodes: while those stay, the files
-    are only looked at. A file written anew has a new modification time, so
-    another name, and is hashed again. Not kept while a file is younger than
-    ``KEY_SETTLE_S``: written again within the clock's tick, at the same size,
-    it would keep its time.
+    files' sizes, modification times, devices and inodes: while those stay,
+    the files are only looked at. A file written anew has a new modification
+    time, so another name, and is hashed again. Not kept while a file is
+    younger than ``KEY_SETTLE_S``: written again within the clock's tick, at
+    the same size, it would keep its time.
     """
     infos = [path.stat() for path in paths]
-    listing = [(path.name, info.st_size, info.st_mtime_ns, info.st_ino) for path, info in zip(paths, infos)]
+    listing = [(path.name, info.st_size, info.st_mtime_ns, info.st_dev, info.st_ino) for path, info in zip(paths, infos)]
     listed = hashlib.blake2b(f"format {CACHE_FORMAT} {listing}".encode(), digest_size=16)
     known_path = cache_dir() / f"ict-face-model-sources-{listed.hexdigest()}.key"
     try:
