@@ -114,11 +114,10 @@ def build_atlas(model: FaceModel, scale: float = 1.0) -> Atlas:
     packed[in_right] = _into_tile(corners_uv[in_right], EYE_RIGHT_TILE)
     # Corners at the same place (to 1e-7) share an atlas coordinate. Keyed by one integer a corner,
     # in the order np.unique gives rows: the atlas takes 20 ms where np.unique over rows made it 85,
-    # at each start-up.
-    rounded = packed.round(7)
+    # at each start-up. (packed.round(7) is steps / 1e7.)
     steps = np.rint(packed * 1e7).astype(np.int64)
     v_steps = steps[:, 1] - steps[:, 1].min()
     _, first, inverse = np.unique(steps[:, 0] * (v_steps.max() + 1) + v_steps, return_index=True, return_inverse=True)
     size = (round(ATLAS_WIDTH * scale), round(ATLAS_HEIGHT * scale))
-    return Atlas(uvs=rounded[first].astype(np.float32), triangle_uvs=inverse.reshape(-1, 3).astype(np.int32),
+    return Atlas(uvs=(steps[first] / 1e7).astype(np.float32), triangle_uvs=inverse.reshape(-1, 3).astype(np.int32),
                  size=size)
