@@ -199,7 +199,9 @@ def build_parser() -> argparse.ArgumentParser:
     live = commands.add_parser("live", help="process a camera, or a file paced like one, as frames arrive")
     live.add_argument("--camera", type=_non_negative_int, metavar="N", help="camera N (default 0 without --input)")
     live.add_argument("--input", type=Path, metavar="FILE", help="a video file instead of a camera")
-    live.add_argument("--realtime", action="store_true", help="deliver the file's frames at its own frame rate")
+    live.add_argument("--realtime", action="store_true",
+                      help="deliver the file's frames at its own frame rate, as a camera (default: each frame "
+                           "once the last was processed, none dropped)")
     live.add_argument("-o", "--output", type=Path, metavar="RECORD.mp4", help="record the processed frames")
     live.add_argument("--virtual-cam", nargs="?", const="", metavar="DEVICE",
                       help="show the output as a webcam (pip install 'stream-cari[virtualcam]'); optional device")

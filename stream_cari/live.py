@@ -2,7 +2,8 @@
 
 A capture thread reads the source into a one-frame slot: the newest frame
 wins and any frame replaced before it was taken is counted as dropped, so
-processing never falls behind the camera and capture never waits for it. The
+processing never falls behind the camera and capture never waits for it. A
+file not paced like a camera waits instead: every frame is processed. The
 main loop takes the newest frame, runs it through the :class:`Pipeline`, and
 records the time from capture to finished output. An exception inside one
 frame is logged with its traceback and counted, and the loop goes on; a
@@ -41,6 +42,8 @@ TAKE_TIMEOUT_S = 0.5
 JOIN_TIMEOUT_S = 5.0
 #: Default pause between attempts to reopen a lost input.
 RETRY_DELAY_S = 1.0
+#: How often a capture waiting for its last frame to be taken looks whether it should stop.
+HAND_OVER_POLL_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -69,13 +72,26 @@ class FrameSlot:
             if self._item is not None:
                 self.dropped += 1
             self._item = (frame, captured_at)
-            self._condition.notify()
+            self._condition.notify_all()
+
+    def put_when_taken(self, frame: Frame, captured_at: float, stopping: threading.Event) -> bool:
+        """Offer ``frame`` once the last one was taken, so none is dropped; False (and ``frame`` not
+        offered) if ``stopping`` was set first (looked at every ``HAND_OVER_POLL_S``)."""
+        with self._condition:
+            while self._item is not None:
+                if stopping.is_set():
+                    return False
+                self._condition.wait(HAND_OVER_POLL_S)
+            self.captured += 1
+            self._item = (frame, captured_at)
+            self._condition.notify_all()
+            return True
 
     def end(self, reason: str) -> None:
         """No more frames will come; ``reason`` says why."""
         with self._condition:
             self.ended = reason
-            self._condition.notify()
+            self._condition.notify_all()
 
     def waiting(self) -> bool:
         """Whether a frame (or the end of capture) is there for :meth:`take` to return at once."""
@@ -92,6 +108,8 @@ class FrameSlot:
                     return None
                 self._condition.wait(timeout_s)
             item, self._item = self._item, None
+            # A capture waiting to hand over the next frame (put_when_taken) may go on.
+            self._condition.notify_all()
             return item
 
 
@@ -118,14 +136,18 @@ class CaptureThread(threading.Thread):
         file that stops decoding), reopen it up to this many times in a row,
         ``retry_delay_s`` apart, before ending the run.
     retry_delay_s : float
+    every_frame : bool
+        Hand each frame over only once the last one was taken, so none is
+        dropped: a file not paced like a camera goes as fast as it is
+        processed, rather than decoding frames only to drop them.
     """
 
     def __init__(self, source, slot: FrameSlot, realtime: bool, reopen=None, loop: bool = False,
-                 retries: int = 0, retry_delay_s: float = RETRY_DELAY_S) -> None:
+                 retries: int = 0, retry_delay_s: float = RETRY_DELAY_S, every_frame: bool = False) -> None:
         super().__init__(name="stream-cari-capture", daemon=True)
         if (loop or retries) and reopen is None:
             raise ValueError("reopen is needed to loop or retry")
-        self.source, self.slot, self.realtime = source, slot, realtime
+        self.source, self.slot, self.realtime, self.every_frame = source, slot, realtime, every_frame
         self.reopen, self.loop, self.retries, self.retry_delay_s = reopen, loop, retries, retry_delay_s
         self.stopping = threading.Event()
         #: Times the input was started over (rewound or opened again), to loop or after a loss.
@@ -207,7 +229,11 @@ class CaptureThread(threading.Thread):
                     delay = self._clock_start + timestamp - time.perf_counter()
                     if delay > 0:
                         time.sleep(delay)
-                self.slot.put(Frame(frame.image, self._next_index, timestamp), time.perf_counter())
+                captured = Frame(frame.image, self._next_index, timestamp)
+                if not self.every_frame:
+                    self.slot.put(captured, time.perf_counter())
+                elif not self.slot.put_when_taken(captured, time.perf_counter(), self.stopping):
+                    return delivered, None
                 self._next_index += 1
                 delivered += 1
         except Exception as exc:  # the device vanished or the file broke: end or retry, outputs stay valid
@@ -262,7 +288,9 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
     input_path, camera
         The source (see :func:`stream_cari.io.sources.open_source`).
     realtime : bool
-        Deliver a file's frames at their own rate, as a camera would.
+        Deliver a file's frames at their own rate, as a camera would; without
+        it, each frame as soon as the last one was taken: every frame is
+        processed, as fast as the pipeline goes.
     record_path : Path, optional
         Record the processed frames (audio not included: frames may be dropped).
     virtual_camera : VirtualCamera, optional
@@ -321,7 +349,7 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
         announce(f"control panel: {server.url}")
     slot = FrameSlot()
     capture = CaptureThread(source, slot, realtime, reopen, loop=loop, retries=retries,
-                            retry_delay_s=retry_delay_s)
+                            retry_delay_s=retry_delay_s, every_frame=camera is None and not realtime)
     sink = webcam = None
     applied_version = controls.version
     started = time.perf_counter()

@@ -94,6 +94,28 @@ def test_realtime_file_run_counts_add_up_and_the_recording_is_valid(tmp_path, as
     assert read_back(record)["frames"] == 40
 
 
+def test_a_file_not_paced_like_a_camera_has_every_frame_processed(astronaut_clip, face_model_available):
+    # Without --realtime a file is no camera: each frame waits until the last one was taken.
+    report = run_live(astronaut_clip)
+    assert report.frames_processed == report.frames_captured == len(frame_times_s(astronaut_clip))
+    assert report.frames_dropped == 0 and report.ended_because == "the input ended"
+
+
+def test_a_capture_waiting_to_hand_over_a_frame_drops_none_and_stops_when_asked(astronaut_clip):
+    slot = FrameSlot()
+    capture = CaptureThread(open_source(astronaut_clip), slot, realtime=False, every_frame=True)
+    capture.start()
+    assert slot.take(timeout_s=5.0) is not None
+    deadline = time.monotonic() + 5.0
+    while slot.captured < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.2)  # long enough to decode many more frames: the third waits for the second's taking
+    assert slot.captured == 2 and slot.dropped == 0
+    capture.stopping.set()
+    capture.join(2.0)
+    assert not capture.is_alive() and slot.ended == "stopped"
+
+
 def test_an_exception_inside_a_frame_is_counted_and_the_loop_goes_on(monkeypatch, astronaut_clip, caplog, tmp_path,
                                                                        face_model_available):
     from stream_cari.pipeline import Pipeline
