@@ -50,8 +50,9 @@ class JobReport:
     frames_in_header: int = 0
     warnings: list[str] = field(default_factory=list)
     stage_ms: dict[str, Timings] = field(default_factory=lambda: defaultdict(Timings))
-    #: Per frame, from the end of its decoding to the end of its encoding (the pipeline works ahead), or
-    #: to its hand-over when nothing is encoded.
+    #: Per frame, from the end of its decoding to the end of its write into the encoder (the pipeline
+    #: works ahead; x264 finishes it on its own threads later), or to its hand-over when nothing is
+    #: encoded.
     latency_ms: Timings = field(default_factory=Timings)
     #: Per frame, from the end of its decoding to its coming out of the pipeline (into the encoder's
     #: queue): what a camera's frame waits before a virtual camera could show it.
@@ -486,7 +487,7 @@ def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
     end-to-end fps with the median and p95 time between output frames
     (``frame_interval``), each frame's latency from its decoding to its
     coming out of the pipeline (``decode_to_processed``) and to the end of its
-    encoding (``decode_to_encoded``), in ms and in frames of the output rate,
+    write into the encoder (``decode_to_encoded``), in ms and in frames of the output rate,
     and the cached-vs-naive TPS ratio measured in the same run. ``first_frame``
     says how long the first frame took to decode, beside the set-up, and
     how much of it the job waited for (and counts).
