@@ -337,6 +337,10 @@ def _run_live(args: argparse.Namespace) -> int:
     webcam = None
     if args.virtual_cam is not None:
         webcam = VirtualCamera(device=args.virtual_cam or None, size=args.vc_size, fps=args.vc_fps or None)
+    if args.input is not None and not args.realtime and (webcam is not None or args.preview is not None):
+        # Shown to others, a file would play as fast as it is processed: a fast-forward.
+        print(f"warning: {args.input}: without --realtime its frames go out as fast as they are processed; "
+              f"add --realtime to play it at its own rate", file=sys.stderr)
     with _signals_stop_the_run() as stop:
         report = run_live(args.input, camera, realtime=args.realtime, record_path=args.output,
                           virtual_camera=webcam, preview=args.preview, config=_pipeline_config(args),

@@ -101,6 +101,14 @@ def test_a_file_not_paced_like_a_camera_has_every_frame_processed(astronaut_clip
     assert report.frames_dropped == 0 and report.ended_because == "the input ended"
 
 
+def test_a_file_shown_to_others_without_realtime_is_warned_of(astronaut_clip, face_model_available, capsys):
+    assert main(["live", "--input", str(astronaut_clip), "--preview", "127.0.0.1:0", "--max-frames", "2"]) == 0
+    assert "add --realtime to play it at its own rate" in capsys.readouterr().err
+    assert main(["live", "--input", str(astronaut_clip), "--realtime", "--preview", "127.0.0.1:0",
+                 "--max-frames", "2"]) == 0
+    assert "--realtime" not in capsys.readouterr().err
+
+
 def test_a_capture_waiting_to_hand_over_a_frame_drops_none_and_stops_when_asked(astronaut_clip):
     slot = FrameSlot()
     capture = CaptureThread(open_source(astronaut_clip), slot, realtime=False, every_frame=True)
