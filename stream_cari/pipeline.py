@@ -26,6 +26,7 @@ from stream_cari.config import FitConfig, RenderConfig, SmoothingConfig, Trackin
 from stream_cari.fitting.camera import Pose, nearest_rotation, rotation_from_euler
 from stream_cari.fitting.morphable import FitResult, MorphableFitter
 from stream_cari.fitting.smoothing import OneEuroFilter, PoseExpressionSmoother
+from stream_cari.heap import HeapTrimmer
 from stream_cari.io.sources import load_colour_image, resize_image
 from stream_cari.model.atlas import build_atlas
 from stream_cari.model.face_model import FaceModel
@@ -584,6 +585,7 @@ class Pipeline:
         self.caricature = CaricatureStage(self.fit.sparse_model, DenseFaceBuilder(model, rows=self._render.mesh_rows),
                                           config.fit.dense_source, config.caricature)
         self._track_id: int | None = None
+        self._heap = HeapTrimmer()
         #: The latest frame's face and fit, for callers that want more than pixels (with
         #: :meth:`process_stream` "latest" is the frame being tracked, ahead of the output);
         #: :attr:`last_caricature` is its mesh.
@@ -720,6 +722,8 @@ class Pipeline:
 
     def _front(self, frame: Frame) -> DrawJob:
         """Landmarks, fit and meshes for one frame: everything before the GL side."""
+        # Before the frame's work: a long run's heap gives its free pages back now and then.
+        self._heap.frame_done()
         result = self.landmarks(frame)
         timings = self.landmarks.timings(result)
         fit = self.fit(result.face, timestamp_s=frame.timestamp_s)

@@ -36,7 +36,7 @@ def test_layering(path):
     if "moderngl" in imported:
         assert relative.parts[0] == "render", f"{relative} imports moderngl"
     if "ctypes" in imported:
-        assert relative.parts[0] == "render", f"{relative} calls C (GL) directly"
+        assert relative.parts[0] == "render" or relative == Path("heap.py"), f"{relative} calls C directly"
     if "av" in imported:
         assert relative.parts[0] == "io", f"{relative} imports av"
 
