@@ -47,8 +47,6 @@ class HeapTrimmer:
     ----------
     trims : int
         Trims made so far.
-    available : bool
-        Whether the C library can trim at all (glibc).
     """
 
     def __init__(self, every_frames: int = TRIM_EVERY_FRAMES) -> None:
@@ -56,9 +54,13 @@ class HeapTrimmer:
             raise ValueError(f"every_frames must be >= 1, got {every_frames}")
         self.every_frames = every_frames
         self._trim = _find_malloc_trim()
-        self.available = self._trim is not None
         self.trims = 0
         self._frames = 0
+
+    @property
+    def available(self) -> bool:
+        """Whether the C library can trim at all (glibc)."""
+        return self._trim is not None
 
     def frame_done(self) -> None:
         """Count one frame; trim when ``every_frames`` have passed since the last trim."""

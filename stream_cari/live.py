@@ -68,11 +68,7 @@ class FrameSlot:
     def put(self, frame: Frame, captured_at: float) -> None:
         """Offer the newest frame; one not yet taken is replaced and counted as dropped."""
         with self._condition:
-            self.captured += 1
-            if self._item is not None:
-                self.dropped += 1
-            self._item = (frame, captured_at)
-            self._condition.notify_all()
+            self._place(frame, captured_at)
 
     def put_when_taken(self, frame: Frame, captured_at: float, stopping: threading.Event) -> bool:
         """Offer ``frame`` once the last one was taken, so none is dropped; False (and ``frame`` not
@@ -82,10 +78,16 @@ class FrameSlot:
                 if stopping.is_set():
                     return False
                 self._condition.wait(HAND_OVER_POLL_S)
-            self.captured += 1
-            self._item = (frame, captured_at)
-            self._condition.notify_all()
+            self._place(frame, captured_at)
             return True
+
+    def _place(self, frame: Frame, captured_at: float) -> None:
+        """Into the slot, the condition held: a frame not yet taken is replaced and counted as dropped."""
+        self.captured += 1
+        if self._item is not None:
+            self.dropped += 1
+        self._item = (frame, captured_at)
+        self._condition.notify_all()
 
     def end(self, reason: str) -> None:
         """No more frames will come; ``reason`` says why."""
