@@ -294,7 +294,9 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
         it, each frame as soon as the last one was taken: every frame is
         processed, as fast as the pipeline goes.
     record_path : Path, optional
-        Record the processed frames (audio not included: frames may be dropped).
+        Record the processed frames, each at its time (a dropped one leaves a
+        gap), with a file's sound up to the last frame; a looped file's is
+        left out (its sound would stop after the first pass).
     virtual_camera : VirtualCamera, optional
         Send the frames to a virtual webcam as well.
     preview : (host, port), optional
@@ -363,8 +365,10 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
                 webcam = VirtualCameraSink(virtual_camera.size or source.size, virtual_camera.fps or source.fps,
                                            virtual_camera.device)
             if record_path is not None:
-                sink = BackgroundSink(open_sink(record_path, source.size, source.fps,
-                                                single_frame=source.is_still and not loop))
+                sound = source.audio_path if camera is None and not loop else None
+                sink = BackgroundSink(open_sink(record_path, source.size, source.fps, audio_from=sound,
+                                                single_frame=source.is_still and not loop,
+                                                sound_ends_with_picture=True))
             capture.start()
             captured_at: deque[tuple[int, float]] = deque()
             taken = failed = 0

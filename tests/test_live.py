@@ -124,6 +124,21 @@ def test_a_capture_waiting_to_hand_over_a_frame_drops_none_and_stops_when_asked(
     assert not capture.is_alive() and slot.ended == "stopped"
 
 
+def test_a_recording_of_a_file_keeps_its_sound_up_to_the_last_frame_unless_looped(tmp_path, astronaut_clip,
+                                                                                   face_model_available):
+    record = tmp_path / "with_sound.mp4"
+    run_live(astronaut_clip, realtime=True, max_frames=30, record_path=record)
+    assert read_back(record)["audio"] == ["aac"] and read_back(astronaut_clip)["audio"] == ["aac"]
+    with av.open(str(record)) as container:
+        sound = [packet for packet in container.demux(audio=0) if packet.pts is not None]
+        sound_end_s = float((sound[-1].pts + sound[-1].duration) * sound[-1].time_base)
+    pictures_end_s = frame_times_s(record)[-1] + 1 / 30
+    assert abs(sound_end_s - pictures_end_s) < 0.1
+    looped = tmp_path / "looped.mp4"
+    run_live(astronaut_clip, loop=True, max_frames=160, record_path=looped)
+    assert read_back(looped)["audio"] == []
+
+
 def test_an_exception_inside_a_frame_is_counted_and_the_loop_goes_on(monkeypatch, astronaut_clip, caplog, tmp_path,
                                                                        face_model_available):
     from stream_cari.pipeline import Pipeline
