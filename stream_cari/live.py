@@ -295,8 +295,8 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
         processed, as fast as the pipeline goes.
     record_path : Path, optional
         Record the processed frames, each at its time (a dropped one leaves a
-        gap), with a file's sound up to the last frame; a looped file's is
-        left out (its sound would stop after the first pass).
+        gap), with a file's sound up to the last frame; left out where the
+        file may start over (``loop``, ``retries``), which its sound would not.
     virtual_camera : VirtualCamera, optional
         Send the frames to a virtual webcam as well.
     preview : (host, port), optional
@@ -365,7 +365,8 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
                 webcam = VirtualCameraSink(virtual_camera.size or source.size, virtual_camera.fps or source.fps,
                                            virtual_camera.device)
             if record_path is not None:
-                sound = source.audio_path if camera is None and not loop else None
+                # A file that may start over (looped, or retried after a loss) would outrun its sound.
+                sound = None if loop or retries else source.audio_path
                 sink = BackgroundSink(open_sink(record_path, source.size, source.fps, audio_from=sound,
                                                 single_frame=source.is_still and not loop,
                                                 sound_ends_with_picture=True))
