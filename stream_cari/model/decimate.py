@@ -170,9 +170,9 @@ def decimate(vertices: np.ndarray, triangles: np.ndarray, target_count: int, loc
         for cost, u, v in zip(costs.tolist(), sources.tolist(), targets.tolist()):
             heapq.heappush(heap, (cost, u, v, version[u], version[v]))
 
-    edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
-    edges = np.unique(np.concatenate([edges, edges[:, ::-1]]), axis=0)
-    push(edges[:, 0], edges[:, 1])
+    # Each edge both ways; the heap orders its entries whole, so the order they are pushed in is free.
+    edges, _ = mesh_edges(triangles, vertex_count)
+    push(np.concatenate([edges[:, 0], edges[:, 1]]), np.concatenate([edges[:, 1], edges[:, 0]]))
 
     def neighbours(vertex: int) -> set[int]:
         found = set()
