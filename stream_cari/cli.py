@@ -349,8 +349,10 @@ def _run_live(args: argparse.Namespace) -> int:
     summary = report.summary()
     if args.report is not None:
         write_json_atomic(args.report, summary)
-    latency = summary["capture_to_output"]
+    latency, recorded = summary["capture_to_output"], summary["capture_to_recorded"]
     latency_text = f", capture to output {latency['median_ms']:.0f} ms median" if latency else ""
+    if recorded:
+        latency_text += f" (to the recording's encoder {recorded['median_ms']:.0f} ms)"
     print(f"{report.input}: {report.frames_captured} captured, {report.frames_processed} processed, "
           f"{report.frames_dropped} dropped, {report.frame_errors} failed, {summary['fps']:.1f} fps{latency_text}; "
           f"{report.ended_because}")

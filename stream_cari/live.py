@@ -253,7 +253,8 @@ class CaptureThread(threading.Thread):
 
 @dataclass
 class LiveReport:
-    """What a live run captured, processed and dropped, and how long each frame took to come out."""
+    """What a live run captured, processed and dropped, and how long each frame took to come out
+    (``latency``) and, with a recording, to the end of its write into the encoder (``capture_to_recorded``)."""
 
     input: str
     frames_captured: int = 0
@@ -265,6 +266,7 @@ class LiveReport:
     reopened: int = 0
     preview_url: str | None = None
     latency: Timings = field(default_factory=Timings)
+    capture_to_recorded: Timings = field(default_factory=Timings)
     wall_s: float = 0.0
 
     def summary(self) -> dict:
@@ -273,7 +275,8 @@ class LiveReport:
                 "frames_processed": self.frames_processed, "frames_dropped": self.frames_dropped,
                 "frames_with_face": self.frames_with_face, "frame_errors": self.frame_errors,
                 "ended_because": self.ended_because, "reopened": self.reopened,
-                "preview_url": self.preview_url, "capture_to_output": latency, "wall_s": self.wall_s,
+                "preview_url": self.preview_url, "capture_to_output": latency,
+                "capture_to_recorded": self.capture_to_recorded.median_p95(), "wall_s": self.wall_s,
                 "fps": self.frames_processed / self.wall_s if self.wall_s > 0 else 0.0}
 
 
@@ -395,16 +398,17 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
                     # One frame renders while the next is tracked when the camera is ahead of the
                     # pipeline; when the next frame is not there yet, the last one is finished first.
                     for rendered in pipeline.process_stream(frames, next_ready=slot.waiting):
+                        while captured_at[0][0] != rendered.index:
+                            captured_at.popleft()  # a frame that failed
+                        captured = captured_at.popleft()[1]
                         if sink is not None:
                             # At its timestamp (the camera's clock, or the file's): frames dropped as
                             # stale leave a gap, so the recording plays in real time.
-                            sink.write(rendered.image, rendered.timestamp_s)
+                            sink.write(rendered.image, rendered.timestamp_s, latency_from=captured)
                         for output in (webcam, server):
                             if output is not None:
                                 output.write(rendered.image)
-                        while captured_at[0][0] != rendered.index:
-                            captured_at.popleft()  # a frame that failed
-                        latency_ms = (time.perf_counter() - captured_at.popleft()[1]) * 1e3
+                        latency_ms = (time.perf_counter() - captured) * 1e3
                         controls.frame_finished(latency_ms)
                         report.latency.add(latency_ms)
                         report.frames_processed += 1
@@ -416,6 +420,7 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
             report.frame_errors = taken - report.frames_processed
             if sink is not None:
                 sink.close()
+                report.capture_to_recorded.extend(sink.latency_ms)
         except BaseException:
             if sink is not None:
                 sink.abort()

@@ -90,7 +90,8 @@ def test_realtime_file_run_counts_add_up_and_the_recording_is_valid(tmp_path, as
     assert report["frames_processed"] == 40 and report["frame_errors"] == 0
     accounted = report["frames_processed"] + report["frames_dropped"] + report["frame_errors"]
     assert report["frames_captured"] - accounted in (0, 1)
-    assert 0 < report["capture_to_output"]["median_ms"] <= report["capture_to_output"]["p95_ms"]
+    for latency in (report["capture_to_output"], report["capture_to_recorded"]):
+        assert 0 < latency["median_ms"] <= latency["p95_ms"]
     assert read_back(record)["frames"] == 40
 
 
@@ -99,6 +100,7 @@ def test_a_file_not_paced_like_a_camera_has_every_frame_processed(astronaut_clip
     report = run_live(astronaut_clip)
     assert report.frames_processed == report.frames_captured == len(frame_times_s(astronaut_clip))
     assert report.frames_dropped == 0 and report.ended_because == "the input ended"
+    assert report.summary()["capture_to_recorded"] == {}  # nothing recorded
 
 
 def test_a_file_shown_to_others_without_realtime_is_warned_of(astronaut_clip, face_model_available, capsys):
