@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
@@ -31,6 +32,8 @@ from stream_cari.warp.caricature import STYLES, THRESHOLD_RULES, CaricatureParam
 
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
+#: As a shell reports a program ended by SIGPIPE: its reader (``| head``) left before the output ended.
+EXIT_READER_LEFT = 128 + signal.SIGPIPE
 DESCRIPTION = ("Textured, exaggerated 3D caricatures of faces in video, images and cameras, after Shu et al., "
                "'3D Facial Caricaturing Based on Sparse Morphable Model' (2010).")
 
@@ -432,6 +435,23 @@ def main(argv: list[str] | None = None) -> int:
     on_main_thread = threading.current_thread() is threading.main_thread()
     previous_sigterm = signal.signal(signal.SIGTERM, _interrupt) if on_main_thread else None
     try:
+        code = _run_saying_why_it_failed(args)
+        # A reader that left is found here rather than by the interpreter's last flush, which would
+        # print a traceback.
+        sys.stdout.flush()
+        return code
+    except BrokenPipeError:
+        # Outputs were finished, or abandoned as on any error, before this; what is left to print has
+        # nowhere to go, and must not be flushed into the closed pipe again at exit.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_READER_LEFT
+    finally:
+        if on_main_thread:
+            signal.signal(signal.SIGTERM, previous_sigterm)
+
+
+def _run_saying_why_it_failed(args: argparse.Namespace) -> int:
+    try:
         return _run(args)
     except StreamCariError as exc:
         print(f"stream-cari: error: {str(exc).splitlines()[0]}", file=sys.stderr)
@@ -441,9 +461,6 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("stream-cari: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-    finally:
-        if on_main_thread:
-            signal.signal(signal.SIGTERM, previous_sigterm)
 
 
 if __name__ == "__main__":

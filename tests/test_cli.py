@@ -1,4 +1,6 @@
 import json
+import os
+import signal
 import subprocess
 import sys
 
@@ -156,3 +158,16 @@ def test_a_job_asked_for_no_frames_names_the_limit(tmp_path, job, limit):
 def test_python_dash_m_entry_point():
     done = subprocess.run([sys.executable, "-m", "stream_cari", "--version"], capture_output=True, text=True)
     assert done.returncode == 0 and done.stdout.startswith("stream-cari ")
+
+
+def test_a_reader_that_left_ends_the_command_quietly(tmp_path):
+    # `stream-cari where | head -0`: the pipe's reader is gone before anything is printed.
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    with open(tmp_path / "stderr", "w+") as stderr:
+        done = subprocess.run([sys.executable, "-m", "stream_cari", "where"], stdout=write_end, stderr=stderr)
+        os.close(write_end)
+        stderr.seek(0)
+        message = stderr.read()
+    assert done.returncode == 128 + signal.SIGPIPE
+    assert "Traceback" not in message and "Exception ignored" not in message, message
