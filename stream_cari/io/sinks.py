@@ -261,9 +261,15 @@ class VideoFileSink(_AtomicSink):
         self.audio_from = audio_from
         self.sound_ends_with_picture = sound_ends_with_picture
         self._pad = (self.size[0] % 2, self.size[1] % 2)
-        # Every frame is converted into this one buffer: PyAV copies it into the frame it hands the
-        # encoder, so it is free again once write() returns.
-        self._yuv = np.empty(((self.size[1] + self._pad[1]) * 3 // 2, self.size[0] + self._pad[0]), np.uint8)
+        # Every frame is converted into this one buffer, then copied into the planes of one frame
+        # handed to the encoder each time: x264 copies the picture before encode() returns, so no
+        # frame's planes (460 KB at 640×480, mapped afresh by each new frame) are allocated per frame.
+        width, height = self.size[0] + self._pad[0], self.size[1] + self._pad[1]
+        self._yuv = np.empty((height * 3 // 2, width), np.uint8)
+        chroma = height // 2 * width // 2
+        self._yuv_planes = (self._yuv[:height], self._yuv.ravel()[width * height:][:chroma].reshape(height // 2, -1),
+                            self._yuv.ravel()[width * height + chroma:].reshape(height // 2, -1))
+        self._frame = av.VideoFrame(width, height, VIDEO_PIXEL_FORMAT)
         self._first_timestamp_s: float | None = None
         self._next_pts = 0
         self._audio_source = self._audio_in = self._audio_out = None
@@ -303,7 +309,7 @@ class VideoFileSink(_AtomicSink):
             image = cv2.copyMakeBorder(image, 0, self._pad[1], 0, self._pad[0], cv2.BORDER_REPLICATE)
         # OpenCV's BT.601 conversion is about a millisecond faster per 640×480 frame than swscale's.
         cv2.cvtColor(image, cv2.COLOR_BGR2YUV_I420, dst=self._yuv)
-        frame = av.VideoFrame.from_ndarray(self._yuv, format=VIDEO_PIXEL_FORMAT)
+        frame = self._frame_holding(self._yuv_planes)
         frame.pts = max(round(seconds / VIDEO_TIME_BASE), self._next_pts)
         frame.time_base = VIDEO_TIME_BASE
         self._next_pts = frame.pts + 1
@@ -314,6 +320,15 @@ class VideoFileSink(_AtomicSink):
         except (av.FFmpegError, OSError) as exc:
             raise OutputError(f"output {self.path}: encoding failed ({exc})") from exc
         self.frames_written += 1
+
+    def _frame_holding(self, planes: tuple[np.ndarray, ...]) -> av.VideoFrame:
+        """The encoder's frame with ``planes`` (Y, U, V, uint8, each of its plane's size) copied in."""
+        frame = self._frame
+        # Should the encoder still hold the last picture's buffer, this gives the frame a new one.
+        frame.make_writable()
+        for plane, rows in zip(frame.planes, planes):
+            np.frombuffer(plane, np.uint8).reshape(plane.height, plane.line_size)[:, :plane.width] = rows
+        return frame
 
     def _declare_audio_stream(self) -> None:
         """Declare the output's audio stream, once: FFmpeg needs every stream before the first packet.
