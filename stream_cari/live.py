@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from stream_cari.controls import LiveControls, LiveSettings
-from stream_cari.errors import InputError, StreamCariError
+from stream_cari.errors import InputError, OutputError, StreamCariError
 from stream_cari.io.clock import RestartingClock
 from stream_cari.io.preview import PreviewServer
 from stream_cari.io.sinks import BackgroundSink, open_sink, refuse_overwriting_input
@@ -414,6 +414,10 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
                         report.frames_processed += 1
                         report.frames_with_face += int(rendered.has_face)
                     break
+                except OutputError:
+                    # A recording that cannot take frames (a full disk) would fail every frame from
+                    # now on: the run ends as a file job does, its partial file removed.
+                    raise
                 except Exception:
                     log.exception("a frame failed; going on with the next")
                     failed += 1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 from fractions import Fraction
 from pathlib import Path
 
@@ -136,3 +137,32 @@ def frame_times_s(path: Path) -> list[float]:
     """When each frame of a video file is shown, in seconds, by decoding it."""
     with av.open(str(path)) as container:
         return [float(frame.time) for frame in container.decode(video=0)]
+
+
+class DiskFillingUp:
+    """An output container whose disk is full from its ``packets_that_fit + 1``-th packet on."""
+
+    def __init__(self, container, packets_that_fit: int) -> None:
+        self.container, self.packets, self.packets_that_fit = container, 0, packets_that_fit
+
+    def mux(self, packet):
+        self.packets += 1
+        if self.packets > self.packets_that_fit:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return self.container.mux(packet)
+
+    def __getattr__(self, name):
+        return getattr(self.container, name)
+
+
+def fill_the_disk_of_every_video_output(monkeypatch, packets_that_fit: int = 5) -> None:
+    """From now on each :class:`VideoFileSink` writes to a disk that is full after ``packets_that_fit``."""
+    from stream_cari.io.sinks import VideoFileSink
+
+    original_init = VideoFileSink.__init__
+
+    def init(self, *args, **kwargs):
+        original_init(self, *args, **kwargs)
+        self._container = DiskFillingUp(self._container, packets_that_fit)
+
+    monkeypatch.setattr(VideoFileSink, "__init__", init)

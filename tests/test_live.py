@@ -13,9 +13,9 @@ import av
 import numpy as np
 import pytest
 
-from media import frame_times_s, read_back, synthetic_frames, write_h264
+from media import fill_the_disk_of_every_video_output, frame_times_s, read_back, synthetic_frames, write_h264
 from stream_cari.cli import main
-from stream_cari.errors import InputError
+from stream_cari.errors import InputError, OutputError
 from stream_cari.io.sources import FrameSource, open_source
 from stream_cari.live import CaptureThread, FrameSlot, run_live
 from stream_cari.types import Frame
@@ -163,6 +163,23 @@ def test_an_exception_inside_a_frame_is_counted_and_the_loop_goes_on(monkeypatch
     clip_times = frame_times_s(astronaut_clip)
     expected = [clip_times[index] - clip_times[processed[0]] for index in processed]
     assert frame_times_s(record) == pytest.approx(expected, abs=1e-4)
+
+
+def test_a_full_disk_ends_a_looped_recording_at_once_and_leaves_nothing(tmp_path, astronaut_clip, monkeypatch,
+                                                                      caplog, face_model_available):
+    # Looped, the run has no end of its own: each frame after the disk filled would fail the same way
+    # (the stop only bounds the test should it not end).
+    fill_the_disk_of_every_video_output(monkeypatch)
+    stop = threading.Event()
+    deadline = threading.Timer(30.0, stop.set)
+    deadline.start()
+    try:
+        with pytest.raises(OutputError, match="No space left on device"):
+            run_live(astronaut_clip, loop=True, record_path=tmp_path / "call.mp4", stop=stop)
+    finally:
+        deadline.cancel()
+    assert not stop.is_set() and "a frame failed" not in caplog.text
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_a_missing_camera_is_one_line_and_exit_2(capsys):

@@ -8,7 +8,7 @@ import av
 import numpy as np
 import pytest
 
-from media import read_back, write_h264
+from media import fill_the_disk_of_every_video_output, read_back, write_h264
 from stream_cari.cli import main
 from stream_cari.config import RenderConfig
 from stream_cari.io.sources import open_source
@@ -316,32 +316,7 @@ def test_a_job_told_to_stop_keeps_what_came_so_far_with_its_sound(tmp_path, astr
 
 def test_a_full_disk_fails_cleanly_and_leaves_nothing(tmp_path, astronaut_clip, monkeypatch, capsys,
                                                      face_model_available):
-    import errno
-
-    from stream_cari.io.sinks import VideoFileSink
-
-    class FillingDisk:
-        """The output container, until its sixth packet: then the disk is full."""
-
-        def __init__(self, container):
-            self.container, self.packets = container, 0
-
-        def mux(self, packet):
-            self.packets += 1
-            if self.packets > 5:
-                raise OSError(errno.ENOSPC, "No space left on device")
-            return self.container.mux(packet)
-
-        def __getattr__(self, name):
-            return getattr(self.container, name)
-
-    original_init = VideoFileSink.__init__
-
-    def init(self, *args, **kwargs):
-        original_init(self, *args, **kwargs)
-        self._container = FillingDisk(self._container)
-
-    monkeypatch.setattr(VideoFileSink, "__init__", init)
+    fill_the_disk_of_every_video_output(monkeypatch)
     out = tmp_path / "full.mp4"
     assert main(["process", str(astronaut_clip), "-o", str(out)]) == 2
     assert "No space left on device" in capsys.readouterr().err
