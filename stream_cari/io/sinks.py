@@ -38,15 +38,14 @@ VIDEO_PIXEL_FORMAT = "yuv420p"
 #: x264 quality (constant rate factor): 18 is visually lossless, keeping
 #: landmark overlays crisp.
 VIDEO_CRF = "18"
-#: x264 speed preset. The encoder shares two cores with tracking and software rendering:
-#: "superfast" takes a third less CPU per frame than "veryfast" (4.8 against 7.2 ms at 640×480)
-#: for files about twice as large at the same quality factor; "ultrafast" would save 1.5 ms
-#: more for files twice as large again.
-VIDEO_PRESET = "superfast"
-#: x264 options beyond the preset. Adaptive quantisation off: at CRF 18 it cost 0.46 ms of 4.6 per
-#: 640×480 frame (liveportrait_d3, 200 frames) for files 22 % larger and an SSIM of 0.9901 against
-#: 0.9897 without it (PSNR 48.3 against 48.5 dB).
-VIDEO_X264_PARAMS = "aq-mode=0"
+#: x264 speed preset. The encoder shares two cores with tracking and software rendering, and on a
+#: saturated machine every millisecond it takes is one the frames wait for. "ultrafast" (adaptive
+#: quantisation already off) took 2.75 ms of CPU per 640×480 frame against 4.76 for "superfast" with
+#: aq-mode=0, for files about twice as large (2.7 against 1.2 Mbit/s on a caricature of the
+#: astronaut clip) at a Y PSNR of 46.2 against 48.8 dB, no difference to see. Benched alternately:
+#: liveportrait_d0 58.3–70.0 fps against 51.9–65.1, obama 55.3–62.2 against 48.3–58.7, astronaut
+#: 74.8–79.3 against 69.6–76.7, each frame in the encoder 0.4–0.5 frames sooner.
+VIDEO_PRESET = "ultrafast"
 #: Time base of the video's timestamps: MPEG's 90 kHz clock holds the common frame rates' steps
 #: (1/25, 1001/30000 s, a phone's 1/600 ticks) exactly, so a variable-rate input keeps its timing.
 VIDEO_TIME_BASE = Fraction(1, 90000)
@@ -281,7 +280,7 @@ class VideoFileSink(_AtomicSink):
             self._video.width = self.size[0] + self._pad[0]
             self._video.height = self.size[1] + self._pad[1]
             self._video.pix_fmt = VIDEO_PIXEL_FORMAT
-            self._video.options = {"crf": VIDEO_CRF, "preset": VIDEO_PRESET, "x264-params": VIDEO_X264_PARAMS}
+            self._video.options = {"crf": VIDEO_CRF, "preset": VIDEO_PRESET}
             self._video.codec_context.time_base = VIDEO_TIME_BASE
         except (av.FFmpegError, OSError) as exc:
             self._discard()
