@@ -94,6 +94,16 @@ def test_odd_sizes_are_padded_to_even(tmp_path):
     assert read_back(out) == {"frames": 3, "size": (34, 18), "audio": []}
 
 
+@pytest.mark.parametrize(("cores", "threads"), [(1, 1), (2, 1), (8, 6)])
+def test_the_encoder_gets_the_cores_the_pipeline_leaves(tmp_path, monkeypatch, cores, threads):
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(cores)), raising=False)
+    with VideoFileSink(tmp_path / "out.mp4", (64, 48), 10.0) as sink:
+        for frame in synthetic_frames(2, (64, 48)):
+            sink.write(frame)
+        assert sink._video.codec_context.thread_count == threads
+    assert read_back(tmp_path / "out.mp4")["frames"] == 2
+
+
 def test_failure_inside_the_block_leaves_nothing(tmp_path):
     out = tmp_path / "broken.mp4"
     with pytest.raises(RuntimeError):

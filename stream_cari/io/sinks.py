@@ -46,6 +46,13 @@ VIDEO_CRF = "18"
 #: liveportrait_d0 58.3–70.0 fps against 51.9–65.1, obama 55.3–62.2 against 48.3–58.7, astronaut
 #: 74.8–79.3 against 69.6–76.7, each frame in the encoder 0.4–0.5 frames sooner.
 VIDEO_PRESET = "ultrafast"
+#: Cores the pipeline keeps busy (tracking on the caller's thread, drawing on the GL thread): x264's
+#: threads get the others, one at least. On two cores a single thread beside them gave more frames
+#: a second than x264's own choice of three, sharing the cores, benched alternately at 640×480:
+#: astronaut 80.1–84.5 fps against 74.3–75.8, liveportrait_d3 78.4–85.7 against 74.5–78.8,
+#: obama 70.9–74.9 against 69.8–72.6, with each frame in the encoder 0.1–0.4 frames sooner.
+#: `process` at 1920×1080 gave 22.2–23.5 fps against 23.5–24.4.
+PIPELINE_CORES = 2
 #: Time base of the video's timestamps: MPEG's 90 kHz clock holds the common frame rates' steps
 #: (1/25, 1001/30000 s, a phone's 1/600 ticks) exactly, so a variable-rate input keeps its timing.
 VIDEO_TIME_BASE = Fraction(1, 90000)
@@ -53,6 +60,12 @@ VIDEO_TIME_BASE = Fraction(1, 90000)
 COPYABLE_AUDIO = {"aac", "mp3", "opus", "alac", "ac3", "eac3", "flac"}
 #: The same by codec id: the decoder reading a stream may have a name of its own (mp3's is "mp3float").
 _COPYABLE_AUDIO_IDS = frozenset(av.codec.Codec(name, "r").id for name in COPYABLE_AUDIO)
+
+
+def encoder_threads() -> int:
+    """How many threads x264 gets: the cores this process may run on, less :data:`PIPELINE_CORES`; 1 at least."""
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(1, usable - PIPELINE_CORES)
 
 
 def _check_frame(image: np.ndarray, size: tuple[int, int]) -> None:
@@ -280,7 +293,7 @@ class VideoFileSink(_AtomicSink):
             self._video.width = self.size[0] + self._pad[0]
             self._video.height = self.size[1] + self._pad[1]
             self._video.pix_fmt = VIDEO_PIXEL_FORMAT
-            self._video.options = {"crf": VIDEO_CRF, "preset": VIDEO_PRESET}
+            self._video.options = {"crf": VIDEO_CRF, "preset": VIDEO_PRESET, "threads": str(encoder_threads())}
             self._video.codec_context.time_base = VIDEO_TIME_BASE
         except (av.FFmpegError, OSError) as exc:
             self._discard()
