@@ -1,27 +1,32 @@
 """Scheduling priority of the threads that work beside a frame rather than on it.
 
-On two cores every thread competes with tracking and rendering. Five kinds
-of work need not run the moment they are ready: the video encoder (its
-queue holds a few frames), the refresh of the texture's fill (taken two
-frames after it starts), taking a bake's texels into the texture (taken at
-the next frame), the background Haar fallback (its answer is used whenever
-it comes) and FFmpeg's decoding threads (they work on the next frames while
-this one is tracked). At a lower priority they take the time the frame's
-own threads leave idle instead of preempting them, and no frame waits
-longer for them: one that needs their result blocks, which leaves them the
-core.
-What grows is how long a frame sits in the encoder's queue (decode to
-encoded 2.3–4.2 frames against 2.1–2.3; to leaving the pipeline unchanged).
+On two cores every thread competes with tracking and rendering. Four kinds
+of work need not run the moment they are ready: the refresh of the texture's
+fill (taken two frames after it starts), taking a bake's texels into the
+texture (taken at the next frame), the background Haar fallback (its answer
+is used whenever it comes) and FFmpeg's decoding threads (they work on the
+next frames while this one is tracked). At a lower priority they take the
+time the frame's own threads leave idle instead of preempting them, and no
+frame waits longer for them: one that needs their result blocks, which
+leaves them the core.
 ``stream-cari bench`` at 640×480, alternating runs against the same code
-with every thread at one priority: liveportrait_d3 64.1–65.0 fps against
-61.4–62.1, astronaut 78.2–79.4 against 75.1, hamilton_stage 67.7–70.3
-against 65.4–67.0 (p95 frame interval 22.6–23.2 ms against 24.7–26.2),
-liveportrait_d0 58.1–58.5 against 57.0–57.9. Lowering the decoder's threads
-as well, against the encoder, fill and fallback alone: a 1920×1080 copy of
-hamilton_stage 60.3–61.1 fps against 56.6–59.4, liveportrait_d0 61.5–64.4
-against 61.2–63.1, obama 52.0–53.0 against 51.3–51.9; the encoder, now sharing the
-lower priority with the decoder, holds a frame longer (liveportrait_d3's decode to
-encoded 3.4–3.6 frames before, 3.7–5.0 after).
+with every thread at one priority (the video encoder lowered too, as it
+then was): liveportrait_d3 64.1–65.0 fps against 61.4–62.1, astronaut
+78.2–79.4 against 75.1, hamilton_stage 67.7–70.3 against 65.4–67.0 (p95
+frame interval 22.6–23.2 ms against 24.7–26.2), liveportrait_d0 58.1–58.5
+against 57.0–57.9. Lowering the decoder's threads as well, against the
+encoder, fill and fallback alone: a 1920×1080 copy of hamilton_stage
+60.3–61.1 fps against 56.6–59.4, liveportrait_d0 61.5–64.4 against
+61.2–63.1, obama 52.0–53.0 against 51.3–51.9.
+
+The video encoder runs at the frames' priority. Lowered, while x264 ran
+three threads of its own at its "superfast" preset, it held each frame
+longer (decode to encoded 2.3–4.2 frames against 2.1–2.3). As one
+"ultrafast" thread (3–4 ms a 640×480 frame) it is as fast either way and
+takes each frame 0.1–0.3 frames sooner at the frames' priority, benched
+alternately: obama 61.7–65.7 fps against 57.9–62.5 lowered, decode to
+encoded 1.90–2.06 frames against 2.12–2.22; astronaut, liveportrait_d0 and
+liveportrait_d3 within each other's ranges.
 """
 
 from __future__ import annotations

@@ -93,12 +93,12 @@ class NiceRecordingSink(VideoFileSink):
 
 
 @linux_only
-def test_background_sink_encodes_below_the_caller(tmp_path):
+def test_background_sink_encodes_at_the_callers_priority(tmp_path):
+    # One x264 thread hands each frame over sooner at the frames' priority, as fast (threads.py).
     caller = thread_nice()
-    sink = NiceRecordingSink(tmp_path / "lowered.mp4")
+    sink = NiceRecordingSink(tmp_path / "encoded.mp4")
     with BackgroundSink(sink) as background:
         for _ in range(3):
             background.write(np.zeros((32, 32, 3), np.uint8))
-    assert sink.encoded_at_nice == [min(caller + BACKGROUND_NICE_INCREMENT, MAX_NICE)] * 3
-    assert thread_nice() == caller
-    assert (tmp_path / "lowered.mp4").stat().st_size > 0
+    assert sink.encoded_at_nice == [caller] * 3
+    assert (tmp_path / "encoded.mp4").stat().st_size > 0

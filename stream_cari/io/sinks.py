@@ -26,7 +26,6 @@ import numpy as np
 
 from stream_cari.errors import OutputError
 from stream_cari.io.clock import RestartingClock
-from stream_cari.threads import lower_current_thread_priority
 from stream_cari.timings import Timings
 
 log = logging.getLogger(__name__)
@@ -543,9 +542,7 @@ class BackgroundSink(_ClosedOnExit):
         return self.sink.frames_written
 
     def _run(self) -> None:
-        # Encoding waits in the queue while tracking and rendering need the cores (x264's own
-        # threads, started by the first write here, inherit this).
-        lower_current_thread_priority()
+        # At the caller's priority: see stream_cari/threads.py for why the encoder is not lowered.
         while (item := self._queue.get()) is not None:
             if self._error is not None:
                 continue
