@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from media import (frame_times_s, read_back, synthetic_frames, write_h264, write_joined_segments,
+from media import (DiskFillingUp, frame_times_s, read_back, synthetic_frames, write_h264, write_joined_segments,
                    write_rotated_video, write_wav, write_with_a_still_stream_first)
 from stream_cari.errors import InputError, OutputError
 from stream_cari.io.clock import RestartingClock
@@ -102,6 +102,16 @@ def test_the_encoder_gets_the_cores_the_pipeline_leaves(tmp_path, monkeypatch, c
             sink.write(frame)
         assert sink._video.codec_context.thread_count == threads
     assert read_back(tmp_path / "out.mp4")["frames"] == 2
+
+
+def test_each_frame_is_encoded_and_in_the_file_when_its_write_ends(tmp_path):
+    # No frame held back by the encoder: what the bench's decode_to_encoded times is the frame encoded.
+    with VideoFileSink(tmp_path / "out.mp4", (64, 48), 10.0) as sink:
+        sink._container = DiskFillingUp(sink._container, packets_that_fit=100)
+        for written, frame in enumerate(synthetic_frames(5, (64, 48)), start=1):
+            sink.write(frame)
+            assert sink._container.packets == written
+    assert read_back(tmp_path / "out.mp4")["frames"] == 5
 
 
 def test_failure_inside_the_block_leaves_nothing(tmp_path):

@@ -52,6 +52,10 @@ VIDEO_PRESET = "ultrafast"
 #: obama 70.9–74.9 against 69.8–72.6, with each frame in the encoder 0.1–0.4 frames sooner.
 #: `process` at 1920×1080 gave 22.2–23.5 fps against 23.5–24.4.
 PIPELINE_CORES = 2
+#: x264's tuning: none of the frames it holds back for lookahead or frame threads, so each frame's
+#: packet comes out of the write that hands it in (a frame later without), for the same file, bit
+#: rate and quality at this preset. Slices, not frames, share more than one thread.
+VIDEO_TUNE = "zerolatency"
 #: Time base of the video's timestamps: MPEG's 90 kHz clock holds the common frame rates' steps
 #: (1/25, 1001/30000 s, a phone's 1/600 ticks) exactly, so a variable-rate input keeps its timing.
 VIDEO_TIME_BASE = Fraction(1, 90000)
@@ -292,7 +296,8 @@ class VideoFileSink(_AtomicSink):
             self._video.width = self.size[0] + self._pad[0]
             self._video.height = self.size[1] + self._pad[1]
             self._video.pix_fmt = VIDEO_PIXEL_FORMAT
-            self._video.options = {"crf": VIDEO_CRF, "preset": VIDEO_PRESET, "threads": str(encoder_threads())}
+            self._video.options = {"crf": VIDEO_CRF, "preset": VIDEO_PRESET, "tune": VIDEO_TUNE,
+                                   "threads": str(encoder_threads())}
             self._video.codec_context.time_base = VIDEO_TIME_BASE
         except (av.FFmpegError, OSError) as exc:
             self._discard()
