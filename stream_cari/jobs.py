@@ -50,9 +50,9 @@ class JobReport:
     frames_in_header: int = 0
     warnings: list[str] = field(default_factory=list)
     stage_ms: dict[str, Timings] = field(default_factory=lambda: defaultdict(Timings))
-    #: Per frame, from the end of its decoding to the end of its write into the encoder (the pipeline
-    #: works ahead; x264 finishes it on its own threads later), or to its hand-over when nothing is
-    #: encoded.
+    #: Per frame, from the end of its decoding to the end of its write into the encoder, which has
+    #: encoded it and put its packet into the file by then (the pipeline works ahead), or to its
+    #: hand-over when nothing is encoded.
     latency_ms: Timings = field(default_factory=Timings)
     #: Per frame, from the end of its decoding to its coming out of the pipeline (into the encoder's
     #: queue): what a camera's frame waits before a virtual camera could show it.

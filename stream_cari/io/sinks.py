@@ -502,7 +502,7 @@ class PngSequenceSink(_AtomicSink):
 
 
 #: Frames a :class:`BackgroundSink` holds before ``write`` waits: enough to ride out an encoder
-#: hiccup (an x264 keyframe takes three frames' time), few enough to keep memory small.
+#: hiccup (a keyframe, a slow disk), few enough to keep memory small.
 BACKGROUND_QUEUE_FRAMES = 4
 
 
