@@ -11,8 +11,9 @@ import json
 import tempfile
 import threading
 import time
-from collections import defaultdict, deque
+from collections import defaultdict
 from collections.abc import Callable, Iterator
+from contextlib import closing
 from dataclasses import dataclass, field, replace
 from itertools import islice
 from pathlib import Path
@@ -30,10 +31,13 @@ from stream_cari.io.sinks import (BackgroundSink, JsonListFile, open_sink, refus
 from stream_cari.io.sources import open_source
 from stream_cari.pipeline import STAGES, FitStage, LandmarkStage, Pipeline, PipelineConfig
 from stream_cari.timings import Timings
-from stream_cari.types import Frame, TrackedFace
+from stream_cari.types import Frame, RenderedFrame, TrackedFace
 from stream_cari.warp.tps import ThinPlateSpline
 
 Progress = Callable[[int, int, float], None]
+#: Where a job's stream hands each frame's output as soon as it has it, in order, on whichever thread
+#: made it: ``deliver(index, timestamp_s, image)``, the image None where nothing is drawn.
+Deliver = Callable[[int, float, np.ndarray | None], None]
 #: Texture size of ``photo`` (relative to the full atlas): its mesh file carries the texture.
 PHOTO_TEXTURE_SCALE = 1.0
 
@@ -54,17 +58,17 @@ class JobReport:
     #: encoded it and put its packet into the file by then (the pipeline works ahead), or to its
     #: hand-over when nothing is encoded.
     latency_ms: Timings = field(default_factory=Timings)
-    #: Per frame, from the end of its decoding to its coming out of the pipeline (into the encoder's
-    #: queue): what a camera's frame waits before a virtual camera could show it.
+    #: Per frame, from the end of its decoding to its hand-over to the outputs once drawn (into the
+    #: encoder's queue): what a camera's frame waits before a virtual camera could show it.
     processed_ms: Timings = field(default_factory=Timings)
-    #: Between one frame's coming out of the pipeline and the next's.
+    #: Between one frame's hand-over and the next's.
     interval_ms: Timings = field(default_factory=Timings)
-    #: ``time.perf_counter()`` when the last frame came out of the pipeline (None before the first).
+    #: ``time.perf_counter()`` when the last frame was handed over (None before the first).
     last_output_at: float | None = None
     wall_s: float = 0.0
 
     def frame_out(self, decoded_at: float) -> None:
-        """Count a frame coming out of the pipeline now, decoded at ``decoded_at`` (``perf_counter``)."""
+        """Count a frame handed over now, decoded at ``decoded_at`` (``perf_counter``)."""
         now = time.perf_counter()
         self.processed_ms.add((now - decoded_at) * 1e3)
         if self.last_output_at is not None:
@@ -129,10 +133,10 @@ def check_frame_count(name: str, count: int | None) -> None:
         raise ValueError(f"{name} must be >= 1 (or None for every frame), got {count}")
 
 
-def _timed_frames(source, report: JobReport, decoded_at: deque[tuple[float, float]],
+def _timed_frames(source, report: JobReport, decoded_at: dict[int, float],
                   stop: threading.Event | None) -> Iterator[Frame]:
-    """The frames of ``source`` until ``stop`` is set, their decode times into ``report``; (when each was
-    ready, its timestamp) into ``decoded_at``."""
+    """The frames of ``source`` until ``stop`` is set, their decode times into ``report``; when each was
+    ready into ``decoded_at``, by its index."""
     frames = iter(source)
     # A video file's first frame decodes from its opening on; what the job waited for it before this
     # is counted here (a wait inside the iteration is timed with it).
@@ -143,19 +147,20 @@ def _timed_frames(source, report: JobReport, decoded_at: deque[tuple[float, floa
         if frame is None:
             return
         ready = time.perf_counter()
-        decoded_at.append((ready, frame.timestamp_s))
+        decoded_at[frame.index] = ready
         report.stage_ms["decode"].add((ready - start + decoded_before_s) * 1e3)
         decoded_before_s = 0.0
         yield frame
 
 
-def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterator[np.ndarray | None]],
+def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame], Deliver], Iterator[None]],
            video_path: Path | None, max_frames: int | None, progress: Progress | None,
            stop: threading.Event | None = None) -> None:
     """Every frame of ``source`` through ``stream``; its images to ``video_path`` with the audio kept.
 
-    ``stream`` turns the frames into one image (or None, for no video) each,
-    in order; it may work ahead. Nothing is left under ``video_path`` when
+    ``stream(frames, deliver)`` hands each frame's image (or None, for no
+    video) to ``deliver``, in order, and yields once per frame after that;
+    it may work ahead, and deliver from another thread. Nothing is left under ``video_path`` when
     anything fails; a source that yields no frame is an :class:`InputError`;
     a container that claims more frames than decode is reported as a warning.
     ``stop``, once set, ends the input there as its end would (a camera's
@@ -173,12 +178,11 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
                                             single_frame=source.is_still,
                                             sound_ends_with_picture=max_frames is not None or stop is not None))
         try:
-            decoded_at: deque[tuple[float, float]] = deque()
+            decoded_at: dict[int, float] = {}
             frames = islice(_timed_frames(source, report, decoded_at, stop), max_frames)
-            for image in stream(frames):
-                report.frames_in += 1
-                # One image comes out per frame, in order: this one was decoded first of those waiting.
-                decoded, timestamp_s = decoded_at.popleft()
+
+            def deliver(index: int, timestamp_s: float, image: np.ndarray | None) -> None:
+                decoded = decoded_at.pop(index)
                 report.frame_out(decoded)
                 if sink is not None and image is not None:
                     # At the frame's own time: a variable-rate video keeps in step with its sound.
@@ -186,8 +190,13 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame]], Iterat
                     report.frames_out += 1
                 else:
                     report.latency_ms.add((time.perf_counter() - decoded) * 1e3)
-                if progress is not None:
-                    progress(report.frames_in, report.frames_in_header, time.perf_counter() - started)
+
+            # Closed before the output on any error: a frame still being drawn is delivered first.
+            with closing(stream(frames, deliver)) as delivered:
+                for _ in delivered:
+                    report.frames_in += 1
+                    if progress is not None:
+                        progress(report.frames_in, report.frames_in_header, time.perf_counter() - started)
             if report.frames_in == 0:
                 raise InputError(f"input {source.path}: no frame could be decoded")
             if sink is not None:
@@ -232,15 +241,19 @@ def _warm_up(pipeline: Pipeline, source) -> None:
         pipeline.warm_up(source.size)
 
 
-def _caricature_images(pipeline: Pipeline, report: JobReport) -> Callable[[Iterator[Frame]], Iterator[np.ndarray]]:
-    """The ``stream`` of :func:`_drive` for caricature jobs: streamed frames, their figures into ``report``."""
-    def stream(frames: Iterator[Frame]) -> Iterator[np.ndarray]:
-        for rendered in pipeline.process_stream(frames):
+def _caricature_images(pipeline: Pipeline, report: JobReport) -> Callable[[Iterator[Frame], Deliver], Iterator[None]]:
+    """The ``stream`` of :func:`_drive` for caricature jobs: streamed frames, each delivered from the GL
+    thread once drawn (not after the next frame's tracking), their figures into ``report``."""
+    def stream(frames: Iterator[Frame], deliver: Deliver) -> Iterator[None]:
+        def drawn(rendered: RenderedFrame) -> None:
+            deliver(rendered.index, rendered.timestamp_s, rendered.image)
+
+        for rendered in pipeline.process_stream(frames, on_drawn=drawn):
             report.frames_with_face += int(rendered.has_face)
             report.detections += int("detect" in rendered.stage_ms)
             for name, value in rendered.stage_ms.items():
                 report.stage_ms[name].add(value)
-            yield rendered.image
+            yield
 
     return stream
 
@@ -318,7 +331,12 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
         return drawn
 
     try:
-        _drive(source, report, lambda frames: map(handle, frames), video_path, max_frames, progress, stop)
+        def stream(frames: Iterator[Frame], deliver: Deliver) -> Iterator[None]:
+            for frame in frames:
+                deliver(frame.index, frame.timestamp_s, handle(frame))
+                yield
+
+        _drive(source, report, stream, video_path, max_frames, progress, stop)
     except BaseException:
         if frames_file is not None:
             frames_file.abort()
@@ -486,7 +504,7 @@ def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
     Returns (and writes to ``json_path``) per-stage median and p95 ms,
     end-to-end fps with the median and p95 time between output frames
     (``frame_interval``), each frame's latency from its decoding to its
-    coming out of the pipeline (``decode_to_processed``) and to the end of its
+    hand-over to the outputs once drawn (``decode_to_processed``) and to the end of its
     write into the encoder (``decode_to_encoded``), in ms and in frames of the output rate,
     and the cached-vs-naive TPS ratio measured in the same run. ``first_frame``
     says how long the first frame took to decode, beside the set-up, and

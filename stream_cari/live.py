@@ -19,6 +19,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,7 +33,7 @@ from stream_cari.io.virtualcam import VirtualCameraSink
 from stream_cari.jobs import check_frame_count
 from stream_cari.pipeline import Pipeline, PipelineConfig
 from stream_cari.timings import Timings
-from stream_cari.types import Frame
+from stream_cari.types import Frame, RenderedFrame
 
 log = logging.getLogger(__name__)
 
@@ -392,27 +393,33 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
                         _apply(pipeline, controls.settings())
                     yield frame
 
+            def deliver(rendered: RenderedFrame) -> None:
+                """On the GL thread as soon as a frame is drawn: to the outputs, its latency counted."""
+                while captured_at[0][0] != rendered.index:
+                    captured_at.popleft()  # a frame that failed
+                captured = captured_at.popleft()[1]
+                if sink is not None:
+                    # At its timestamp (the camera's clock, or the file's): frames dropped as
+                    # stale leave a gap, so the recording plays in real time.
+                    sink.write(rendered.image, rendered.timestamp_s, latency_from=captured)
+                for output in (webcam, server):
+                    if output is not None:
+                        output.write(rendered.image)
+                latency_ms = (time.perf_counter() - captured) * 1e3
+                controls.frame_finished(latency_ms)
+                report.latency.add(latency_ms)
+
             frames = live_frames()
             while True:
                 try:
                     # One frame renders while the next is tracked when the camera is ahead of the
                     # pipeline; when the next frame is not there yet, the last one is finished first.
-                    for rendered in pipeline.process_stream(frames, next_ready=slot.waiting):
-                        while captured_at[0][0] != rendered.index:
-                            captured_at.popleft()  # a frame that failed
-                        captured = captured_at.popleft()[1]
-                        if sink is not None:
-                            # At its timestamp (the camera's clock, or the file's): frames dropped as
-                            # stale leave a gap, so the recording plays in real time.
-                            sink.write(rendered.image, rendered.timestamp_s, latency_from=captured)
-                        for output in (webcam, server):
-                            if output is not None:
-                                output.write(rendered.image)
-                        latency_ms = (time.perf_counter() - captured) * 1e3
-                        controls.frame_finished(latency_ms)
-                        report.latency.add(latency_ms)
-                        report.frames_processed += 1
-                        report.frames_with_face += int(rendered.has_face)
+                    # Closed before the outputs on any error: a frame still being drawn is delivered.
+                    with closing(pipeline.process_stream(frames, next_ready=slot.waiting,
+                                                         on_drawn=deliver)) as processed:
+                        for rendered in processed:
+                            report.frames_processed += 1
+                            report.frames_with_face += int(rendered.has_face)
                     break
                 except OutputError:
                     # A recording that cannot take frames (a full disk) would fail every frame from

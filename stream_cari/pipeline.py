@@ -665,7 +665,8 @@ class Pipeline:
             return self._gl.submit(self._render.draw, self._front(frame)).result()
 
     def process_stream(self, frames: Iterable[Frame], depth: int = STREAM_DEPTH,
-                       next_ready: Callable[[], bool] | None = None) -> Iterator[RenderedFrame]:
+                       next_ready: Callable[[], bool] | None = None,
+                       on_drawn: Callable[[RenderedFrame], None] | None = None) -> Iterator[RenderedFrame]:
         """Every frame through every stage, in order, the next ones tracked while the last renders.
 
         Parameters
@@ -680,6 +681,12 @@ class Pipeline:
             before waiting for it, so a camera slower than the pipeline gets
             each frame back as soon as it is drawn; when it is, they keep
             rendering while the next is tracked. Default: always ready.
+        on_drawn : callable, optional
+            Called on the GL thread with each frame as soon as it is drawn, in
+            order, before it is yielded: for outputs (an encoder, a virtual
+            camera) that need not wait for the next frame's tracking, which
+            ends after the drawing. It must not change the image. What it
+            raises is raised where that frame would have been yielded.
 
         Yields
         ------
@@ -700,7 +707,7 @@ class Pipeline:
                         while pending:
                             yield pending.popleft().result()
                         raise
-                    pending.append(self._gl.submit(self._render.draw, job))
+                    pending.append(self._gl.submit(self._draw_handing_over, job, on_drawn))
                     while len(pending) > depth or (pending and next_ready is not None and not next_ready()):
                         yield pending.popleft().result()
                 while pending:
@@ -711,6 +718,13 @@ class Pipeline:
                 for future in pending:
                     if not future.cancelled():
                         future.exception()
+
+    def _draw_handing_over(self, job: DrawJob, on_drawn: Callable[[RenderedFrame], None] | None) -> RenderedFrame:
+        """On the GL thread: ``job`` drawn, then handed to ``on_drawn``."""
+        rendered = self._render.draw(job)
+        if on_drawn is not None:
+            on_drawn(rendered)
+        return rendered
 
     def render_again(self, frame: Frame, settings: RenderConfig) -> np.ndarray:
         """The last processed frame drawn with other settings, without tracking or fitting again.

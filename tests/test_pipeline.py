@@ -205,6 +205,34 @@ def test_a_stream_whose_next_frame_is_not_ready_gives_each_frame_back_first(pipe
     assert seen_when_each_came_out(next_ready=lambda: False) == [(i, i + 1) for i in range(6)]
 
 
+def test_a_stream_hands_each_frame_over_from_the_gl_thread_once_drawn(pipeline, frames):
+    handed: list[tuple[int, str, bool]] = []
+    streamed: list[int] = []
+
+    def on_drawn(rendered):
+        handed.append((rendered.index, threading.current_thread().name, rendered.index in streamed))
+
+    pipeline.reset()
+    for rendered in pipeline.process_stream(iter(frames[:6]), on_drawn=on_drawn):
+        streamed.append(rendered.index)
+    assert [index for index, _, _ in handed] == streamed == [frame.index for frame in frames[:6]]
+    assert all(name.startswith("stream-cari-gl") for _, name, _ in handed)
+    assert not any(came_out_first for _, _, came_out_first in handed), "handed over before it comes out"
+
+
+def test_what_the_hand_over_raises_is_raised_where_its_frame_would_come_out(pipeline, frames):
+    def on_drawn(rendered):
+        if rendered.index == frames[2].index:
+            raise OSError("the output is gone")
+
+    pipeline.reset()
+    came_out = []
+    with pytest.raises(OSError, match="the output is gone"):
+        for rendered in pipeline.process_stream(iter(frames[:5]), on_drawn=on_drawn):
+            came_out.append(rendered.index)
+    assert came_out == [frames[0].index, frames[1].index]
+
+
 def test_an_error_in_the_stream_reaches_the_caller(pipeline, frames):
     from stream_cari.types import Frame
 
