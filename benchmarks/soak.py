@@ -75,11 +75,14 @@ def main() -> int:
     samples, written = [], 0
     started = time.perf_counter()
     with tempfile.TemporaryDirectory() as scratch, Pipeline() as pipeline:
-        # As `stream-cari process` writes: the encoder on a thread of its own.
+        # As `stream-cari process` writes: each frame handed to the encoder's thread once drawn.
         output = Path(scratch) / "soak.mp4"
         sink = BackgroundSink(open_sink(output, size, fps))
-        for rendered in pipeline.process_stream(islice(looped(args.clip, args.reopen), args.frames)):
+
+        def encode(rendered) -> None:
             sink.write(rendered.image, rendered.timestamp_s)
+
+        for _ in pipeline.process_stream(islice(looped(args.clip, args.reopen), args.frames), on_drawn=encode):
             written += 1
             if written % SAMPLE_EVERY == 0:
                 samples.append((written, resident_mib()))
