@@ -160,9 +160,10 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame], Deliver
 
     ``stream(frames, deliver)`` hands each frame's image (or None, for no
     video) to ``deliver``, in order, and yields once per frame after that;
-    it may work ahead, and deliver from another thread. Nothing is left under ``video_path`` when
-    anything fails; a source that yields no frame is an :class:`InputError`;
-    a container that claims more frames than decode is reported as a warning.
+    it may work ahead, and deliver from another thread. Nothing is left
+    under ``video_path`` when anything fails; a source that yields no frame
+    is an :class:`InputError`; a container that claims more frames than
+    decode is reported as a warning.
     ``stop``, once set, ends the input there as its end would (a camera's
     job is finished, its output kept); with one given, the sound ends with
     the picture, as with ``max_frames``.
