@@ -50,8 +50,8 @@ def lower_current_thread_priority(increment: int = BACKGROUND_NICE_INCREMENT) ->
 
     On Linux the nice value belongs to each thread, and threads started
     afterwards from this one inherit it (FFmpeg's decoding threads, when a
-    decoder is first used here). Elsewhere it would apply to the whole process, so nothing
-    is changed.
+    decoder is first used here). Elsewhere it would apply to the whole
+    process, so nothing is changed.
 
     Returns
     -------

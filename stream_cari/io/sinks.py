@@ -281,9 +281,9 @@ class VideoFileSink(_AtomicSink):
         # frame's planes (460 KB at 640×480, mapped afresh by each new frame) are allocated per frame.
         width, height = self.size[0] + self._pad[0], self.size[1] + self._pad[1]
         self._yuv = np.empty((height * 3 // 2, width), np.uint8)
-        chroma = height // 2 * width // 2
-        self._yuv_planes = (self._yuv[:height], self._yuv.ravel()[width * height:][:chroma].reshape(height // 2, -1),
-                            self._yuv.ravel()[width * height + chroma:].reshape(height // 2, -1))
+        # I420 as OpenCV writes it: the Y rows, then U and V at half the size each, one after the other.
+        chroma = self._yuv[height:].reshape(2, height // 2, width // 2)
+        self._yuv_planes = (self._yuv[:height], chroma[0], chroma[1])
         self._frame = av.VideoFrame(width, height, VIDEO_PIXEL_FORMAT)
         self._first_timestamp_s: float | None = None
         self._next_pts = 0
@@ -293,8 +293,7 @@ class VideoFileSink(_AtomicSink):
             self._container = av.open(str(self.temp_path), mode="w", format=self._format())
             rate = Fraction(fps).limit_denominator(1001)
             self._video = self._container.add_stream(VIDEO_CODEC, rate=rate)
-            self._video.width = self.size[0] + self._pad[0]
-            self._video.height = self.size[1] + self._pad[1]
+            self._video.width, self._video.height = width, height
             self._video.pix_fmt = VIDEO_PIXEL_FORMAT
             self._video.options = {"crf": VIDEO_CRF, "preset": VIDEO_PRESET, "tune": VIDEO_TUNE,
                                    "threads": str(encoder_threads())}
