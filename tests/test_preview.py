@@ -194,3 +194,144 @@ def test_the_panel_in_headless_chromium_changes_strength_and_picture(tmp_path, a
         stop.set()
         live.join(30)
     assert reports and reports[0].frame_errors == 0 and reports[0].preview_url == url
+
+
+def raw_request(port: int, request: bytes, host: str = "127.0.0.1") -> tuple[int, dict]:
+    """Send ``request`` as it is and read the answer to the end: (status, JSON body)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family) as connection:
+        connection.settimeout(10.0)
+        connection.connect((host, port))
+        connection.sendall(request)
+        reply = b""
+        while chunk := connection.recv(65536):
+            reply += chunk
+    head, _, body = reply.partition(b"\r\n\r\n")
+    return int(head.split()[1]), json.loads(body)
+
+
+def settings_request(port: int, body: bytes, headers: dict[str, str] | None = None) -> tuple[int, dict]:
+    fields = {"Host": f"127.0.0.1:{port}", "Content-Type": "application/json", "Content-Length": str(len(body)),
+              "Connection": "close"} | (headers or {})
+    head = "".join(f"{name}: {value}\r\n" for name, value in fields.items() if value is not None)
+    return raw_request(port, f"POST /settings HTTP/1.1\r\n{head}\r\n".encode() + body)
+
+
+@pytest.fixture
+def panel():
+    controls = LiveControls(START)
+    with PreviewServer(("127.0.0.1", 0), controls) as server:
+        yield server, controls
+
+
+def test_another_site_cannot_change_the_settings(panel):
+    server, controls = panel
+    port = server.port
+    # A cross-site form posts text/plain; a page elsewhere sends its own Origin.
+    status, record = settings_request(port, b'{"strength": 2}', {"Content-Type": "text/plain"})
+    assert status == 415 and "application/json" in record["error"]
+    status, record = settings_request(port, b'{"strength": 2}', {"Origin": "http://evil.example"})
+    assert status == 403 and "evil.example" in record["error"]
+    assert controls.version == 0
+    status, record = settings_request(port, b'{"strength": 2}', {"Origin": f"http://127.0.0.1:{port}"})
+    assert status == 200 and record["strength"] == 2.0
+
+
+@pytest.mark.parametrize("request_line", ["GET /settings", "GET /frame.jpg", "GET /stream.mjpg", "GET /",
+                                          "POST /settings"])
+def test_a_foreign_host_name_is_refused(panel, request_line):
+    """DNS rebinding: evil.example resolved to 127.0.0.1 sends its own name as the Host."""
+    server, controls = panel
+    server.write(np.zeros((8, 8, 3), np.uint8))
+    body = b'{"strength": 2}'
+    request = (f"{request_line} HTTP/1.1\r\nHost: evil.example:{server.port}\r\nContent-Type: application/json\r\n"
+               f"Content-Length: {len(body)}\r\n\r\n").encode() + body
+    status, record = raw_request(server.port, request)
+    assert status == 403 and "Host" in record["error"]
+    status, _ = raw_request(server.port, f"GET /settings HTTP/1.1\r\nHost: localhost:{server.port}\r\n"
+                                         f"Connection: close\r\n\r\n".encode())
+    assert status == 200 and controls.version == 0
+
+
+@pytest.mark.parametrize("body, headers, expected", [
+    (b'{"style": ["a"]}', {}, "style"),
+    (b'{"style": {"a": 1}}', {}, "style"),
+    (b'{"mode": ["avatar"]}', {}, "mode"),
+    (b'{"strength": ' + b"9" * 400 + b"}", {}, "400 digits"),
+    (b'{"strength": ' + b"9" * 5000 + b"}", {}, "not JSON"),
+    (b"[" * 30000 + b"]" * 30000, {}, "not JSON"),
+    (b'{"strength": 1e308}', {}, "strength"),
+    (b'{"organ_weights": {"mouth": 1e300}}', {}, "organ_weights"),
+    (b'{"strength": 2}', {"Content-Length": "abc"}, "Content-Length"),
+    (b'{"strength": 2}', {"Content-Length": "-1"}, "Content-Length"),
+    (b"\xff\xfe{", {}, "not JSON"),
+])
+def test_malformed_settings_get_a_400_answer(panel, body, headers, expected):
+    server, controls = panel
+    status, record = settings_request(server.port, body, headers)
+    assert status == 400 and expected in record["error"], record
+    assert controls.version == 0
+    assert get(server.url + "settings")[0] == 200  # still serving
+
+
+def _closed_by_server(connection: socket.socket) -> bool:
+    """Whether the server has closed ``connection`` (waiting up to its timeout for it to)."""
+    try:
+        return connection.recv(4096) == b""
+    except ConnectionResetError:
+        return True
+
+
+def test_connections_are_bounded(monkeypatch):
+    from stream_cari.io import preview
+
+    monkeypatch.setattr(preview, "MAX_CONNECTIONS", 4)
+    with PreviewServer(("127.0.0.1", 0), LiveControls(START)) as server:
+        threads_before = threading.active_count()
+        held = [socket.create_connection(("127.0.0.1", server.port), timeout=10.0) for _ in range(4)]
+        extra = []
+        try:
+            _wait(lambda: threading.active_count() == threads_before + 4, 10, "four connection threads")
+            extra = [socket.create_connection(("127.0.0.1", server.port), timeout=10.0) for _ in range(6)]
+            assert all(connection.recv(4096).startswith(b"HTTP/1.1 503") for connection in extra)
+            assert threading.active_count() == threads_before + 4
+        finally:
+            for connection in held + extra:
+                connection.close()
+        _wait(lambda: get(server.url + "settings")[0] == 200, 10, "the panel to serve again")
+
+
+def test_idle_and_slow_clients_are_closed(monkeypatch):
+    from stream_cari.io import preview
+
+    monkeypatch.setattr(preview, "REQUEST_TIMEOUT_S", 0.5)
+    with PreviewServer(("127.0.0.1", 0), LiveControls(START)) as server:
+        with socket.create_connection(("127.0.0.1", server.port), timeout=10.0) as idle:
+            assert _closed_by_server(idle)
+        # A request a byte at a time, slower than its time allows, is cut off.
+        with socket.create_connection(("127.0.0.1", server.port), timeout=10.0) as slow:
+            try:
+                for byte in b"GET /settings HTTP/1.1\r\nHost: 127.0.0.1\r\n":
+                    slow.send(bytes([byte]))
+                    time.sleep(0.05)
+            except OSError:
+                pass
+            assert _closed_by_server(slow)
+        assert get(server.url + "settings")[0] == 200
+
+
+def test_the_panel_listens_on_ipv6():
+    if not socket.has_ipv6:
+        pytest.skip("no IPv6 on this machine")
+    assert parse_address("[::1]:8080") == ("::1", 8080)
+    with pytest.raises(InputError, match="brackets"):
+        parse_address("::1:8080")
+    try:
+        server = PreviewServer(("::1", 0), LiveControls(START))
+    except InputError as exc:
+        pytest.skip(f"IPv6 loopback not available: {exc}")
+    with server:
+        assert server.url == f"http://[::1]:{server.port}/"
+        status, record = raw_request(server.port, f"GET /settings HTTP/1.1\r\nHost: [::1]:{server.port}\r\n"
+                                                  f"Connection: close\r\n\r\n".encode(), host="::1")
+        assert status == 200 and record["strength"] == 1.0
