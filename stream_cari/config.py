@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from stream_cari.errors import InputError
+from stream_cari.limits import MAX_FACE_INDEX, MAX_TURNTABLE_DEG
 
 DETECTOR_KINDS = ("blazeface", "haar")
 
@@ -44,8 +45,8 @@ class DetectorConfig:
             raise InputError(f"detector kind must be one of {DETECTOR_KINDS}, got {self.kind!r}")
         if not 0.0 < self.min_score < 1.0:
             raise InputError(f"detector min_score must be in (0, 1), got {self.min_score}")
-        if self.face_index is not None and self.face_index < 0:
-            raise InputError(f"face index must be >= 0, got {self.face_index}")
+        if self.face_index is not None and not 0 <= self.face_index <= MAX_FACE_INDEX:
+            raise InputError(f"face index must be in 0-{MAX_FACE_INDEX}, got {self.face_index}")
 
 
 @dataclass(frozen=True)
@@ -273,8 +274,10 @@ class RenderConfig:
             raise InputError(f"background colour must be three values in 0–255, got {self.background_bgr}")
         if not 0.0 <= self.ambient <= 1.0:
             raise InputError(f"ambient must be in [0, 1], got {self.ambient}")
-        for name in ("feather_cm", "outline_cm", "turntable_deg"):
-            if getattr(self, name) < 0.0:
-                raise InputError(f"render {name} must be >= 0, got {getattr(self, name)}")
+        for name in ("feather_cm", "outline_cm"):
+            if not 0.0 <= getattr(self, name) < float("inf"):
+                raise InputError(f"render {name} must be a finite number >= 0, got {getattr(self, name)}")
+        if not 0.0 <= self.turntable_deg <= MAX_TURNTABLE_DEG:
+            raise InputError(f"render turntable_deg must be in [0, {MAX_TURNTABLE_DEG:g}], got {self.turntable_deg}")
         if not 0.0 < self.texture_scale <= 4.0:
             raise InputError(f"render texture_scale must be in (0, 4], got {self.texture_scale}")

@@ -12,6 +12,7 @@ Pure Python: no OpenCV, no OpenGL.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import deque
@@ -21,6 +22,7 @@ import numpy as np
 
 from stream_cari.config import RENDER_MODES, RenderConfig
 from stream_cari.errors import InputError
+from stream_cari.limits import MAX_ORGAN_WEIGHT, MAX_STRENGTH
 from stream_cari.model.sparse import ORGANS
 from stream_cari.warp.caricature import STYLES, CaricatureParams
 
@@ -29,11 +31,11 @@ STATS_WINDOW_S = 1.0
 #: The settings a client may change, and what each takes.
 SETTING_KEYS = {
     "style": f"one of {sorted(STYLES)} (sets local_weight)",
-    "strength": "a number >= 0",
+    "strength": f"a number in [0, {MAX_STRENGTH:g}]",
     "local_weight": "a number in [0, 1]",
     "mode": f"one of {list(RENDER_MODES)}",
     "cartoon": "true or false",
-    "organ_weights": f"an object of organ name to a number >= 0; organs: {sorted(ORGANS)}",
+    "organ_weights": f"an object of organ name to a number in [0, {MAX_ORGAN_WEIGHT:g}]; organs: {sorted(ORGANS)}",
 }
 
 
@@ -46,9 +48,24 @@ class LiveSettings:
 
 
 def _number(key: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
-        raise InputError(f"setting {key!r} must be {SETTING_KEYS.get(key, 'a finite number')}, got {value!r}")
-    return float(value)
+    """A JSON number as a finite float; anything else (a string, a bool, an integer past float's range)
+    is an :class:`InputError` naming ``key``."""
+    expected = SETTING_KEYS.get(key.split(".")[0], "a finite number")
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"setting {key!r} must be {expected}, got {_shown(value)}")
+    try:
+        number = float(value)
+    except OverflowError:
+        raise InputError(f"setting {key!r} must be {expected}, got a number of {len(str(value))} digits") from None
+    if not math.isfinite(number):
+        raise InputError(f"setting {key!r} must be {expected}, got {value!r}")
+    return number
+
+
+def _shown(value, limit: int = 60) -> str:
+    """``repr(value)``, cut to ``limit`` characters: a message quotes a client's value, not its whole body."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit] + "…"
 
 
 def style_name(local_weight: float) -> str:
@@ -75,8 +92,8 @@ def apply_changes(settings: LiveSettings, changes: dict) -> LiveSettings:
     caricature, render = settings.caricature, settings.render
     try:
         if "style" in changes:
-            if changes["style"] not in STYLES:
-                raise InputError(f"setting 'style' must be {SETTING_KEYS['style']}, got {changes['style']!r}")
+            if not isinstance(changes["style"], str) or changes["style"] not in STYLES:
+                raise InputError(f"setting 'style' must be {SETTING_KEYS['style']}, got {_shown(changes['style'])}")
             caricature = replace(caricature, local_weight=STYLES[changes["style"]])
         if "strength" in changes:
             caricature = replace(caricature, strength=_number("strength", changes["strength"]))
@@ -85,15 +102,18 @@ def apply_changes(settings: LiveSettings, changes: dict) -> LiveSettings:
         if "organ_weights" in changes:
             organs = changes["organ_weights"]
             if not isinstance(organs, dict):
-                raise InputError(f"setting 'organ_weights' must be {SETTING_KEYS['organ_weights']}, got {organs!r}")
+                raise InputError(f"setting 'organ_weights' must be {SETTING_KEYS['organ_weights']}, "
+                                 f"got {_shown(organs)}")
             weights = dict(caricature.organ_weights)
             weights.update({name: _number(f"organ_weights.{name}", value) for name, value in organs.items()})
             caricature = replace(caricature, organ_weights=weights)
         if "mode" in changes:
+            if not isinstance(changes["mode"], str) or changes["mode"] not in RENDER_MODES:
+                raise InputError(f"setting 'mode' must be {SETTING_KEYS['mode']}, got {_shown(changes['mode'])}")
             render = replace(render, mode=changes["mode"])
         if "cartoon" in changes:
             if not isinstance(changes["cartoon"], bool):
-                raise InputError(f"setting 'cartoon' must be true or false, got {changes['cartoon']!r}")
+                raise InputError(f"setting 'cartoon' must be true or false, got {_shown(changes['cartoon'])}")
             render = replace(render, style="cartoon" if changes["cartoon"] else "textured")
     except InputError:
         raise

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from stream_cari.limits import MAX_ORGAN_WEIGHT, MAX_STRENGTH
 from stream_cari.model.sparse import ORGANS, SPARSE_POINT_COUNT
 
 #: The paper's threshold: 20 % of the largest difference on each axis.
@@ -53,13 +54,14 @@ class CaricatureParams:
     ----------
     strength : float
         b − 1 of eq. 13–15: 0 leaves the face as fitted, 1 doubles its
-        difference from the mean. Must be ≥ 0.
+        difference from the mean. In [0, ``MAX_STRENGTH``].
     local_weight : float
         w of eq. 16 in [0, 1]: 0 global structure only, 1 local shape only.
     threshold : {"symmetric", "positive"}
         ``|D| > T`` (default) or the printed ``D > T``.
     organ_weights : dict of str to float
-        Multiplies the strength per organ (keys of ``ORGANS``), each ≥ 0.
+        Multiplies the strength per organ (keys of ``ORGANS``), each in
+        [0, ``MAX_ORGAN_WEIGHT``].
     identity_only : bool
         Exaggerate the neutral face only and add the expression back, so a
         smile stays the person's smile (default); False exaggerates the
@@ -73,8 +75,8 @@ class CaricatureParams:
     identity_only: bool = True
 
     def __post_init__(self) -> None:
-        if not np.isfinite(self.strength) or self.strength < 0.0:
-            raise ValueError(f"strength must be a finite number >= 0, got {self.strength}")
+        if not 0.0 <= self.strength <= MAX_STRENGTH:
+            raise ValueError(f"strength must be a number in [0, {MAX_STRENGTH:g}], got {self.strength}")
         if not 0.0 <= self.local_weight <= 1.0:
             raise ValueError(f"local_weight must be in [0, 1], got {self.local_weight}")
         if self.threshold not in THRESHOLD_RULES:
@@ -82,9 +84,9 @@ class CaricatureParams:
         unknown = set(self.organ_weights) - set(ORGANS)
         if unknown:
             raise ValueError(f"organ_weights has unknown organs {sorted(unknown)}; known: {sorted(ORGANS)}")
-        negative = {k: v for k, v in self.organ_weights.items() if not v >= 0.0}
-        if negative:
-            raise ValueError(f"organ_weights must be >= 0, got {negative}")
+        outside = {k: v for k, v in self.organ_weights.items() if not 0.0 <= v <= MAX_ORGAN_WEIGHT}
+        if outside:
+            raise ValueError(f"organ_weights must be numbers in [0, {MAX_ORGAN_WEIGHT:g}], got {outside}")
 
     @staticmethod
     def from_style(style: str, **overrides) -> "CaricatureParams":
