@@ -357,6 +357,10 @@ def download_face_model(destination: Path | None = None, url: str = ICT_ARCHIVE_
         f"Download it by hand from {ICT_REPOSITORY} and copy its {ICT_MODEL_FOLDER}/ folder "
         f"to {target}, or point {ASSETS_ENV} at a folder holding {ICT_FOLDER}/{ICT_MODEL_FOLDER}/."
     )
+    if os.path.lexists(target):
+        # Never replaced: it may be a copy the user made or changed.
+        raise StreamCariError(f"{target} already exists; remove it first to download the face model again, "
+                              f"or give another --dest")
     log.info("downloading %s", url)
     try:
         with urllib.request.urlopen(url, timeout=timeout_s) as response:
@@ -366,16 +370,20 @@ def download_face_model(destination: Path | None = None, url: str = ICT_ARCHIVE_
     members = [m for m in archive.namelist() if f"/{ICT_MODEL_FOLDER}/" in m and not m.endswith("/")]
     if not members:
         raise StreamCariError(f"{url} holds no {ICT_MODEL_FOLDER}/ folder. {manual}")
-    staging = Path(tempfile.mkdtemp(dir=destination.parent if destination.parent.exists() else None))
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    except OSError as exc:
+        raise StreamCariError(f"cannot write the face model into {target.parent} ({exc}). {manual}") from exc
     try:
         for member in members:
             out = staging / Path(member).name
             with archive.open(member) as src, open(out, "wb") as dst:
                 shutil.copyfileobj(src, dst)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        if target.exists():
-            shutil.rmtree(target)
-        shutil.move(str(staging), target)
+        # A rename, which fails rather than replace anything that appeared there meanwhile.
+        os.rename(staging, target)
+    except OSError as exc:
+        raise StreamCariError(f"cannot write the face model into {target} ({exc}). {manual}") from exc
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return target

@@ -24,7 +24,10 @@ from stream_cari.config import (AVATAR_CAMERAS, DENSE_SOURCES, DETECTOR_KINDS, I
                                 DetectorConfig, FitConfig, RenderConfig, SmoothingConfig, TrackingConfig)
 from stream_cari.errors import InputError, StreamCariError
 from stream_cari.io.preview import parse_address
-from stream_cari.jobs import JobReport, run_bench, run_landmarks, run_photo, run_process, write_json_atomic
+from stream_cari.io.sources import quiet_opencv_log
+from stream_cari.jobs import JobReport, run_bench, run_landmarks, run_photo, run_process
+from stream_cari.limits import (MAX_CAMERA_INDEX, MAX_FACE_INDEX, MAX_FRAME_SIDE, MAX_FRAMES, MAX_ORGAN_WEIGHT,
+                                MAX_RETRIES, MAX_STRENGTH, MAX_TURNTABLE_DEG, MAX_VIRTUAL_CAMERA_FPS, MIN_SCALED_SIDE)
 from stream_cari.live import VirtualCamera, run_live
 from stream_cari.model.sparse import ORGANS
 from stream_cari.pipeline import PipelineConfig
@@ -38,47 +41,43 @@ DESCRIPTION = ("Textured, exaggerated 3D caricatures of faces in video, images a
                "'3D Facial Caricaturing Based on Sparse Morphable Model' (2010).")
 
 
-def _int_at_least(smallest: int) -> Callable[[str], int]:
-    """An argparse type: a whole number >= ``smallest``, refused with a message saying so."""
+def _int_in(smallest: int, largest: int) -> Callable[[str], int]:
+    """An argparse type: a whole number in [``smallest``, ``largest``], refused with a message saying so."""
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a whole number >= {smallest}, got {text!r}") from None
-        if value < smallest:
-            raise argparse.ArgumentTypeError(f"must be >= {smallest}, got {value}")
+            raise argparse.ArgumentTypeError(f"must be a whole number in {smallest}-{largest}, got {text!r}") from None
+        if not smallest <= value <= largest:
+            raise argparse.ArgumentTypeError(f"must be in {smallest}-{largest}, got {text}")
         return value
 
     return parse
 
 
-_non_negative_int = _int_at_least(0)
 #: Frame counts: none at all would end a job with "no frame could be decoded", about a good input.
-_positive_int = _int_at_least(1)
+_frame_count = _int_in(1, MAX_FRAMES)
 
 
-def _non_negative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if not value >= 0.0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
-    return value
+def _float_in(smallest: float, largest: float, above_smallest: bool = False) -> Callable[[str], float]:
+    """An argparse type: a number in [``smallest``, ``largest``] (``(smallest, largest]`` with
+    ``above_smallest``), refused with a message saying so."""
+    interval = f"{'(' if above_smallest else '['}{smallest:g}, {largest:g}]"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number in {interval}, got {text!r}") from None
+        if not smallest <= value <= largest or (above_smallest and value == smallest):
+            raise argparse.ArgumentTypeError(f"must be a number in {interval}, got {text}")
+        return value
+
+    return parse
 
 
-def _positive_float(text: str) -> float:
-    value = _non_negative_float(text)
-    if value == 0.0:
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
-    return value
-
-
-def _unit_float(text: str) -> float:
-    value = _non_negative_float(text)
-    if value > 1.0:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text}")
-    return value
+_strength = _float_in(0.0, MAX_STRENGTH)
+_unit_float = _float_in(0.0, 1.0)
 
 
 def _frame_size(text: str) -> tuple[int, int]:
@@ -87,9 +86,16 @@ def _frame_size(text: str) -> tuple[int, int]:
         size = int(width), int(height)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 640x480, got {text!r}") from None
-    if min(size) < 16:
-        raise argparse.ArgumentTypeError(f"size must be at least 16x16, got {text}")
+    if not MIN_SCALED_SIDE <= min(size) <= max(size) <= MAX_FRAME_SIDE:
+        raise argparse.ArgumentTypeError(f"each side must be {MIN_SCALED_SIDE}-{MAX_FRAME_SIDE} pixels, got {text}")
     return size
+
+
+def _output_path(text: str) -> Path:
+    """An argparse type for an output's name: refused when empty (``Path("")`` would be the current folder)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an output needs a name, got an empty one")
+    return Path(text)
 
 
 def _preview_address(text: str) -> tuple[str, int]:
@@ -103,7 +109,7 @@ def _organ_weight(text: str) -> tuple[str, float]:
     name, _, weight = text.partition("=")
     if name not in ORGANS or not weight:
         raise argparse.ArgumentTypeError(f"expected ORGAN=WEIGHT with ORGAN one of {', '.join(ORGANS)}, got {text!r}")
-    return name, _non_negative_float(weight)
+    return name, _float_in(0.0, MAX_ORGAN_WEIGHT)(weight)
 
 
 def _background(text: str) -> tuple[tuple[int, int, int], str | None]:
@@ -121,16 +127,23 @@ def _background(text: str) -> tuple[tuple[int, int, int], str | None]:
 
 def _add_input_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", nargs="?", help="video file, image, or folder of images")
-    parser.add_argument("--camera", type=_non_negative_int, metavar="N", help="read camera N instead of a file")
+    parser.add_argument("--camera", type=_int_in(0, MAX_CAMERA_INDEX), metavar="N",
+                        help="read camera N instead of a file")
     _add_detection_arguments(parser)
     parser.add_argument("--no-smooth", action="store_true", help="turn the One Euro landmark filter off")
-    parser.add_argument("--max-frames", type=_positive_int, metavar="N", help="stop after N frames")
+    parser.add_argument("--max-frames", type=_frame_count, metavar="N", help="stop after N frames")
+
+
+def _add_replace_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--replace", action="store_true",
+                        help="replace a folder of PNG frames an earlier run wrote under the output's name "
+                             "(no other folder is ever replaced)")
 
 
 def _add_detection_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--detector", choices=DETECTOR_KINDS, default="blazeface",
                         help="face detector (default: blazeface, with haar as fallback)")
-    parser.add_argument("--face", type=_non_negative_int, metavar="N",
+    parser.add_argument("--face", type=_int_in(0, MAX_FACE_INDEX), metavar="N",
                         help="with several faces, use the N-th from the left (default: the largest)")
 
 
@@ -146,7 +159,7 @@ def _add_caricature_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("caricature")
     group.add_argument("--style", choices=tuple(STYLES), default="balanced",
                        help="exaggerate the global structure, the organs' local shape, or both (default)")
-    group.add_argument("--strength", type=_non_negative_float, default=defaults.strength, metavar="B",
+    group.add_argument("--strength", type=_strength, default=defaults.strength, metavar="B",
                        help=f"how much further from the mean face: 0 = as fitted (default {defaults.strength})")
     group.add_argument("--local-weight", type=_unit_float, metavar="W",
                        help="blend weight of the local shape in [0, 1] (overrides --style)")
@@ -165,7 +178,7 @@ def _add_caricature_arguments(parser: argparse.ArgumentParser) -> None:
                         help="avatar background colour or picture")
     render.add_argument("--avatar-camera", choices=AVATAR_CAMERAS, default="follow",
                         help="avatar: follow the person (default) or a fixed frontal view")
-    render.add_argument("--turntable", type=_non_negative_float, default=0.0, metavar="DEG",
+    render.add_argument("--turntable", type=_float_in(0.0, MAX_TURNTABLE_DEG), default=0.0, metavar="DEG",
                         help="avatar: swing the head by up to DEG degrees to show it is 3D")
 
 
@@ -177,48 +190,53 @@ def build_parser() -> argparse.ArgumentParser:
 
     landmarks = commands.add_parser("landmarks", help="track face landmarks; write JSON and/or a drawn video")
     _add_input_arguments(landmarks)
-    landmarks.add_argument("--json", type=Path, metavar="OUT.json", help="per-frame landmarks, pose, expression")
-    landmarks.add_argument("--draw", type=Path, metavar="OUT.mp4", help="the input with landmarks drawn")
+    landmarks.add_argument("--json", type=_output_path, metavar="OUT.json",
+                           help="per-frame landmarks, pose, expression")
+    landmarks.add_argument("--draw", type=_output_path, metavar="OUT.mp4", help="the input with landmarks drawn")
+    _add_replace_argument(landmarks)
     _add_fit_arguments(landmarks)
 
     process = commands.add_parser("process", help="turn a video, image or camera into its caricature")
     _add_input_arguments(process)
-    process.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.mp4",
-                         help="output video (.mp4/.mkv/.mov, audio kept), image, or folder for PNG frames")
-    process.add_argument("--report", type=Path, metavar="REPORT.json", help="counts and per-stage timings")
+    process.add_argument("-o", "--output", type=_output_path, required=True, metavar="OUT.mp4",
+                         help="output video (.mp4/.mkv/.mov, audio kept), image, or new folder for PNG frames")
+    process.add_argument("--report", type=_output_path, metavar="REPORT.json", help="counts and per-stage timings")
+    _add_replace_argument(process)
     _add_fit_arguments(process)
     _add_caricature_arguments(process)
 
     photo = commands.add_parser("photo", help="fit and caricature one photo; write the fit, picture and mesh")
     photo.add_argument("image", type=Path, help="an image file")
-    photo.add_argument("--json", type=Path, metavar="OUT.json", help="pose, identity, expression, 3D landmarks")
-    photo.add_argument("-o", "--output", type=Path, metavar="OUT.png", help="the caricature, drawn")
-    photo.add_argument("--mesh", type=Path, metavar="OUT.obj|OUT.glb",
+    photo.add_argument("--json", type=_output_path, metavar="OUT.json", help="pose, identity, expression, 3D landmarks")
+    photo.add_argument("-o", "--output", type=_output_path, metavar="OUT.png", help="the caricature, drawn")
+    photo.add_argument("--mesh", type=_output_path, metavar="OUT.obj|OUT.glb",
                        help="the caricature's textured mesh (--strength 0: the fitted face)")
     _add_detection_arguments(photo)
     _add_fit_arguments(photo)
     _add_caricature_arguments(photo)
 
     live = commands.add_parser("live", help="process a camera, or a file paced like one, as frames arrive")
-    live.add_argument("--camera", type=_non_negative_int, metavar="N", help="camera N (default 0 without --input)")
+    live.add_argument("--camera", type=_int_in(0, MAX_CAMERA_INDEX), metavar="N",
+                      help="camera N (default 0 without --input)")
     live.add_argument("--input", type=Path, metavar="FILE", help="a video file instead of a camera")
     live.add_argument("--realtime", action="store_true",
                       help="deliver the file's frames at its own frame rate, as a camera (default: each frame "
                            "once the last was processed, none dropped)")
-    live.add_argument("-o", "--output", type=Path, metavar="RECORD.mp4", help="record the processed frames")
+    live.add_argument("-o", "--output", type=_output_path, metavar="RECORD.mp4", help="record the processed frames")
+    _add_replace_argument(live)
     live.add_argument("--virtual-cam", nargs="?", const="", metavar="DEVICE",
                       help="show the output as a webcam (pip install 'stream-cari[virtualcam]'); optional device")
     live.add_argument("--vc-size", type=_frame_size, metavar="WxH", help="virtual camera size (default: the input's)")
-    live.add_argument("--vc-fps", type=_positive_float, metavar="FPS",
+    live.add_argument("--vc-fps", type=_float_in(0.0, MAX_VIRTUAL_CAMERA_FPS, above_smallest=True), metavar="FPS",
                       help="virtual camera rate (default: the input's)")
     live.add_argument("--preview", type=_preview_address, metavar="[HOST:]PORT",
                       help="serve the browser control panel (output and settings) on localhost:PORT, "
                            "or on HOST (anyone who reaches it can change the settings)")
     live.add_argument("--loop", action="store_true", help="start the --input file over when it ends")
-    live.add_argument("--retry", type=_non_negative_int, default=0, metavar="N",
+    live.add_argument("--retry", type=_int_in(0, MAX_RETRIES), default=0, metavar="N",
                       help="when the camera is lost, reopen it up to N times, a second apart (default 0: end)")
-    live.add_argument("--max-frames", type=_positive_int, metavar="N", help="stop after N processed frames")
-    live.add_argument("--report", type=Path, metavar="REPORT.json",
+    live.add_argument("--max-frames", type=_frame_count, metavar="N", help="stop after N processed frames")
+    live.add_argument("--report", type=_output_path, metavar="REPORT.json",
                       help="captured, processed and dropped frames, capture-to-output latency")
     _add_detection_arguments(live)
     live.add_argument("--no-smooth", action="store_true", help="turn the One Euro filters off")
@@ -227,11 +245,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = commands.add_parser("bench", help="the whole job's speed per stage on one input, at a chosen size")
     bench.add_argument("input", nargs="?", type=Path, help="a video (default: the embedded recordings/astronaut.mp4)")
-    bench.add_argument("--frames", type=_positive_int, default=300, metavar="N", help="frames at most (300)")
+    bench.add_argument("--frames", type=_frame_count, default=300, metavar="N", help="frames at most (300)")
     bench.add_argument("--size", type=_frame_size, default=(640, 480), metavar="WxH",
                        help="scale the frames to this size, turned for a portrait input (default 640x480; "
                             "480x640 for a portrait video)")
-    bench.add_argument("--json", type=Path, metavar="OUT.json", help="write the figures")
+    bench.add_argument("--json", type=_output_path, metavar="OUT.json", help="write the figures")
     _add_detection_arguments(bench)
     _add_fit_arguments(bench)
     _add_caricature_arguments(bench)
@@ -291,10 +309,8 @@ def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:
                           render=render)
 
 
-def _finish(report: JobReport, report_path: Path | None) -> int:
+def _finish(report: JobReport) -> int:
     summary = report.summary()
-    if report_path is not None:
-        write_json_atomic(report_path, summary)
     for warning in report.warnings:
         print(f"warning: {report.input}: {warning}", file=sys.stderr)
     print(f"{report.input}: {report.frames_in} frames in, {report.frames_out} out, "
@@ -348,10 +364,9 @@ def _run_live(args: argparse.Namespace) -> int:
         report = run_live(args.input, camera, realtime=args.realtime, record_path=args.output,
                           virtual_camera=webcam, preview=args.preview, config=_pipeline_config(args),
                           max_frames=args.max_frames, loop=args.loop, retries=args.retry, stop=stop,
-                          announce=lambda line: print(line, file=sys.stderr, flush=True))
+                          announce=lambda line: print(line, file=sys.stderr, flush=True), report_path=args.report,
+                          replace_folder=args.replace)
     summary = report.summary()
-    if args.report is not None:
-        write_json_atomic(args.report, summary)
     latency, recorded = summary["capture_to_output"], summary["capture_to_recorded"]
     latency_text = f", capture to output {latency['median_ms']:.0f} ms median" if latency else ""
     if recorded:
@@ -415,12 +430,14 @@ def _run(args: argparse.Namespace) -> int:
         if args.command == "landmarks":
             report = run_landmarks(args.input, args.camera, config=_tracking_config(args),
                                    fit_config=_fit_config(args), json_path=args.json, video_path=args.draw,
-                                   max_frames=args.max_frames, progress=progress, stop=stop)
+                                   max_frames=args.max_frames, progress=progress, stop=stop,
+                                   replace_folder=args.replace)
         else:
             report = run_process(args.input, args.camera, output_path=args.output, config=_pipeline_config(args),
-                                 max_frames=args.max_frames, progress=progress, stop=stop)
+                                 max_frames=args.max_frames, progress=progress, stop=stop, report_path=args.report,
+                                 replace_folder=args.replace)
     progress.finish()
-    return _finish(report, args.report if args.command == "process" else None)
+    return _finish(report)
 
 
 def _interrupt(signum, frame) -> None:
@@ -431,6 +448,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
+    # OpenCV's own warnings about a file it cannot read would stand before the one-line error that says so.
+    if not args.verbose:
+        quiet_opencv_log()
     # SIGTERM (a service manager, `kill`) unwinds as Ctrl-C does: no temporary file is left behind.
     on_main_thread = threading.current_thread() is threading.main_thread()
     previous_sigterm = signal.signal(signal.SIGTERM, _interrupt) if on_main_thread else None

@@ -24,10 +24,10 @@ from threadpoolctl import threadpool_limits
 from stream_cari.config import FitConfig, TrackingConfig
 from stream_cari.errors import InputError
 from stream_cari.fitting.morphable import FitResult
-from stream_cari.io.mesh import check_mesh_path, write_mesh
+from stream_cari.io.atomic import Output, Publication, check_paths, write_file_atomic
+from stream_cari.io.mesh import check_mesh_path, mesh_outputs, write_mesh
 from stream_cari.io.overlay import draw_landmarks
-from stream_cari.io.sinks import (BackgroundSink, JsonListFile, open_sink, refuse_overwriting_input,
-                                  write_file_atomic)
+from stream_cari.io.sinks import BackgroundSink, JsonListFile, check_sink_suffix, is_folder_output, open_sink
 from stream_cari.io.sources import open_source
 from stream_cari.pipeline import STAGES, FitStage, LandmarkStage, Pipeline, PipelineConfig
 from stream_cari.timings import Timings
@@ -52,6 +52,8 @@ class JobReport:
     frames_with_face: int = 0
     detections: int = 0
     frames_in_header: int = 0
+    #: Damaged frames the decoder could not read and the job went past.
+    frames_skipped: int = 0
     warnings: list[str] = field(default_factory=list)
     stage_ms: dict[str, Timings] = field(default_factory=lambda: defaultdict(Timings))
     #: Per frame, from the end of its decoding to the end of its write into the encoder, which has
@@ -84,7 +86,8 @@ class JobReport:
                 stages[name] = values.median_p95() | {"frames": len(values)}
         return {"input": self.input, "frames_in": self.frames_in, "frames_out": self.frames_out,
                 "frames_with_face": self.frames_with_face, "detections": self.detections,
-                "frames_in_header": self.frames_in_header, "warnings": self.warnings, "stages": stages,
+                "frames_in_header": self.frames_in_header, "frames_skipped": self.frames_skipped,
+                "warnings": self.warnings, "stages": stages,
                 "decode_to_written": self.latency_ms.median_p95(),
                 "decode_to_processed": self.processed_ms.median_p95(),
                 "frame_interval": self.interval_ms.median_p95(), "wall_s": self.wall_s,
@@ -127,6 +130,22 @@ def write_json_atomic(path: Path, data: dict) -> None:
     write_file_atomic(path, json.dumps(data).encode())
 
 
+def output_of(role: str, path: Path | None, frames: bool = False) -> Output | None:
+    """``path`` as an :class:`Output` for :func:`check_paths` (None stays None); ``frames``: written
+    by :func:`open_sink`, so its suffix must be one it knows, and a name without one is a folder."""
+    if path is None:
+        return None
+    if frames:
+        check_sink_suffix(path)
+    return Output(role, Path(path), folder=frames and is_folder_output(path))
+
+
+def background_input(config: PipelineConfig) -> tuple[str, Path | None]:
+    """The avatar background picture a job reads, as an input of :func:`check_paths`."""
+    image = config.render.background_image
+    return "--background", Path(image) if image is not None else None
+
+
 def check_frame_count(name: str, count: int | None) -> None:
     """A limit on frames (``max_frames``, ``frames``) must let at least one through; None is no limit."""
     if count is not None and count < 1:
@@ -155,7 +174,8 @@ def _timed_frames(source, report: JobReport, decoded_at: dict[int, float],
 
 def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame], Deliver], Iterator[None]],
            video_path: Path | None, max_frames: int | None, progress: Progress | None,
-           stop: threading.Event | None = None) -> None:
+           stop: threading.Event | None = None, publication: Publication | None = None,
+           replace_folder: bool = False) -> None:
     """Every frame of ``source`` through ``stream``; its images to ``video_path`` with the audio kept.
 
     ``stream(frames, deliver)`` hands each frame's image (or None, for no
@@ -166,7 +186,10 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame], Deliver
     decode is reported as a warning.
     ``stop``, once set, ends the input there as its end would (a camera's
     job is finished, its output kept); with one given, the sound ends with
-    the picture, as with ``max_frames``.
+    the picture, as with ``max_frames``. With a ``publication`` the video is
+    finished into it, to be published with the job's other outputs; without
+    one it is published here. A frame folder under ``video_path`` is
+    replaced only with ``replace_folder`` (see :class:`PngSequenceSink`).
     """
     started = time.perf_counter()
     waited_before_s = source.first_frame_wait_s
@@ -177,7 +200,8 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame], Deliver
             # A job told to stop after some frames keeps the sound of those frames only.
             sink = BackgroundSink(open_sink(video_path, source.size, source.fps, audio_from=source.audio_path,
                                             single_frame=source.is_still,
-                                            sound_ends_with_picture=max_frames is not None or stop is not None))
+                                            sound_ends_with_picture=max_frames is not None or stop is not None,
+                                            replace_folder=replace_folder))
         try:
             decoded_at: dict[int, float] = {}
             frames = islice(_timed_frames(source, report, decoded_at, stop), max_frames)
@@ -201,18 +225,26 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame], Deliver
             if report.frames_in == 0:
                 raise InputError(f"input {source.path}: no frame could be decoded")
             if sink is not None:
-                sink.close()
+                sink.finish()
+                if publication is not None:
+                    publication.add(sink)
+                else:
+                    sink.publish()
                 report.stage_ms["encode"].extend(sink.write_ms)
                 report.latency_ms.extend(sink.latency_ms)
         except BaseException:
             if sink is not None:
                 sink.abort()
             raise
+    report.frames_skipped = source.frames_skipped
+    if report.frames_skipped:
+        report.warnings.append(f"{report.frames_skipped} damaged frames could not be decoded and were skipped")
     decode_error = getattr(source, "decode_error", None)
     if decode_error:
         report.warnings.append(f"decoding stopped after {report.frames_in} frames: {decode_error}")
     stopped = stop is not None and stop.is_set()
-    if max_frames is None and not stopped and report.frames_in_header and report.frames_in != report.frames_in_header:
+    accounted = report.frames_in + report.frames_skipped
+    if max_frames is None and not stopped and report.frames_in_header and accounted != report.frames_in_header:
         report.warnings.append(f"the container claims {report.frames_in_header} frames; "
                                f"{report.frames_in} decoded and processed")
     # With the wait for the first frame before the start, as _timed_frames counts it.
@@ -266,7 +298,8 @@ def _report_for(source) -> JobReport:
 def run_landmarks(input_path: str | Path | None = None, camera: int | None = None, *,
                   config: TrackingConfig = TrackingConfig(), fit_config: FitConfig = FitConfig(),
                   json_path: Path | None = None, video_path: Path | None = None, max_frames: int | None = None,
-                  progress: Progress | None = None, stop: threading.Event | None = None) -> JobReport:
+                  progress: Progress | None = None, stop: threading.Event | None = None,
+                  replace_folder: bool = False) -> JobReport:
     """Track landmarks through an input; write JSON (with the fit) and/or a video with them drawn.
 
     Parameters
@@ -289,6 +322,9 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
         there as its end would: what came so far is written and kept, as a
         camera's job ends. With one given, a video's sound ends with its
         picture.
+    replace_folder : bool
+        Replace a frame folder an earlier run wrote under ``video_path``
+        (any other folder there is refused).
 
     Returns
     -------
@@ -299,10 +335,13 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
     InputError
         Bad input, or an input that yields no frame; no output is left behind.
     OutputError
-        An output that cannot be written; no partial file is left behind.
+        An output that cannot be written, or that would be an input or
+        another output (checked before anything is read): no partial file is
+        left behind.
     """
     check_frame_count("max_frames", max_frames)
-    refuse_overwriting_input(input_path, json_path, video_path)
+    check_paths([("input", input_path)], [output_of("--json", json_path), output_of("--draw", video_path, frames=True)],
+                replace_folder=replace_folder)
     source = open_source(input_path, camera)
     report = _report_for(source)
     stage, fit_stage = _build(source, lambda: (
@@ -331,25 +370,22 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
         report.stage_ms["draw"].add((time.perf_counter() - start) * 1e3)
         return drawn
 
-    try:
-        def stream(frames: Iterator[Frame], deliver: Deliver) -> Iterator[None]:
-            for frame in frames:
-                deliver(frame.index, frame.timestamp_s, handle(frame))
-                yield
+    def stream(frames: Iterator[Frame], deliver: Deliver) -> Iterator[None]:
+        for frame in frames:
+            deliver(frame.index, frame.timestamp_s, handle(frame))
+            yield
 
-        _drive(source, report, stream, video_path, max_frames, progress, stop)
-    except BaseException:
+    with Publication() as outputs:
         if frames_file is not None:
-            frames_file.abort()
-        raise
-    if frames_file is not None:
-        frames_file.close()
+            outputs.add(frames_file)
+        _drive(source, report, stream, video_path, max_frames, progress, stop, outputs, replace_folder)
     return report
 
 
 def run_process(input_path: str | Path | None = None, camera: int | None = None, *, output_path: Path,
                 config: PipelineConfig = PipelineConfig(), max_frames: int | None = None,
-                progress: Progress | None = None, stop: threading.Event | None = None) -> JobReport:
+                progress: Progress | None = None, stop: threading.Event | None = None,
+                report_path: Path | None = None, replace_folder: bool = False) -> JobReport:
     """Turn every frame of an input into its caricature; write the video (audio kept) or image.
 
     Frames without a face pass through unchanged (overlay) or repeat the last
@@ -362,8 +398,10 @@ def run_process(input_path: str | Path | None = None, camera: int | None = None,
     output_path : Path
         ``.mp4``/``.mkv``/``.mov``, an image, or a folder for PNG frames.
     config : PipelineConfig
-    max_frames, progress, stop
+    max_frames, progress, stop, replace_folder
         As for :func:`run_landmarks`.
+    report_path : Path, optional
+        The report's JSON (:meth:`JobReport.summary`), published with the output.
 
     Returns
     -------
@@ -372,17 +410,22 @@ def run_process(input_path: str | Path | None = None, camera: int | None = None,
     Raises
     ------
     InputError, OutputError, RenderError
-        Nothing is left under ``output_path``.
+        Nothing is left under ``output_path`` or ``report_path``.
     """
     check_frame_count("max_frames", max_frames)
-    refuse_overwriting_input(input_path, output_path)
+    check_paths([("input", input_path), background_input(config)],
+                [output_of("-o", output_path, frames=True), output_of("--report", report_path)],
+                replace_folder=replace_folder)
     source = open_source(input_path, camera)
     report = _report_for(source)
     tracking = _for_source(config.tracking, source)
     pipeline = _build(source, lambda: Pipeline(replace(config, tracking=tracking)))
-    with pipeline:
+    with pipeline, Publication() as outputs:
         _warm_up(pipeline, source)
-        _drive(source, report, _caricature_images(pipeline, report), output_path, max_frames, progress, stop)
+        _drive(source, report, _caricature_images(pipeline, report), output_path, max_frames, progress, stop,
+               outputs, replace_folder)
+        if report_path is not None:
+            outputs.add_bytes(report_path, json.dumps(report.summary()).encode())
     return report
 
 
@@ -413,10 +456,14 @@ def run_photo(image_path: str | Path, *, config: PipelineConfig = PipelineConfig
     InputError
         Not an image, an unreadable image, or no face in it.
     OutputError
-        An output that cannot be written; nothing is left under its name.
+        An output that cannot be written, or that would be an input or
+        another output (checked before anything is read); nothing is left
+        under any output's name.
     """
     check_mesh_path(mesh_path)
-    refuse_overwriting_input(image_path, json_path, output_path, mesh_path)
+    check_paths([("input", image_path), background_input(config)],
+                [output_of("--json", json_path), output_of("-o", output_path, frames=True),
+                 *(mesh_outputs(mesh_path) if mesh_path is not None else [])])
     source = open_source(image_path)
     with source:
         if not source.is_still:
@@ -425,7 +472,7 @@ def run_photo(image_path: str | Path, *, config: PipelineConfig = PipelineConfig
     # The exported mesh carries the texture: at least the full atlas size.
     render = replace(config.render, texture_scale=max(config.render.texture_scale, PHOTO_TEXTURE_SCALE))
     tracking = _for_source(config.tracking, source)
-    with Pipeline(replace(config, render=render, tracking=tracking)) as pipeline:
+    with Pipeline(replace(config, render=render, tracking=tracking)) as pipeline, Publication() as outputs:
         rendered = pipeline.process(frame)
         if not rendered.has_face:
             raise InputError(f"input {source.path}: no face found ({rendered.reason})")
@@ -435,17 +482,11 @@ def run_photo(image_path: str | Path, *, config: PipelineConfig = PipelineConfig
         if mesh_path is not None:
             model, atlas = pipeline.fit.face_model, pipeline.atlas
             write_mesh(mesh_path, pipeline.last_caricature, model.triangles, atlas.triangle_uvs, atlas.uvs,
-                       texture_rgb=pipeline.texture_image())
-    if output_path is not None:
-        sink = open_sink(output_path, frame.size, source.fps, single_frame=True)
-        try:
-            sink.write(rendered.image)
-            sink.close()
-        except BaseException:
-            sink.abort()
-            raise
-    if json_path is not None:
-        write_json_atomic(json_path, record)
+                       texture_rgb=pipeline.texture_image(), publication=outputs)
+        if output_path is not None:
+            outputs.add(open_sink(output_path, frame.size, source.fps, single_frame=True)).write(rendered.image)
+        if json_path is not None:
+            outputs.add_bytes(json_path, json.dumps(record).encode())
     return record
 
 
@@ -513,6 +554,7 @@ def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
     """
     check_frame_count("frames", frames)
     path = Path(input_path) if input_path is not None else DEFAULT_BENCH_INPUT
+    check_paths([("input", path), background_input(config)], [output_of("--json", json_path)])
     source = open_source(path)
     # Set up as the process job is: the first frame decodes meanwhile.
     pipeline = _build(source, lambda: Pipeline(config))

@@ -14,6 +14,7 @@ with the recording closed and valid. Settings changed in the browser panel
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 import time
@@ -27,10 +28,11 @@ from stream_cari.controls import LiveControls, LiveSettings
 from stream_cari.errors import InputError, OutputError, StreamCariError
 from stream_cari.io.clock import RestartingClock
 from stream_cari.io.preview import PreviewServer
-from stream_cari.io.sinks import BackgroundSink, open_sink, refuse_overwriting_input
+from stream_cari.io.atomic import Publication, check_paths
+from stream_cari.io.sinks import BackgroundSink, open_sink
 from stream_cari.io.sources import open_source
 from stream_cari.io.virtualcam import VirtualCameraSink
-from stream_cari.jobs import check_frame_count
+from stream_cari.jobs import background_input, check_frame_count, output_of
 from stream_cari.pipeline import Pipeline, PipelineConfig
 from stream_cari.timings import Timings
 from stream_cari.types import Frame, RenderedFrame
@@ -286,7 +288,8 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
              preview: tuple[str, int] | None = None, config: PipelineConfig = PipelineConfig(),
              max_frames: int | None = None, loop: bool = False, retries: int = 0,
              retry_delay_s: float = RETRY_DELAY_S, stop: threading.Event | None = None,
-             announce: Callable[[str], None] = log.info) -> LiveReport:
+             announce: Callable[[str], None] = log.info, report_path: Path | None = None,
+             replace_folder: bool = False) -> LiveReport:
     """Process a camera (or a file, paced with ``realtime``) as it delivers frames.
 
     Parameters
@@ -319,6 +322,10 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
         cleanly: the recording is finished and kept, as at the input's end.
     announce : callable
         Called with one line when the panel is up (its URL).
+    report_path : Path, optional
+        The report's JSON (:meth:`LiveReport.summary`), published with the recording.
+    replace_folder : bool
+        Replace a frame folder an earlier run wrote under ``record_path``.
 
     At the end ``frames_captured`` = processed + dropped + errors + at most
     one frame captured but not yet taken.
@@ -330,15 +337,20 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
     Raises
     ------
     InputError
-        A bad input, or a preview port in use; nothing was started.
+        A bad input, or a preview port in use (nothing was started); an
+        input that ended or failed before any frame was processed (nothing
+        is left under ``record_path`` or ``report_path``).
     OutputError
-        A recording that cannot be written, or named as the input.
+        A recording or report that cannot be written, or that would be an
+        input or the other output (checked before anything is opened).
     """
     def reopen():
         return open_source(input_path, camera)
 
     check_frame_count("max_frames", max_frames)
-    refuse_overwriting_input(input_path, record_path)
+    check_paths([("input", input_path), background_input(config)],
+                [output_of("-o", record_path, frames=True), output_of("--report", report_path)],
+                replace_folder=replace_folder)
     source = reopen()
     report = LiveReport(input=str(source.path))
     controls = LiveControls(LiveSettings(config.caricature, config.render))
@@ -361,7 +373,7 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
     sink = webcam = None
     applied_version = controls.version
     started = time.perf_counter()
-    with pipeline:
+    with Publication() as outputs, pipeline:
         try:
             # Before the camera starts: its first frame would otherwise wait for the shaders to compile.
             pipeline.warm_up(source.size)
@@ -371,9 +383,10 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
             if record_path is not None:
                 # A file that may start over (looped, or retried after a loss) would outrun its sound.
                 sound = None if loop or retries else source.audio_path
-                sink = BackgroundSink(open_sink(record_path, source.size, source.fps, audio_from=sound,
-                                                single_frame=source.is_still and not loop,
-                                                sound_ends_with_picture=True))
+                sink = outputs.add(BackgroundSink(open_sink(record_path, source.size, source.fps, audio_from=sound,
+                                                            single_frame=source.is_still and not loop,
+                                                            sound_ends_with_picture=True,
+                                                            replace_folder=replace_folder)))
             capture.start()
             captured_at: deque[tuple[int, float]] = deque()
             taken = failed = 0
@@ -430,12 +443,8 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
                     failed += 1
             report.frame_errors = taken - report.frames_processed
             if sink is not None:
-                sink.close()
+                sink.finish()
                 report.capture_to_recorded.extend(sink.latency_ms)
-        except BaseException:
-            if sink is not None:
-                sink.abort()
-            raise
         finally:
             # The run's time and the capture end here: frames captured while the outputs close
             # would be counted as dropped.
@@ -452,6 +461,16 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
             report.frames_captured, report.frames_dropped = slot.captured, slot.dropped
             report.reopened = capture.reopened
             report.ended_because = slot.ended or "stopped"
+        if not report.frames_processed:
+            # Nothing to record: an input that failed is an error, and leaves no file behind; a run
+            # stopped before its first frame leaves none either.
+            if report.ended_because != "stopped":
+                raise InputError(f"input {report.input}: no frame could be processed ({report.ended_because})")
+            if sink is not None:
+                sink.abort()
+                report.ended_because = "stopped before the first frame; nothing was recorded"
+        if report_path is not None:
+            outputs.add_bytes(report_path, json.dumps(report.summary()).encode())
     return report
 
 

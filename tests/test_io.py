@@ -14,6 +14,7 @@ from media import (DiskFillingUp, frame_times_s, read_back, synthetic_frames, wr
                    write_rotated_video, write_wav, write_with_a_still_stream_first)
 from stream_cari.errors import InputError, OutputError
 from stream_cari.io.clock import RestartingClock
+from stream_cari.io.atomic import frame_folder_frames
 from stream_cari.io.sinks import (BACKGROUND_QUEUE_FRAMES, BackgroundSink, JsonListFile, VideoFileSink,
                                   open_sink)
 from stream_cari.io.sources import VideoFileSource, open_source
@@ -259,8 +260,10 @@ def test_png_sequence_and_single_image(tmp_path):
     with open_sink(tmp_path / "frames", (20, 10), 10.0) as sink:
         for frame in frames:
             sink.write(frame)
+    # The frames, and the record that marks the folder as stream-cari's own.
     assert sorted(p.name for p in (tmp_path / "frames").iterdir()) == [
-        "frame_000000.png", "frame_000001.png", "frame_000002.png"]
+        ".stream-cari-frames.json", "frame_000000.png", "frame_000001.png", "frame_000002.png"]
+    assert frame_folder_frames(tmp_path / "frames") == 3
     np.testing.assert_array_equal(cv2.imread(str(tmp_path / "frames" / "frame_000002.png")), frames[2])
     with open_sink(tmp_path / "one.png", (20, 10), 10.0, single_frame=True) as sink:
         sink.write(frames[1])
@@ -347,7 +350,7 @@ def test_sources_deliver_frames_at_the_size_asked_for(tmp_path):
     with open_source(still).scaled((48, 40)) as source:
         assert source.size == (48, 40) and source.is_still
         assert next(iter(source)).image.shape == (40, 48, 3)
-    with open_source(video) as source, pytest.raises(InputError, match="at least 16x16, got 8x40"):
+    with open_source(video) as source, pytest.raises(InputError, match="16-8192 pixels a side, got 8x40"):
         source.scaled((8, 40))
 
 

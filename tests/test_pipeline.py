@@ -130,8 +130,15 @@ def test_process_options(tmp_path, astronaut_clip, face_model_available, flags):
 @pytest.mark.parametrize("flags, message", [(["--strength", "-1"], "--strength"), (["--style", "cubist"], "--style"),
                                             (["--local-weight", "2"], "--local-weight"),
                                             (["--organ", "ear=2"], "--organ"),
-                                            (["--max-frames", "0"], "--max-frames: must be >= 1, got 0"),
-                                            (["--max-frames", "ten"], "must be a whole number >= 1, got 'ten'")])
+                                            (["--max-frames", "0"], "--max-frames: must be in 1-10000000000, got 0"),
+                                            (["--max-frames", "ten"], "must be a whole number in 1-10000000000, got 'ten'"),
+                                            (["--strength", "1e308"], "--strength: must be a number in [0, 10], got 1e308"),
+                                            (["--organ", "mouth=1e300"], "must be a number in [0, 10], got 1e300"),
+                                            (["--turntable", "400"], "--turntable: must be a number in [0, 180]"),
+                                            (["--face", "99999999999999999999"], "--face: must be in 0-999"),
+                                            (["--camera", "4096"], "--camera: must be in 0-1023"),
+                                            (["-o", ""], "-o/--output: an output needs a name"),
+                                            (["--report", ""], "--report: an output needs a name")])
 def test_invalid_flag_values(tmp_path, astronaut_clip, capsys, flags, message):
     with pytest.raises(SystemExit) as exit_info:
         main(["process", str(astronaut_clip), "-o", str(tmp_path / "x.mp4"), *flags])

@@ -3,7 +3,8 @@
 Both files are in metres (glTF's unit, and what Blender assumes for OBJ),
 +y up, +z out of the face — ICT's model space scaled from centimetres. Texture
 coordinates follow OBJ/glTF conventions as trimesh writes them. Files are
-written under a temporary name and renamed into place.
+written under a temporary name and renamed into place, all of a mesh's files
+together.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import numpy as np
 import PIL.Image
 
 from stream_cari.errors import OutputError
-from stream_cari.io.sinks import write_file_atomic
+from stream_cari.io.atomic import Output, Publication
 from stream_cari.model.atlas import split_seams
 
 MESH_SUFFIXES = (".obj", ".glb")
@@ -44,9 +45,19 @@ def check_mesh_path(path: Path | None) -> None:
         raise OutputError(f"mesh {path}: unknown format {Path(path).suffix!r}; use one of {', '.join(MESH_SUFFIXES)}")
 
 
+def mesh_outputs(path: Path, role: str = "--mesh") -> list[Output]:
+    """Every file :func:`write_mesh` writes for ``path``: an OBJ's material and texture beside it too."""
+    path = Path(path)
+    outputs = [Output(role, path)]
+    if path.suffix.lower() == ".obj":
+        outputs += [Output(f"{role}'s texture", path.with_name(f"{path.stem}_texture.png")),
+                    Output(f"{role}'s material", path.with_name(f"{path.stem}.mtl"))]
+    return outputs
+
+
 def write_mesh(path: Path, vertices_cm: np.ndarray, triangles: np.ndarray, triangle_uvs: np.ndarray,
-               uvs: np.ndarray, texture_rgb: np.ndarray | None = None) -> None:
-    """Write a mesh as ``.obj`` or ``.glb``, chosen by the suffix.
+               uvs: np.ndarray, texture_rgb: np.ndarray | None = None, publication: Publication | None = None) -> None:
+    """Write a mesh as ``.obj`` or ``.glb``, chosen by the suffix (the files of :func:`mesh_outputs`).
 
     Parameters
     ----------
@@ -59,15 +70,22 @@ def write_mesh(path: Path, vertices_cm: np.ndarray, triangles: np.ndarray, trian
     texture_rgb : ndarray, shape (H, W, 3), uint8, optional
         The texture, bottom row first (GL order). Embedded in a ``.glb``;
         beside an ``.obj`` as ``NAME.mtl`` and ``NAME_texture.png``.
+    publication : Publication, optional
+        Written aside into it, to be published with a command's other
+        outputs; without one the files are published here, together.
 
     Raises
     ------
     OutputError
-        Unknown suffix, or a folder or write that fails
-        (:func:`~stream_cari.io.sinks.write_file_atomic`).
+        Unknown suffix, or a folder or write that fails; nothing is left
+        under the files' names.
     """
     path = Path(path)
     check_mesh_path(path)
+    if publication is None:
+        with Publication() as own:
+            write_mesh(path, vertices_cm, triangles, triangle_uvs, uvs, texture_rgb, own)
+        return
     vertices_m = np.asarray(vertices_cm, np.float64) * CM_TO_M
     # Image files hold the top row first.
     picture = None if texture_rgb is None else np.ascontiguousarray(texture_rgb[::-1])
@@ -78,9 +96,9 @@ def write_mesh(path: Path, vertices_cm: np.ndarray, triangles: np.ndarray, trian
             encoded, png = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
             if not encoded:
                 raise OutputError(f"mesh {path}: the texture could not be encoded")
-            write_file_atomic(path.with_name(image_name), png.tobytes())
+            publication.add_bytes(path.with_name(image_name), png.tobytes())
             material = f"newmtl {MATERIAL_NAME}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nmap_Kd {image_name}\n"
-            write_file_atomic(path.with_name(library), material.encode())
+            publication.add_bytes(path.with_name(library), material.encode())
         payload = obj_text(vertices_m, uvs, triangles, triangle_uvs, library).encode()
     else:
         # Imported here, for the one output that needs it: importing trimesh took 0.17 s of
@@ -92,4 +110,4 @@ def write_mesh(path: Path, vertices_cm: np.ndarray, triangles: np.ndarray, trian
         mesh = trimesh.Trimesh(vertices_m[vertex_ids], faces, process=False,
                                visual=trimesh.visual.TextureVisuals(uv=uvs[uv_ids], image=image))
         payload = mesh.export(file_type="glb")
-    write_file_atomic(path, payload)
+    publication.add_bytes(path, payload)

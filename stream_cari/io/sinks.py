@@ -1,9 +1,10 @@
 """Frame sinks: H.264 video file with the input's audio, PNG sequence, single image.
 
-Every sink writes under a temporary name beside the output and renames it into
-place only when closed successfully; :meth:`abort` (or an exception inside the
-``with`` block) removes the temporary file, so nothing half-written is ever
-left under the output's name.
+Every sink is an :class:`~stream_cari.io.atomic.AtomicOutput`: it writes under
+a temporary name beside the output and renames it into place only when
+closed successfully (or published with the command's other outputs);
+:meth:`abort` (or an exception inside the ``with`` block) removes the
+temporary file, so nothing half-written is ever left under the output's name.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import cv2
 import numpy as np
 
 from stream_cari.errors import OutputError
+from stream_cari.io.atomic import FRAME_FOLDER_RECORD, FRAME_NAME, AtomicOutput, frame_folder_frames, frame_folder_record
 from stream_cari.io.clock import RestartingClock
 from stream_cari.timings import Timings
 
@@ -78,124 +80,7 @@ def _check_frame(image: np.ndarray, size: tuple[int, int]) -> None:
         raise ValueError(f"image must be {size[0]}x{size[1]}, got {image.shape[1]}x{image.shape[0]}")
 
 
-def publish(temp_path: Path, path: Path) -> None:
-    """Give a finished temporary file the usual permissions and move it to ``path``."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(temp_path, (0o777 if temp_path.is_dir() else 0o666) & ~umask)
-    os.replace(temp_path, path)
-
-
-def refuse_overwriting_input(input_path: str | Path | None, *output_paths: Path | None) -> None:
-    """Refuse any of ``output_paths`` that is ``input_path`` itself (a link to it included): renamed
-    into place when complete, it would replace the input the user meant to keep.
-
-    Raises
-    ------
-    OutputError
-        Naming the output.
-    """
-    if input_path is None or not Path(input_path).exists():
-        return
-    for output in output_paths:
-        if output is not None and Path(output).exists() and os.path.samefile(input_path, output):
-            raise OutputError(f"output {output}: is the input itself, which it would replace; "
-                              "write to another name")
-
-
-def _writable_parent(path: Path) -> Path:
-    parent = path.resolve().parent
-    if not parent.is_dir():
-        raise OutputError(f"output {path}: folder {parent} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise OutputError(f"output {path}: folder {parent} is not writable")
-    return parent
-
-
-def write_file_atomic(path: Path, payload: bytes) -> None:
-    """Write ``payload`` under a temporary name beside ``path``, then rename it into place.
-
-    Raises
-    ------
-    OutputError
-        Missing or read-only folder, or a failed write (a full disk); the
-        temporary file is removed and nothing appears under ``path``.
-    """
-    path = Path(path)
-    parent = _writable_parent(path)
-    temp_name = None
-    try:
-        handle, temp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=parent)
-        with os.fdopen(handle, "wb") as out:
-            out.write(payload)
-        publish(Path(temp_name), path)
-    except OSError as exc:
-        if temp_name is not None:
-            Path(temp_name).unlink(missing_ok=True)
-        raise OutputError(f"output {path}: could not be written ({exc})") from exc
-
-
-class _ClosedOnExit:
-    """``with sink:`` closes it when the block ends normally and aborts it when the block raises."""
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
-
-
-class _AtomicSink(_ClosedOnExit):
-    """Shared temporary-then-rename behaviour; subclasses write to ``self.temp_path``."""
-
-    def __init__(self, path: Path, temp_suffix: str) -> None:
-        self.path = Path(path)
-        parent = _writable_parent(self.path)
-        handle, name = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=temp_suffix, dir=parent)
-        os.close(handle)
-        self.temp_path = Path(name)
-        self.frames_written = 0
-        self._closed = False
-
-    def _finish(self) -> None:
-        raise NotImplementedError
-
-    def _discard(self) -> None:
-        self.temp_path.unlink(missing_ok=True)
-
-    def close(self) -> None:
-        """Finish the file and move it to its name."""
-        if self._closed:
-            return
-        self._closed = True
-        try:
-            self._finish()
-            publish(self.temp_path, self.path)
-        except OSError as exc:
-            self._discard()
-            raise OutputError(f"output {self.path}: could not be written ({exc})") from exc
-        except BaseException:
-            self._discard()
-            raise
-
-    def abort(self) -> None:
-        """Drop everything written; the output name is left untouched."""
-        if self._closed:
-            return
-        self._closed = True
-        try:
-            self._abort_writer()
-        finally:
-            self._discard()
-
-    def _abort_writer(self) -> None:
-        return None
-
-
-class JsonListFile(_AtomicSink):
+class JsonListFile(AtomicOutput):
     """A JSON object whose last member is a list, written one item at a time.
 
     A landmark job's records took 115 KB a frame as Python objects: kept for
@@ -239,7 +124,7 @@ class JsonListFile(_AtomicSink):
         super()._discard()
 
 
-class VideoFileSink(_AtomicSink):
+class VideoFileSink(AtomicOutput):
     """H.264 video through PyAV, each frame at its input's time, audio copied through.
 
     A frame written with a timestamp is shown at that time after the first
@@ -446,7 +331,7 @@ class VideoFileSink(_AtomicSink):
             log.debug("closing an aborted video: %s", exc)
 
 
-class ImageFileSink(_AtomicSink):
+class ImageFileSink(AtomicOutput):
     """One picture (the first frame written; a second write is an error)."""
 
     def __init__(self, path: Path, size: tuple[int, int]) -> None:
@@ -463,7 +348,10 @@ class ImageFileSink(_AtomicSink):
         ok, encoded = cv2.imencode(self.path.suffix.lower(), image)
         if not ok:
             raise OutputError(f"output {self.path}: image encoding failed")
-        self.temp_path.write_bytes(encoded.tobytes())
+        try:
+            self.temp_path.write_bytes(encoded.tobytes())
+        except OSError as exc:
+            raise OutputError(f"output {self.path}: could not be written ({exc})") from exc
         self.frames_written = 1
 
     def _finish(self) -> None:
@@ -471,33 +359,54 @@ class ImageFileSink(_AtomicSink):
             raise OutputError(f"output {self.path}: no frame was written")
 
 
-class PngSequenceSink(_AtomicSink):
-    """Numbered PNG files ``frame_000000.png …`` in a folder, which appears whole on close."""
+class PngSequenceSink(AtomicOutput):
+    """Numbered PNG files ``frame_000000.png …`` in a folder, which appears whole on close.
 
-    def __init__(self, folder: Path, size: tuple[int, int]) -> None:
-        self.path = Path(folder)
-        parent = _writable_parent(self.path)
-        if self.path.exists() and not self.path.is_dir():
-            raise OutputError(f"output {self.path}: exists and is not a folder")
-        self.temp_path = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", dir=parent))
+    The frames go into a new folder beside the output, with a record of
+    them (:data:`~stream_cari.io.atomic.FRAME_FOLDER_RECORD`), renamed into
+    place when complete. A folder already under the name is replaced only
+    when ``replace`` allows it and it still holds nothing but the frames of
+    an earlier run, as its own record lists them
+    (:func:`~stream_cari.io.atomic.frame_folder_frames`); anything else
+    there is an :class:`OutputError` and is left as it is.
+    """
+
+    def __init__(self, folder: Path, size: tuple[int, int], replace: bool = False) -> None:
+        folder = Path(folder)
+        if folder.exists() and not folder.is_dir():
+            raise OutputError(f"output {folder}: exists and is not a folder; a folder of frames needs a new name")
+        super().__init__(folder, folder=True)
         self.size = tuple(size)
-        self.frames_written = 0
-        self._closed = False
+        self.replace = replace
 
     def write(self, image: np.ndarray, timestamp_s: float | None = None) -> None:
         """Write the next BGR uint8 frame as a numbered PNG (``timestamp_s`` is not kept: the numbers order them)."""
         _check_frame(image, self.size)
-        target = self.temp_path / f"frame_{self.frames_written:06d}.png"
+        target = self.temp_path / FRAME_NAME.format(self.frames_written)
         if not cv2.imwrite(str(target), image):
             raise OutputError(f"output {self.path}: could not write {target.name}")
         self.frames_written += 1
 
     def _finish(self) -> None:
-        if self.path.exists():
-            shutil.rmtree(self.path)
+        (self.temp_path / FRAME_FOLDER_RECORD).write_bytes(frame_folder_record(self.frames_written))
 
-    def _discard(self) -> None:
-        shutil.rmtree(self.temp_path, ignore_errors=True)
+    def _rename_into_place(self) -> None:
+        if not os.path.lexists(self.target):
+            os.rename(self.temp_path, self.target)
+            return
+        if not self.replace or frame_folder_frames(self.target) is None:
+            raise OutputError(f"output {self.path}: a folder that is not frames stream-cari wrote appeared "
+                              f"under its name meanwhile; it was left as it is")
+        # The earlier frames move aside into an empty folder of their own (a rename onto an empty
+        # folder replaces it), the new ones take their place, and only then are the earlier removed.
+        earlier = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.replaced.", dir=self.target.parent))
+        os.replace(self.target, earlier)
+        try:
+            os.rename(self.temp_path, self.target)
+        except OSError:
+            os.rename(earlier, self.target)
+            raise
+        shutil.rmtree(earlier, ignore_errors=True)
 
 
 #: Frames a :class:`BackgroundSink` holds before ``write`` waits: enough to ride out an encoder
@@ -505,7 +414,7 @@ class PngSequenceSink(_AtomicSink):
 BACKGROUND_QUEUE_FRAMES = 4
 
 
-class BackgroundSink(_ClosedOnExit):
+class BackgroundSink:
     """A sink written from a thread of its own, so encoding overlaps the next frames' work.
 
     ``write`` checks the frame and queues it; when ``BACKGROUND_QUEUE_FRAMES``
@@ -577,8 +486,8 @@ class BackgroundSink(_ClosedOnExit):
         self._queue.put(None)
         self._thread.join()
 
-    def close(self) -> None:
-        """Write what is queued, then finish the file and move it to its name."""
+    def finish(self) -> None:
+        """Write what is queued and complete the file under its temporary name (see :meth:`publish`)."""
         if self._closed:
             return
         self._closed = True
@@ -586,27 +495,66 @@ class BackgroundSink(_ClosedOnExit):
         if self._error is not None:
             self.sink.abort()
             raise self._error
-        self.sink.close()
+        self.sink.finish()
+
+    def publish(self) -> None:
+        """Finish the file if need be and move it to its name."""
+        self.finish()
+        self.sink.publish()
+
+    def close(self) -> None:
+        """Write what is queued, then finish the file and move it to its name."""
+        self.publish()
 
     def abort(self) -> None:
         """Drop what is queued and the file; the output name is left untouched."""
-        if self._closed:
-            return
-        self._closed = True
-        while True:
-            try:
-                self._queue.get_nowait()
-            except queue.Empty:
-                break
-        self._stop()
+        if not self._closed:
+            self._closed = True
+            while True:
+                try:
+                    self._queue.get_nowait()
+                except queue.Empty:
+                    break
+            self._stop()
         self.sink.abort()
+
+    def __enter__(self) -> BackgroundSink:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+def check_sink_suffix(path: Path) -> None:
+    """Refuse a name :func:`open_sink` has no sink for (checked before a job starts, as well as there).
+
+    Raises
+    ------
+    OutputError
+        Naming the suffix and the ones known.
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix and suffix not in VIDEO_SUFFIXES | IMAGE_SUFFIXES:
+        raise OutputError(f"output {path}: unknown suffix {suffix!r} "
+                          f"(video: {', '.join(sorted(VIDEO_SUFFIXES))}; image: .png, .jpg; "
+                          f"no suffix: a folder of PNG frames)")
+
+
+def is_folder_output(path: Path) -> bool:
+    """Whether :func:`open_sink` writes ``path`` as a folder of PNG frames: a name without a suffix."""
+    return not Path(path).suffix
 
 
 def open_sink(path: Path, size: tuple[int, int], fps: float, audio_from: Path | None = None,
-              single_frame: bool = False, sound_ends_with_picture: bool = False):
+              single_frame: bool = False, sound_ends_with_picture: bool = False,
+              replace_folder: bool = False) -> AtomicOutput:
     """The sink for an output path: by suffix a video or an image; no suffix, a PNG folder.
 
-    ``audio_from`` and ``sound_ends_with_picture`` are for a video (:class:`VideoFileSink`).
+    ``audio_from`` and ``sound_ends_with_picture`` are for a video (:class:`VideoFileSink`),
+    ``replace_folder`` for a folder (:class:`PngSequenceSink`).
 
     Raises
     ------
@@ -614,6 +562,7 @@ def open_sink(path: Path, size: tuple[int, int], fps: float, audio_from: Path | 
         Unknown suffix, unwritable folder, or an image output for several frames.
     """
     path = Path(path)
+    check_sink_suffix(path)
     suffix = path.suffix.lower()
     if suffix in VIDEO_SUFFIXES:
         return VideoFileSink(path, size, fps, audio_from, sound_ends_with_picture)
@@ -622,8 +571,4 @@ def open_sink(path: Path, size: tuple[int, int], fps: float, audio_from: Path | 
             raise OutputError(f"output {path}: a single image cannot hold a video; "
                               f"use .mp4 or a folder name for a PNG sequence")
         return ImageFileSink(path, size)
-    if suffix:
-        raise OutputError(f"output {path}: unknown suffix {suffix!r} "
-                          f"(video: {', '.join(sorted(VIDEO_SUFFIXES))}; image: .png, .jpg; "
-                          f"no suffix: a folder of PNG frames)")
-    return PngSequenceSink(path, size)
+    return PngSequenceSink(path, size, replace=replace_folder)

@@ -9,8 +9,12 @@ for images.
 
 from __future__ import annotations
 
+import errno
 import logging
+import os
+import stat
 import time
+import warnings
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -18,9 +22,11 @@ from pathlib import Path
 import av
 import cv2
 import numpy as np
+import PIL.Image
 
 from stream_cari.errors import InputError
 from stream_cari.io.clock import RestartingClock
+from stream_cari.limits import MAX_FRAME_SIDE, MIN_SCALED_SIDE
 from stream_cari.threads import lower_current_thread_priority
 from stream_cari.types import Frame
 
@@ -34,17 +40,69 @@ DEFAULT_IMAGE_FPS = 25.0
 UPRIGHT_ROTATIONS = {1: cv2.ROTATE_90_COUNTERCLOCKWISE, 2: cv2.ROTATE_180, 3: cv2.ROTATE_90_CLOCKWISE}
 
 
-def load_colour_image(path: Path) -> np.ndarray:
-    """Read an image file as BGR uint8, shape (H, W, 3).
+def quiet_opencv_log() -> None:
+    """Silence OpenCV's own log lines (a file it cannot read, a codec it lacks): the errors that follow
+    say what went wrong, in one line."""
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+
+
+def check_frame_size(what: str, size: tuple[int, int]) -> None:
+    """Refuse a picture ``size`` = (width, height) past :data:`~stream_cari.limits.MAX_FRAME_SIDE`.
 
     Raises
     ------
     InputError
-        When the file is not a readable image, or is grayscale or has an
-        alpha channel (stream-cari needs colour for the skin model and does
-        not guess what a transparent background should be).
+        Naming ``what`` (the input) and the size.
     """
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    width, height = size
+    if width > MAX_FRAME_SIDE or height > MAX_FRAME_SIDE:
+        raise InputError(f"{what}: pictures of {width}x{height} are larger than stream-cari takes "
+                         f"(at most {MAX_FRAME_SIDE} pixels a side); scale it down first")
+
+
+def _header_size(path: Path) -> tuple[int, int] | None:
+    """An image file's (width, height) from its header alone, or None where Pillow cannot tell.
+
+    Raises
+    ------
+    InputError
+        A header that claims more pixels than Pillow's own guard against
+        huge pictures lets through (it does not say the size then).
+    """
+    try:
+        with warnings.catch_warnings():
+            # Below twice its limit Pillow only warns; the size is checked against ours after.
+            warnings.simplefilter("ignore", PIL.Image.DecompressionBombWarning)
+            with PIL.Image.open(path) as image:
+                return image.size
+    except PIL.Image.DecompressionBombError:
+        raise InputError(f"input {path}: its picture is larger than stream-cari takes (more than "
+                         f"{2 * PIL.Image.MAX_IMAGE_PIXELS} pixels; at most {MAX_FRAME_SIDE} pixels a side)") from None
+    except (OSError, ValueError, SyntaxError):
+        return None
+
+
+def load_colour_image(path: Path) -> np.ndarray:
+    """Read an image file as BGR uint8, shape (H, W, 3).
+
+    Its size is read from the header first and checked against
+    :data:`~stream_cari.limits.MAX_FRAME_SIDE`, so a file that claims a huge
+    picture is refused before its pixels are allocated.
+
+    Raises
+    ------
+    InputError
+        When the file is not a readable image, is too large, or is grayscale
+        or has an alpha channel (stream-cari needs colour for the skin model
+        and does not guess what a transparent background should be).
+    """
+    size = _header_size(path)
+    if size is not None:
+        check_frame_size(f"input {path}", size)
+    try:
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:
+        raise InputError(f"input {path}: not a readable image ({str(exc).strip().splitlines()[-1]})") from None
     if image is None:
         raise InputError(f"input {path}: not a readable image")
     channels = 1 if image.ndim == 2 else image.shape[2]
@@ -63,10 +121,10 @@ def resize_image(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 
 def _checked_size(size: tuple[int, int]) -> tuple[int, int]:
-    """``size`` = (width, height) as ints, refused below 16×16 as ``--size`` is."""
+    """``size`` = (width, height) as ints, refused outside 16–8192 a side as ``--size`` is."""
     width, height = size
-    if width < 16 or height < 16:
-        raise InputError(f"size must be at least 16x16, got {width}x{height}")
+    if not MIN_SCALED_SIDE <= min(width, height) <= max(width, height) <= MAX_FRAME_SIDE:
+        raise InputError(f"size must be {MIN_SCALED_SIDE}-{MAX_FRAME_SIDE} pixels a side, got {width}x{height}")
     return int(width), int(height)
 
 
@@ -86,6 +144,8 @@ class FrameSource:
 
     is_still = False
     audio_path: Path | None = None
+    #: Damaged frames that could not be decoded and were gone past (a video file's; see there).
+    frames_skipped = 0
     #: Seconds the first frame took to decode, from the opening on, and how many of them a caller
     #: waited for (a video file's; see there).
     first_decode_s = 0.0
@@ -161,6 +221,13 @@ class VideoFileSource(FrameSource):
     frames_decoded : int
         How many frames the iteration has produced so far; after a full pass,
         compare with ``frames_in_header`` to spot a damaged file.
+    frames_skipped : int
+        Damaged frames (packets the decoder refused) gone past: the frames
+        before and after damage are all delivered, and a file that starts
+        damaged starts at its first frame that decodes.
+    decode_error : str or None
+        Why the file could not be read on, where it stopped (a container
+        that can no longer be demuxed); None when it was read to its end.
     audio_path : Path or None
         This file, when it has an audio stream (sinks copy it through).
     first_decode_s, first_frame_wait_s : float
@@ -197,12 +264,18 @@ class VideoFileSource(FrameSource):
         if codec.width <= 0 or codec.height <= 0:
             self._container.close()
             raise InputError(f"input {self.path}: video stream has no picture size")
+        try:
+            check_frame_size(f"input {self.path}", (codec.width, codec.height))
+        except InputError:
+            self._container.close()
+            raise
         self.frames_in_header = int(self._stream.frames or 0)
         # A pixel's width over its height, as the player stretches it.
         pixel_aspect = self._stream.sample_aspect_ratio
         self._pixel_aspect = float(pixel_aspect) if pixel_aspect and pixel_aspect > 0 else 1.0
         self.audio_path = self.path if self._container.streams.audio else None
         self.frames_decoded = 0
+        self.frames_skipped = 0
         self.decode_error: str | None = None
         self._frames = self._decoded_frames()
         # Counts rewind() calls: an iteration started before one ends there.
@@ -248,6 +321,8 @@ class VideoFileSource(FrameSource):
             self._stored_size = (self._first.width, self._first.height)
         width, height = self._stored_size
         shown_width = max(1, round(width * self._pixel_aspect))
+        # The pixel aspect stretches the picture: a stream that claims 100:1 pixels is no picture to take.
+        check_frame_size(f"input {self.path}", (shown_width, height))
         if shown_width != width:
             self._interpolation = _scaling_interpolation(self._stored_size, (shown_width, height))
         self._upright_size = self._size = self._turned((shown_width, height))
@@ -274,23 +349,33 @@ class VideoFileSource(FrameSource):
         for H.264, where a frame marked non-reference is one no frame refers
         to; HEVC's sub-layer non-reference pictures may be referenced by
         higher sub-layers.
+
+        A packet the decoder refuses (damage in the file) is counted in
+        ``frames_skipped`` and gone past: the next frames that decode follow.
         """
         codec = self._stream.codec_context
         skips_hidden = codec.name == "h264"
         for packet in self._container.demux(self._stream):
             if skips_hidden:
                 codec.skip_frame = "NONREF" if packet.is_discard else "DEFAULT"
-            yield from packet.decode()
+            try:
+                frames = packet.decode()
+            except av.FFmpegError as exc:
+                self.frames_skipped += 1
+                log.debug("input %s: a damaged frame skipped after %d frames: %s", self.path,
+                          self.frames_decoded, exc)
+                continue
+            yield from frames
 
     def _next_frame(self) -> av.VideoFrame | None:
-        """The next decoded frame; None at the end, or where the stream is damaged (``decode_error``)."""
+        """The next decoded frame; None at the end, or where the container cannot be read on (``decode_error``)."""
         try:
             return next(self._frames)
         except StopIteration:
             return None
         except av.FFmpegError as exc:
-            # A damaged stream ends here; the caller reports how far it got
-            # (run_landmarks puts it in the report the CLI prints).
+            # Damage past a frame's packet (the container's own structure) ends the stream here; the
+            # caller reports how far it got (the jobs put it in the report the CLI prints).
             self.decode_error = str(exc)
             log.debug("input %s: decoding stopped after %d frames: %s", self.path, self.frames_decoded, exc)
             return None
@@ -409,6 +494,11 @@ class CameraSource(FrameSource):
             raise InputError(f"camera {index}: opened but delivers no frames")
         self._first = first
         self.size = (first.shape[1], first.shape[0])
+        try:
+            check_frame_size(f"camera {index}", self.size)
+        except InputError:
+            self._capture.release()
+            raise
         fps = self._capture.get(cv2.CAP_PROP_FPS)
         self.fps = float(fps) if fps and fps > 0 else 30.0
         self.frames_decoded = 0
@@ -458,6 +548,10 @@ class ResizedSource(FrameSource):
         return getattr(self.source, "decode_error", None)
 
     @property
+    def frames_skipped(self) -> int:
+        return self.source.frames_skipped
+
+    @property
     def first_decode_s(self) -> float:
         return self.source.first_decode_s
 
@@ -472,6 +566,20 @@ class ResizedSource(FrameSource):
 
     def close(self) -> None:
         self.source.close()
+
+
+def _input_mode(path: Path) -> int:
+    """``os.stat(path).st_mode``, links followed; a missing, looping or unreadable path is an :class:`InputError`."""
+    try:
+        return os.stat(path).st_mode
+    except FileNotFoundError:
+        if path.is_symlink():
+            raise InputError(f"input {path}: is a link to {os.readlink(path)}, which does not exist") from None
+        raise InputError(f"input {path}: no such file or folder") from None
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise InputError(f"input {path}: is a loop of symbolic links") from None
+        raise InputError(f"input {path}: cannot be read ({exc.strerror or exc})") from None
 
 
 def open_source(spec: str | Path | None = None, camera: int | None = None):
@@ -489,10 +597,14 @@ def open_source(spec: str | Path | None = None, camera: int | None = None):
     if spec is None:
         raise InputError("no input given: pass a file or folder, or --camera N")
     path = Path(spec)
-    if not path.exists():
-        raise InputError(f"input {path}: no such file or folder")
-    if path.is_dir():
+    mode = _input_mode(path)
+    if stat.S_ISDIR(mode):
         return ImageFolderSource(path)
+    if not stat.S_ISREG(mode):
+        kind = {stat.S_IFCHR: "a character device", stat.S_IFBLK: "a block device", stat.S_IFIFO: "a named pipe",
+                stat.S_IFSOCK: "a socket"}.get(stat.S_IFMT(mode), "not a regular file")
+        raise InputError(f"input {path}: is {kind}, not a video or image file (its frames and sound are read "
+                         f"more than once)")
     if path.stat().st_size == 0:
         raise InputError(f"input {path}: file is empty")
     if path.suffix.lower() in IMAGE_SUFFIXES:
