@@ -250,9 +250,15 @@ def _build_face_model(index: Path, neutral_path: Path, identities: list[Path],
 def _write_atomically(path: Path, write: Callable[[IO[bytes]], object]) -> None:
     """``write`` into a temporary file beside ``path``, then renamed to it: a cache is whole or absent."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile(dir=path.parent, suffix=path.suffix + ".part", delete=False) as tmp:
-        write(tmp)
-    os.replace(tmp.name, path)
+    tmp = tempfile.NamedTemporaryFile(dir=path.parent, suffix=path.suffix + ".part", delete=False)
+    try:
+        with tmp:
+            write(tmp)
+        os.replace(tmp.name, path)
+    except BaseException:
+        # A full disk: no half-written cache is left beside the whole ones.
+        Path(tmp.name).unlink(missing_ok=True)
+        raise
 
 
 def _atomic_savez(path: Path, arrays: dict) -> None:

@@ -14,6 +14,7 @@ import json
 import os
 import struct
 import subprocess
+import sys
 import zlib
 from pathlib import Path
 
@@ -82,7 +83,9 @@ def user_folder(tmp_path) -> Path:
 def test_the_current_folder_as_output_is_refused_and_kept(user_folder, capsys, command):
     before = checksums(user_folder)
     assert run(command, cwd=user_folder) == 2
-    assert "is an existing folder that stream-cari did not write" in one_error_line(capsys)
+    role = "--draw" if "--draw" in command else "-o"
+    assert f"({role}): is a folder that holds the input clip.mp4; frames go into a new folder" in \
+        one_error_line(capsys)
     assert checksums(user_folder) == before
 
 
@@ -100,7 +103,11 @@ def test_an_empty_output_name_is_refused(user_folder, capsys):
 def test_an_existing_folder_is_never_replaced(user_folder, capsys, command):
     before = checksums(user_folder)
     assert run(command, cwd=user_folder) == 2
-    assert "output sub: is an existing folder that stream-cari did not write" in one_error_line(capsys)
+    line = one_error_line(capsys)
+    if command[1].startswith("sub/"):
+        assert f"output sub ({command[-2]}): is a folder that holds the input sub/clip.mp4" in line
+    else:
+        assert "output sub: is an existing folder that stream-cari did not write" in line
     assert checksums(user_folder) == before
 
 
@@ -194,7 +201,7 @@ def test_check_paths_catches_outputs_inside_a_folder_output(tmp_path):
         check_paths([], [Output("-o", frames, folder=True), Output("--report", frames / "r.json")],
                     replace_folder=True)
     picture = frames / "frame_000000.png"
-    with pytest.raises(OutputError, match="the folder holds the input"):
+    with pytest.raises(OutputError, match="is a folder that holds the input"):
         check_paths([("input", picture)], [Output("-o", frames, folder=True)], replace_folder=True)
 
 
@@ -475,3 +482,15 @@ def test_nothing_but_the_outputs_asked_for_changes(tmp_path, command, suffix, ta
     if code == 2:
         assert not changed, (arguments, changed)
     assert not [key for key in after if ".part" in key or ".replaced." in key], arguments
+
+
+def test_a_cache_on_a_full_disk_is_warned_about_and_left_clean(tmp_path, full_disk, face_model_available):
+    clip = write_h264(tmp_path / "clip.mp4", synthetic_frames(2, (64, 48)))
+    environment = os.environ | {"STREAM_CARI_CACHE": str(full_disk / "cache")}
+    finished = subprocess.run([sys.executable, "-m", "stream_cari", "landmarks", str(clip), "--json",
+                               str(tmp_path / "out.json")], env=environment, capture_output=True, text=True,
+                              timeout=300)
+    assert finished.returncode == 0, finished.stderr
+    assert "could not cache the face model" in finished.stderr and "Traceback" not in finished.stderr
+    assert json.loads((tmp_path / "out.json").read_text())["frames"]
+    assert [p.name for p in full_disk.rglob("*") if p.is_file()] == ["filler"]

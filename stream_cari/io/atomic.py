@@ -198,20 +198,22 @@ def check_paths(inputs: list[tuple[str, Path | None]], outputs: list[Output | No
     """
     outputs = [output for output in outputs if output is not None]
     inputs = [(role, Path(path)) for role, path in inputs if path is not None]
+    # The collisions with an input first: they name both paths, the likeliest slip.
+    for output in outputs:
+        for role, path in inputs:
+            if _identity(path) is not None and _identity(path) == _identity(output.path):
+                which = "the input" if role == "input" else f"the {role} input"
+                raise OutputError(f"output {output.path} ({output.role}): is {which} itself, which it would "
+                                  f"replace; write to another name")
+            if output.folder and _identity(output.path) is not None and _inside(path, output.path):
+                which = "input" if role == "input" else f"{role} input"
+                raise OutputError(f"output {output.path} ({output.role}): is a folder that holds the {which} "
+                                  f"{path}; frames go into a new folder: give a name that does not exist")
     for output in outputs:
         _check_target(output, replace_folder)
     located = []
     for output in outputs:
         location = _location(output)
-        for role, path in inputs:
-            same = _identity(path) is not None and _identity(path) == _identity(output.path)
-            if same:
-                which = "the input" if role == "input" else f"the {role} input"
-                raise OutputError(f"output {output.path} ({output.role}): is {which} itself, which it would "
-                                  f"replace; write to another name")
-            if output.folder and _identity(output.path) is not None and _inside(path, output.path):
-                raise OutputError(f"output {output.path} ({output.role}): the folder holds the {role} {path}, "
-                                  f"which replacing it would remove")
         for earlier, earlier_location in located:
             if location == earlier_location:
                 raise OutputError(f"output {output.path} ({output.role}): is also the {earlier.role} output "
