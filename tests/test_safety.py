@@ -494,3 +494,14 @@ def test_a_cache_on_a_full_disk_is_warned_about_and_left_clean(tmp_path, full_di
     assert "could not cache the face model" in finished.stderr and "Traceback" not in finished.stderr
     assert json.loads((tmp_path / "out.json").read_text())["frames"]
     assert [p.name for p in full_disk.rglob("*") if p.is_file()] == ["filler"]
+
+
+def test_an_output_that_is_a_link_is_written_through_to_its_target(tmp_path, face_model_available):
+    clip = write_h264(tmp_path / "clip.mp4", synthetic_frames(2, (64, 48)))
+    (tmp_path / "reports").mkdir()
+    target = tmp_path / "reports" / "latest.json"
+    target.write_text("{}")
+    os.symlink(target, tmp_path / "report.json")
+    assert main(["landmarks", str(clip), "--json", str(tmp_path / "report.json")]) == 0
+    assert (tmp_path / "report.json").is_symlink() and len(json.loads(target.read_text())["frames"]) == 2
+    assert sorted(p.name for p in (tmp_path / "reports").iterdir()) == ["latest.json"]

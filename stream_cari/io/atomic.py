@@ -232,14 +232,33 @@ def _permissions(temp_path: Path) -> None:
     os.chmod(temp_path, (0o777 if temp_path.is_dir() else 0o666) & ~umask)
 
 
-class AtomicOutput:
+class PublishedOnExit:
+    """``with it:`` publishes it when the block ends normally and aborts it when the block raises."""
+
+    def publish(self) -> None:
+        raise NotImplementedError
+
+    def abort(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.publish()
+        else:
+            self.abort()
+
+
+class AtomicOutput(PublishedOnExit):
     """One output written under a temporary name beside its final one, renamed into place when published.
 
     Subclasses write to :attr:`temp_path` and close their writer in
     :meth:`_finish`. :meth:`finish` completes the file without publishing
     it; :meth:`publish` renames it into place; :meth:`close` does both;
-    :meth:`abort` drops it. ``with output:`` closes it, or aborts it when
-    the block raises.
+    :meth:`abort` drops it. ``with output:`` publishes it, or aborts it
+    when the block raises.
 
     Parameters
     ----------
@@ -268,15 +287,6 @@ class AtomicOutput:
         self.frames_written = 0
         self._finished = False
         self._done = False
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
     def _finish(self) -> None:
         """Complete what is under :attr:`temp_path` (flush and close the writer)."""
@@ -364,7 +374,7 @@ def write_file_atomic(path: Path, payload: bytes) -> None:
     BytesOutput(path, payload).publish()
 
 
-class Publication:
+class Publication(PublishedOnExit):
     """The outputs of one command, renamed into place together once every one is complete.
 
     ``with Publication() as outputs:`` publishes what was added when the
@@ -405,12 +415,3 @@ class Publication:
         outputs, self._outputs = self._outputs, []
         for output in outputs:
             output.abort()
-
-    def __enter__(self) -> Publication:
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.publish()
-        else:
-            self.abort()

@@ -26,7 +26,8 @@ import cv2
 import numpy as np
 
 from stream_cari.errors import OutputError
-from stream_cari.io.atomic import FRAME_FOLDER_RECORD, FRAME_NAME, AtomicOutput, frame_folder_frames, frame_folder_record
+from stream_cari.io.atomic import (FRAME_FOLDER_RECORD, FRAME_NAME, AtomicOutput, PublishedOnExit,
+                                   frame_folder_frames, frame_folder_record)
 from stream_cari.io.clock import RestartingClock
 from stream_cari.timings import Timings
 
@@ -414,7 +415,7 @@ class PngSequenceSink(AtomicOutput):
 BACKGROUND_QUEUE_FRAMES = 4
 
 
-class BackgroundSink:
+class BackgroundSink(PublishedOnExit):
     """A sink written from a thread of its own, so encoding overlaps the next frames' work.
 
     ``write`` checks the frame and queues it; when ``BACKGROUND_QUEUE_FRAMES``
@@ -517,15 +518,6 @@ class BackgroundSink:
                     break
             self._stop()
         self.sink.abort()
-
-    def __enter__(self) -> BackgroundSink:
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
 
 def check_sink_suffix(path: Path) -> None:
