@@ -1,7 +1,7 @@
 #version 330
 // The caricature: position through the camera; per vertex, its atlas coordinate and where the fitted
-// face's vertex is in the current frame (eq. 8), its seam weight, how much the inner face takes from
-// the frame, and its diffuse light. outline_width > 0 draws the inverted hull for the cartoon outline.
+// face's vertex is in the current frame (eq. 8, projective texturing), its seam weight, how much it
+// takes from the frame, and its diffuse light. outline_width > 0 draws the inverted hull for the cartoon outline.
 // Two outputs of seven values in all: llvmpipe sets up every output per triangle and interpolates it
 // per pixel block, and at a few dozen pixels a triangle that is most of the drawing's cost.
 uniform mat4 model_to_clip;
@@ -10,6 +10,7 @@ uniform mat3 fit_rotation;   // model → camera of the frame (differs from rota
 uniform vec3 light_direction;  // camera space, towards the light
 uniform float outline_width;  // cm along the normal; 0 for the surface itself
 uniform bool use_frame;       // false: the kept texture only
+uniform bool projective;      // overlay: the frame colours every surface it shows, unlit
 in vec3 position;
 in vec3 normal;
 in vec2 atlas_uv;
@@ -26,9 +27,19 @@ const float LIVE_FRONTALITY_HIGH = 0.55;
 
 void main() {
     vec3 unit_normal = normalize(normal);
-    float diffuse = max(dot(normalize(rotation * unit_normal), normalize(light_direction)), 0.0);
     float frontality = normalize(fit_rotation * unit_normal).z;
-    float live_weight = use_frame ? live * smoothstep(LIVE_FRONTALITY_LOW, LIVE_FRONTALITY_HIGH, frontality) : 0.0;
+    float diffuse;
+    float live_weight;
+    if (projective) {
+        // Overlay: drawn at the frame's own pose, every surface drawn is one the frame shows (what faces
+        // away from it is culled), however obliquely, so it takes the frame's colour; and the frame's
+        // pixels already hold its light, which a light of the drawing's own would darken.
+        diffuse = 1.0;
+        live_weight = use_frame ? 1.0 : 0.0;
+    } else {
+        diffuse = max(dot(normalize(rotation * unit_normal), normalize(light_direction)), 0.0);
+        live_weight = use_frame ? live * smoothstep(LIVE_FRONTALITY_LOW, LIVE_FRONTALITY_HIGH, frontality) : 0.0;
+    }
     coordinates = vec4(atlas_uv, frame_uv);
     weights = vec3(seam, live_weight, diffuse);
     gl_Position = model_to_clip * vec4(position + outline_width * unit_normal, 1.0);

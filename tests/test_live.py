@@ -358,4 +358,7 @@ def test_frames_captured_while_the_outputs_close_are_not_counted_as_dropped(astr
     camera = write_h264(tmp_path / "camera60.mp4", images, fps=60)
     report = run_live(camera, realtime=True, preview=("127.0.0.1", 0), max_frames=30)
     assert report.frames_processed == 30
-    assert report.frames_captured - report.frames_processed <= 4, report.summary()
+    # However fast this machine is (a slow one drops frames, as a camera's user would see): no frame
+    # is captured past the run's end, whose time ends where the capture stops.
+    assert report.frames_captured <= report.wall_s * 60 + 2, report.summary()
+    assert report.frames_captured <= report.frames_processed + report.frames_dropped + 1, report.summary()

@@ -71,6 +71,20 @@ def test_strength_zero_reproduces_the_fitted_face(pipeline, frames):
     pipeline.set_caricature(CaricatureParams())
 
 
+def test_strength_zero_gives_back_the_frame(pipeline, frames):
+    """The overlay moves the live frame's own pixels: unexaggerated, they stay where they are."""
+    pipeline.reset()
+    pipeline.set_caricature(CaricatureParams(strength=0.0))
+    try:
+        for frame in frames[:12]:
+            rendered = pipeline.process(frame)
+            assert rendered.has_face
+            error = np.mean((rendered.image.astype(np.float64) - frame.image) ** 2)
+            assert error == 0.0 or 10 * np.log10(255 ** 2 / error) >= 45.0, (frame.index, error)
+    finally:
+        pipeline.set_caricature(CaricatureParams())
+
+
 def test_overlay_changes_the_face_and_nothing_far_from_it(pipeline, frames):
     pipeline.reset()
     for frame in frames[:3]:

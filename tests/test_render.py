@@ -162,7 +162,7 @@ def test_overlay_blends_over_the_frame_by_its_seam_weight_only(renderer, face_mo
                                weight_red[steady], atol=0.1)
 
 
-def test_inner_face_takes_the_current_frame(renderer, face_model):
+def test_avatar_takes_the_inner_face_from_the_frame_and_the_sides_from_the_texture(renderer, face_model):
     # The kept texture says green, the frame says blue: the inner face shows the frame, the sides the texture.
     frame = np.zeros((64, 64, 3), np.uint8)
     frame[..., 0] = 255
@@ -171,7 +171,7 @@ def test_inner_face_takes_the_current_frame(renderer, face_model):
     renderer.set_texture(texture)
     pose = Pose(np.eye(3), np.array([32.0, 32.0]), 2.0)
     normals = np.tile([0.0, 0.0, 1.0], (face_model.vertex_count, 1))
-    settings = RenderConfig(feather_cm=0.0)
+    settings = RenderConfig(mode="avatar", feather_cm=0.0)
     out = renderer.render(face_model.neutral, normals, pose, settings, frame * 0, frame_bgr=frame,
                           fitted=face_model.neutral, fit_pose=pose)
     nose = pose.project(face_model.neutral[face_model.landmark_vertex_ids[30]][None])[0].astype(int)
@@ -181,6 +181,74 @@ def test_inner_face_takes_the_current_frame(renderer, face_model):
     assert out[side[1], side[0], 1] > 150 and out[side[1], side[0], 0] < 50
     without = renderer.render(face_model.neutral, normals, pose, settings, frame * 0)
     assert without[nose[1], nose[0], 1] > 200, "without a frame the kept texture shows"
+
+
+def test_overlay_is_the_frame_itself_moved(renderer, face_model):
+    # Projective texturing: every surface drawn takes the frame's colour where the fitted face is, unlit,
+    # whatever the kept texture says; the ears and the sides of the head are not drawn at all.
+    frame = np.zeros((64, 64, 3), np.uint8)
+    frame[..., 0] = 255
+    texture = np.zeros((*reversed(renderer.atlas_size), 3), np.uint8)
+    texture[..., 1] = 255
+    renderer.set_texture(texture)
+    pose = Pose(np.eye(3), np.array([32.0, 32.0]), 2.0)
+    normals = np.tile([0.0, 0.0, 1.0], (face_model.vertex_count, 1))
+    out = renderer.render(face_model.neutral, normals, pose, RenderConfig(feather_cm=0.0), frame * 0,
+                          frame_bgr=frame, fitted=face_model.neutral, fit_pose=pose)
+    drawn = out.any(axis=2)
+    # Blue, and nothing of the texture's green, wherever drawn (full blue inside the border's fade).
+    assert drawn.sum() > 300 and not out[drawn][:, 1:].any() and (out[drawn][:, 0] == 255).mean() > 0.5
+    ear = pose.project(np.array([[-8.6, 1.0, 0.0]]))[0].astype(int)
+    assert not out[ear[1], ear[0]].any(), "the ear is the picture's, not drawn"
+
+
+def _fitted_renderer_inputs(face_model, size: int, scale: float):
+    from stream_cari.model.geometry import VertexNormals
+
+    pose = Pose(np.eye(3), np.array([size / 2.0, size / 2.0]), scale)
+    normals = VertexNormals(face_model.triangles, face_model.vertex_count)(face_model.neutral)
+    return pose, normals
+
+
+def test_unexaggerated_overlay_gives_back_the_input(renderer, face_model):
+    """Strength 0 (the caricature is the fitted face): the output is the frame, texel for texel."""
+    frame = np.random.default_rng(3).integers(0, 256, (160, 160, 3), dtype=np.uint8)
+    pose, normals = _fitted_renderer_inputs(face_model, 160, 6.0)
+    renderer.set_texture(np.zeros((*reversed(renderer.atlas_size), 3), np.uint8))
+    for style in ("textured",):
+        out = renderer.render(face_model.neutral, normals, pose, RenderConfig(style=style), frame,
+                              frame_bgr=frame, fitted=face_model.neutral, fit_pose=pose)
+        error = np.mean((out.astype(np.float64) - frame) ** 2)
+        assert error == 0.0 or 10 * np.log10(255 ** 2 / error) >= 45.0, error
+
+
+def test_a_wider_face_moves_its_surroundings_smoothly_and_nothing_past_them(renderer, face_model):
+    from stream_cari.render.renderer import drawn_box
+    from stream_cari.warp.surround import surround_box
+
+    # A smooth picture, so that a move shows as a change but a seam as a jump.
+    rows, columns = np.mgrid[0:200, 0:200]
+    frame = np.stack([columns * 255 // 199, rows * 255 // 199, (rows + columns) * 255 // 398], -1).astype(np.uint8)
+    pose, normals = _fitted_renderer_inputs(face_model, 200, 5.0)
+    wider = face_model.neutral * np.array([1.15, 1.0, 1.0])
+    out = renderer.render(wider, normals, pose, RenderConfig(), frame, frame_bgr=frame, fitted=face_model.neutral,
+                          fit_pose=pose)
+    changed = np.abs(out.astype(int) - frame).max(axis=2)
+    ys, xs = np.nonzero(changed)
+    assert xs.size > 0
+    # The surround's box about the face holds every change.
+    face = face_model.neutral[renderer._mode_rows["overlay"]]
+    x0, y0, x1, y1 = surround_box(drawn_box(pose, face, 0.0, (200, 200)), (200, 200))
+    assert xs.min() >= x0 and xs.max() < x1 and ys.min() >= y0 and ys.max() < y1
+    assert changed[y0 - 1:y0 + 2].max() <= 2 and changed[:, x0:x0 + 2].max() <= 2, "nothing moves at its border"
+    left = pose.project(face)[:, 0].min()
+    # Beside the cheek, outside the face, the frame is pulled out too (no old outline behind it) ...
+    cheek_row = int(pose.project(face_model.neutral[face_model.landmark_vertex_ids[[3]]])[0, 1])
+    outside = int(np.floor(left)) - 3
+    assert changed[cheek_row, outside] > 0
+    # ... and smoothly: along that row, no step between neighbours larger than the picture's own.
+    steps = np.abs(np.diff(out[cheek_row].astype(int), axis=0)).max()
+    assert steps <= np.abs(np.diff(frame[cheek_row].astype(int), axis=0)).max() * 3 + 4
 
 
 @pytest.mark.parametrize("mode", ["avatar", "overlay"])

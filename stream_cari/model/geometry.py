@@ -10,6 +10,7 @@ from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 from stream_cari.model.face_model import FaceModel
+from stream_cari.model.sparse import points_in_polygon
 
 
 def mesh_edges(triangles: np.ndarray, vertex_count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -123,19 +124,37 @@ def border_distance(model: FaceModel, triangles: np.ndarray) -> np.ndarray:
     return distance.astype(np.float32)
 
 
-#: Overlay mode stops this far (cm) below the chin: the neck below belongs to the frame
-#: (collars, scarves), and the face's outline there is the jaw. Upwards it stops this far above
-#: the brows, below most hairlines: hair is the frame's, and a skin-filled forehead over it shows.
-OVERLAY_BELOW_CHIN_CM = 1.5
+#: Overlay mode reaches this far (cm) past the face's outline seen from the front (the jaw contour
+#: and the sides of the face), so that a jaw or cheek the caricature widens moves the frame's own
+#: pixels there. Upwards it stops this far above the brows, below most hairlines: hair is the frame's.
+OVERLAY_OUTSIDE_OUTLINE_CM = 1.0
 OVERLAY_ABOVE_BROWS_CM = 3.5
+#: Overlay mode leaves out the face part's vertices this far back (model z, cm; the jaw contour's
+#: ends lie at 3.7): the ears and the sides of the head, which the person's picture does not match.
+OVERLAY_MIN_DEPTH_CM = 2.5
+
+
+def _outline_polygon(model: FaceModel) -> np.ndarray:
+    """The face's outline seen from the front (model x, y; cm): the jaw contour (iBUG 0–16) pushed
+    out by ``OVERLAY_OUTSIDE_OUTLINE_CM``, closed over the forehead ``OVERLAY_ABOVE_BROWS_CM`` above
+    the brows; shape (19, 2)."""
+    landmarks = model.neutral[model.landmark_vertex_ids].astype(np.float64)
+    jaw = landmarks[:17, :2]
+    centre = np.array([0.0, jaw[:, 1].max()])
+    outward = jaw - centre
+    jaw = jaw + OVERLAY_OUTSIDE_OUTLINE_CM * outward / np.linalg.norm(outward, axis=1, keepdims=True)
+    top = float(landmarks[17:27, 1].max()) + OVERLAY_ABOVE_BROWS_CM
+    return np.vstack([jaw, [[jaw[-1, 0], top], [jaw[0, 0], top]]])
 
 
 def overlay_region(model: FaceModel, feather_cm: float) -> tuple[np.ndarray, np.ndarray]:
     """What overlay mode draws and how its border fades.
 
-    The face part from just below the chin to a little above the brows,
-    the eyeballs and the mouth socket; not the back of the head, the neck or
-    the top of the forehead.
+    The face inside its outline seen from the front (:func:`_outline_polygon`:
+    the jaw contour a little widened, up to a little above the brows), the
+    eyeballs and the mouth socket; not the ears, the sides and back of the
+    head or the neck, which the frame around the face shows as they are
+    (moved by the surround's warp, not drawn as the model's).
 
     Parameters
     ----------
@@ -150,13 +169,11 @@ def overlay_region(model: FaceModel, feather_cm: float) -> tuple[np.ndarray, np.
     triangles : ndarray, shape (F,), bool
         The triangles overlay mode draws.
     """
-    chin_y = float(model.neutral[model.landmark_vertex_ids[8], 1])
-    brow_y = float(model.neutral[model.landmark_vertex_ids[17:27], 1].max())
     start, stop = model.part_ranges["face"]
+    neutral = model.neutral.astype(np.float64)
+    kept = points_in_polygon(neutral[:, :2], _outline_polygon(model)) & (neutral[:, 2] > OVERLAY_MIN_DEPTH_CM)
     in_face = (model.triangles >= start) & (model.triangles < stop)
-    height = model.neutral[model.triangles, 1]
-    outside = (height < chin_y - OVERLAY_BELOW_CHIN_CM) | (height > brow_y + OVERLAY_ABOVE_BROWS_CM)
-    face_triangles = np.all(in_face, axis=1) & ~np.any(outside, axis=1)
+    face_triangles = np.all(in_face, axis=1) & np.all(kept[model.triangles], axis=1)
     neck_start, neck_stop = model.part_ranges["head_and_neck"]
     in_neck = np.any((model.triangles >= neck_start) & (model.triangles < neck_stop), axis=1)
     triangles = face_triangles | (~np.any(in_face, axis=1) & ~in_neck)

@@ -8,7 +8,11 @@ Two jobs per frame (see ``shaders/README.md`` for the conventions):
   texture.FaceTexture`.
 * :meth:`FaceRenderer.render` — the caricature, textured and lit, blended
   over the frame (overlay) or a background (avatar) in its fragment shader,
-  inside its bounding box.
+  inside its bounding box. In overlay mode every surface the frame shows is
+  coloured from the frame where the fitted face is (projective texturing,
+  eq. 8, unlit), and the frame around the face is moved with it by a grid
+  whose border stays put (:mod:`stream_cari.warp.surround`): with no
+  exaggeration the output is the frame itself.
 """
 
 from __future__ import annotations
@@ -23,9 +27,11 @@ from stream_cari.fitting.camera import Pose
 from stream_cari.model.atlas import Atlas
 from stream_cari.model.drawn_mesh import DrawnMesh, full_mesh
 from stream_cari.model.face_model import FaceModel
+from stream_cari.model.geometry import mesh_edges
 from stream_cari.render.context import create_context
 from stream_cari.render.shaders import load_program
 from stream_cari.render.unlocked import UnlockedGL
+from stream_cari.warp.surround import GRID_CELLS, grid_points, grid_triangles, surround_box, surround_positions
 
 #: Depth range of the orthographic camera: ±this many cm around the model origin.
 DEPTH_HALF_RANGE_CM = 30.0
@@ -39,6 +45,11 @@ BAKE_DEPTH_SCALE = 0.5
 #: texture's colour exactly — the texture already holds the frame's shading — and surfaces the
 #: caricature turns away darken, which is what shows its new shape.
 LIGHT_DIRECTION = (0.0, 0.0, 1.0)
+#: Anchors of the surround's warp taken from the overlay's open edges (its outline, and the edges of
+#: the eyes and mouth): every k-th, enough to follow the outline, few enough for a small solve.
+SURROUND_ANCHORS = 96
+#: Texels uploaded beyond the box a pass draws in: a linear filter at its edge reads one beyond.
+SAMPLED_MARGIN_PX = 2
 
 
 def model_to_clip(pose: Pose, frame_size: tuple[int, int]) -> np.ndarray:
@@ -77,6 +88,25 @@ def drawn_box(pose: Pose, vertices: np.ndarray, margin_cm: float,
     x0, y0, x1, y1 = int(np.floor(x0)), int(np.floor(y0)), int(np.ceil(x1)), int(np.ceil(y1))
     width, height = frame_size
     return max(x0, 0), max(y0, 0), min(max(x1, 0), width), min(max(y1, 0), height)
+
+
+def _union(first: tuple[int, int, int, int], second: tuple[int, int, int, int] | None) -> tuple[int, int, int, int]:
+    """The smallest pixel box holding both (the first alone when the second is None or empty)."""
+    if second is None or second[2] <= second[0] or second[3] <= second[1]:
+        return first
+    if first[2] <= first[0] or first[3] <= first[1]:
+        return second
+    return min(first[0], second[0]), min(first[1], second[1]), max(first[2], second[2]), max(first[3], second[3])
+
+
+def _grown(box: tuple[int, int, int, int] | None, margin: int,
+           frame_size: tuple[int, int]) -> tuple[int, int, int, int] | None:
+    """``box`` grown by ``margin`` pixels on each side, clipped to the frame (None stays None)."""
+    if box is None:
+        return None
+    width, height = frame_size
+    return (max(box[0] - margin, 0), max(box[1] - margin, 0), min(box[2] + margin, width),
+            min(box[3] + margin, height))
 
 
 def _inside(box: tuple[int, int, int, int], outer: tuple[int, int, int, int] | None) -> bool:
@@ -154,8 +184,15 @@ class FaceRenderer:
         # the back of the head and the neck, which more than double a frontal face's box.
         self._mode_rows = {"overlay": np.unique(self.triangles[self._overlay_triangles]),
                            "avatar": np.unique(self.triangles)}
-        # Rows of the triangles that can take colour from the frame: all a render uploads of it.
-        self._live_rows = np.unique(self.triangles[(np.asarray(live)[vertex_ids][faces] > 0.0).any(axis=1)])
+        # Rows of the triangles that can take colour from the frame: all a render uploads of it (in
+        # overlay mode every drawn one, projectively).
+        self._live_rows = {"overlay": self._mode_rows["overlay"], "avatar": np.unique(
+            self.triangles[(np.asarray(live)[vertex_ids][faces] > 0.0).any(axis=1)])}
+        # The overlay's open edges (its outline, and the edges of the eyes and mouth) in mesh rows:
+        # where the surround's warp takes the face's displacement from.
+        edges, uses = mesh_edges(self.triangles[self._overlay_triangles], rows.size)
+        outline = np.unique(edges[uses == 1])
+        self._outline_rows = outline[::max(1, -(-outline.size // SURROUND_ANCHORS))]
         self._drawn = ctx.buffer(reserve=self._faces.nbytes, dynamic=True)
 
         self._depth_program = load_program(ctx, "depth.vert", "depth.frag")
@@ -170,6 +207,13 @@ class FaceRenderer:
             for build, build_defines in (("blended", ()), ("opaque", ("OPAQUE",)))
             for style, defines in (("textured", build_defines), ("cartoon", (*build_defines, "CARTOON")))}
         self._mask_program = load_program(ctx, "mask.vert", "mask.frag")
+        self._surround_program = load_program(ctx, "surround.vert", "surround.frag")
+        grid_vertices = (GRID_CELLS + 1) ** 2
+        self._surround_position = ctx.buffer(reserve=grid_vertices * 8, dynamic=True)
+        self._surround_uv = ctx.buffer(reserve=grid_vertices * 8, dynamic=True)
+        self._surround_vao = ctx.vertex_array(
+            self._surround_program, [(self._surround_position, "2f", "position"), (self._surround_uv, "2f", "frame_uv")],
+            ctx.buffer(grid_triangles(GRID_CELLS).tobytes()))
         drawn = self._drawn
         self._depth_vao = ctx.vertex_array(self._depth_program, [(self._position, "3f", "position")], drawn)
         self._bake_vao = ctx.vertex_array(self._bake_program, [
@@ -210,8 +254,8 @@ class FaceRenderer:
             # Bind a framebuffer that stays: moderngl rebinds the current one after creating a new one,
             # and rebinding a released framebuffer is a GL error.
             self._bake_target.use()
-            for resource in (self._frame_texture, self._camera_depth, self._depth_target, self._base_texture,
-                             self._output, self._output_colour, self._output_depth):
+            for resource in (self._frame_texture, self._camera_depth, self._depth_target, self._surround_target,
+                             self._base_texture, self._output, self._output_colour, self._output_depth):
                 resource.release()
         ctx = self.ctx
         self._uploaded_frame = None
@@ -225,6 +269,8 @@ class FaceRenderer:
         # The picture the caricature is drawn over, raw B, G, R: the shader blends over it, and it is
         # copied into the output first so the pixels the mesh leaves are the picture's, byte for byte.
         self._base_texture = ctx.texture(size, 3, alignment=1)
+        # The surround's warp draws the frame around the face, moved, into that picture.
+        self._surround_target = ctx.framebuffer(color_attachments=[self._base_texture])
         self._output_colour = ctx.renderbuffer(size, 3)
         self._output_depth = ctx.depth_renderbuffer(size)
         self._output = ctx.framebuffer(color_attachments=[self._output_colour], depth_attachment=self._output_depth)
@@ -245,11 +291,13 @@ class FaceRenderer:
             first += part.size
         return ranges
 
-    def _upload_frame(self, frame_bgr: np.ndarray, fitted: np.ndarray, pose: Pose) -> None:
-        """Upload the part of the frame the given (fitted) vertices cover: the only texels a pass samples."""
+    def _upload_frame(self, frame_bgr: np.ndarray, fitted: np.ndarray, pose: Pose,
+                      also: tuple[int, int, int, int] | None = None) -> None:
+        """Upload the part of the frame the given (fitted) vertices cover, and the box ``also``: the only
+        texels a pass samples."""
         height, width = frame_bgr.shape[:2]
         self._ensure_frame((width, height))
-        box = drawn_box(pose, fitted, 0.0, (width, height))
+        box = _union(drawn_box(pose, fitted, 0.0, (width, height)), also)
         # A bake and the render that follows it draw from the same frame and fit: upload it once.
         if frame_bgr is self._uploaded_frame and _inside(box, self._uploaded_box):
             return
@@ -359,16 +407,24 @@ class FaceRenderer:
             self.last_draw_ms = self.last_readback_ms = 0.0
             return base_bgr.copy()
         self._upload_mesh(vertices, normals)
+        overlay = settings.mode == "overlay"
         live = frame_bgr is not None and fitted is not None and fit_pose is not None
+        surround = self._surround(vertices, pose, fitted, fit_pose, (width, height)) if overlay and live else None
+        surround_box_ = surround[0] if surround is not None else None
+        box = _union(box, surround_box_)
         if live:
-            # The render samples the frame only where the frame weight can be above 0.
-            self._upload_frame(frame_bgr, fitted[self._live_rows], fit_pose)
+            # The render samples the frame only where the frame weight can be above 0, and around the face
+            # (with the texels beside the surround's edge that its linear filter reaches).
+            self._upload_frame(frame_bgr, fitted[self._live_rows[settings.mode]], fit_pose,
+                               _grown(surround_box_, SAMPLED_MARGIN_PX, (width, height)))
             frame_width, frame_height = frame_bgr.shape[1], frame_bgr.shape[0]
             frame_uv = fit_pose.project(fitted[self._vertex_ids]) / np.array([frame_width, frame_height])
             self._frame_uv.write(frame_uv.astype("f4"))
         # Only the box is blended and read back: image rows are GL rows here (see model_to_clip).
         base_bgr = np.ascontiguousarray(base_bgr, np.uint8)
         self._unlocked.write_box(self._base_texture, base_bgr, box)
+        if surround is not None:
+            self._draw_surround(*surround, (width, height))
         # The copy first, while no drawing is pending on the output (a copy waits for that), then a
         # clear of the depth alone.
         self._unlocked.copy_box(self._base_texture, self._output_colour, box)
@@ -376,7 +432,6 @@ class FaceRenderer:
         self._output.clear(depth=1.0)
         self._output.color_mask = (True, True, True, True)
         self._output.use()
-        overlay = settings.mode == "overlay"
         outline = settings.style == "cartoon" and settings.outline_cm > 0.0
         triangles = self._overlay_triangles if overlay else np.ones(len(self._faces), bool)
         if facing is not None and not outline:
@@ -393,6 +448,7 @@ class FaceRenderer:
             program["model_to_clip"].write(transform)
             program["rotation"].write(_matrix_bytes(pose.rotation))
             program["use_frame"].value = live
+            program["projective"].value = overlay
             program["fit_rotation"].write(_matrix_bytes(fit_pose.rotation if live else pose.rotation))
             program["light_direction"].value = LIGHT_DIRECTION
             program["ambient"].value = settings.ambient
@@ -428,6 +484,33 @@ class FaceRenderer:
         self.last_readback_ms = (time.perf_counter() - drawn) * 1e3
         self.last_draw_ms = (drawn - started) * 1e3
         return image
+
+    def _surround(self, vertices: np.ndarray, pose: Pose, fitted: np.ndarray, fit_pose: Pose,
+                  frame_size: tuple[int, int]) -> tuple[tuple[int, int, int, int], np.ndarray] | None:
+        """The surround grid's box and moved vertices (pixels) for this caricature over its frame, or
+        None when the caricature moves no point of its outline (the frame around it stays as it is)."""
+        anchors = fit_pose.project(fitted[self._outline_rows])
+        displacements = pose.project(vertices[self._outline_rows]) - anchors
+        face = drawn_box(fit_pose, fitted[self._mode_rows["overlay"]], 0.0, frame_size)
+        grid_box = surround_box(face, frame_size)
+        positions = surround_positions(grid_box, anchors, displacements)
+        return None if positions is None else (grid_box, positions)
+
+    def _draw_surround(self, grid_box: tuple[int, int, int, int], positions: np.ndarray,
+                       frame_size: tuple[int, int]) -> None:
+        """Draw the frame around the face, moved, into the picture the caricature is blended over."""
+        ctx = self.ctx
+        program = self._surround_program
+        self._surround_position.write(positions.astype("f4"))
+        self._surround_uv.write((grid_points(grid_box) / np.array(frame_size, np.float64)).astype("f4"))
+        program["frame_size"].value = tuple(float(side) for side in frame_size)
+        program["frame"].value = 0
+        self._frame_texture.use(0)
+        self._linear.use(0)
+        self._surround_target.use()
+        ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND | moderngl.CULL_FACE)
+        self._unlocked.draw_triangles(self._surround_vao, program, 6 * GRID_CELLS * GRID_CELLS)
+        self._linear.clear(0)
 
     def _draw_shaded(self, settings: RenderConfig, builds: tuple[str, ...], ranges: list[tuple[int, int]],
                      outline_cm: float) -> None:

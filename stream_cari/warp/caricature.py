@@ -97,7 +97,7 @@ class CaricatureParams:
 
     def point_strengths(self) -> np.ndarray:
         """Strength per sparse point, shape (60,): ``strength × organ weight``."""
-        strengths = np.full(SPARSE_POINT_COUNT, self.strength)
+        strengths = np.full(SPARSE_POINT_COUNT, float(self.strength))
         for name, points in ORGANS.items():
             strengths[points] *= self.organ_weights.get(name, 1.0)
         return strengths

@@ -1,0 +1,138 @@
+"""The frame around the face, moved with it: a liquify warp that falls to zero at its border.
+
+Overlay mode draws the caricature over the face only; what lies around it
+(jaw line, neck, ears, hair, background) stays the frame's own pixels. Where
+the caricature makes the face wider or narrower, those pixels must move with
+the face's outline, or the old outline shows behind a narrower face and a
+wider one ends in a seam. So the frame around the face is drawn as a grid in
+frame pixels whose vertices move by a smooth field: the face's own
+displacement at its outline, zero on the grid's border, a 2D thin-plate spline
+in between (Bookstein 1989, kernel U(r) = r² log r: the smoothest field
+through those values). Each grid vertex is coloured from the frame at where
+it was, so the surroundings are the frame itself, moved.
+
+Coordinates are frame pixels, (x, row), float64. Pure numpy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: The surround reaches this far beyond the face's box on each side, as a share of the box's size.
+SURROUND_MARGIN = 0.5
+#: Cells of the grid along each side (a vertex every 10–20 pixels for a face at 640×480).
+GRID_CELLS = 24
+#: A displacement under this (pixels) at every anchor moves nothing worth drawing: the frame stays as it is.
+STILL_PX = 0.05
+#: Relative weight of smoothness against interpolation in the spline's solve (anchors of a turned head
+#: can nearly coincide; an exact interpolant through them would swing).
+SMOOTHING = 1e-4
+
+
+def surround_box(face_box: tuple[float, float, float, float], frame_size: tuple[int, int],
+                 margin: float = SURROUND_MARGIN) -> tuple[int, int, int, int]:
+    """The grid's box ``(x0, y0, x1, y1)``: the face's pixel box grown by ``margin`` of its size on each
+    side, clipped to the frame of ``frame_size`` = (width, height)."""
+    x0, y0, x1, y1 = face_box
+    grow_x, grow_y = margin * (x1 - x0), margin * (y1 - y0)
+    width, height = frame_size
+    return (max(int(np.floor(x0 - grow_x)), 0), max(int(np.floor(y0 - grow_y)), 0),
+            min(int(np.ceil(x1 + grow_x)), width), min(int(np.ceil(y1 + grow_y)), height))
+
+
+def grid_triangles(cells: int = GRID_CELLS) -> np.ndarray:
+    """The triangles of a ``cells`` × ``cells`` grid of :func:`grid_points`' vertices; (2 cells², 3) int32."""
+    side = cells + 1
+    corner = (np.arange(cells)[:, None] * side + np.arange(cells)[None, :]).reshape(-1)
+    return np.concatenate([np.column_stack([corner, corner + 1, corner + side]),
+                           np.column_stack([corner + 1, corner + side + 1, corner + side])]).astype(np.int32)
+
+
+def grid_points(box: tuple[int, int, int, int], cells: int = GRID_CELLS) -> np.ndarray:
+    """The grid's vertices over ``box``, row by row; ((cells + 1)², 2) float64 pixels."""
+    x0, y0, x1, y1 = box
+    xs, ys = np.linspace(x0, x1, cells + 1), np.linspace(y0, y1, cells + 1)
+    return np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+
+
+def grid_border(cells: int = GRID_CELLS) -> np.ndarray:
+    """Which of :func:`grid_points`' vertices lie on the grid's border; ((cells + 1)²,) bool."""
+    side = cells + 1
+    row, column = np.divmod(np.arange(side * side), side)
+    return (row == 0) | (row == cells) | (column == 0) | (column == cells)
+
+
+def _kernel(distance: np.ndarray) -> np.ndarray:
+    """U(r) = r² log r, with U(0) = 0."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        values = distance * distance * np.log(distance)
+    return np.nan_to_num(values, nan=0.0, posinf=0.0, neginf=0.0)
+
+
+def thin_plate_2d(anchors: np.ndarray, values: np.ndarray, points: np.ndarray,
+                  smoothing: float = SMOOTHING) -> np.ndarray:
+    """The 2D thin-plate spline through ``values`` at ``anchors``, evaluated at ``points``.
+
+    Parameters
+    ----------
+    anchors : ndarray, shape (n, 2)
+    values : ndarray, shape (n, k)
+        What the spline takes at each anchor (here a displacement, k = 2).
+    points : ndarray, shape (m, 2)
+    smoothing : float
+        λ of the regularised solve [K + λI, P; Pᵀ, 0], in units of the
+        anchors' spread (0: exact interpolation).
+
+    Returns
+    -------
+    ndarray, shape (m, k), float64
+    """
+    anchors, points = np.asarray(anchors, np.float64), np.asarray(points, np.float64)
+    # In units of the anchors' spread, so that the smoothing means the same at any frame size.
+    origin, scale = anchors.mean(axis=0), max(float(np.ptp(anchors, axis=0).max()), 1e-9)
+    a, p = (anchors - origin) / scale, (points - origin) / scale
+    count = a.shape[0]
+    affine = np.column_stack([np.ones(count), a])
+    system = np.zeros((count + 3, count + 3))
+    system[:count, :count] = _kernel(np.linalg.norm(a[:, None] - a[None], axis=2)) + smoothing * np.eye(count)
+    system[:count, count:] = affine
+    system[count:, :count] = affine.T
+    right = np.zeros((count + 3, values.shape[1]))
+    right[:count] = values
+    weights = np.linalg.solve(system, right)
+    kernel = _kernel(np.linalg.norm(p[:, None] - a[None], axis=2))
+    return kernel @ weights[:count] + np.column_stack([np.ones(len(p)), p]) @ weights[count:]
+
+
+def surround_positions(box: tuple[int, int, int, int], anchors: np.ndarray, displacements: np.ndarray,
+                       cells: int = GRID_CELLS) -> np.ndarray | None:
+    """Where the surround grid's vertices move: the face's displacement at its outline, zero at the border.
+
+    Parameters
+    ----------
+    box : (int, int, int, int)
+        The grid's box (:func:`surround_box`).
+    anchors : ndarray, shape (n, 2)
+        Points of the face's outline in the frame, where the fitted face is.
+    displacements : ndarray, shape (n, 2)
+        How far the caricature moves each of them, pixels.
+    cells : int
+
+    Returns
+    -------
+    ndarray, shape ((cells + 1)², 2), float64, or None
+        The moved grid vertices, row by row (the grid's border where it
+        was); None when no anchor moves by :data:`STILL_PX` or more, or the
+        box is empty: the frame is then drawn as it is.
+    """
+    x0, y0, x1, y1 = box
+    if x1 <= x0 or y1 <= y0 or not np.any(np.abs(displacements) >= STILL_PX):
+        return None
+    points = grid_points(box, cells)
+    border = grid_border(cells)
+    # The border's vertices are anchors too, held where they are: the warp ends there without a seam.
+    spline_anchors = np.vstack([anchors, points[border]])
+    values = np.vstack([displacements, np.zeros((int(border.sum()), 2))])
+    moved = points.copy()
+    moved[~border] += thin_plate_2d(spline_anchors, values, points[~border])
+    return moved

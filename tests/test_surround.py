@@ -1,0 +1,53 @@
+"""The surround's liquify warp: a 2D thin-plate spline that ends at the grid's border (pure numpy)."""
+
+import numpy as np
+import pytest
+
+from stream_cari.warp.surround import (GRID_CELLS, grid_border, grid_points, grid_triangles, surround_box,
+                                       surround_positions, thin_plate_2d)
+
+
+def test_an_affine_field_is_reproduced_exactly():
+    anchors = np.random.default_rng(0).uniform(0, 100, (30, 2))
+    affine = np.array([[1.2, -0.3], [0.4, 0.9]])
+    values = anchors @ affine.T + [3.0, -2.0]
+    points = np.random.default_rng(1).uniform(0, 100, (50, 2))
+    np.testing.assert_allclose(thin_plate_2d(anchors, values, points, smoothing=0.0), points @ affine.T + [3.0, -2.0],
+                               atol=1e-8)
+
+
+def test_the_spline_passes_through_its_anchors():
+    anchors = np.random.default_rng(2).uniform(0, 50, (20, 2))
+    values = np.random.default_rng(3).normal(0, 4, (20, 2))
+    np.testing.assert_allclose(thin_plate_2d(anchors, values, anchors, smoothing=0.0), values, atol=1e-6)
+
+
+def test_the_grid_covers_its_box_once():
+    box = (10, 20, 58, 92)
+    points, triangles = grid_points(box), grid_triangles()
+    assert points.shape == ((GRID_CELLS + 1) ** 2, 2) and triangles.shape == (2 * GRID_CELLS ** 2, 3)
+    corners = points[triangles]
+    first, second = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
+    area = 0.5 * np.abs(first[:, 0] * second[:, 1] - first[:, 1] * second[:, 0]).sum()
+    assert area == pytest.approx(48 * 72)
+    border = points[grid_border()]
+    assert np.isin(border[:, 0], (10, 58)).sum() + np.isin(border[:, 1], (20, 92)).sum() >= 4 * GRID_CELLS
+
+
+def test_the_surround_moves_with_the_face_and_ends_at_its_border():
+    box = surround_box((100, 100, 200, 220), (400, 400))
+    assert box == (50, 40, 250, 280)
+    angles = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    outline = np.column_stack([150 + 50 * np.cos(angles), 160 + 60 * np.sin(angles)])
+    # The face made wider: its outline moves out sideways by up to 6 px.
+    displacement = np.column_stack([6 * np.cos(angles), np.zeros_like(angles)])
+    moved = surround_positions(box, outline, displacement)
+    still = grid_points(box)
+    border = grid_border()
+    np.testing.assert_array_equal(moved[border], still[border])
+    shift = np.linalg.norm(moved - still, axis=1).reshape(GRID_CELLS + 1, GRID_CELLS + 1)
+    assert shift.max() == pytest.approx(6, abs=1.5)
+    # Smooth: neighbouring vertices differ by a small part of the largest move.
+    assert np.abs(np.diff(shift, axis=0)).max() < 2.0 and np.abs(np.diff(shift, axis=1)).max() < 2.0
+    assert surround_positions(box, outline, displacement * 0) is None, "nothing moves: the frame as it is"
+    assert surround_positions((5, 5, 5, 9), outline, displacement) is None, "an empty box"
