@@ -363,6 +363,8 @@ def download_face_model(destination: Path | None = None, url: str = ICT_ARCHIVE_
         f"Download it by hand from {ICT_REPOSITORY} and copy its {ICT_MODEL_FOLDER}/ folder "
         f"to {target}, or point {ASSETS_ENV} at a folder holding {ICT_FOLDER}/{ICT_MODEL_FOLDER}/."
     )
+    if destination.exists() and not destination.is_dir():
+        raise StreamCariError(f"{destination} is a file, not a folder to put the face model in; give a folder")
     if os.path.lexists(target):
         # Never replaced: it may be a copy the user made or changed.
         raise StreamCariError(f"{target} already exists; remove it first to download the face model again, "

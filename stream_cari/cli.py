@@ -92,10 +92,21 @@ def _frame_size(text: str) -> tuple[int, int]:
 
 
 def _output_path(text: str) -> Path:
-    """An argparse type for an output's name: refused when empty (``Path("")`` would be the current folder)."""
+    """An argparse type for an output's name: refused when empty (``Path("")`` would be the current
+    folder), or when it ends in a slash but has a file's suffix (``new.mp4/`` would write a file)."""
     if not text.strip():
         raise argparse.ArgumentTypeError("an output needs a name, got an empty one")
+    if text.endswith(("/", os.sep)) and Path(text).suffix:
+        raise argparse.ArgumentTypeError(f"{text!r} ends in a slash, as a folder does, but has a file's suffix; "
+                                         f"name the file without the slash, or a folder of frames without a suffix")
     return Path(text)
+
+
+class _OneLineErrors(argparse.ArgumentParser):
+    """Argument errors in one line, as every other error is, pointing at ``--help`` for the usage."""
+
+    def error(self, message: str):
+        self.exit(EXIT_ERROR, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def _preview_address(text: str) -> tuple[str, int]:
@@ -183,10 +194,10 @@ def _add_caricature_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="stream-cari", description=DESCRIPTION)
+    parser = _OneLineErrors(prog="stream-cari", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"stream-cari {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
-    commands = parser.add_subparsers(dest="command", required=True)
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=_OneLineErrors)
 
     landmarks = commands.add_parser("landmarks", help="track face landmarks; write JSON and/or a drawn video")
     _add_input_arguments(landmarks)

@@ -28,7 +28,7 @@ from stream_cari.io.atomic import Output, Publication, check_paths, write_file_a
 from stream_cari.io.mesh import check_mesh_path, mesh_outputs, write_mesh
 from stream_cari.io.overlay import draw_landmarks
 from stream_cari.io.sinks import BackgroundSink, JsonListFile, check_sink_suffix, is_folder_output, open_sink
-from stream_cari.io.sources import open_source
+from stream_cari.io.sources import input_files, open_source
 from stream_cari.pipeline import STAGES, FitStage, LandmarkStage, Pipeline, PipelineConfig
 from stream_cari.timings import Timings
 from stream_cari.types import Frame, RenderedFrame, TrackedFace
@@ -140,10 +140,13 @@ def output_of(role: str, path: Path | None, frames: bool = False) -> Output | No
     return Output(role, Path(path), folder=frames and is_folder_output(path))
 
 
-def background_input(config: PipelineConfig) -> tuple[str, Path | None]:
-    """The avatar background picture a job reads, as an input of :func:`check_paths`."""
-    image = config.render.background_image
-    return "--background", Path(image) if image is not None else None
+def job_inputs(input_path: str | Path | None, config: PipelineConfig | None = None) -> list[tuple[str, Path]]:
+    """What a job reads, as the inputs of :func:`check_paths`: the input (a folder's pictures too) and
+    the avatar's background picture."""
+    inputs = [("input", path) for path in input_files(input_path)]
+    if config is not None and config.render.background_image is not None:
+        inputs.append(("--background", Path(config.render.background_image)))
+    return inputs
 
 
 def check_frame_count(name: str, count: int | None) -> None:
@@ -193,6 +196,7 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame], Deliver
     """
     started = time.perf_counter()
     waited_before_s = source.first_frame_wait_s
+    shown: dict[str, float] = {}
     with source:
         sink = None
         if video_path is not None:
@@ -207,6 +211,9 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame], Deliver
             frames = islice(_timed_frames(source, report, decoded_at, stop), max_frames)
 
             def deliver(index: int, timestamp_s: float, image: np.ndarray | None) -> None:
+                # The first frame's time and the last's: how much of the input came through.
+                shown.setdefault("first", timestamp_s)
+                shown["last"] = timestamp_s
                 decoded = decoded_at.pop(index)
                 report.frame_out(decoded)
                 if sink is not None and image is not None:
@@ -238,17 +245,39 @@ def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame], Deliver
             raise
     report.frames_skipped = source.frames_skipped
     if report.frames_skipped:
-        report.warnings.append(f"{report.frames_skipped} damaged frames could not be decoded and were skipped")
+        count = report.frames_skipped
+        report.warnings.append(f"{count} damaged frame{'s' if count != 1 else ''} could not be decoded and "
+                               f"{'were' if count != 1 else 'was'} skipped")
     decode_error = getattr(source, "decode_error", None)
     if decode_error:
         report.warnings.append(f"decoding stopped after {report.frames_in} frames: {decode_error}")
     stopped = stop is not None and stop.is_set()
+    if max_frames is None and not stopped:
+        _warn_of_a_missing_end(report, source, shown)
     accounted = report.frames_in + report.frames_skipped
     if max_frames is None and not stopped and report.frames_in_header and accounted != report.frames_in_header:
         report.warnings.append(f"the container claims {report.frames_in_header} frames; "
                                f"{report.frames_in} decoded and processed")
     # With the wait for the first frame before the start, as _timed_frames counts it.
     report.wall_s = time.perf_counter() - started + waited_before_s
+
+
+#: A video whose frames end this much before the file says it does (seconds, or this share of its
+#: length if more) warns that its end could not be read: an audio track may outlast the picture a little.
+MISSING_END_S = 1.0
+MISSING_END_SHARE = 0.1
+
+
+def _warn_of_a_missing_end(report: JobReport, source, shown: dict[str, float]) -> None:
+    """Warn when the frames stopped well before the end the container gives (damage that the
+    demuxer could not get past, in a file with no frame count to compare with)."""
+    duration = source.duration_s
+    if not duration or "last" not in shown:
+        return
+    until = shown["last"] - shown["first"] + 1.0 / source.fps
+    if duration - until > max(MISSING_END_S, MISSING_END_SHARE * duration):
+        report.warnings.append(f"the frames stop at {until:.2f} s of the {duration:.2f} s the file says it lasts: "
+                               f"about {round((duration - until) * source.fps)} frames past them could not be read")
 
 
 def _for_source(config: TrackingConfig, source) -> TrackingConfig:
@@ -340,7 +369,7 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
         left behind.
     """
     check_frame_count("max_frames", max_frames)
-    check_paths([("input", input_path)], [output_of("--json", json_path), output_of("--draw", video_path, frames=True)],
+    check_paths(job_inputs(input_path), [output_of("--json", json_path), output_of("--draw", video_path, frames=True)],
                 replace_folder=replace_folder)
     source = open_source(input_path, camera)
     report = _report_for(source)
@@ -413,7 +442,7 @@ def run_process(input_path: str | Path | None = None, camera: int | None = None,
         Nothing is left under ``output_path`` or ``report_path``.
     """
     check_frame_count("max_frames", max_frames)
-    check_paths([("input", input_path), background_input(config)],
+    check_paths(job_inputs(input_path, config),
                 [output_of("-o", output_path, frames=True), output_of("--report", report_path)],
                 replace_folder=replace_folder)
     source = open_source(input_path, camera)
@@ -461,7 +490,7 @@ def run_photo(image_path: str | Path, *, config: PipelineConfig = PipelineConfig
         under any output's name.
     """
     check_mesh_path(mesh_path)
-    check_paths([("input", image_path), background_input(config)],
+    check_paths(job_inputs(image_path, config),
                 [output_of("--json", json_path), output_of("-o", output_path, frames=True),
                  *(mesh_outputs(mesh_path) if mesh_path is not None else [])])
     source = open_source(image_path)
@@ -554,7 +583,7 @@ def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
     """
     check_frame_count("frames", frames)
     path = Path(input_path) if input_path is not None else DEFAULT_BENCH_INPUT
-    check_paths([("input", path), background_input(config)], [output_of("--json", json_path)])
+    check_paths(job_inputs(path, config), [output_of("--json", json_path)])
     source = open_source(path)
     # Set up as the process job is: the first frame decodes meanwhile.
     pipeline = _build(source, lambda: Pipeline(config))

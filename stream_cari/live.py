@@ -32,7 +32,7 @@ from stream_cari.io.atomic import Publication, check_paths
 from stream_cari.io.sinks import BackgroundSink, open_sink
 from stream_cari.io.sources import open_source
 from stream_cari.io.virtualcam import VirtualCameraSink
-from stream_cari.jobs import background_input, check_frame_count, output_of
+from stream_cari.jobs import check_frame_count, job_inputs, output_of
 from stream_cari.pipeline import Pipeline, PipelineConfig
 from stream_cari.timings import Timings
 from stream_cari.types import Frame, RenderedFrame
@@ -348,7 +348,7 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
         return open_source(input_path, camera)
 
     check_frame_count("max_frames", max_frames)
-    check_paths([("input", input_path), background_input(config)],
+    check_paths(job_inputs(input_path, config),
                 [output_of("-o", record_path, frames=True), output_of("--report", report_path)],
                 replace_folder=replace_folder)
     source = reopen()

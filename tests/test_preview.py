@@ -203,6 +203,7 @@ def raw_request(port: int, request: bytes, host: str = "127.0.0.1") -> tuple[int
         connection.settimeout(10.0)
         connection.connect((host, port))
         connection.sendall(request)
+        connection.shutdown(socket.SHUT_WR)  # all of the request is sent: a short body ends here
         reply = b""
         while chunk := connection.recv(65536):
             reply += chunk
@@ -214,7 +215,7 @@ def settings_request(port: int, body: bytes, headers: dict[str, str] | None = No
     fields = {"Host": f"127.0.0.1:{port}", "Content-Type": "application/json", "Content-Length": str(len(body)),
               "Connection": "close"} | (headers or {})
     head = "".join(f"{name}: {value}\r\n" for name, value in fields.items() if value is not None)
-    return raw_request(port, f"POST /settings HTTP/1.1\r\n{head}\r\n".encode() + body)
+    return raw_request(port, f"POST /settings HTTP/1.1\r\n{head}\r\n".encode("latin-1") + body)
 
 
 @pytest.fixture
@@ -264,6 +265,8 @@ def test_a_foreign_host_name_is_refused(panel, request_line):
     (b'{"organ_weights": {"mouth": 1e300}}', {}, "organ_weights"),
     (b'{"strength": 2}', {"Content-Length": "abc"}, "Content-Length"),
     (b'{"strength": 2}', {"Content-Length": "-1"}, "Content-Length"),
+    (b'{"strength": 2}', {"Content-Length": "\u00b2"}, "Content-Length"),
+    (b'{"strength": 2}', {"Content-Length": "40"}, "the body ended after 15 of"),
     (b"\xff\xfe{", {}, "not JSON"),
 ])
 def test_malformed_settings_get_a_400_answer(panel, body, headers, expected):
@@ -272,6 +275,20 @@ def test_malformed_settings_get_a_400_answer(panel, body, headers, expected):
     assert status == 400 and expected in record["error"], record
     assert controls.version == 0
     assert get(server.url + "settings")[0] == 200  # still serving
+
+
+def test_a_body_slower_than_its_time_gets_a_408(panel, monkeypatch):
+    from stream_cari.io import preview
+
+    server, controls = panel
+    monkeypatch.setattr(preview, "BODY_TIMEOUT_S", 0.3)
+    with socket.create_connection(("127.0.0.1", server.port), timeout=10.0) as connection:
+        connection.sendall(f"POST /settings HTTP/1.1\r\nHost: 127.0.0.1:{server.port}\r\nContent-Type: "
+                           f"application/json\r\nContent-Length: 40\r\n\r\n{{\"strength\"".encode())
+        reply = b""
+        while chunk := connection.recv(65536):
+            reply += chunk
+    assert reply.startswith(b"HTTP/1.1 408") and b"did not come within" in reply and controls.version == 0
 
 
 def _closed_by_server(connection: socket.socket) -> bool:

@@ -248,14 +248,25 @@ def test_every_decodable_frame_is_processed_around_damage(tmp_path, capsys, dama
     decodable = _decodable_frames(clip)
     assert 0 < decodable < 60
     with open_source(clip) as source:
-        assert sum(1 for _ in source) == decodable and source.frames_skipped == len(damaged)
+        # Every frame is either delivered or counted as lost.
+        assert sum(1 for _ in source) == decodable and source.frames_skipped == 60 - decodable
     out, report = tmp_path / "out.mp4", tmp_path / "report.json"
     assert main(["process", str(clip), "-o", str(out), "--report", str(report)]) == 0
     summary = json.loads(report.read_text())
     assert summary["frames_in"] == summary["frames_out"] == decodable
-    assert summary["frames_skipped"] == len(damaged)
+    assert summary["frames_skipped"] == 60 - decodable >= len(damaged)
     assert read_back(out)["frames"] == decodable
-    assert f"{len(damaged)} damaged frames could not be decoded and were skipped" in capsys.readouterr().err
+    assert f"{60 - decodable} damaged frames could not be decoded and were skipped" in capsys.readouterr().err
+
+
+def test_a_file_whose_damage_ends_its_frames_early_says_so(tmp_path, capsys, face_model_available):
+    """Matroska keeps no frame count: the duration it gives is what tells a lost end."""
+    clip = _damaged_clip(tmp_path / "damaged.mkv", range(20, 32))
+    decodable = _decodable_frames(clip)
+    assert 0 < decodable < 40
+    assert main(["landmarks", str(clip), "--json", str(tmp_path / "out.json")]) == 0
+    assert len(json.loads((tmp_path / "out.json").read_text())["frames"]) == decodable
+    assert f"the frames stop at {decodable / 25:.2f} s of the 2.40 s the file says it lasts" in capsys.readouterr().err
 
 
 # Row 8: a failing live input left an empty recording under the final name, replacing an existing one.
@@ -505,3 +516,44 @@ def test_an_output_that_is_a_link_is_written_through_to_its_target(tmp_path, fac
     assert main(["landmarks", str(clip), "--json", str(tmp_path / "report.json")]) == 0
     assert (tmp_path / "report.json").is_symlink() and len(json.loads(target.read_text())["frames"]) == 2
     assert sorted(p.name for p in (tmp_path / "reports").iterdir()) == ["latest.json"]
+
+
+def test_the_pictures_of_a_folder_input_are_inputs(user_folder, capsys):
+    pictures = user_folder / "pictures"
+    pictures.mkdir()
+    cv2.imwrite(str(pictures / "001.png"), synthetic_frames(1, (64, 48))[0])
+    before = checksums(user_folder)
+    for command in (["process", "pictures", "-o", "out.mp4", "--report", "pictures/001.png"],
+                    ["landmarks", "pictures", "--json", "pictures/001.png"],
+                    ["live", "--input", "pictures", "--report", "pictures/001.png"]):
+        assert run(command, cwd=user_folder) == 2
+        assert "output pictures/001.png (" in (line := one_error_line(capsys)) and "is the input itself" in line
+    assert checksums(user_folder) == before
+
+
+@pytest.mark.parametrize("record", ["[]", '"x"', "not json", '{"written_by": "stream-cari", "frames": 100000000000}',
+                                    '{"written_by": "stream-cari", "frames": true}'])
+def test_a_strange_frame_folder_record_makes_the_folder_the_users(tmp_path, capsys, record):
+    folder = tmp_path / "d"
+    folder.mkdir()
+    (folder / FRAME_FOLDER_RECORD).write_text(record)
+    (folder / "x").write_text("mine")
+    assert frame_folder_frames(folder) is None
+    clip = write_h264(tmp_path / "clip.mp4", synthetic_frames(2, (64, 48)))
+    assert main(["process", str(clip), "-o", str(folder), "--replace"]) == 2
+    assert "stream-cari did not write" in one_error_line(capsys)
+    assert (folder / "x").read_text() == "mine"
+
+
+def test_outputs_with_the_longest_names_can_be_written(tmp_path, face_model_available):
+    clip = write_h264(tmp_path / "clip.mp4", synthetic_frames(2, (64, 48)))
+    name = "n" * 246
+    assert main(["process", str(clip), "-o", str(tmp_path / f"{name}.mp4"), "--report",
+                 str(tmp_path / f"{name}.json")]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["clip.mp4", f"{name}.mp4", f"{name}.json"])
+
+
+def test_argument_errors_are_one_line(capsys):
+    assert run(["process", "x.mp4", "-o", "new.mp4/"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "ends in a slash" in lines[0] and "--help" in lines[0]

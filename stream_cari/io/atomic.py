@@ -27,7 +27,6 @@ from __future__ import annotations
 import errno
 import json
 import os
-import re
 import shutil
 import stat
 import tempfile
@@ -39,8 +38,9 @@ from stream_cari.errors import OutputError
 #: The record a frame folder holds, beside its frames: what wrote it and how many frames it has.
 FRAME_FOLDER_RECORD = ".stream-cari-frames.json"
 FRAME_NAME = "frame_{:06d}.png"
-_FRAME_NAME_PATTERN = re.compile(r"frame_\d{6}\.png")
 _WRITTEN_BY = "stream-cari"
+#: Bytes of an output's name kept in its temporary name.
+TEMP_NAME_BYTES = 200
 
 
 @dataclass(frozen=True)
@@ -72,7 +72,7 @@ def _kind(mode: int) -> str:
 
 
 def _identity(path: Path) -> tuple | None:
-    """(device, inode) of what ``path`` names, links followed; None when nothing is there yet."""
+    """(device, inode) of what output ``path`` names, links followed; None when nothing is there yet."""
     try:
         status = os.stat(path)
     except FileNotFoundError:
@@ -80,8 +80,25 @@ def _identity(path: Path) -> tuple | None:
     except OSError as exc:
         if exc.errno == errno.ELOOP:
             raise OutputError(f"output {path}: is a loop of symbolic links") from None
+        if exc.errno == errno.ENOTDIR:
+            raise OutputError(f"output {path}: a part of its path is a file, not a folder") from None
         raise OutputError(f"output {path}: cannot be examined ({exc.strerror or exc})") from None
     return status.st_dev, status.st_ino
+
+
+def _input_identity(path: Path) -> tuple | None:
+    """(device, inode) of an input, or None where it cannot be examined (opening it says why)."""
+    try:
+        status = os.stat(path)
+    except OSError:
+        return None
+    return status.st_dev, status.st_ino
+
+
+def temp_prefix(name: str) -> str:
+    """A temporary name's start beside ``name``: cut, so that with the random part and a suffix it is no
+    longer than a file system allows (255 bytes) even when ``name`` is."""
+    return f".{name.encode()[:TEMP_NAME_BYTES].decode(errors='ignore')}."
 
 
 def final_target(path: Path) -> Path:
@@ -130,8 +147,11 @@ def frame_folder_frames(folder: Path) -> int | None:
         names = set(os.listdir(folder))
     except (OSError, ValueError):
         return None
-    frames = record.get("frames") if isinstance(record, dict) else None
-    if record.get("written_by") != _WRITTEN_BY or not isinstance(frames, int) or frames < 0:
+    if not isinstance(record, dict) or record.get("written_by") != _WRITTEN_BY:
+        return None
+    frames = record.get("frames")
+    # The count first: a record that claims more frames than the folder holds names none of them.
+    if not isinstance(frames, int) or isinstance(frames, bool) or len(names) != frames + 1:
         return None
     if names != {FRAME_FOLDER_RECORD, *(FRAME_NAME.format(index) for index in range(frames))}:
         return None
@@ -201,7 +221,7 @@ def check_paths(inputs: list[tuple[str, Path | None]], outputs: list[Output | No
     # The collisions with an input first: they name both paths, the likeliest slip.
     for output in outputs:
         for role, path in inputs:
-            if _identity(path) is not None and _identity(path) == _identity(output.path):
+            if _input_identity(path) is not None and _input_identity(path) == _identity(output.path):
                 which = "the input" if role == "input" else f"the {role} input"
                 raise OutputError(f"output {output.path} ({output.role}): is {which} itself, which it would "
                                   f"replace; write to another name")
@@ -274,7 +294,7 @@ class AtomicOutput(PublishedOnExit):
         self.path = Path(path)
         self.target = final_target(self.path)
         parent = writable_parent(self.path)
-        prefix = f".{self.target.name}."
+        prefix = temp_prefix(self.target.name)
         try:
             if folder:
                 self.temp_path = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))

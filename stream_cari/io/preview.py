@@ -352,7 +352,7 @@ class PreviewServer:
                     self._send_json(HTTPStatus.LENGTH_REQUIRED, {"error": "send the settings with a Content-Length"})
                     return None
                 length_text = (self.headers.get("Content-Length") or "0").strip()
-                if not length_text.isdigit():
+                if not (length_text.isascii() and length_text.isdigit()):
                     self._send_json(HTTPStatus.BAD_REQUEST,
                                     {"error": f"Content-Length must be a byte count, got {length_text[:40]!r}"})
                     return None
@@ -362,9 +362,15 @@ class PreviewServer:
                                     {"error": f"settings body too large (at most {MAX_BODY_BYTES} bytes)"})
                     return None
                 self._reader.deadline = time.monotonic() + BODY_TIMEOUT_S
-                body = self.rfile.read(length)
+                try:
+                    body = self.rfile.read(length)
+                except TimeoutError:
+                    self._send_json(HTTPStatus.REQUEST_TIMEOUT, {
+                        "error": f"the body did not come within {BODY_TIMEOUT_S:g} s of its headers"})
+                    return None
                 if len(body) < length:
-                    self.close_connection = True
+                    self._send_json(HTTPStatus.BAD_REQUEST, {
+                        "error": f"the body ended after {len(body)} of its Content-Length's {length} bytes"})
                     return None
                 return body
 

@@ -27,7 +27,7 @@ import numpy as np
 
 from stream_cari.errors import OutputError
 from stream_cari.io.atomic import (FRAME_FOLDER_RECORD, FRAME_NAME, AtomicOutput, PublishedOnExit,
-                                   frame_folder_frames, frame_folder_record)
+                                   frame_folder_frames, frame_folder_record, temp_prefix)
 from stream_cari.io.clock import RestartingClock
 from stream_cari.timings import Timings
 
@@ -384,8 +384,14 @@ class PngSequenceSink(AtomicOutput):
         """Write the next BGR uint8 frame as a numbered PNG (``timestamp_s`` is not kept: the numbers order them)."""
         _check_frame(image, self.size)
         target = self.temp_path / FRAME_NAME.format(self.frames_written)
-        if not cv2.imwrite(str(target), image):
-            raise OutputError(f"output {self.path}: could not write {target.name}")
+        # Encoded in memory and written here: libpng writing the file itself prints its own errors.
+        ok, encoded = cv2.imencode(".png", image)
+        if not ok:
+            raise OutputError(f"output {self.path}: could not encode {target.name}")
+        try:
+            target.write_bytes(encoded.tobytes())
+        except OSError as exc:
+            raise OutputError(f"output {self.path}: could not write {target.name} ({exc})") from exc
         self.frames_written += 1
 
     def _finish(self) -> None:
@@ -396,11 +402,12 @@ class PngSequenceSink(AtomicOutput):
             os.rename(self.temp_path, self.target)
             return
         if not self.replace or frame_folder_frames(self.target) is None:
-            raise OutputError(f"output {self.path}: a folder that is not frames stream-cari wrote appeared "
-                              f"under its name meanwhile; it was left as it is")
+            raise OutputError(f"output {self.path}: a folder appeared under its name while the frames were "
+                              f"written; it was left as it is")
         # The earlier frames move aside into an empty folder of their own (a rename onto an empty
         # folder replaces it), the new ones take their place, and only then are the earlier removed.
-        earlier = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.replaced.", dir=self.target.parent))
+        earlier = Path(tempfile.mkdtemp(prefix=temp_prefix(self.target.name) + "replaced.",
+                                        dir=self.target.parent))
         os.replace(self.target, earlier)
         try:
             os.rename(self.temp_path, self.target)

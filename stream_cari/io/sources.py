@@ -13,9 +13,13 @@ import errno
 import logging
 import os
 import stat
+import sys
+import tempfile
+import threading
 import time
 import warnings
 from collections.abc import Iterator
+from contextlib import contextmanager
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
@@ -44,6 +48,34 @@ def quiet_opencv_log() -> None:
     """Silence OpenCV's own log lines (a file it cannot read, a codec it lacks): the errors that follow
     say what went wrong, in one line."""
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+
+
+#: One redirection of the process's stderr at a time (see :func:`_codec_messages_logged`).
+_STDERR_REDIRECTION = threading.Lock()
+
+
+@contextmanager
+def _codec_messages_logged() -> Iterator[None]:
+    """Take what C code writes to the process's stderr meanwhile: libpng prints its own errors there
+    ("libpng error: Not enough image data"), before the one line that says the file is unreadable.
+    Its lines go to the debug log; anything else written meanwhile is put back on stderr."""
+    with _STDERR_REDIRECTION, tempfile.TemporaryFile() as captured:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        os.dup2(captured.fileno(), 2)
+        try:
+            yield
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            captured.seek(0)
+            text = captured.read().decode(errors="replace")
+    for line in text.splitlines():
+        if line.startswith("libpng"):
+            log.debug("%s", line)
+        else:
+            sys.stderr.write(line + "\n")
 
 
 def check_frame_size(what: str, size: tuple[int, int]) -> None:
@@ -100,7 +132,8 @@ def load_colour_image(path: Path) -> np.ndarray:
     if size is not None:
         check_frame_size(f"input {path}", size)
     try:
-        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        with _codec_messages_logged():
+            image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     except cv2.error as exc:
         raise InputError(f"input {path}: not a readable image ({str(exc).strip().splitlines()[-1]})") from None
     if image is None:
@@ -146,6 +179,8 @@ class FrameSource:
     audio_path: Path | None = None
     #: Damaged frames that could not be decoded and were gone past (a video file's; see there).
     frames_skipped = 0
+    #: How long the input says it lasts, seconds (a video file's; None when unknown).
+    duration_s: float | None = None
     #: Seconds the first frame took to decode, from the opening on, and how many of them a caller
     #: waited for (a video file's; see there).
     first_decode_s = 0.0
@@ -228,6 +263,9 @@ class VideoFileSource(FrameSource):
     decode_error : str or None
         Why the file could not be read on, where it stopped (a container
         that can no longer be demuxed); None when it was read to its end.
+    duration_s : float or None
+        How long the container says it lasts: a damaged file may end its
+        frames well before (a Matroska file has no frame count to tell).
     audio_path : Path or None
         This file, when it has an audio stream (sinks copy it through).
     first_decode_s, first_frame_wait_s : float
@@ -274,6 +312,8 @@ class VideoFileSource(FrameSource):
         pixel_aspect = self._stream.sample_aspect_ratio
         self._pixel_aspect = float(pixel_aspect) if pixel_aspect and pixel_aspect > 0 else 1.0
         self.audio_path = self.path if self._container.streams.audio else None
+        #: How long the file says it lasts, seconds (None when it does not say).
+        self.duration_s = self._container.duration / av.time_base if self._container.duration else None
         self.frames_decoded = 0
         self.frames_skipped = 0
         self.decode_error: str | None = None
@@ -350,22 +390,32 @@ class VideoFileSource(FrameSource):
         to; HEVC's sub-layer non-reference pictures may be referenced by
         higher sub-layers.
 
-        A packet the decoder refuses (damage in the file) is counted in
-        ``frames_skipped`` and gone past: the next frames that decode follow.
+        A packet the decoder refuses (damage in the file) is gone past: the
+        next frames that decode follow. ``frames_skipped`` counts the frames
+        lost to damage: the refused packets, and at the end, when there were
+        any, every shown packet that gave no frame (a frame that referred to
+        a damaged one may be dropped as well). Without damage it stays 0, as
+        some codecs pack two frames into a packet or none.
         """
         codec = self._stream.codec_context
         skips_hidden = codec.name == "h264"
+        shown_packets = frames_out = refused = 0
         for packet in self._container.demux(self._stream):
             if skips_hidden:
                 codec.skip_frame = "NONREF" if packet.is_discard else "DEFAULT"
+            shown_packets += int(packet.size > 0 and not packet.is_discard)
             try:
                 frames = packet.decode()
             except av.FFmpegError as exc:
+                refused += 1
                 self.frames_skipped += 1
                 log.debug("input %s: a damaged frame skipped after %d frames: %s", self.path,
                           self.frames_decoded, exc)
                 continue
+            frames_out += len(frames)
             yield from frames
+        if refused:
+            self.frames_skipped = max(self.frames_skipped, shown_packets - frames_out)
 
     def _next_frame(self) -> av.VideoFrame | None:
         """The next decoded frame; None at the end, or where the container cannot be read on (``decode_error``)."""
@@ -552,6 +602,10 @@ class ResizedSource(FrameSource):
         return self.source.frames_skipped
 
     @property
+    def duration_s(self) -> float | None:
+        return self.source.duration_s
+
+    @property
     def first_decode_s(self) -> float:
         return self.source.first_decode_s
 
@@ -566,6 +620,22 @@ class ResizedSource(FrameSource):
 
     def close(self) -> None:
         self.source.close()
+
+
+def input_files(spec: str | Path | None) -> list[Path]:
+    """The paths a source of ``spec`` reads (none for a camera): the file, or a folder and its images.
+
+    For :func:`~stream_cari.io.atomic.check_paths`: an output named as one of a
+    folder's pictures would replace it.
+    """
+    if spec is None:
+        return []
+    path = Path(spec)
+    try:
+        pictures = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES) if path.is_dir() else []
+    except OSError:
+        pictures = []
+    return [path, *pictures]
 
 
 def _input_mode(path: Path) -> int:
