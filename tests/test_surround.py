@@ -47,7 +47,10 @@ def test_the_surround_moves_with_the_face_and_ends_at_its_border():
     np.testing.assert_array_equal(moved[border], still[border])
     shift = np.linalg.norm(moved - still, axis=1).reshape(GRID_CELLS + 1, GRID_CELLS + 1)
     assert shift.max() == pytest.approx(6, abs=1.5)
-    # Smooth: neighbouring vertices differ by a small part of the largest move.
-    assert np.abs(np.diff(shift, axis=0)).max() < 2.0 and np.abs(np.diff(shift, axis=1)).max() < 2.0
+    # Smooth and without folds: the move changes by under half a pixel a pixel, and the grid keeps its order.
+    cell = np.array([(box[2] - box[0]) / GRID_CELLS, (box[3] - box[1]) / GRID_CELLS])
+    assert np.abs(np.diff(shift, axis=1)).max() < 0.5 * cell[0] and np.abs(np.diff(shift, axis=0)).max() < 0.5 * cell[1]
+    grid = moved.reshape(GRID_CELLS + 1, GRID_CELLS + 1, 2)
+    assert (np.diff(grid[..., 0], axis=1) > 0).all() and (np.diff(grid[..., 1], axis=0) > 0).all()
     assert surround_positions(box, outline, displacement * 0) is None, "nothing moves: the frame as it is"
     assert surround_positions((5, 5, 5, 9), outline, displacement) is None, "an empty box"

@@ -46,8 +46,9 @@ BAKE_DEPTH_SCALE = 0.5
 #: caricature turns away darken, which is what shows its new shape.
 LIGHT_DIRECTION = (0.0, 0.0, 1.0)
 #: Anchors of the surround's warp taken from the overlay's open edges (its outline, and the edges of
-#: the eyes and mouth): every k-th, enough to follow the outline, few enough for a small solve.
-SURROUND_ANCHORS = 96
+#: the eyes and mouth): every k-th, enough to follow the outline, few enough for a small solve (with
+#: the grid's border, 64 anchors).
+SURROUND_ANCHORS = 40
 #: Texels uploaded beyond the box a pass draws in: a linear filter at its edge reads one beyond.
 SAMPLED_MARGIN_PX = 2
 

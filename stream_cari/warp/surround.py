@@ -20,8 +20,11 @@ import numpy as np
 
 #: The surround reaches this far beyond the face's box on each side, as a share of the box's size.
 SURROUND_MARGIN = 0.5
-#: Cells of the grid along each side (a vertex every 10–20 pixels for a face at 640×480).
-GRID_CELLS = 24
+#: Cells of the grid along each side: a vertex every 20–40 pixels for a face at 640×480, where the
+#: field is smooth; llvmpipe pays for each triangle (24 cells took 2.0 ms a frame to draw, 12 1.3).
+GRID_CELLS = 12
+#: Every how many of the grid's border vertices holds the spline at zero: 24 anchors for 12 cells.
+RING_STEP = 2
 #: A displacement under this (pixels) at every anchor moves nothing worth drawing: the frame stays as it is.
 STILL_PX = 0.05
 #: Relative weight of smoothness against interpolation in the spline's solve (anchors of a turned head
@@ -62,11 +65,18 @@ def grid_border(cells: int = GRID_CELLS) -> np.ndarray:
     return (row == 0) | (row == cells) | (column == 0) | (column == cells)
 
 
-def _kernel(distance: np.ndarray) -> np.ndarray:
-    """U(r) = r² log r, with U(0) = 0."""
+def _kernel(points: np.ndarray, anchors: np.ndarray) -> np.ndarray:
+    """U(r) = r² log r = ½ r² log r² between each point and each anchor, U(0) = 0; (m, 2), (n, 2) → (m, n).
+
+    From the squared distances as one matrix product: the norm of every difference (m × n × 2) took
+    3.4 ms for 529 × 192 pairs, this 0.3.
+    """
+    squared = (points * points).sum(axis=1)[:, None] + (anchors * anchors).sum(axis=1)[None] - 2.0 * points @ anchors.T
+    squared = np.maximum(squared, 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        values = distance * distance * np.log(distance)
-    return np.nan_to_num(values, nan=0.0, posinf=0.0, neginf=0.0)
+        values = 0.5 * squared * np.log(squared)
+    values[squared <= 0.0] = 0.0
+    return values
 
 
 def thin_plate_2d(anchors: np.ndarray, values: np.ndarray, points: np.ndarray,
@@ -94,14 +104,13 @@ def thin_plate_2d(anchors: np.ndarray, values: np.ndarray, points: np.ndarray,
     count = a.shape[0]
     affine = np.column_stack([np.ones(count), a])
     system = np.zeros((count + 3, count + 3))
-    system[:count, :count] = _kernel(np.linalg.norm(a[:, None] - a[None], axis=2)) + smoothing * np.eye(count)
+    system[:count, :count] = _kernel(a, a) + smoothing * np.eye(count)
     system[:count, count:] = affine
     system[count:, :count] = affine.T
     right = np.zeros((count + 3, values.shape[1]))
     right[:count] = values
     weights = np.linalg.solve(system, right)
-    kernel = _kernel(np.linalg.norm(p[:, None] - a[None], axis=2))
-    return kernel @ weights[:count] + np.column_stack([np.ones(len(p)), p]) @ weights[count:]
+    return _kernel(p, a) @ weights[:count] + np.column_stack([np.ones(len(p)), p]) @ weights[count:]
 
 
 def surround_positions(box: tuple[int, int, int, int], anchors: np.ndarray, displacements: np.ndarray,
@@ -130,9 +139,11 @@ def surround_positions(box: tuple[int, int, int, int], anchors: np.ndarray, disp
         return None
     points = grid_points(box, cells)
     border = grid_border(cells)
-    # The border's vertices are anchors too, held where they are: the warp ends there without a seam.
-    spline_anchors = np.vstack([anchors, points[border]])
-    values = np.vstack([displacements, np.zeros((int(border.sum()), 2))])
+    # Every few of the border's vertices are anchors too, held where they are (and the border itself
+    # is not moved): the warp ends there without a seam. Each anchor adds to a solve of all of them.
+    ring = points[border][::RING_STEP]
+    spline_anchors = np.vstack([anchors, ring])
+    values = np.vstack([displacements, np.zeros((len(ring), 2))])
     moved = points.copy()
     moved[~border] += thin_plate_2d(spline_anchors, values, points[~border])
     return moved
