@@ -7,10 +7,13 @@
 uniform sampler2D atlas;
 uniform sampler2D frame;
 uniform sampler2D picture;  // the picture under the caricature, raw B, G, R, in frame pixels
+uniform sampler2D fitted_depth_map;  // overlay: the fitted face's depth in the frame's camera
+uniform bool projective;    // overlay: the frame where the fitted face shows this point, else the kept texture
+uniform float depth_tolerance;  // how far behind the seen surface a point still counts as seen
 uniform float ambient;
 uniform bool outline;
 in vec4 coordinates;        // atlas uv, frame uv
-in vec3 weights;            // seam weight, frame weight, diffuse light
+in vec4 weights;            // seam weight, frame weight, diffuse light, fitted depth
 out vec4 colour;
 
 const float BANDS = 3.0;
@@ -31,7 +34,20 @@ void main() {
         return;
     }
     vec3 kept = texture(atlas, coordinates.xy).rgb;
-    vec3 base = mix(kept, texture(frame, coordinates.zw).rgb, weights.y);
+    float frame_weight = weights.y;
+    if (projective) {
+        // Skin the exaggeration uncovers (behind a nose made smaller, say) is hidden in the frame by what
+        // stands in front of it there: the kept texture shows it instead. A point drawn within a pixel of
+        // where the frame shows it is the frame's whatever the test says: along the outline of what hides
+        // it, the drawn and the fitted face may differ by a rounding's width.
+        vec2 frame_size = vec2(textureSize(frame, 0));
+        vec2 moved = coordinates.zw * frame_size - gl_FragCoord.xy;
+        float seen = texture(fitted_depth_map, coordinates.zw).r;
+        if (dot(moved, moved) > 1.0) {
+            frame_weight *= float(weights.w <= seen + depth_tolerance);
+        }
+    }
+    vec3 base = mix(kept, texture(frame, coordinates.zw).rgb, frame_weight);
     float diffuse = weights.z;
 #ifdef CARTOON
     // A build of its own rather than a branch: llvmpipe would run these lines for every style.

@@ -17,8 +17,9 @@ in vec2 atlas_uv;
 in float seam;
 in vec2 frame_uv;            // the fitted (not exaggerated) vertex in the frame, [0, 1], image order
 in float live;               // 1 inside the eyes, mouth and inner face, 0 outside
+in float fitted_depth;       // the fitted vertex's depth in the frame's camera, [0, 1] as a depth buffer holds it
 out vec4 coordinates;        // atlas uv, frame uv
-out vec3 weights;            // seam weight, frame weight, diffuse light
+out vec4 weights;            // seam weight, frame weight, diffuse light, fitted depth
 
 // The current frame's colour is used where it sees the surface well; below this frontality the
 // kept texture (seen better before) takes over.
@@ -31,9 +32,10 @@ void main() {
     float diffuse;
     float live_weight;
     if (projective) {
-        // Overlay: drawn at the frame's own pose, every surface drawn is one the frame shows (what faces
-        // away from it is culled), however obliquely, so it takes the frame's colour; and the frame's
-        // pixels already hold its light, which a light of the drawing's own would darken.
+        // Overlay: drawn at the frame's own pose, a surface drawn is one the frame shows (what faces away
+        // from it is culled), however obliquely, so it takes the frame's colour unless the fitted face
+        // hides it there (the fragment shader's depth test); and the frame's pixels already hold its
+        // light, which a light of the drawing's own would darken.
         diffuse = 1.0;
         live_weight = use_frame ? 1.0 : 0.0;
     } else {
@@ -41,6 +43,6 @@ void main() {
         live_weight = use_frame ? live * smoothstep(LIVE_FRONTALITY_LOW, LIVE_FRONTALITY_HIGH, frontality) : 0.0;
     }
     coordinates = vec4(atlas_uv, frame_uv);
-    weights = vec3(seam, live_weight, diffuse);
+    weights = vec4(seam, live_weight, diffuse, fitted_depth);
     gl_Position = model_to_clip * vec4(position + outline_width * unit_normal, 1.0);
 }

@@ -348,3 +348,29 @@ def test_unlocked_box_copies_match_moderngl_and_touch_only_the_box(ctx):
         gl.write_box(texture, image[:, ::2], (0, 0, 4, 4))
     for resource in (target, colour, texture):
         resource.release()
+
+
+def test_skin_the_exaggeration_uncovers_takes_the_kept_texture(renderer, face_model):
+    """A head turned 35°: the nose hides part of the far cheek in the frame. Flattened, the nose uncovers
+    it, and the frame there shows the nose, not that cheek: the kept texture (green) colours it."""
+    from stream_cari.fitting.camera import rotation_from_vector
+
+    frame = np.zeros((160, 160, 3), np.uint8)
+    frame[..., 0] = 255
+    texture = np.zeros((*reversed(renderer.atlas_size), 3), np.uint8)
+    texture[..., 1] = 255
+    renderer.set_texture(texture)
+    pose = Pose(rotation_from_vector(np.array([0.0, np.radians(35.0), 0.0])), np.array([80.0, 80.0]), 5.0)
+    fitted = face_model.neutral.astype(np.float64)
+    normals = np.tile([0.0, 0.0, 1.0], (face_model.vertex_count, 1))
+    settings = RenderConfig(feather_cm=0.0)
+    as_fitted = renderer.render(fitted, normals, pose, settings, frame, frame_bgr=frame, fitted=fitted, fit_pose=pose)
+    assert not as_fitted[..., 1].any(), "everything drawn is shown by the frame: no kept texture"
+    flattened = fitted.copy()
+    nose = (np.abs(fitted[:, 0]) < 2.5) & (fitted[:, 1] > -3.0) & (fitted[:, 1] < 4.0) & (fitted[:, 2] > 10.0)
+    flattened[nose, 2] = 10.0
+    out = renderer.render(flattened, normals, pose, settings, frame, frame_bgr=frame, fitted=fitted, fit_pose=pose)
+    uncovered = (out[..., 1] > 200) & (out[..., 0] < 50)
+    assert uncovered.sum() > 10, "the uncovered cheek shows the kept texture"
+    drawn = out.any(axis=2)
+    assert uncovered.sum() < 0.2 * drawn.sum(), "and only there"

@@ -45,6 +45,9 @@ BAKE_DEPTH_SCALE = 0.5
 #: texture's colour exactly — the texture already holds the frame's shading — and surfaces the
 #: caricature turns away darken, which is what shows its new shape.
 LIGHT_DIRECTION = (0.0, 0.0, 1.0)
+#: Overlay: how far (cm) behind the fitted face's surface in the frame a point of it still counts as
+#: shown there (rounding, and the exaggeration's smoothing); what lies deeper, hidden, takes the kept texture.
+OCCLUSION_TOLERANCE_CM = 0.4
 #: Anchors of the surround's warp taken from the overlay's open edges (its outline, and the edges of
 #: the eyes and mouth): every k-th, enough to follow the outline, few enough for a small solve (with
 #: the grid's border, 64 anchors).
@@ -177,6 +180,9 @@ class FaceRenderer:
         seam_everywhere = ctx.buffer(np.ones(count, "f4").tobytes())
         live_buffer = ctx.buffer(np.asarray(live, "f4")[vertex_ids].tobytes())
         self._frame_uv = ctx.buffer(reserve=count * 8, dynamic=True)
+        # Overlay's occlusion test: the fitted mesh for its depth in the frame's camera, and each vertex's.
+        self._fitted_position = ctx.buffer(reserve=count * 12, dynamic=True)
+        self._fitted_depth_values = ctx.buffer(reserve=count * 4, dynamic=True)
         # One index buffer rewritten per draw with the triangles that draw needs (the mode's part of
         # the head, facing the camera): llvmpipe's cost is per triangle, and half face away.
         self._faces = faces.astype("i4")
@@ -195,6 +201,9 @@ class FaceRenderer:
         outline = np.unique(edges[uses == 1])
         self._outline_rows = outline[::max(1, -(-outline.size // SURROUND_ANCHORS))]
         self._drawn = ctx.buffer(reserve=self._faces.nbytes, dynamic=True)
+        # The fitted depth pass's own triangles: rewriting the shading's index buffer while a draw from it
+        # is queued would wait for that draw.
+        self._fitted_drawn = ctx.buffer(reserve=self._faces.nbytes, dynamic=True)
 
         self._depth_program = load_program(ctx, "depth.vert", "depth.frag")
         self._bake_program = load_program(ctx, "bake.vert", "bake.frag")
@@ -217,10 +226,13 @@ class FaceRenderer:
             ctx.buffer(grid_triangles(GRID_CELLS).tobytes()))
         drawn = self._drawn
         self._depth_vao = ctx.vertex_array(self._depth_program, [(self._position, "3f", "position")], drawn)
+        self._fitted_depth_vao = ctx.vertex_array(self._depth_program, [(self._fitted_position, "3f", "position")],
+                                                  self._fitted_drawn)
         self._bake_vao = ctx.vertex_array(self._bake_program, [
             (self._position, "3f", "position"), (self._normal, "3f", "normal"), (uv, "2f", "atlas_uv")], drawn)
         shade_inputs = [(self._position, "3f", "position"), (self._normal, "3f", "normal"), (uv, "2f", "atlas_uv"),
-                        (self._frame_uv, "2f", "frame_uv"), (live_buffer, "f", "live")]
+                        (self._frame_uv, "2f", "frame_uv"), (live_buffer, "f", "live"),
+                        (self._fitted_depth_values, "f", "fitted_depth")]
         overlay_seam_input = (overlay_seam_buffer, "f", "seam")
         self._shade_vaos = {
             ("overlay", build, style): ctx.vertex_array(program, [*shade_inputs, overlay_seam_input], drawn)
@@ -256,7 +268,8 @@ class FaceRenderer:
             # and rebinding a released framebuffer is a GL error.
             self._bake_target.use()
             for resource in (self._frame_texture, self._camera_depth, self._depth_target, self._surround_target,
-                             self._base_texture, self._output, self._output_colour, self._output_depth):
+                             self._base_texture, self._output, self._output_colour, self._output_depth,
+                             self._fitted_depth_target, self._fitted_depth):
                 resource.release()
         ctx = self.ctx
         self._uploaded_frame = None
@@ -267,6 +280,11 @@ class FaceRenderer:
         self._camera_depth.compare_func = ""
         self._camera_depth.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self._depth_target = ctx.framebuffer(depth_attachment=self._camera_depth)
+        # At the frame's full size: at strength 0 each fragment meets its own depth, texel for texel.
+        self._fitted_depth = ctx.depth_texture(size)
+        self._fitted_depth.compare_func = ""
+        self._fitted_depth.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self._fitted_depth_target = ctx.framebuffer(depth_attachment=self._fitted_depth)
         # The picture the caricature is drawn over, raw B, G, R: the shader blends over it, and it is
         # copied into the output first so the pixels the mesh leaves are the picture's, byte for byte.
         self._base_texture = ctx.texture(size, 3, alignment=1)
@@ -426,6 +444,7 @@ class FaceRenderer:
         self._unlocked.write_box(self._base_texture, base_bgr, box)
         if surround is not None:
             self._draw_surround(*surround, (width, height))
+        projective = overlay and live
         # The copy first, while no drawing is pending on the output (a copy waits for that), then a
         # clear of the depth alone.
         self._unlocked.copy_box(self._base_texture, self._output_colour, box)
@@ -437,6 +456,9 @@ class FaceRenderer:
         triangles = self._overlay_triangles if overlay else np.ones(len(self._faces), bool)
         if facing is not None and not outline:
             triangles = triangles & facing
+        if projective:
+            self._draw_fitted_depth(fitted, fit_pose, triangles)
+            self._output.use()
         if overlay:
             builds = ("opaque", "blended")
             ranges = self._select(triangles & self._overlay_opaque, triangles & ~self._overlay_opaque)
@@ -449,7 +471,9 @@ class FaceRenderer:
             program["model_to_clip"].write(transform)
             program["rotation"].write(_matrix_bytes(pose.rotation))
             program["use_frame"].value = live
-            program["projective"].value = overlay
+            program["projective"].value = projective
+            program["depth_tolerance"].value = OCCLUSION_TOLERANCE_CM / (2.0 * DEPTH_HALF_RANGE_CM)
+            program["fitted_depth_map"].value = 3
             program["fit_rotation"].write(_matrix_bytes(fit_pose.rotation if live else pose.rotation))
             program["light_direction"].value = LIGHT_DIRECTION
             program["ambient"].value = settings.ambient
@@ -462,6 +486,8 @@ class FaceRenderer:
         self._linear.use(1)
         self._base_texture.use(2)
         self._nearest.use(2)
+        self._fitted_depth.use(3)
+        self._nearest.use(3)
         # The nearest surface wins by depth and blends over the base by its seam weight.
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
@@ -475,6 +501,7 @@ class FaceRenderer:
         self._draw_shaded(settings, builds, ranges, 0.0)
         self._linear.clear(1)
         self._nearest.clear(2)
+        self._nearest.clear(3)
         # The caller may reuse the array for the next frame: the next render uploads again.
         self._uploaded_frame = None
         # GL runs asynchronously: finish() separates drawing time from the read-back's copy.
@@ -496,6 +523,22 @@ class FaceRenderer:
         grid_box = surround_box(face, frame_size)
         positions = surround_positions(grid_box, anchors, displacements)
         return None if positions is None else (grid_box, positions)
+
+    def _draw_fitted_depth(self, fitted: np.ndarray, fit_pose: Pose, triangles: np.ndarray) -> None:
+        """The fitted face's depth in the frame's camera, and each fitted vertex's own, for the shading's
+        test of what the frame shows (the same triangles as the drawing)."""
+        rows = fitted[self._vertex_ids]
+        clip_depth = rows @ model_to_clip(fit_pose, self._frame_size)[2, :3].astype(np.float64)
+        self._fitted_position.write(np.ascontiguousarray(rows, "f4"))
+        self._fitted_depth_values.write((clip_depth * 0.5 + 0.5).astype("f4"))
+        selected = np.ascontiguousarray(self._faces[triangles])
+        self._fitted_drawn.write(selected)
+        program = self._depth_program
+        program["model_to_clip"].write(_matrix_bytes(model_to_clip(fit_pose, self._frame_size)))
+        self._fitted_depth_target.use()
+        self._fitted_depth_target.clear(depth=1.0)
+        self.ctx.enable(moderngl.DEPTH_TEST)
+        self._unlocked.draw_triangles(self._fitted_depth_vao, program, int(selected.size))
 
     def _draw_surround(self, grid_box: tuple[int, int, int, int], positions: np.ndarray,
                        frame_size: tuple[int, int]) -> None:
