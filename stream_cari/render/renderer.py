@@ -46,12 +46,14 @@ BAKE_DEPTH_SCALE = 0.5
 #: caricature turns away darken, which is what shows its new shape.
 LIGHT_DIRECTION = (0.0, 0.0, 1.0)
 #: Overlay: how far (cm) behind the fitted face's surface in the frame a point of it still counts as
-#: shown there (rounding, and the exaggeration's smoothing); what lies deeper, hidden, takes the kept texture.
-OCCLUSION_TOLERANCE_CM = 0.4
+#: shown there; what lies deeper, hidden (a cheek behind the nose lies 2–3 cm deeper), takes the kept
+#: texture. The depth is the bake's, at half the frame's size, where a cheek seen at a grazing angle
+#: falls by more than 0.4 cm within one texel.
+OCCLUSION_TOLERANCE_CM = 1.0
 #: Anchors of the surround's warp taken from the overlay's open edges (its outline, and the edges of
 #: the eyes and mouth): every k-th, enough to follow the outline, few enough for a small solve (with
-#: the grid's border, 64 anchors).
-SURROUND_ANCHORS = 40
+#: the grid's border, 48 anchors).
+SURROUND_ANCHORS = 24
 #: Texels uploaded beyond the box a pass draws in: a linear filter at its edge reads one beyond.
 SAMPLED_MARGIN_PX = 2
 
@@ -268,8 +270,7 @@ class FaceRenderer:
             # and rebinding a released framebuffer is a GL error.
             self._bake_target.use()
             for resource in (self._frame_texture, self._camera_depth, self._depth_target, self._surround_target,
-                             self._base_texture, self._output, self._output_colour, self._output_depth,
-                             self._fitted_depth_target, self._fitted_depth):
+                             self._base_texture, self._output, self._output_colour, self._output_depth):
                 resource.release()
         ctx = self.ctx
         self._uploaded_frame = None
@@ -280,11 +281,6 @@ class FaceRenderer:
         self._camera_depth.compare_func = ""
         self._camera_depth.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self._depth_target = ctx.framebuffer(depth_attachment=self._camera_depth)
-        # At the frame's full size: at strength 0 each fragment meets its own depth, texel for texel.
-        self._fitted_depth = ctx.depth_texture(size)
-        self._fitted_depth.compare_func = ""
-        self._fitted_depth.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        self._fitted_depth_target = ctx.framebuffer(depth_attachment=self._fitted_depth)
         # The picture the caricature is drawn over, raw B, G, R: the shader blends over it, and it is
         # copied into the output first so the pixels the mesh leaves are the picture's, byte for byte.
         self._base_texture = ctx.texture(size, 3, alignment=1)
@@ -441,7 +437,9 @@ class FaceRenderer:
             self._frame_uv.write(frame_uv.astype("f4"))
         # Only the box is blended and read back: image rows are GL rows here (see model_to_clip).
         base_bgr = np.ascontiguousarray(base_bgr, np.uint8)
-        self._unlocked.write_box(self._base_texture, base_bgr, box)
+        # The surround's grid covers its box whole: when that is all the box, nothing under it is the base's.
+        if surround is None or box != surround[0]:
+            self._unlocked.write_box(self._base_texture, base_bgr, box)
         if surround is not None:
             self._draw_surround(*surround, (width, height))
         projective = overlay and live
@@ -486,7 +484,8 @@ class FaceRenderer:
         self._linear.use(1)
         self._base_texture.use(2)
         self._nearest.use(2)
-        self._fitted_depth.use(3)
+        # The fitted face's depth, drawn for this render (a bake before it has read its own).
+        self._camera_depth.use(3)
         self._nearest.use(3)
         # The nearest surface wins by depth and blends over the base by its seam weight.
         ctx.enable(moderngl.DEPTH_TEST)
@@ -526,7 +525,8 @@ class FaceRenderer:
 
     def _draw_fitted_depth(self, fitted: np.ndarray, fit_pose: Pose, triangles: np.ndarray) -> None:
         """The fitted face's depth in the frame's camera, and each fitted vertex's own, for the shading's
-        test of what the frame shows (the same triangles as the drawing)."""
+        test of what the frame shows (the same triangles as the drawing). At the bake's reduced size,
+        a quarter of the pixels: a point drawn where the frame shows it passes the test anyway."""
         rows = fitted[self._vertex_ids]
         clip_depth = rows @ model_to_clip(fit_pose, self._frame_size)[2, :3].astype(np.float64)
         self._fitted_position.write(np.ascontiguousarray(rows, "f4"))
@@ -535,8 +535,8 @@ class FaceRenderer:
         self._fitted_drawn.write(selected)
         program = self._depth_program
         program["model_to_clip"].write(_matrix_bytes(model_to_clip(fit_pose, self._frame_size)))
-        self._fitted_depth_target.use()
-        self._fitted_depth_target.clear(depth=1.0)
+        self._depth_target.use()
+        self._depth_target.clear(depth=1.0)
         self.ctx.enable(moderngl.DEPTH_TEST)
         self._unlocked.draw_triangles(self._fitted_depth_vao, program, int(selected.size))
 
