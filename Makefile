@@ -26,7 +26,10 @@ demo: setup
 test: $(TEST_STAMP)
 	$(BIN)/python -m pytest
 
+# The benchmarks' independent judge (dlib) is an extra of its own, never a dependency of the package.
 bench: setup
+	$(BIN)/python -m pip install -q -e ".[bench]"
+	$(BIN)/python -m benchmarks.round_trip $(DEMO_INPUT)
 	$(BIN)/python -m benchmarks.landmark_accuracy
 	$(BIN)/python -m benchmarks.tracking_jitter
 	$(BIN)/python -m benchmarks.stage_timing
