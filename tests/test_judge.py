@@ -1,0 +1,44 @@
+"""The benchmarks' independent judge: its picture measures, and the round trip it judges (dlib, an extra)."""
+
+import numpy as np
+import pytest
+
+from benchmarks.judge import face_hull_mask, psnr, scaled_box
+
+
+def test_psnr_and_boxes():
+    picture = np.random.default_rng(0).integers(0, 256, (20, 30, 3), dtype=np.uint8)
+    assert psnr(picture, picture) == float("inf")
+    noisy = np.clip(picture.astype(int) + 2, 0, 255).astype(np.uint8)
+    assert 40 < psnr(picture, noisy) < 43
+    assert scaled_box((10, 10, 20, 30), 2.0, (25, 100)) == (5, 0, 25, 40)
+
+
+def test_the_face_hull_holds_the_forehead_and_not_the_background():
+    # A face-sized ring of 17 jaw points and a row of brows above it.
+    angles = np.linspace(np.pi, 2 * np.pi, 17)
+    jaw = np.column_stack([50 + 30 * np.cos(angles), 50 - 30 * np.sin(angles)])
+    brows = np.column_stack([np.linspace(25, 75, 10), np.full(10, 40.0)])
+    points = np.vstack([jaw, brows, np.tile([50.0, 60.0], (41, 1))])
+    mask = face_hull_mask(points, (100, 100))
+    assert mask[60, 50] and mask[25, 50], "the face and the forehead above the brows"
+    assert not mask[5, 5] and not mask[95, 50]
+
+
+@pytest.mark.parametrize("strength", [0.0, 2.0])
+def test_the_round_trip_judges_the_overlay(astronaut_clip, face_model_available, strength):
+    pytest.importorskip("dlib", reason="the bench extra is not installed (pip install -e '.[bench]')")
+    from benchmarks.round_trip import round_trip
+    from stream_cari.pipeline import PipelineConfig
+    from stream_cari.warp.caricature import CaricatureParams
+
+    result = round_trip(astronaut_clip, PipelineConfig(caricature=CaricatureParams(strength=strength)), samples=6,
+                        max_frames=36)
+    assert result["frames_compared"] >= 4
+    if strength == 0.0:
+        assert result["psnr_face_db"] >= 45 and result["landmark_shift_pct"] <= 0.5
+        assert result["descriptor_distance"] <= 0.1 and result["changed_outside_face_pct"] == 0.0
+    else:
+        # The judge sees the caricature: the face and its points changed.
+        assert result["psnr_face_db"] < 35 and result["landmark_shift_pct"] > 1.0
+        assert result["descriptor_distance"] > 0.1
