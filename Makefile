@@ -12,9 +12,10 @@ $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) bash scripts/setup.sh
 	touch $@
 
-# The tests also need the headless browser for the live panel's end-to-end test.
+# The tests also need the headless browser for the live panel's end-to-end test, and the
+# benchmarks' independent judge (dlib) for the round-trip tests.
 $(TEST_STAMP): pyproject.toml scripts/setup.sh
-	VENV=$(VENV) bash scripts/setup.sh --browser
+	VENV=$(VENV) bash scripts/setup.sh --browser --judge
 	touch $(STAMP) $@
 
 setup: $(STAMP)
@@ -28,7 +29,7 @@ test: $(TEST_STAMP)
 
 # The benchmarks' independent judge (dlib) is an extra of its own, never a dependency of the package.
 bench: setup
-	$(BIN)/python -m pip install -q -e ".[bench]"
+	VENV=$(VENV) bash scripts/setup.sh --judge
 	$(BIN)/python -m benchmarks.round_trip $(DEMO_INPUT)
 	$(BIN)/python -m benchmarks.landmark_accuracy
 	$(BIN)/python -m benchmarks.tracking_jitter
