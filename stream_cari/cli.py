@@ -25,7 +25,7 @@ from stream_cari.config import (AVATAR_CAMERAS, DENSE_SOURCES, DETECTOR_KINDS, I
 from stream_cari.errors import InputError, StreamCariError
 from stream_cari.io.preview import parse_address
 from stream_cari.io.sources import quiet_opencv_log
-from stream_cari.jobs import JobReport, run_bench, run_landmarks, run_photo, run_process
+from stream_cari.jobs import JobReport, run_bench, run_fit, run_landmarks, run_photo, run_process
 from stream_cari.limits import (MAX_CAMERA_INDEX, MAX_FACE_INDEX, MAX_FRAME_SIDE, MAX_FRAMES, MAX_ORGAN_WEIGHT,
                                 MAX_RETRIES, MAX_STRENGTH, MAX_TURNTABLE_DEG, MAX_VIRTUAL_CAMERA_FPS, MIN_SCALED_SIDE)
 from stream_cari.live import VirtualCamera, run_live
@@ -226,6 +226,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_fit_arguments(photo)
     _add_caricature_arguments(photo)
 
+    fit = commands.add_parser("fit", help="the person's own 3D face from an image, images, a video or a camera")
+    _add_input_arguments(fit)
+    fit.add_argument("--json", type=_output_path, required=True, metavar="OUT.json",
+                     help="identity, neutral and expressive 3D landmarks, expression, frames used")
+    fit.add_argument("--mesh", type=_output_path, metavar="OUT.obj|OUT.glb",
+                     help="the neutral head with the texture the input gave it")
+    _add_fit_arguments(fit)
+
     live = commands.add_parser("live", help="process a camera, or a file paced like one, as frames arrive")
     live.add_argument("--camera", type=_int_in(0, MAX_CAMERA_INDEX), metavar="N",
                       help="camera N (default 0 without --input)")
@@ -340,6 +348,23 @@ def _run_photo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_fit(args: argparse.Namespace) -> int:
+    if args.input is None and args.camera is None:
+        raise StreamCariError("no input given: pass a file or folder, or --camera N")
+    progress = Progress(sys.stderr.isatty())
+    config = PipelineConfig(tracking=_tracking_config(args), fit=_fit_config(args))
+    with _signals_stop_the_run() if args.camera is not None else nullcontext() as stop:
+        record = run_fit(args.input, args.camera, json_path=args.json, mesh_path=args.mesh, config=config,
+                         max_frames=args.max_frames, progress=progress, stop=stop)
+    progress.finish()
+    largest = max(record["expression"].items(), key=lambda item: item[1])
+    identity = sum(value * value for value in record["identity"]) ** 0.5
+    print(f"{record['input']}: {record['frames_used']} of {record['frames_in']} frames fitted, identity "
+          f"{identity:.1f} sd from the mean face, last expression {largest[0]} {largest[1]:.2f}, "
+          f"reprojection {record['reprojection_px']:.2f} px")
+    return 0
+
+
 @contextmanager
 def _signals_stop_the_run() -> Iterator[threading.Event]:
     """An event that Ctrl-C or SIGTERM sets, ending ``live`` or a camera's job as its input's end would:
@@ -426,6 +451,8 @@ def _run(args: argparse.Namespace) -> int:
         return 0
     if args.command == "photo":
         return _run_photo(args)
+    if args.command == "fit":
+        return _run_fit(args)
     if args.command == "bench":
         return _run_bench(args)
     if args.command == "live":

@@ -32,6 +32,8 @@ from stream_cari.io.sources import input_files, open_source
 from stream_cari.pipeline import STAGES, FitStage, LandmarkStage, Pipeline, PipelineConfig
 from stream_cari.timings import Timings
 from stream_cari.types import Frame, RenderedFrame, TrackedFace
+from stream_cari.warp.caricature import CaricatureParams
+from stream_cari.warp.dense import DenseFaceBuilder
 from stream_cari.warp.tps import ThinPlateSpline
 
 Progress = Callable[[int, int, float], None]
@@ -111,17 +113,26 @@ def fit_json(fit: FitResult, expression_names: tuple[str, ...]) -> dict:
             "reprojection_px": round(fit.reprojection_px, 3)}
 
 
-def photo_json(source_path: Path, size: tuple[int, int], face: TrackedFace, fit: FitResult,
-               expression_names: tuple[str, ...], dense_source: str) -> dict:
-    """The record of ``stream-cari photo --json``."""
-    def rounded(array: np.ndarray, digits: int) -> list:
-        return np.round(np.asarray(array, np.float64), digits).tolist()
+def _rounded(array: np.ndarray, digits: int) -> list:
+    return np.round(np.asarray(array, np.float64), digits).tolist()
 
+
+def neutral_landmarks(fit_stage: FitStage, identity: np.ndarray) -> np.ndarray:
+    """The person's face without expression (mean plus identity modes) at ICT's 68 landmark vertices;
+    (68, 3) cm, model space."""
+    model = fit_stage.sparse_model
+    return fit_stage.fitter.shape(identity, np.zeros(model.expression_count), model.landmark_rows)
+
+
+def photo_json(source_path: Path, size: tuple[int, int], face: TrackedFace, fit: FitResult,
+               expression_names: tuple[str, ...], dense_source: str, neutral_ibug68: np.ndarray) -> dict:
+    """The record of ``stream-cari photo --json``."""
     return {"input": str(source_path), "image_size": list(size), "box": face.box.as_list(),
-            "landmarks_ibug68_px": rounded(face.ibug68, 3),
-            "pose": fit.pose.as_json(), "identity": rounded(fit.identity, 5),
+            "landmarks_ibug68_px": _rounded(face.ibug68, 3),
+            "pose": fit.pose.as_json(), "identity": _rounded(fit.identity, 5),
             "expression": {name: round(float(w), 5) for name, w in zip(expression_names, fit.expression)},
-            "sparse60_3d_cm": rounded(fit.sparse60, 5), "ibug68_3d_cm": rounded(fit.ibug68, 5),
+            "sparse60_3d_cm": _rounded(fit.sparse60, 5), "ibug68_3d_cm": _rounded(fit.ibug68, 5),
+            "neutral_ibug68_3d_cm": _rounded(neutral_ibug68, 5),
             "reprojection_px": round(fit.reprojection_px, 4), "dense_source": dense_source}
 
 
@@ -507,7 +518,7 @@ def run_photo(image_path: str | Path, *, config: PipelineConfig = PipelineConfig
             raise InputError(f"input {source.path}: no face found ({rendered.reason})")
         fit, face = pipeline.last_fit, pipeline.last_face
         record = photo_json(source.path, frame.size, face, fit, pipeline.fit.sparse_model.expression_names,
-                            config.fit.dense_source)
+                            config.fit.dense_source, neutral_landmarks(pipeline.fit, fit.identity))
         if mesh_path is not None:
             model, atlas = pipeline.fit.face_model, pipeline.atlas
             write_mesh(mesh_path, pipeline.last_caricature, model.triangles, atlas.triangle_uvs, atlas.uvs,
@@ -517,6 +528,99 @@ def run_photo(image_path: str | Path, *, config: PipelineConfig = PipelineConfig
         if json_path is not None:
             outputs.add_bytes(json_path, json.dumps(record).encode())
     return record
+
+
+def run_fit(input_path: str | Path | None = None, camera: int | None = None, *, json_path: Path,
+            mesh_path: Path | None = None, config: PipelineConfig = PipelineConfig(), max_frames: int | None = None,
+            progress: Progress | None = None, stop: threading.Event | None = None) -> dict:
+    """The person's own 3D face from an image, a folder of images, a video or a camera.
+
+    Every frame goes through the pipeline unexaggerated (so the kept texture
+    bakes each new view); the identity is what the frames accumulated.
+
+    Parameters
+    ----------
+    input_path, camera
+        The source (see :func:`stream_cari.io.sources.open_source`).
+    json_path : Path
+        ``identity`` (100 coefficients, standard deviations),
+        ``neutral_ibug68_3d_cm`` (68 × 3: mean plus identity modes at ICT's
+        landmark vertices, model space), ``ibug68_3d_cm`` (the same with the
+        last fitted frame's expression), ``expression`` (that frame's weights
+        by name), ``frames_in``, ``frames_used`` (frames with a fit),
+        ``reprojection_px`` (that frame's mean landmark error).
+    mesh_path : Path, optional
+        ``.obj`` or ``.glb``: the neutral head (no expression) with the
+        texture the kept atlas holds after the input, in metres.
+    config : PipelineConfig
+        Tracking and fit settings (the exaggeration is not used).
+    max_frames, progress, stop
+        As for :func:`run_landmarks`.
+
+    Returns
+    -------
+    dict
+        The JSON record.
+
+    Raises
+    ------
+    InputError
+        Bad input, or no frame with a face.
+    OutputError
+        An output that cannot be written, or that would be an input or
+        another output; nothing is left under any output's name.
+    """
+    check_frame_count("max_frames", max_frames)
+    check_mesh_path(mesh_path)
+    check_paths(job_inputs(input_path, config),
+                [output_of("--json", json_path), *(mesh_outputs(mesh_path) if mesh_path is not None else [])])
+    source = open_source(input_path, camera)
+    unexaggerated = CaricatureParams(strength=0.0)
+    render = replace(config.render, mode="overlay", texture_scale=max(config.render.texture_scale,
+                                                                       PHOTO_TEXTURE_SCALE))
+    tracking = _for_source(config.tracking, source)
+    pipeline = _build(source, lambda: Pipeline(replace(config, caricature=unexaggerated, render=render,
+                                                       tracking=tracking)))
+    frames_in = frames_used = 0
+    last_fit = None
+    started = time.perf_counter()
+    with pipeline, source, Publication() as outputs:
+        _warm_up(pipeline, source)
+        frames = source if stop is None else _until(source, stop)
+        for rendered in pipeline.process_stream(islice(frames, max_frames)):
+            frames_in += 1
+            frames_used += int(rendered.has_face)
+            # The stream works a frame ahead: the fit kept is the latest one, whichever frame it was.
+            if pipeline.last_fit:
+                last_fit = pipeline.last_fit
+            if progress is not None:
+                progress(frames_in, getattr(source, "frames_in_header", 0), time.perf_counter() - started)
+        if frames_in == 0:
+            raise InputError(f"input {source.path}: no frame could be decoded")
+        if last_fit is None:
+            raise InputError(f"input {source.path}: no face found in any of its {frames_in} frames")
+        names = pipeline.fit.sparse_model.expression_names
+        neutral = neutral_landmarks(pipeline.fit, last_fit.identity)
+        record = {"input": str(source.path), "identity": _rounded(last_fit.identity, 5),
+                  "neutral_ibug68_3d_cm": _rounded(neutral, 5), "ibug68_3d_cm": _rounded(last_fit.ibug68, 5),
+                  "expression": {name: round(float(w), 5) for name, w in zip(names, last_fit.expression)},
+                  "frames_in": frames_in, "frames_used": frames_used,
+                  "reprojection_px": round(last_fit.reprojection_px, 4)}
+        if mesh_path is not None:
+            model, atlas = pipeline.fit.face_model, pipeline.atlas
+            head = DenseFaceBuilder(model).from_model(last_fit.identity, np.zeros_like(last_fit.expression))
+            write_mesh(mesh_path, head, model.triangles, atlas.triangle_uvs, atlas.uvs,
+                       texture_rgb=pipeline.texture_image(), publication=outputs)
+        outputs.add_bytes(json_path, json.dumps(record).encode())
+    return record
+
+
+def _until(frames, stop: threading.Event) -> Iterator[Frame]:
+    """``frames`` until ``stop`` is set."""
+    for frame in frames:
+        if stop.is_set():
+            return
+        yield frame
 
 
 #: ``stream-cari bench`` without an input uses the embedded clip beside the package (a source checkout).
