@@ -15,6 +15,12 @@ default: no exaggeration, so the output should be the input), the median of:
   ``CHANGED_LEVELS`` in any channel (``max_changed_outside_face_pct``: the
   worst frame).
 
+Beside the medians: ``worst_psnr_face_db`` and ``identical_frames_pct`` (the
+frames whose face box is the input's, byte for byte), and how many sampled
+frames the pipeline drew no face on (``frames_without_a_drawn_face``): those
+pass the input through and are left out of the figures, which they would
+flatter.
+
 Prints the figures as JSON and writes them to ``benchmarks/results/``.
 
     python -m benchmarks.round_trip CLIP [--strength S] [--style global|local|balanced] [--samples N]
@@ -42,7 +48,7 @@ SURROUND_BOX_SCALE = 2.0
 
 
 def _sampled_frames(path: Path, config: PipelineConfig, samples: int, max_frames: int | None):
-    """(input, output) BGR pairs of about ``samples`` frames spread over the clip."""
+    """(input, output, whether a face was drawn) of about ``samples`` frames spread over the clip."""
     with open_source(path) as source:
         count = source.frames_in_header if hasattr(source, "frames_in_header") else 0
         limit = min(count, max_frames) if count and max_frames else (count or max_frames or 300)
@@ -62,7 +68,7 @@ def _sampled_frames(path: Path, config: PipelineConfig, samples: int, max_frames
             pipeline.warm_up(source.size)
             for rendered in pipeline.process_stream(frames()):
                 if rendered.index in kept:
-                    pairs.append((kept.pop(rendered.index), rendered.image))
+                    pairs.append((kept.pop(rendered.index), rendered.image, rendered.has_face))
     return pairs
 
 
@@ -88,15 +94,19 @@ def round_trip(path: Path, config: PipelineConfig, samples: int = 30, max_frames
     judge = judge or Judge()
     figures = {"psnr_face_db": [], "landmark_shift_pct": [], "descriptor_distance": [],
                "changed_outside_face_pct": []}
-    references, previous = [], None
-    for original, output in _sampled_frames(path, config, samples, max_frames):
+    references, previous, undrawn, identical = [], None, 0, 0
+    for original, output, drawn_face in _sampled_frames(path, config, samples, max_frames):
         seen = judge.face(original)
         if seen is None:
+            continue
+        if not drawn_face:
+            undrawn += 1
             continue
         drawn = judge.face(output, seen.box)
         height, width = original.shape[:2]
         x0, y0, x1, y1 = scaled_box(seen.box, FACE_BOX_SCALE, (width, height))
         figures["psnr_face_db"].append(min(psnr(original[y0:y1, x0:x1], output[y0:y1, x0:x1]), 99.0))
+        identical += int(np.array_equal(original[y0:y1, x0:x1], output[y0:y1, x0:x1]))
         figures["landmark_shift_pct"].append(
             100.0 * float(np.linalg.norm(drawn.points - seen.points, axis=1).mean()) / seen.eye_distance)
         figures["descriptor_distance"].append(descriptor_distance(seen, drawn))
@@ -109,8 +119,11 @@ def round_trip(path: Path, config: PipelineConfig, samples: int = 30, max_frames
               "frames_compared": len(figures["psnr_face_db"]), "judge": f"dlib {judge.version}"}
     for name, values in figures.items():
         result[name] = float(np.median(values)) if values else None
-    changed = figures["changed_outside_face_pct"]
+    changed, compared = figures["changed_outside_face_pct"], len(figures["psnr_face_db"])
     result["max_changed_outside_face_pct"] = float(np.max(changed)) if changed else None
+    result["worst_psnr_face_db"] = float(np.min(figures["psnr_face_db"])) if compared else None
+    result["identical_frames_pct"] = 100.0 * identical / compared if compared else None
+    result["frames_without_a_drawn_face"] = undrawn
     result["reference_descriptor_distance"] = float(np.median(references)) if references else None
     return result
 

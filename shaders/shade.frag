@@ -37,18 +37,19 @@ void main() {
     float frame_weight = weights.y;
     if (projective) {
         // Skin the exaggeration uncovers (behind a nose made smaller, say) is hidden in the frame by what
-        // stands in front of it there: the kept texture shows it instead. A point drawn within a pixel of
-        // where the frame shows it is the frame's whatever the test says: along the outline of what hides
-        // it, the drawn and the fitted face may differ by a rounding's width.
+        // stands in front of it there: the kept texture shows it instead, fading in with the depth by
+        // which it is hidden. A point drawn within a pixel of where the frame shows it stays the frame's:
+        // unexaggerated, each point is its own pixel whatever a half-size depth says at an outline.
+        // About the eyes and mouth the test is left out (the third weight): the fitted lids and lips
+        // stand a little off the person's, and the frame shows its own teeth, mouth and eyes.
         vec2 frame_size = vec2(textureSize(frame, 0));
         vec2 moved = coordinates.zw * frame_size - gl_FragCoord.xy;
         float seen = texture(fitted_depth_map, coordinates.zw).r;
-        if (dot(moved, moved) > 1.0) {
-            frame_weight *= float(weights.w <= seen + depth_tolerance);
-        }
+        float hidden = smoothstep(depth_tolerance, 2.0 * depth_tolerance, weights.w - seen);
+        frame_weight *= 1.0 - weights.z * hidden * step(1.0, dot(moved, moved));
     }
     vec3 base = mix(kept, texture(frame, coordinates.zw).rgb, frame_weight);
-    float diffuse = weights.z;
+    float diffuse = projective ? 1.0 : weights.z;
 #ifdef CARTOON
     // A build of its own rather than a branch: llvmpipe would run these lines for every style.
     diffuse = ceil(diffuse * BANDS) / BANDS;  // the band facing the light keeps its colour

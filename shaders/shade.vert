@@ -18,8 +18,9 @@ in float seam;
 in vec2 frame_uv;            // the fitted (not exaggerated) vertex in the frame, [0, 1], image order
 in float live;               // 1 inside the eyes, mouth and inner face, 0 outside
 in float fitted_depth;       // the fitted vertex's depth in the frame's camera, [0, 1] as a depth buffer holds it
+in float occludable;         // overlay: how much its test of what the frame hides applies (0 about eyes and mouth)
 out vec4 coordinates;        // atlas uv, frame uv
-out vec4 weights;            // seam weight, frame weight, diffuse light, fitted depth
+out vec4 weights;            // seam weight, frame weight, diffuse light (overlay: occludable), fitted depth
 
 // The current frame's colour is used where it sees the surface well; below this frontality the
 // kept texture (seen better before) takes over.
@@ -36,7 +37,8 @@ void main() {
         // from it is culled), however obliquely, so it takes the frame's colour unless the fitted face
         // hides it there (the fragment shader's depth test); and the frame's pixels already hold its
         // light, which a light of the drawing's own would darken.
-        diffuse = 1.0;
+        // Unlit, the third weight carries the occlusion test's share instead of a light.
+        diffuse = occludable;
         live_weight = use_frame ? 1.0 : 0.0;
     } else {
         diffuse = max(dot(normalize(rotation * unit_normal), normalize(light_direction)), 0.0);

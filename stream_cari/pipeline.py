@@ -30,7 +30,8 @@ from stream_cari.heap import HeapTrimmer
 from stream_cari.io.sources import load_colour_image, resize_image
 from stream_cari.model.atlas import build_atlas
 from stream_cari.model.face_model import FaceModel
-from stream_cari.model.geometry import VertexNormals, facing_camera, live_region, overlay_region
+from stream_cari.model.geometry import (VertexNormals, facing_camera, live_region, occlusion_region,
+                                        overlay_region)
 from stream_cari.model.layouts import IBUG_LEFT_EYE_OUTER, IBUG_RIGHT_EYE_OUTER
 from stream_cari.model.sparse import SparseModel, face_region_vertices, sparse_vertex_ids
 from stream_cari.render.renderer import FaceRenderer
@@ -248,9 +249,10 @@ class CaricatureStage:
         exaggerated = caricature_sparse(self.mean_sparse, person, self.params)
         target = fit.sparse60 + (exaggerated - person)
         exaggerated_at = time.perf_counter()
-        # Displace from where the dense mesh's anchors actually are, so they land on S_c exactly.
-        displacement = target - fitted[builder.sparse_ids]
-        caricature = fitted + builder.tps.warp_points(displacement).astype(np.float32)
+        # The fitted mesh moved by the exaggeration's own displacement S_c − S_p: at strength 0 the
+        # caricature is the fitted mesh itself, bit for bit (the mesh's anchors may stand a rounding or a
+        # kept identity's 0.03 cm off S_p, and a displacement onto S_p would move the face by as much).
+        caricature = fitted + builder.tps.warp_points(exaggerated - person).astype(np.float32)
         timings = {"dense": (built - started) * 1e3, "exaggerate": (exaggerated_at - built) * 1e3,
                    "tps": (time.perf_counter() - exaggerated_at) * 1e3}
         return fitted, caricature, target, timings
@@ -347,7 +349,7 @@ class RenderStage:
         drawn = load_drawn_mesh(model, self.atlas, overlay_triangles)
         self.mesh_rows = np.union1d(drawn.vertex_ids, np.zeros(0, np.int64) if keep_rows is None else keep_rows)
         self.renderer = FaceRenderer(model, self.atlas, seam, overlay_triangles, live_region(model, inner_vertices),
-                                     drawn=drawn, mesh_rows=self.mesh_rows)
+                                     drawn=drawn, mesh_rows=self.mesh_rows, occludable=occlusion_region(model))
         inner = np.zeros(model.vertex_count, np.float32)
         inner[inner_vertices] = 1.0
         self.texture = FaceTexture(self.renderer.atlas_mask(inner))

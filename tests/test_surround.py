@@ -54,3 +54,14 @@ def test_the_surround_moves_with_the_face_and_ends_at_its_border():
     assert (np.diff(grid[..., 0], axis=1) > 0).all() and (np.diff(grid[..., 1], axis=0) > 0).all()
     assert surround_positions(box, outline, displacement * 0) is None, "nothing moves: the frame as it is"
     assert surround_positions((5, 5, 5, 9), outline, displacement) is None, "an empty box"
+
+
+def test_a_move_that_would_fold_the_grid_is_shortened_until_it_does_not():
+    from stream_cari.warp.surround import _signed_areas
+
+    box = (0, 0, 120, 120)
+    anchors = np.array([[40.0, 60.0], [80.0, 60.0]])
+    # The two sides of the face pulled across each other: the spline alone folds the cells between.
+    moved = surround_positions(box, anchors, np.array([[60.0, 0.0], [-60.0, 0.0]]))
+    assert (_signed_areas(moved, grid_triangles()) > 0).all()
+    assert np.abs(moved - grid_points(box)).max() > 1.0, "still moved, as far as it can without folding"

@@ -220,3 +220,81 @@ def live_region(model: FaceModel, inner_vertices: np.ndarray) -> np.ndarray:
                         limit=LIVE_FEATHER_CM)
     ramp = 1.0 - np.clip(distance / LIVE_FEATHER_CM, 0.0, 1.0)
     return (ramp * ramp * (3.0 - 2.0 * ramp)).astype(np.float32)
+
+
+#: Overlay's test of what the frame hides is left out this close (cm, along the surface) to the eyes'
+#: and the lips' landmarks, and fades in over as much again: where the fitted eyelids and lips stand a
+#: little off the person's, the test would take the kept texture (lip colour, skin) for the frame's own
+#: teeth, mouth and eyes, which the frame does show.
+OCCLUSION_FREE_CM = 1.0
+
+
+def occlusion_region(model: FaceModel) -> np.ndarray:
+    """Per vertex, how much overlay's occlusion test applies: 1 on the face's skin, 0 on and around the
+    eyes and the mouth (the eyeballs, the mouth socket, the lids and lips), smooth in between.
+
+    Returns
+    -------
+    ndarray, shape (V,), float32
+    """
+    start, stop = model.part_ranges["face"]
+    around = model.landmark_vertex_ids[36:68]
+    edges, _ = mesh_edges(model.triangles, model.vertex_count)
+    lengths = np.linalg.norm(model.neutral[edges[:, 0]] - model.neutral[edges[:, 1]], axis=1)
+    graph = coo_matrix((lengths, tuple(edges.T)), shape=(model.vertex_count,) * 2).tocsr()
+    distance = dijkstra(graph, directed=False, indices=np.asarray(around), min_only=True,
+                        limit=2.0 * OCCLUSION_FREE_CM)
+    ramp = np.clip(distance / OCCLUSION_FREE_CM - 1.0, 0.0, 1.0)
+    weight = np.zeros(model.vertex_count, np.float32)
+    weight[start:stop] = (ramp * ramp * (3.0 - 2.0 * ramp))[start:stop]
+    return weight
+
+
+def outer_border_points(triangles: np.ndarray, positions: np.ndarray, count: int) -> np.ndarray:
+    """``count`` vertices spread evenly, by length, along the outer border of a triangle set.
+
+    The border's open edges form loops; the longest is the outer one (the
+    others are holes: eyes, mouth). Walked in order, its vertices are taken
+    every ``length / count`` along it, so every part of the outline has one.
+
+    Parameters
+    ----------
+    triangles : ndarray, shape (F, 3), int
+    positions : ndarray, shape (V, 3)
+        Vertex positions the lengths are measured on (the neutral head).
+    count : int
+
+    Returns
+    -------
+    ndarray of int64, shape (≤ count,)
+        Vertex ids, in order along the loop; empty when there is no border.
+    """
+    edges, uses = mesh_edges(triangles, positions.shape[0])
+    open_edges = edges[uses == 1]
+    if not open_edges.size:
+        return np.zeros(0, np.int64)
+    lengths = np.linalg.norm(positions[open_edges[:, 0]] - positions[open_edges[:, 1]], axis=1)
+    shape = (positions.shape[0],) * 2
+    graph = coo_matrix((np.ones(len(open_edges)), tuple(open_edges.T)), shape=shape).tocsr()
+    _, loop_of = connected_components(graph, directed=False)
+    loop_length = np.bincount(loop_of[open_edges[:, 0]], weights=lengths)
+    outer = np.argmax(loop_length)
+    loop_edges = open_edges[loop_of[open_edges[:, 0]] == outer]
+    neighbours: dict[int, list[int]] = {}
+    for a, b in loop_edges:
+        neighbours.setdefault(int(a), []).append(int(b))
+        neighbours.setdefault(int(b), []).append(int(a))
+    # Walk the loop (where the border touches itself, a vertex has more than two neighbours: the walk
+    # takes the first it has not been to).
+    order, seen = [int(loop_edges[0, 0])], {int(loop_edges[0, 0])}
+    while True:
+        following = [v for v in neighbours[order[-1]] if v not in seen]
+        if not following:
+            break
+        order.append(following[0])
+        seen.add(following[0])
+    walk = np.array(order, np.int64)
+    steps = np.linalg.norm(np.diff(positions[np.r_[walk, walk[:1]]], axis=0), axis=1)
+    along = np.concatenate([[0.0], np.cumsum(steps)[:-1]])
+    wanted = np.linspace(0.0, steps.sum(), count, endpoint=False)
+    return walk[np.unique(np.searchsorted(along, wanted).clip(0, walk.size - 1))]

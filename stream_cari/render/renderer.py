@@ -27,7 +27,7 @@ from stream_cari.fitting.camera import Pose
 from stream_cari.model.atlas import Atlas
 from stream_cari.model.drawn_mesh import DrawnMesh, full_mesh
 from stream_cari.model.face_model import FaceModel
-from stream_cari.model.geometry import mesh_edges
+from stream_cari.model.geometry import outer_border_points
 from stream_cari.render.context import create_context
 from stream_cari.render.shaders import load_program
 from stream_cari.render.unlocked import UnlockedGL
@@ -50,10 +50,9 @@ LIGHT_DIRECTION = (0.0, 0.0, 1.0)
 #: texture. The depth is the bake's, at half the frame's size, where a cheek seen at a grazing angle
 #: falls by more than 0.4 cm within one texel.
 OCCLUSION_TOLERANCE_CM = 1.0
-#: Anchors of the surround's warp taken from the overlay's open edges (its outline, and the edges of
-#: the eyes and mouth): every k-th, enough to follow the outline, few enough for a small solve (with
-#: the grid's border, 48 anchors).
-SURROUND_ANCHORS = 24
+#: Anchors of the surround's warp, spread evenly along the overlay's outline: one every 2.5 cm or so,
+#: enough to follow it, few enough for a small solve (with the grid's border, 56 anchors).
+SURROUND_ANCHORS = 32
 #: Texels uploaded beyond the box a pass draws in: a linear filter at its edge reads one beyond.
 SAMPLED_MARGIN_PX = 2
 
@@ -151,11 +150,15 @@ class FaceRenderer:
         The model vertex of each row of the meshes :meth:`bake` and
         :meth:`render` are given: sorted, including every drawn vertex.
         Default: every model vertex, in order.
+    occludable : ndarray, shape (V,), float32, optional
+        Overlay: per vertex, how much the test of what the frame hides
+        applies (``stream_cari.model.geometry.occlusion_region``). Default:
+        everywhere.
     """
 
     def __init__(self, model: FaceModel, atlas: Atlas, overlay_seam: np.ndarray, overlay_triangles: np.ndarray,
                  live: np.ndarray, ctx: moderngl.Context | None = None, drawn: DrawnMesh | None = None,
-                 mesh_rows: np.ndarray | None = None) -> None:
+                 mesh_rows: np.ndarray | None = None, occludable: np.ndarray | None = None) -> None:
         self._owns_context = ctx is None
         self.ctx = ctx or create_context()
         # Image-order rendering mirrors y, so outward-facing (counter-clockwise) triangles arrive clockwise.
@@ -181,6 +184,8 @@ class FaceRenderer:
         overlay_seam_buffer = ctx.buffer(np.asarray(overlay_seam, "f4")[vertex_ids].tobytes())
         seam_everywhere = ctx.buffer(np.ones(count, "f4").tobytes())
         live_buffer = ctx.buffer(np.asarray(live, "f4")[vertex_ids].tobytes())
+        occludable = np.ones(model.vertex_count, np.float32) if occludable is None else occludable
+        occludable_buffer = ctx.buffer(np.asarray(occludable, "f4")[vertex_ids].tobytes())
         self._frame_uv = ctx.buffer(reserve=count * 8, dynamic=True)
         # Overlay's occlusion test: the fitted mesh for its depth in the frame's camera, and each vertex's.
         self._fitted_position = ctx.buffer(reserve=count * 12, dynamic=True)
@@ -197,11 +202,10 @@ class FaceRenderer:
         # overlay mode every drawn one, projectively).
         self._live_rows = {"overlay": self._mode_rows["overlay"], "avatar": np.unique(
             self.triangles[(np.asarray(live)[vertex_ids][faces] > 0.0).any(axis=1)])}
-        # The overlay's open edges (its outline, and the edges of the eyes and mouth) in mesh rows:
-        # where the surround's warp takes the face's displacement from.
-        edges, uses = mesh_edges(self.triangles[self._overlay_triangles], rows.size)
-        outline = np.unique(edges[uses == 1])
-        self._outline_rows = outline[::max(1, -(-outline.size // SURROUND_ANCHORS))]
+        # Points spread evenly along the overlay's outline, in mesh rows: where the surround's warp takes
+        # the face's displacement from.
+        self._outline_rows = outer_border_points(self.triangles[self._overlay_triangles], model.neutral[rows],
+                                                 SURROUND_ANCHORS)
         self._drawn = ctx.buffer(reserve=self._faces.nbytes, dynamic=True)
         # The fitted depth pass's own triangles: rewriting the shading's index buffer while a draw from it
         # is queued would wait for that draw.
@@ -234,7 +238,7 @@ class FaceRenderer:
             (self._position, "3f", "position"), (self._normal, "3f", "normal"), (uv, "2f", "atlas_uv")], drawn)
         shade_inputs = [(self._position, "3f", "position"), (self._normal, "3f", "normal"), (uv, "2f", "atlas_uv"),
                         (self._frame_uv, "2f", "frame_uv"), (live_buffer, "f", "live"),
-                        (self._fitted_depth_values, "f", "fitted_depth")]
+                        (self._fitted_depth_values, "f", "fitted_depth"), (occludable_buffer, "f", "occludable")]
         overlay_seam_input = (overlay_seam_buffer, "f", "seam")
         self._shade_vaos = {
             ("overlay", build, style): ctx.vertex_array(program, [*shade_inputs, overlay_seam_input], drawn)
@@ -484,9 +488,10 @@ class FaceRenderer:
         self._linear.use(1)
         self._base_texture.use(2)
         self._nearest.use(2)
-        # The fitted face's depth, drawn for this render (a bake before it has read its own).
+        # The fitted face's depth, drawn for this render (a bake before it has read its own), filtered:
+        # the test fades across a texel rather than stepping.
         self._camera_depth.use(3)
-        self._nearest.use(3)
+        self._linear.use(3)
         # The nearest surface wins by depth and blends over the base by its seam weight.
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
@@ -500,7 +505,7 @@ class FaceRenderer:
         self._draw_shaded(settings, builds, ranges, 0.0)
         self._linear.clear(1)
         self._nearest.clear(2)
-        self._nearest.clear(3)
+        self._linear.clear(3)
         # The caller may reuse the array for the next frame: the next render uploads again.
         self._uploaded_frame = None
         # GL runs asynchronously: finish() separates drawing time from the read-back's copy.

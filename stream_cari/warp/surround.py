@@ -25,6 +25,8 @@ SURROUND_MARGIN = 0.5
 GRID_CELLS = 12
 #: Every how many of the grid's border vertices holds the spline at zero: 24 anchors for 12 cells.
 RING_STEP = 2
+#: The shares of the spline's move tried, in turn, until the grid folds nowhere (the last holds it still).
+FOLD_FREE_SHARES = (1.0, 0.75, 0.5, 0.25, 0.0)
 #: A displacement under this (pixels) at every anchor moves nothing worth drawing: the frame stays as it is.
 STILL_PX = 0.05
 #: Relative weight of smoothness against interpolation in the spline's solve (anchors of a turned head
@@ -144,6 +146,19 @@ def surround_positions(box: tuple[int, int, int, int], anchors: np.ndarray, disp
     ring = points[border][::RING_STEP]
     spline_anchors = np.vstack([anchors, ring])
     values = np.vstack([displacements, np.zeros((len(ring), 2))])
-    moved = points.copy()
-    moved[~border] += thin_plate_2d(spline_anchors, values, points[~border])
+    shift = thin_plate_2d(spline_anchors, values, points[~border])
+    triangles = grid_triangles(cells)
+    # A caricature far past any strength a face takes can pull the grid over itself, which would tear
+    # the picture: the move is then shortened, as a whole, until no cell folds.
+    for share in FOLD_FREE_SHARES:
+        moved = points.copy()
+        moved[~border] += share * shift
+        if (_signed_areas(moved, triangles) > 0.0).all():
+            break
     return moved
+
+
+def _signed_areas(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Twice each triangle's area, signed as the grid's own winding: ≤ 0 where a cell has folded over."""
+    a, b, c = points[triangles[:, 0]], points[triangles[:, 1]], points[triangles[:, 2]]
+    return (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
