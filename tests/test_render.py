@@ -162,15 +162,20 @@ def test_overlay_blends_over_the_frame_by_its_seam_weight_only(renderer, face_mo
                                weight_red[steady], atol=0.1)
 
 
-def test_avatar_takes_the_inner_face_from_the_frame_and_the_sides_from_the_texture(renderer, face_model):
-    # The kept texture says green, the frame says blue: the inner face shows the frame, the sides the texture.
+def _blue_frame_green_texture(renderer, face_model):
+    """A 64 × 64 frame all blue, the kept texture all green, and a frontal pose at 2 px/cm with flat normals."""
     frame = np.zeros((64, 64, 3), np.uint8)
     frame[..., 0] = 255
     texture = np.zeros((*reversed(renderer.atlas_size), 3), np.uint8)
     texture[..., 1] = 255
     renderer.set_texture(texture)
     pose = Pose(np.eye(3), np.array([32.0, 32.0]), 2.0)
-    normals = np.tile([0.0, 0.0, 1.0], (face_model.vertex_count, 1))
+    return frame, pose, np.tile([0.0, 0.0, 1.0], (face_model.vertex_count, 1))
+
+
+def test_avatar_takes_the_inner_face_from_the_frame_and_the_sides_from_the_texture(renderer, face_model):
+    # The kept texture says green, the frame says blue: the inner face shows the frame, the sides the texture.
+    frame, pose, normals = _blue_frame_green_texture(renderer, face_model)
     settings = RenderConfig(mode="avatar", feather_cm=0.0)
     out = renderer.render(face_model.neutral, normals, pose, settings, frame * 0, frame_bgr=frame,
                           fitted=face_model.neutral, fit_pose=pose)
@@ -186,13 +191,7 @@ def test_avatar_takes_the_inner_face_from_the_frame_and_the_sides_from_the_textu
 def test_overlay_is_the_frame_itself_moved(renderer, face_model):
     # Projective texturing: every surface drawn takes the frame's colour where the fitted face is, unlit,
     # whatever the kept texture says; the ears and the sides of the head are not drawn at all.
-    frame = np.zeros((64, 64, 3), np.uint8)
-    frame[..., 0] = 255
-    texture = np.zeros((*reversed(renderer.atlas_size), 3), np.uint8)
-    texture[..., 1] = 255
-    renderer.set_texture(texture)
-    pose = Pose(np.eye(3), np.array([32.0, 32.0]), 2.0)
-    normals = np.tile([0.0, 0.0, 1.0], (face_model.vertex_count, 1))
+    frame, pose, normals = _blue_frame_green_texture(renderer, face_model)
     out = renderer.render(face_model.neutral, normals, pose, RenderConfig(feather_cm=0.0), frame * 0,
                           frame_bgr=frame, fitted=face_model.neutral, fit_pose=pose)
     drawn = out.any(axis=2)
