@@ -217,15 +217,17 @@ def check_paths(inputs: list[tuple[str, Path | None]], outputs: list[Output | No
         One line naming the output and what it collides with.
     """
     outputs = [output for output in outputs if output is not None]
-    inputs = [(role, Path(path)) for role, path in inputs if path is not None]
+    # Each input examined once: a folder input brings every picture in it.
+    inputs = [(role, Path(path), _input_identity(Path(path))) for role, path in inputs if path is not None]
     # The collisions with an input first: they name both paths, the likeliest slip.
     for output in outputs:
-        for role, path in inputs:
-            if _input_identity(path) is not None and _input_identity(path) == _identity(output.path):
+        output_identity = _identity(output.path)
+        for role, path, identity in inputs:
+            if identity is not None and identity == output_identity:
                 which = "the input" if role == "input" else f"the {role} input"
                 raise OutputError(f"output {output.path} ({output.role}): is {which} itself, which it would "
                                   f"replace; write to another name")
-            if output.folder and _identity(output.path) is not None and _inside(path, output.path):
+            if output.folder and output_identity is not None and _inside(path, output.path):
                 which = "input" if role == "input" else f"{role} input"
                 raise OutputError(f"output {output.path} ({output.role}): is a folder that holds the {which} "
                                   f"{path}; frames go into a new folder: give a name that does not exist")

@@ -222,7 +222,7 @@ class ImageFolderSource(FrameSource):
 
     def __init__(self, folder: Path, fps: float = DEFAULT_IMAGE_FPS) -> None:
         self.path = Path(folder)
-        self.files = sorted(p for p in self.path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        self.files = folder_images(self.path)
         if not self.files:
             raise InputError(f"input {self.path}: folder holds no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
         first = load_colour_image(self.files[0])
@@ -632,10 +632,15 @@ def input_files(spec: str | Path | None) -> list[Path]:
         return []
     path = Path(spec)
     try:
-        pictures = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES) if path.is_dir() else []
+        pictures = folder_images(path) if path.is_dir() else []
     except OSError:
         pictures = []
     return [path, *pictures]
+
+
+def folder_images(folder: Path) -> list[Path]:
+    """The images an :class:`ImageFolderSource` of ``folder`` reads, in file-name order."""
+    return sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
 
 
 def _input_mode(path: Path) -> int:
