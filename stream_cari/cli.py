@@ -348,15 +348,7 @@ def _run_photo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_fit(args: argparse.Namespace) -> int:
-    if args.input is None and args.camera is None:
-        raise StreamCariError("no input given: pass a file or folder, or --camera N")
-    progress = Progress(sys.stderr.isatty())
-    config = PipelineConfig(tracking=_tracking_config(args), fit=_fit_config(args))
-    with _signals_stop_the_run() if args.camera is not None else nullcontext() as stop:
-        record = run_fit(args.input, args.camera, json_path=args.json, mesh_path=args.mesh, config=config,
-                         max_frames=args.max_frames, progress=progress, stop=stop)
-    progress.finish()
+def _print_fit(record: dict) -> int:
     largest = max(record["expression"].items(), key=lambda item: item[1])
     identity = sum(value * value for value in record["identity"]) ** 0.5
     print(f"{record['input']}: {record['frames_used']} of {record['frames_in']} frames fitted, identity "
@@ -451,8 +443,6 @@ def _run(args: argparse.Namespace) -> int:
         return 0
     if args.command == "photo":
         return _run_photo(args)
-    if args.command == "fit":
-        return _run_fit(args)
     if args.command == "bench":
         return _run_bench(args)
     if args.command == "live":
@@ -470,12 +460,16 @@ def _run(args: argparse.Namespace) -> int:
                                    fit_config=_fit_config(args), json_path=args.json, video_path=args.draw,
                                    max_frames=args.max_frames, progress=progress, stop=stop,
                                    replace_folder=args.replace)
+        elif args.command == "fit":
+            record = run_fit(args.input, args.camera, json_path=args.json, mesh_path=args.mesh,
+                             config=PipelineConfig(tracking=_tracking_config(args), fit=_fit_config(args)),
+                             max_frames=args.max_frames, progress=progress, stop=stop)
         else:
             report = run_process(args.input, args.camera, output_path=args.output, config=_pipeline_config(args),
                                  max_frames=args.max_frames, progress=progress, stop=stop, report_path=args.report,
                                  replace_folder=args.replace)
     progress.finish()
-    return _finish(report)
+    return _print_fit(record) if args.command == "fit" else _finish(report)
 
 
 def _interrupt(signum, frame) -> None:

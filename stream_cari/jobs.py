@@ -581,30 +581,29 @@ def run_fit(input_path: str | Path | None = None, camera: int | None = None, *, 
     tracking = _for_source(config.tracking, source)
     pipeline = _build(source, lambda: Pipeline(replace(config, caricature=unexaggerated, render=render,
                                                        tracking=tracking)))
-    frames_in = frames_used = 0
-    last_fit = None
-    started = time.perf_counter()
-    with pipeline, source, Publication() as outputs:
-        _warm_up(pipeline, source)
-        frames = source if stop is None else _until(source, stop)
-        for rendered in pipeline.process_stream(islice(frames, max_frames)):
-            frames_in += 1
-            frames_used += int(rendered.has_face)
+    report = _report_for(source)
+    images = _caricature_images(pipeline, report)
+    fits: list[FitResult] = []
+
+    def stream(frames: Iterator[Frame], deliver: Deliver) -> Iterator[None]:
+        for _ in images(frames, deliver):
             # The stream works a frame ahead: the fit kept is the latest one, whichever frame it was.
             if pipeline.last_fit:
-                last_fit = pipeline.last_fit
-            if progress is not None:
-                progress(frames_in, getattr(source, "frames_in_header", 0), time.perf_counter() - started)
-        if frames_in == 0:
-            raise InputError(f"input {source.path}: no frame could be decoded")
-        if last_fit is None:
-            raise InputError(f"input {source.path}: no face found in any of its {frames_in} frames")
+                fits[:] = [pipeline.last_fit]
+            yield
+
+    with pipeline, Publication() as outputs:
+        _warm_up(pipeline, source)
+        _drive(source, report, stream, None, max_frames, progress, stop)
+        if not fits:
+            raise InputError(f"input {source.path}: no face found in any of its {report.frames_in} frames")
+        last_fit = fits[0]
         names = pipeline.fit.sparse_model.expression_names
         neutral = neutral_landmarks(pipeline.fit, last_fit.identity)
         record = {"input": str(source.path), "identity": _rounded(last_fit.identity, 5),
                   "neutral_ibug68_3d_cm": _rounded(neutral, 5), "ibug68_3d_cm": _rounded(last_fit.ibug68, 5),
                   "expression": {name: round(float(w), 5) for name, w in zip(names, last_fit.expression)},
-                  "frames_in": frames_in, "frames_used": frames_used,
+                  "frames_in": report.frames_in, "frames_used": report.frames_with_face,
                   "reprojection_px": round(last_fit.reprojection_px, 4)}
         if mesh_path is not None:
             model, atlas = pipeline.fit.face_model, pipeline.atlas
@@ -613,14 +612,6 @@ def run_fit(input_path: str | Path | None = None, camera: int | None = None, *, 
                        texture_rgb=pipeline.texture_image(), publication=outputs)
         outputs.add_bytes(json_path, json.dumps(record).encode())
     return record
-
-
-def _until(frames, stop: threading.Event) -> Iterator[Frame]:
-    """``frames`` until ``stop`` is set."""
-    for frame in frames:
-        if stop.is_set():
-            return
-        yield frame
 
 
 #: ``stream-cari bench`` without an input uses the embedded clip beside the package (a source checkout).
