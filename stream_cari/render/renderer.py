@@ -228,7 +228,8 @@ class FaceRenderer:
         self._surround_position = ctx.buffer(reserve=grid_vertices * 8, dynamic=True)
         self._surround_uv = ctx.buffer(reserve=grid_vertices * 8, dynamic=True)
         self._surround_vao = ctx.vertex_array(
-            self._surround_program, [(self._surround_position, "2f", "position"), (self._surround_uv, "2f", "frame_uv")],
+            self._surround_program,
+            [(self._surround_position, "2f", "position"), (self._surround_uv, "2f", "frame_uv")],
             ctx.buffer(grid_triangles(GRID_CELLS).tobytes()))
         drawn = self._drawn
         self._depth_vao = ctx.vertex_array(self._depth_program, [(self._position, "3f", "position")], drawn)
@@ -310,13 +311,10 @@ class FaceRenderer:
             first += part.size
         return ranges
 
-    def _upload_frame(self, frame_bgr: np.ndarray, fitted: np.ndarray, pose: Pose,
-                      also: tuple[int, int, int, int] | None = None) -> None:
-        """Upload the part of the frame the given (fitted) vertices cover, and the box ``also``: the only
-        texels a pass samples."""
+    def _upload_frame(self, frame_bgr: np.ndarray, box: tuple[int, int, int, int]) -> None:
+        """Upload the part of the frame in pixel ``box`` (x0, y0, x1, y1): the only texels a pass samples."""
         height, width = frame_bgr.shape[:2]
         self._ensure_frame((width, height))
-        box = _union(drawn_box(pose, fitted, 0.0, (width, height)), also)
         # A bake and the render that follows it draw from the same frame and fit: upload it once.
         if frame_bgr is self._uploaded_frame and _inside(box, self._uploaded_box):
             return
@@ -347,7 +345,7 @@ class FaceRenderer:
             R, G, B of the frame and 255 × frontality (0: not seen), bottom row first.
         """
         ctx = self.ctx
-        self._upload_frame(frame_bgr, vertices, pose)
+        self._upload_frame(frame_bgr, drawn_box(pose, vertices, 0.0, (frame_bgr.shape[1], frame_bgr.shape[0])))
         self._upload_mesh(vertices, normals)
         transform = _matrix_bytes(model_to_clip(pose, self._frame_size))
         self._depth_program["model_to_clip"].write(transform)
@@ -428,14 +426,17 @@ class FaceRenderer:
         self._upload_mesh(vertices, normals)
         overlay = settings.mode == "overlay"
         live = frame_bgr is not None and fitted is not None and fit_pose is not None
-        surround = self._surround(vertices, pose, fitted, fit_pose, (width, height)) if overlay and live else None
+        # Overlay over the frame it was fitted to: coloured from that frame, and its surroundings moved.
+        projective = overlay and live
+        # Where the fitted face can take colour from the frame (in overlay mode, all it draws).
+        fitted_box = drawn_box(fit_pose, fitted[self._live_rows[settings.mode]], 0.0, (width, height)) if live else None
+        surround = self._surround(vertices, pose, fitted, fit_pose, fitted_box, (width, height)) if projective else None
         surround_box_ = surround[0] if surround is not None else None
         box = _union(box, surround_box_)
         if live:
-            # The render samples the frame only where the frame weight can be above 0, and around the face
-            # (with the texels beside the surround's edge that its linear filter reaches).
-            self._upload_frame(frame_bgr, fitted[self._live_rows[settings.mode]], fit_pose,
-                               _grown(surround_box_, SAMPLED_MARGIN_PX, (width, height)))
+            # The render samples the frame only there, and around the face (with the texels beside the
+            # surround's edge that its linear filter reaches).
+            self._upload_frame(frame_bgr, _union(fitted_box, _grown(surround_box_, SAMPLED_MARGIN_PX, (width, height))))
             frame_width, frame_height = frame_bgr.shape[1], frame_bgr.shape[0]
             frame_uv = fit_pose.project(fitted[self._vertex_ids]) / np.array([frame_width, frame_height])
             self._frame_uv.write(frame_uv.astype("f4"))
@@ -446,7 +447,6 @@ class FaceRenderer:
             self._unlocked.write_box(self._base_texture, base_bgr, box)
         if surround is not None:
             self._draw_surround(*surround, (width, height))
-        projective = overlay and live
         # The copy first, while no drawing is pending on the output (a copy waits for that), then a
         # clear of the depth alone.
         self._unlocked.copy_box(self._base_texture, self._output_colour, box)
@@ -518,13 +518,14 @@ class FaceRenderer:
         return image
 
     def _surround(self, vertices: np.ndarray, pose: Pose, fitted: np.ndarray, fit_pose: Pose,
+                  face_box: tuple[int, int, int, int],
                   frame_size: tuple[int, int]) -> tuple[tuple[int, int, int, int], np.ndarray] | None:
         """The surround grid's box and moved vertices (pixels) for this caricature over its frame, or
-        None when the caricature moves no point of its outline (the frame around it stays as it is)."""
+        None when the caricature moves no point of its outline (the frame around it stays as it is).
+        ``face_box`` is the fitted face's pixel box, which the grid's box grows."""
         anchors = fit_pose.project(fitted[self._outline_rows])
         displacements = pose.project(vertices[self._outline_rows]) - anchors
-        face = drawn_box(fit_pose, fitted[self._mode_rows["overlay"]], 0.0, frame_size)
-        grid_box = surround_box(face, frame_size)
+        grid_box = surround_box(face_box, frame_size)
         positions = surround_positions(grid_box, anchors, displacements)
         return None if positions is None else (grid_box, positions)
 
@@ -533,13 +534,14 @@ class FaceRenderer:
         test of what the frame shows (the same triangles as the drawing). At the bake's reduced size,
         a quarter of the pixels: a point drawn where the frame shows it passes the test anyway."""
         rows = fitted[self._vertex_ids]
-        clip_depth = rows @ model_to_clip(fit_pose, self._frame_size)[2, :3].astype(np.float64)
+        transform = model_to_clip(fit_pose, self._frame_size)
+        clip_depth = rows @ transform[2, :3].astype(np.float64)
         self._fitted_position.write(np.ascontiguousarray(rows, "f4"))
         self._fitted_depth_values.write((clip_depth * 0.5 + 0.5).astype("f4"))
         selected = np.ascontiguousarray(self._faces[triangles])
         self._fitted_drawn.write(selected)
         program = self._depth_program
-        program["model_to_clip"].write(_matrix_bytes(model_to_clip(fit_pose, self._frame_size)))
+        program["model_to_clip"].write(_matrix_bytes(transform))
         self._depth_target.use()
         self._depth_target.clear(depth=1.0)
         self.ctx.enable(moderngl.DEPTH_TEST)
