@@ -185,6 +185,15 @@ def overlay_region(model: FaceModel, feather_cm: float) -> tuple[np.ndarray, np.
     return seam, triangles
 
 
+def distance_along_surface(model: FaceModel, sources: np.ndarray, limit: float) -> np.ndarray:
+    """Distance (cm) from the nearest of ``sources`` along the edges of the neutral mesh, for every vertex;
+    ``inf`` past ``limit``. Shape (V,), float64."""
+    edges, _ = mesh_edges(model.triangles, model.vertex_count)
+    lengths = np.linalg.norm(model.neutral[edges[:, 0]] - model.neutral[edges[:, 1]], axis=1)
+    graph = coo_matrix((lengths, tuple(edges.T)), shape=(model.vertex_count,) * 2).tocsr()
+    return dijkstra(graph, directed=False, indices=sources, min_only=True, limit=limit)
+
+
 #: The live (current-frame) texture fades out over this distance (cm) outside the inner face.
 LIVE_FEATHER_CM = 1.5
 
@@ -213,11 +222,7 @@ def live_region(model: FaceModel, inner_vertices: np.ndarray) -> np.ndarray:
     for part in ("mouth_socket", "eyeball_left", "eyeball_right"):
         start, stop = model.part_ranges[part]
         inside[start:stop] = True
-    edges, _ = mesh_edges(model.triangles, model.vertex_count)
-    lengths = np.linalg.norm(model.neutral[edges[:, 0]] - model.neutral[edges[:, 1]], axis=1)
-    graph = coo_matrix((lengths, tuple(edges.T)), shape=(model.vertex_count,) * 2).tocsr()
-    distance = dijkstra(graph, directed=False, indices=np.flatnonzero(inside), min_only=True,
-                        limit=LIVE_FEATHER_CM)
+    distance = distance_along_surface(model, np.flatnonzero(inside), LIVE_FEATHER_CM)
     ramp = 1.0 - np.clip(distance / LIVE_FEATHER_CM, 0.0, 1.0)
     return (ramp * ramp * (3.0 - 2.0 * ramp)).astype(np.float32)
 
@@ -239,11 +244,7 @@ def occlusion_region(model: FaceModel) -> np.ndarray:
     """
     start, stop = model.part_ranges["face"]
     around = model.landmark_vertex_ids[36:68]
-    edges, _ = mesh_edges(model.triangles, model.vertex_count)
-    lengths = np.linalg.norm(model.neutral[edges[:, 0]] - model.neutral[edges[:, 1]], axis=1)
-    graph = coo_matrix((lengths, tuple(edges.T)), shape=(model.vertex_count,) * 2).tocsr()
-    distance = dijkstra(graph, directed=False, indices=np.asarray(around), min_only=True,
-                        limit=2.0 * OCCLUSION_FREE_CM)
+    distance = distance_along_surface(model, np.asarray(around), 2.0 * OCCLUSION_FREE_CM)
     ramp = np.clip(distance / OCCLUSION_FREE_CM - 1.0, 0.0, 1.0)
     weight = np.zeros(model.vertex_count, np.float32)
     weight[start:stop] = (ramp * ramp * (3.0 - 2.0 * ramp))[start:stop]
