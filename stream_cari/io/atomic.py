@@ -62,7 +62,7 @@ class Output:
     folder: bool = False
 
 
-def _kind(mode: int) -> str:
+def file_kind(mode: int) -> str:
     """A file type's name for messages, from ``os.stat``'s mode."""
     for test, name in ((stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
                        (stat.S_ISFIFO, "a named pipe"), (stat.S_ISSOCK, "a socket"), (stat.S_ISDIR, "a folder")):
@@ -184,7 +184,7 @@ def _check_target(output: Output, replace_folder: bool) -> None:
                               f"replace them, or give a new name")
         return
     if not stat.S_ISREG(mode):
-        raise OutputError(f"output {path}: is {_kind(mode)}, not a file it could replace; give a file name")
+        raise OutputError(f"output {path}: is {file_kind(mode)}, not a file it could replace; give a file name")
 
 
 def check_paths(inputs: list[tuple[str, Path | None]], outputs: list[Output | None],

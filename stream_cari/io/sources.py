@@ -29,6 +29,7 @@ import numpy as np
 import PIL.Image
 
 from stream_cari.errors import InputError
+from stream_cari.io.atomic import file_kind
 from stream_cari.io.clock import RestartingClock
 from stream_cari.limits import MAX_FRAME_SIDE, MIN_SCALED_SIDE
 from stream_cari.threads import lower_current_thread_priority
@@ -676,10 +677,8 @@ def open_source(spec: str | Path | None = None, camera: int | None = None):
     if stat.S_ISDIR(mode):
         return ImageFolderSource(path)
     if not stat.S_ISREG(mode):
-        kind = {stat.S_IFCHR: "a character device", stat.S_IFBLK: "a block device", stat.S_IFIFO: "a named pipe",
-                stat.S_IFSOCK: "a socket"}.get(stat.S_IFMT(mode), "not a regular file")
-        raise InputError(f"input {path}: is {kind}, not a video or image file (its frames and sound are read "
-                         f"more than once)")
+        raise InputError(f"input {path}: is {file_kind(mode)}, not a video or image file (its frames and sound "
+                         f"are read more than once)")
     if path.stat().st_size == 0:
         raise InputError(f"input {path}: file is empty")
     if path.suffix.lower() in IMAGE_SUFFIXES:
