@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stream_cari.model.correspondence import MeshCorrespondence
 from stream_cari.model.face_model import FaceModel
 
 SPARSE_POINT_COUNT = 60
@@ -139,13 +140,15 @@ class SparseModel:
     """The SMM: a linear model of sparse 3D faces.
 
     ``R`` rows are the model restricted to the 60 sparse vertices followed by
-    every contour candidate and ICT's 68 landmark vertices; ``sparse_rows``,
-    ``candidate_rows`` and ``landmark_rows`` index them.
+    every contour candidate and ICT's 68 landmark vertices, then the face-mesh
+    network's 468 points as surface points (:mod:`stream_cari.model.correspondence`);
+    ``sparse_rows``, ``candidate_rows``, ``landmark_rows`` and ``mesh_rows`` index them.
 
     Attributes
     ----------
     vertex_ids : ndarray, shape (R,), int64
-        Kept-vertex ids of the rows.
+        Kept-vertex ids of the rows; for a face-mesh point, the vertex of its
+        triangle it lies nearest to.
     mean : ndarray, shape (R, 3), float64
         The GFM at those vertices, cm. ``mean[:60]`` is S_a (eq. 7).
     identity : ndarray, shape (100, R, 3), float64
@@ -157,6 +160,10 @@ class SparseModel:
         For each point in ``SLIDING_CONTOUR``, its candidate rows.
     landmark_rows : ndarray, shape (68,), int64
         Rows of ICT's iBUG-68 landmark vertices (``FaceModel.landmark_vertex_ids``).
+    mesh_rows : ndarray, shape (468,), int64
+        Rows of the face-mesh network's points, in its order.
+    mesh_weights : ndarray, shape (468,), float64
+        Each face-mesh point's weight in the fit, 0 for those left out (``MeshCorrespondence.weights``).
     """
 
     vertex_ids: np.ndarray
@@ -166,6 +173,8 @@ class SparseModel:
     expression_names: tuple[str, ...]
     candidate_rows: list[np.ndarray]
     landmark_rows: np.ndarray
+    mesh_rows: np.ndarray
+    mesh_weights: np.ndarray
 
     @property
     def sparse_rows(self) -> np.ndarray:
@@ -180,21 +189,31 @@ class SparseModel:
         return int(self.expression.shape[0])
 
     @staticmethod
-    def from_face_model(model: FaceModel) -> "SparseModel":
+    def from_face_model(model: FaceModel, mesh: MeshCorrespondence | None = None) -> "SparseModel":
+        """The SMM of ``model``; ``mesh`` places the face-mesh points (default: the packaged correspondence)."""
+        mesh = mesh or MeshCorrespondence.load()
         anchors = sparse_vertex_ids(model)
         candidates = contour_candidates(model, anchors)
         landmarks = model.landmark_vertex_ids.astype(np.int64)
         extra = np.setdiff1d(np.concatenate([*candidates, landmarks]), anchors)
         vertex_ids = np.concatenate([anchors, extra])
         row_of = {int(v): r for r, v in enumerate(vertex_ids)}
+
+        def with_mesh_points(values: np.ndarray) -> np.ndarray:
+            """Rows at ``vertex_ids`` then at the mesh points, of an array whose second-last axis is vertices."""
+            return np.concatenate([values[..., vertex_ids, :].astype(np.float64), mesh.points(values)], axis=-2)
+
+        nearest_corner = mesh.triangle_vertices[np.arange(mesh.barycentric.shape[0]), mesh.barycentric.argmax(axis=1)]
         return SparseModel(
-            vertex_ids=vertex_ids,
-            mean=model.neutral[vertex_ids].astype(np.float64),
-            identity=model.identity_basis[:, vertex_ids].astype(np.float64),
-            expression=model.expression_basis[:, vertex_ids].astype(np.float64),
+            vertex_ids=np.concatenate([vertex_ids, nearest_corner]),
+            mean=with_mesh_points(model.neutral),
+            identity=with_mesh_points(model.identity_basis),
+            expression=with_mesh_points(model.expression_basis),
             expression_names=model.expression_names,
             candidate_rows=[np.array([row_of[int(v)] for v in c]) for c in candidates],
             landmark_rows=np.array([row_of[int(v)] for v in landmarks]),
+            mesh_rows=vertex_ids.size + np.arange(mesh.barycentric.shape[0]),
+            mesh_weights=mesh.weights.copy(),
         )
 
     def sample_coefficients(self, count: int = 200, seed: int = 0) -> np.ndarray:
