@@ -20,8 +20,8 @@ from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 from stream_cari import __version__, assets
-from stream_cari.config import (AVATAR_CAMERAS, DENSE_SOURCES, DETECTOR_KINDS, IDENTITY_METHODS, RENDER_MODES,
-                                DetectorConfig, FitConfig, RenderConfig, SmoothingConfig, TrackingConfig)
+from stream_cari.config import (AVATAR_CAMERAS, DENSE_SOURCES, DETECTOR_KINDS, FIT_LANDMARKS, IDENTITY_METHODS,
+                                RENDER_MODES, DetectorConfig, FitConfig, RenderConfig, SmoothingConfig, TrackingConfig)
 from stream_cari.errors import InputError, StreamCariError
 from stream_cari.io.preview import parse_address
 from stream_cari.io.sources import quiet_opencv_log
@@ -159,6 +159,9 @@ def _add_detection_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _add_fit_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--fit-landmarks", choices=FIT_LANDMARKS, default=FitConfig().landmarks,
+                        help="mesh: the face-mesh network's points on the model's surface (default); "
+                             "sparse60: the paper's 60, the contour on the silhouette")
     parser.add_argument("--identity-method", choices=IDENTITY_METHODS, default="map",
                         help="map: MAP under the identity prior (default); paper: the paper's eq. 6")
     parser.add_argument("--dense-source", choices=DENSE_SOURCES, default="model",
@@ -309,7 +312,8 @@ def _tracking_config(args: argparse.Namespace) -> TrackingConfig:
 
 
 def _fit_config(args: argparse.Namespace) -> FitConfig:
-    return FitConfig(identity_method=args.identity_method, dense_source=args.dense_source)
+    return FitConfig(landmarks=args.fit_landmarks, identity_method=args.identity_method,
+                     dense_source=args.dense_source)
 
 
 def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:

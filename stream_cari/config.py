@@ -119,6 +119,7 @@ class TrackingConfig:
 
 
 IDENTITY_METHODS = ("map", "paper")
+FIT_LANDMARKS = ("mesh", "sparse60")
 DENSE_SOURCES = ("model", "tps")
 
 
@@ -128,6 +129,24 @@ class FitConfig:
 
     Attributes
     ----------
+    landmarks : {"mesh", "sparse60"}
+        What the fit matches: ``"mesh"`` the face-mesh network's 468 points as
+        fixed points of the ICT surface (:mod:`stream_cari.model.correspondence`),
+        ``"sparse60"`` the paper's 60 points mapped from them, the cheek contour
+        sliding to the silhouette (kept for comparison).
+    mesh_sigma_cm : float
+        Expected error of one face-mesh point (``landmarks="mesh"``), in model
+        centimetres: 468 neighbouring points err together, so each counts for
+        less than one of the 60.
+    expression_sparsity : float
+        Weight of ``Σ expression`` (a Laplace prior: the weights are ≥ 0) against
+        the landmark term, so that a face is explained by few blendshapes and a
+        trait of the person (a long chin) stays identity rather than a jaw
+        opened and a mouth closed over it. The eyelids' blendshapes are exempt.
+        10 takes a neutral face's largest phantom weight on
+        ``benchmarks/phantom_expression.py`` from 0.34 to 0.18 while the
+        talking clips' jaw follows the lips' gap more closely (correlation
+        0.6–1.0) and blinks still follow the eyelids.
     identity_method : {"map", "paper"}
         ``"map"``: the MAP identity under the N(0, 1) prior on ICT's modes (one
         regularised solve). ``"paper"``: eq. 4–6, least squares over 200 sample
@@ -160,9 +179,12 @@ class FitConfig:
     robust_threshold : float
         Huber threshold in robust standard deviations of the reprojection
         error: landmarks further off are down-weighted.
-    forgetting : float
-        Per-frame decay of the identity evidence accumulated over a video, in
-        (0, 1]; 0.97 keeps about 33 frames' worth.
+    view_bin_deg : float
+        Over a video the identity evidence is kept per view, a bin of yaw and
+        pitch this many degrees wide (:mod:`stream_cari.fitting.evidence`).
+    frames_per_view : float
+        The most frames' worth of evidence one view counts for: frames of one
+        view err alike, so a hundred of them must not outweigh the prior.
     identity_interval : int
         Over a video the identity evidence is added (counted for the frames
         since the last time: consecutive views are nearly the same) and the
@@ -179,6 +201,9 @@ class FitConfig:
         fitted sparse face (the paper's).
     """
 
+    landmarks: str = "mesh"
+    mesh_sigma_cm: float = 0.3
+    expression_sparsity: float = 10.0
     identity_method: str = "map"
     iterations: int = 2
     video_iterations: int = 1
@@ -187,25 +212,30 @@ class FitConfig:
     fit_expression: bool = True
     identity_limit: float = 4.0
     robust_threshold: float = 2.5
-    forgetting: float = 0.97
+    view_bin_deg: float = 10.0
+    frames_per_view: float = 2.0
     identity_interval: int = 1
     paper_samples: int = 200
     dense_source: str = "model"
 
     def __post_init__(self) -> None:
+        if self.landmarks not in FIT_LANDMARKS:
+            raise InputError(f"landmarks must be one of {FIT_LANDMARKS}, got {self.landmarks!r}")
         if self.identity_method not in IDENTITY_METHODS:
             raise InputError(f"identity_method must be one of {IDENTITY_METHODS}, got {self.identity_method!r}")
         if self.dense_source not in DENSE_SOURCES:
             raise InputError(f"dense_source must be one of {DENSE_SOURCES}, got {self.dense_source!r}")
         if self.iterations < 1 or self.video_iterations < 1:
             raise InputError(f"fit iterations must be >= 1, got {self.iterations} and {self.video_iterations}")
-        for name in ("landmark_sigma_cm", "identity_limit", "robust_threshold"):
+        for name in ("landmark_sigma_cm", "mesh_sigma_cm", "identity_limit", "robust_threshold"):
             if getattr(self, name) <= 0.0:
                 raise InputError(f"fit {name} must be > 0, got {getattr(self, name)}")
-        if self.expression_prior < 0.0:
-            raise InputError(f"fit expression_prior must be >= 0, got {self.expression_prior}")
-        if not 0.0 < self.forgetting <= 1.0:
-            raise InputError(f"fit forgetting must be in (0, 1], got {self.forgetting}")
+        for name in ("expression_prior", "expression_sparsity"):
+            if getattr(self, name) < 0.0:
+                raise InputError(f"fit {name} must be >= 0, got {getattr(self, name)}")
+        for name in ("view_bin_deg", "frames_per_view"):
+            if not 0.0 < getattr(self, name) < float("inf"):
+                raise InputError(f"fit {name} must be finite and > 0, got {getattr(self, name)}")
         if self.identity_interval < 1:
             raise InputError(f"fit identity_interval must be >= 1, got {self.identity_interval}")
         if self.paper_samples < 1:

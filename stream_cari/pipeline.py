@@ -180,7 +180,8 @@ class FitStage:
                 self.smoother.reset()
                 self._track_id = face.track_id
             with self._blas.limit(limits=1, user_api="blas") if self._blas else nullcontext():
-                fit = self.fitter.fit(face.sparse60, accumulate=accumulate)
+                points = face.mesh468 if self.fitter.config.landmarks == "mesh" else face.sparse60
+                fit = self.fitter.fit(points, accumulate=accumulate)
                 if fit and self.smoothing.enabled:
                     fit = self._smoothed(fit, timestamp_s)
                 return fit

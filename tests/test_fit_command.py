@@ -47,6 +47,16 @@ def test_an_image_and_a_folder_of_images_fit_too(tmp_path, astronaut_clip, face_
         assert record["frames_in"] == record["frames_used"] == frames
 
 
+def test_the_papers_sixty_landmarks_stay_selectable(tmp_path, astronaut_clip, face_model_available):
+    identities = {}
+    for layout in ("mesh", "sparse60"):
+        out = tmp_path / f"{layout}.json"
+        assert main(["fit", str(astronaut_clip), "--json", str(out), "--max-frames", "5",
+                     "--fit-landmarks", layout]) == 0
+        identities[layout] = np.array(json.loads(out.read_text())["identity"])
+    assert np.linalg.norm(identities["mesh"] - identities["sparse60"]) > 0.1
+
+
 def test_no_face_is_one_line_and_no_output(tmp_path, capsys, face_model_available):
     clip = write_h264(tmp_path / "blank.mp4", synthetic_frames(4, (64, 48)))
     out = tmp_path / "fit.json"

@@ -20,7 +20,7 @@ from stream_cari.warp.dense import DenseFaceBuilder
 @pytest.fixture(scope="module")
 def frames(astronaut_clip):
     with open_source(astronaut_clip) as source:
-        return [frame for _, frame in zip(range(12), source)]
+        return [frame for _, frame in zip(range(16), source)]
 
 
 @pytest.fixture(scope="module")
@@ -471,7 +471,8 @@ def test_later_bakes_are_taken_into_the_texture_beside_the_gl_thread_the_same_wa
 
     monkeypatch.setattr(FaceTexture, "update", recorded)
     pipeline.reset()
-    # The astronaut turns in her first frames: a bake at the first frame and at least one after it.
+    # A bake at the first frame and at least one after it (on a new view or expression, or after
+    # BAKE_MAX_INTERVAL frames at the latest: 16 frames hold one).
     images = [rendered.image for rendered in pipeline.process_stream(iter(frames))]
     assert len(updated_on) >= 2
     # A new person's first view is taken in at once (or her head would be drawn black); the others

@@ -10,38 +10,53 @@ singular, so eq. 6 has no unique solution (the test suite shows the rank).
 We fit ICT's PCA modes instead, each one standard deviation, with their
 N(0, 1) prior: the MAP estimate minimises
 
-    |A α − r|² / σ² + |α|²,   A = s Π R B  (2·60 × 100),
+    |A α − r|² / σ² + |α|²,   A = s Π R B,
 
 one regularised solve (AᵀA/σ² + I) α = Aᵀr/σ², as eos's
 ``fit_shape_to_landmarks_linear``. Residuals are divided by the camera scale
 first, so σ is in model centimetres whatever the face's size in the frame.
-Expression weights β ∈ [0, 1] (blendshapes C, ridge γ) are solved jointly with
-α: one box-constrained quadratic program in (α, β),
 
-    min |A α + C β − r|²/σ² + |α|² + γ|β|²,   0 ≤ β ≤ 1,
+**The landmarks.** By default the fit takes the face-mesh network's own
+points as fixed points of the ICT surface (:mod:`stream_cari.model.correspondence`),
+not the paper's 60 mapped from them: the mapping's jaw is 11–15 % of the eye
+distance off, and its cheek contour must slide to the silhouette as the head
+turns, which is where a turning head's phantom expressions came from. The
+paper's 60 with the sliding contour stay selectable (``landmarks="sparse60"``):
+each Gauss–Newton round then re-chooses the silhouette vertex of each cheek
+contour point for the current pose (contour fitting as in eos).
+
+**Expressions.** Expression weights β ∈ [0, 1] (blendshapes C, ridge γ, and a
+Laplace prior λ Σβ that makes them sparse) are solved jointly with α: one
+box-constrained quadratic program in (α, β),
+
+    min |A α + C β − r|²/σ² + |α|² + γ|β|² + 2λ Σβ,   0 ≤ β ≤ 1,
 
 because solving them in turn lets the first absorb what belongs to the other
-(a wide mouth read as a smile). The pose starts from the scaled-orthographic
-solve of :mod:`stream_cari.fitting.camera`; then each Gauss–Newton round
-re-chooses the silhouette vertex of each cheek contour point for the current
-pose and solves pose increments, α and β together (alternating pose and shape
-instead zig-zags: scale and face size pull on each other). Landmarks far off
-(Huber) are down-weighted and missing ones (NaN) dropped, so wild input gives
-a bounded, finite fit.
+(a wide mouth read as a smile). The sparsity is the neutral hypothesis: a
+blendshape must pay for itself, so a trait of the person (a long chin, full
+cheeks) stays identity instead of an open jaw with a closed mouth over it or
+a puffed cheek; the eyelids' blendshapes are exempt (a blink is the eye's
+state, not a shape a face could have instead). The pose starts from the
+scaled-orthographic solve of :mod:`stream_cari.fitting.camera`; then each
+Gauss–Newton round solves pose increments, α and β together (alternating pose
+and shape instead zig-zags: scale and face size pull on each other).
+Landmarks far off (Huber) are down-weighted and missing ones (NaN) dropped, so
+wild input gives a bounded, finite fit.
 
-Over a video the identity is one person's: :class:`MorphableFitter` keeps the
-normal equations of past frames (decayed by a forgetting factor) and adds
-each frame's, so the identity settles while pose and expression follow the
-(causally smoothed) landmarks of each frame. A video frame starts from the
-last frame's pose, contour and shape (one closed-form scale and offset) unless
-the head moved too far for that; the re-weighted linear pose solves are for
-the first frame, a photo, or a jump. Such a warm frame solves pose and
-expression with the identity held (the same Gauss–Newton round without the
-identity's 100 columns), then adds its identity evidence at that pose and
-expression and takes the identity the accumulated evidence gives: the MAP
-identity of all frames so far, not re-solved jointly with each frame's
-expression (which let it soak up a smile one frame and give it back the
-next). On five embedded and real clips the landmarks are fitted 0.5–18 % closer.
+**Over a video** the identity is one person's, shared by every frame, and the
+expression is each frame's. :class:`MorphableFitter` gathers the identity's
+normal equations by view (:mod:`stream_cari.fitting.evidence`): each view
+counts for a couple of frames however long it is held, so a still stretch
+does not pile up one view's errors as identity and a head turn adds what the
+new views show. Pose and expression follow the (causally smoothed) landmarks
+of each frame. A video frame starts from the last frame's pose, contour and
+shape (one closed-form scale and offset) unless the head moved too far for
+that; the re-weighted linear pose solves are for the first frame, a photo, or
+a jump. Such a warm frame solves pose and expression with the identity held
+(the same Gauss–Newton round without the identity's 100 columns), then adds
+its identity evidence at that pose and expression and takes the identity the
+gathered evidence gives, not re-solved jointly with each frame's expression
+(which let it soak up a smile one frame and give it back the next).
 
 Pure numpy/scipy.
 """
@@ -55,6 +70,7 @@ import numpy as np
 from stream_cari.config import FitConfig
 from stream_cari.fitting.camera import (Pose, estimate_pose, refine_scale_translation,
                                        rotation_from_vector)
+from stream_cari.fitting.evidence import ViewEvidence
 from stream_cari.fitting.qp import add_to_diagonal, cholesky, cholesky_solve, clip, solve_box_qp, whiten
 from stream_cari.model.sparse import SLIDING_CONTOUR, SPARSE_POINT_COUNT, SparseModel
 
@@ -72,6 +88,8 @@ POSE_PARAMETERS = 6
 #: A video frame starts from the last frame's rotation while the landmarks' median distance from it
 #: (after scale and offset) stays below this, in model cm: a turn of about 4° a frame.
 WARM_START_MAX_CM = 0.5
+#: Blendshapes that the expression sparsity leaves alone (by name prefix).
+EYELID_EXPRESSIONS = ("eyeBlink", "eyeSquint", "eyeWide", "eyeLook")
 #: A vanishing ridge on the pose increments, so the solve stays defined with few landmarks.
 POSE_RIDGE = 1e-9
 
@@ -91,12 +109,13 @@ class FitResult:
         The fitted sparse face S_p at the 60 fixed sparse vertices, model space, cm.
     ibug68 : ndarray, shape (68, 3), float64
         The fitted model at ICT's 68 landmark vertices, model space, cm.
-    contour_rows : ndarray, shape (60,), int64
-        Model rows matched to the 60 landmarks (the silhouette choice).
+    matched_rows : ndarray, shape (U,), int64
+        Model rows matched to the U landmarks used (``MorphableFitter.used_points``; with
+        ``landmarks="sparse60"`` all 60, the contour on the silhouette).
     reprojection_px : float
         Mean distance between the landmarks used and the projected fit.
-    weights : ndarray, shape (60,), float64
-        Final per-landmark weights (0: missing; below 1: down-weighted).
+    weights : ndarray, shape (U,), float64
+        Final weights of the landmarks used (0: missing; below the point's own weight: down-weighted).
     reason : str
         Why there is no fit; empty otherwise.
     """
@@ -106,7 +125,7 @@ class FitResult:
     expression: np.ndarray = field(default_factory=lambda: np.zeros(0))
     sparse60: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     ibug68: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    contour_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    matched_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     reprojection_px: float = float("nan")
     weights: np.ndarray = field(default_factory=lambda: np.zeros(0))
     reason: str = ""
@@ -192,10 +211,28 @@ class MorphableFitter:
                                           for start, end in zip(starts[:-1], starts[1:])])
         self._candidate_side = np.sign(model.mean[SLIDING_CONTOUR, 0])[:, None]
         identity_count, expression_count = model.identity_count, model.expression_count
+        if len(model.expression_names) != expression_count:
+            raise ValueError(f"the model has {expression_count} blendshapes but {len(model.expression_names)} names")
         self._expression_lower, self._expression_upper = np.zeros(expression_count), np.ones(expression_count)
+        # The eyelids' blendshapes are states of the eye, not shapes a face could have instead: no sparsity.
+        self._expression_sparsity = config.expression_sparsity * np.array(
+            [0.0 if name.startswith(EYELID_EXPRESSIONS) else 1.0 for name in model.expression_names])
+        # The model rows the landmarks are matched to before any silhouette choice, and each one's weight
+        # (σ folded in, so that both layouts share the landmark sigma of the design).
+        # Points of weight 0 (face-mesh points left out of the fit) are dropped from the input.
+        if config.landmarks == "mesh":
+            self._input_count = model.mesh_rows.size
+            self._used_points = np.flatnonzero(model.mesh_weights > 0.0)
+            self._fixed_rows = model.mesh_rows[self._used_points]
+            self._point_weights = (model.mesh_weights[self._used_points]
+                                   * (config.landmark_sigma_cm / config.mesh_sigma_cm) ** 2)
+        else:
+            self._input_count = SPARSE_POINT_COUNT
+            self._used_points = np.arange(SPARSE_POINT_COUNT)
+            self._fixed_rows = model.sparse_rows
+            self._point_weights = np.ones(SPARSE_POINT_COUNT)
         self._neutral_cache: tuple[np.ndarray, np.ndarray] | None = None
-        self._normal = np.zeros((identity_count, identity_count))
-        self._rhs = np.zeros(identity_count)
+        self._evidence = ViewEvidence(identity_count, config.view_bin_deg, config.frames_per_view)
         self.reset()
         if config.identity_method == "paper":
             # The paper's sample faces as coefficient vectors: S_i = mean + B c_i.
@@ -203,8 +240,7 @@ class MorphableFitter:
 
     def reset(self) -> None:
         """Forget the accumulated identity (the tracked person changed)."""
-        self._normal[:] = 0.0
-        self._rhs[:] = 0.0
+        self._evidence.reset()
         self.frames_accumulated = 0
         # Video frames since the identity was last solved and its evidence added.
         self._frames_since_evidence = 0
@@ -216,9 +252,9 @@ class MorphableFitter:
     @property
     def identity_estimate(self) -> np.ndarray:
         """The identity the accumulated evidence alone gives; shape (100,)."""
-        posterior = self._normal.copy()
+        posterior = self._evidence.normal.copy()
         add_to_diagonal(posterior, 1.0)
-        estimate = cholesky_solve(cholesky(posterior), self._rhs)
+        estimate = cholesky_solve(cholesky(posterior), self._evidence.rhs)
         return clip(estimate, -self.config.identity_limit, self.config.identity_limit)
 
     def shape(self, identity: np.ndarray, expression: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
@@ -268,22 +304,44 @@ class MorphableFitter:
         rows[SLIDING_CONTOUR] = self._candidates[self._candidate_table[np.arange(best.size), best]]
         return rows
 
-    def project_landmarks(self, pose: Pose, identity: np.ndarray, expression: np.ndarray) -> np.ndarray:
-        """The forward model: where the 60 landmarks of a face fall in the image.
+    def landmark_rows(self, pose: Pose, shape: np.ndarray) -> np.ndarray:
+        """The model rows of the landmarks this frame: the face-mesh points' fixed rows, or the 60 with the
+        contour on the silhouette (:meth:`silhouette_rows`); shape (P,), int64."""
+        if self.config.landmarks == "mesh":
+            return self._fixed_rows
+        return self.silhouette_rows(pose, shape)
 
-        Contour points sit on the silhouette for this pose, as a landmark
-        detector marks them. Shape (60, 2), pixels, y down.
+    @property
+    def point_count(self) -> int:
+        """How many landmarks :meth:`fit` takes: 468 face-mesh points or the paper's 60."""
+        return int(self._input_count)
+
+    @property
+    def used_points(self) -> np.ndarray:
+        """Which of the :attr:`point_count` landmarks the fit uses, in the order of its rows; (U,), int64."""
+        return self._used_points
+
+    def project_landmarks(self, pose: Pose, identity: np.ndarray, expression: np.ndarray) -> np.ndarray:
+        """The forward model: where the landmarks of a face fall in the image.
+
+        The face-mesh network's 468 points, or the paper's 60 with the contour
+        on the silhouette for this pose, as a landmark detector marks them
+        (:attr:`point_count`). Shape (P, 2), pixels, y down.
         """
         shape = self.shape(identity, expression)
+        if self.config.landmarks == "mesh":
+            return pose.project(shape[self.model.mesh_rows])
         return pose.project(shape[self.silhouette_rows(pose, shape)])
 
     def fit(self, points: np.ndarray, accumulate: bool = True) -> FitResult:
-        """Fit one frame's 60 sparse landmarks.
+        """Fit one frame's landmarks.
 
         Parameters
         ----------
-        points : ndarray, shape (60, 2)
-            Image pixels, y down, in the sparse-60 layout; NaN rows are missing.
+        points : ndarray, shape (P, 2) or (P, 3)
+            Image pixels, y down (a third column, the mesh depth, is ignored):
+            the face-mesh network's 468 points (``landmarks="mesh"``) or the
+            sparse-60 layout (:attr:`point_count`); NaN rows are missing.
         accumulate : bool
             Add this frame's identity evidence to the running sum (video); a
             single photo fit leaves it out.
@@ -294,15 +352,17 @@ class MorphableFitter:
             Falsy, with a reason, when too few landmarks are usable.
         """
         points = np.asarray(points, np.float64)
-        if points.shape != (SPARSE_POINT_COUNT, 2):
-            raise ValueError(f"points must have shape ({SPARSE_POINT_COUNT}, 2), got {points.shape}")
+        if points.ndim != 2 or points.shape[0] != self.point_count or points.shape[1] not in (2, 3):
+            raise ValueError(f"points must have shape ({self.point_count}, 2) or ({self.point_count}, 3), "
+                             f"got {points.shape}")
+        points = points[self._used_points, :2]
         valid = np.isfinite(points).all(axis=1)
         if np.count_nonzero(valid) < MIN_LANDMARKS:
             return FitResult(pose=None, reason=f"only {np.count_nonzero(valid)} usable landmarks "
                                                f"(need {MIN_LANDMARKS})")
         model, config = self.model, self.config
         targets = np.where(valid[:, None], points, 0.0)
-        weights = valid.astype(np.float64)
+        weights = np.where(valid, self._point_weights, 0.0)
         try:
             start = self._warm_start(targets, valid) if self._previous is not None else None
             if start is not None:
@@ -312,7 +372,7 @@ class MorphableFitter:
                     identity, expression = self.identity_estimate, self._last_expression
                 else:
                     identity, expression = np.zeros(model.identity_count), np.zeros(model.expression_count)
-                rows = model.sparse_rows.copy()
+                rows = self._fixed_rows.copy()
                 shape = self.shape(identity, expression)
                 # Down-weight wild landmarks before they shape anything: re-weighted pose solves.
                 for _ in range(ROBUST_POSE_ROUNDS):
@@ -323,7 +383,7 @@ class MorphableFitter:
             solve_identity = start is None
             evidence = None
             for _ in range(config.video_iterations if self.frames_accumulated else config.iterations):
-                rows = self.silhouette_rows(pose, shape)
+                rows = self.landmark_rows(pose, shape)
                 if config.identity_method == "paper":
                     pose = estimate_pose(targets, shape[rows], weights)
                     identity, expression = self._paper_step(targets, weights, pose, rows, identity, expression)
@@ -342,9 +402,8 @@ class MorphableFitter:
         if accumulate:
             if config.identity_method == "map" and evidence is not None:
                 # This frame's evidence stands for the frames since the last (nearly the same views).
-                decay, count = self._evidence_decay(), self._frames_since_evidence + 1
-                self._normal = decay * self._normal + count * evidence[0]
-                self._rhs = decay * self._rhs + count * evidence[1]
+                yaw, pitch, _ = pose.euler_degrees()
+                self._evidence.add(*evidence, yaw, pitch, frames=self._frames_since_evidence + 1)
                 self.frames_accumulated += 1
                 self._frames_since_evidence = 0
                 if not solve_identity:
@@ -356,7 +415,7 @@ class MorphableFitter:
         error = image_distances(pose, shape[rows], targets)[valid]
         return FitResult(pose=pose, identity=identity, expression=expression,
                          sparse60=shape[model.sparse_rows], ibug68=shape[model.landmark_rows],
-                         contour_rows=rows, reprojection_px=float(error.sum()) / error.size, weights=weights)
+                         matched_rows=rows, reprojection_px=float(error.sum()) / error.size, weights=weights)
 
     def _identity_evidence(self, residual, weights, pose, rows, identity):
         """This frame's identity normal equations with its pose and expression held: (AᵀWA/σ², AᵀWr/σ²).
@@ -370,10 +429,6 @@ class MorphableFitter:
         design = root_w[:, None] * projected_basis(self._identity_by_axis.take(rows, axis=1), pose)
         normal = design.T @ design
         return normal, design.T @ (root_w * residual) + normal @ identity
-
-    def _evidence_decay(self) -> float:
-        """How much the accumulated evidence fades by this frame: ``forgetting`` per frame since it was added."""
-        return self.config.forgetting ** (self._frames_since_evidence + 1)
 
     def _warm_start(self, targets, valid):
         """Start a video frame from the last one's fit, or None when the face moved too far for that.
@@ -453,10 +508,9 @@ class MorphableFitter:
         free_linear = linear[:free].copy()
         if solve_identity:
             identity_normal = gram[identity_block, identity_block].copy()
-            decay = self._evidence_decay()
-            free_hessian[identity_block, identity_block] += decay * self._normal
+            free_hessian[identity_block, identity_block] += self._evidence.normal
             add_to_diagonal(free_hessian, 1.0, start=POSE_PARAMETERS)
-            free_linear[identity_block] += decay * self._rhs
+            free_linear[identity_block] += self._evidence.rhs
         cross = gram[:free, free:]
         factor = cholesky(free_hessian)
         if config.fit_expression:
@@ -464,7 +518,8 @@ class MorphableFitter:
             whitened_cross = whiten(factor, cross)
             expression_hessian = gram[free:, free:] - whitened_cross.T @ whitened_cross
             add_to_diagonal(expression_hessian, config.expression_prior)
-            expression_linear = linear[free:] - whitened_cross.T @ whiten(factor, free_linear)
+            expression_linear = linear[free:] - whitened_cross.T @ whiten(factor, free_linear) \
+                - self._expression_sparsity
             expression = solve_box_qp(expression_hessian, expression_linear, self._expression_lower,
                                       self._expression_upper, start=expression)
         free_linear -= cross @ expression
@@ -498,7 +553,7 @@ class MorphableFitter:
         """Bounded ridge least squares for β ∈ [0, 1] alone (the paper mode's step)."""
         hessian = inverse_variance * design.T @ design
         add_to_diagonal(hessian, self.config.expression_prior)
-        return solve_box_qp(hessian, inverse_variance * design.T @ residual,
+        return solve_box_qp(hessian, inverse_variance * design.T @ residual - self._expression_sparsity,
                             self._expression_lower, self._expression_upper, start=start)
 
     def _solve_identity_paper(self, identity_design, residual, root_w, pose, rows) -> np.ndarray:
@@ -524,4 +579,4 @@ class MorphableFitter:
         scale = max(MAD_TO_SIGMA * median(error[valid]), ROBUST_SCALE_FLOOR_PX)
         threshold = self.config.robust_threshold * scale
         weights = np.minimum(1.0, threshold / np.maximum(error, 1e-12))
-        return np.where(valid, weights, 0.0)
+        return np.where(valid, weights * self._point_weights, 0.0)
