@@ -2,14 +2,16 @@
 
 (a) Random ICT faces — identity ~ N(0, 1) on all 100 modes, three random
     blendshapes at weights U(0, 0.7), yaw U(±40°), pitch U(±20°), roll U(±10°),
-    20 px/cm (a face about 300 px wide) — projected with the silhouette
-    contour, plus 0, 1 or 2 px Gaussian landmark noise, then fitted. Errors
+    20 px/cm (a face about 300 px wide) — projected as each layout's
+    landmarks (the face-mesh network's 468 surface points; the paper's 60
+    with the silhouette contour), plus 0, 1 or 2 px Gaussian landmark noise,
+    then fitted. Errors
     after a similarity alignment of the dense face region (the camera's scale
     and the model's size are not separable from one view):
     dense face-region vertex error (mm) of the ICT reconstruction ("model")
     and of the GFM warped onto the fitted sparse face ("tps"), sparse-60
-    error (mm), rotation error (degrees), for the MAP fit and the paper's
-    eq. 6.
+    error (mm), rotation error (degrees), for the MAP fit (468 points and
+    60) and the paper's eq. 6 (60).
 (b) TPS: per-frame dense warp cached (one product) against a naive re-solve
     (build and solve the system, build the evaluation matrix) and against
     scipy's RBFInterpolator (linear kernel, degree 1: the same spline), as
@@ -66,20 +68,23 @@ def time_ms(function, repeats: int) -> float:
 
 
 def fit_accuracy(face_model, sparse_model, builder, region, cases: int) -> dict:
+    """Each method fitted to its own layout's landmarks of the same faces, with noise of the same seed:
+    ``map`` the default (the face-mesh network's 468 points), ``map_sparse60`` and ``paper`` the 60."""
     fitters = {"map": MorphableFitter(sparse_model),
-               "paper": MorphableFitter(sparse_model, FitConfig(identity_method="paper"))}
+               "map_sparse60": MorphableFitter(sparse_model, FitConfig(landmarks="sparse60")),
+               "paper": MorphableFitter(sparse_model, FitConfig(landmarks="sparse60", identity_method="paper"))}
     results = {}
     for noise in NOISE_PX:
         rng = np.random.default_rng(7)
         rows = {method: {"model_mm": [], "tps_mm": [], "sparse_mm": [], "rotation_deg": [], "reprojection_px": []}
                 for method in fitters}
-        for _ in range(cases):
+        for case in range(cases):
             identity, expression, pose = random_case(rng, sparse_model)
             truth = builder.from_model(identity, expression)[region]
             truth_sparse = fitters["map"].shape(identity, expression, sparse_model.sparse_rows)
-            landmarks = fitters["map"].project_landmarks(pose, identity, expression)
-            landmarks = landmarks + rng.normal(0.0, noise, landmarks.shape)
             for method, fitter in fitters.items():
+                landmarks = fitter.project_landmarks(pose, identity, expression)
+                landmarks = landmarks + np.random.default_rng(case).normal(0.0, noise, landmarks.shape)
                 fit = fitter.fit(landmarks, accumulate=False)
                 row = rows[method]
                 row["model_mm"].append(aligned_error_mm(builder.from_model(fit.identity, fit.expression)[region], truth))
@@ -93,15 +98,17 @@ def fit_accuracy(face_model, sparse_model, builder, region, cases: int) -> dict:
 
 
 def sigma_sweep(sparse_model, builder, region, cases: int) -> dict:
-    """The MAP fit's dense error at 1 px for a few landmark σ (the default is a compromise)."""
+    """The MAP fit's dense error at 1 px for a few face-mesh point σ (the default is a compromise: real
+    points err together, which independent synthetic noise does not show)."""
     sweep = {}
-    for sigma in (0.1, 0.15, 0.2, 0.3):
-        fitter = MorphableFitter(sparse_model, FitConfig(landmark_sigma_cm=sigma))
+    for sigma in (0.2, 0.3, 0.4, 0.6):
+        fitter = MorphableFitter(sparse_model, FitConfig(mesh_sigma_cm=sigma))
         rng = np.random.default_rng(7)
         errors = []
         for _ in range(cases):
             identity, expression, pose = random_case(rng, sparse_model)
-            landmarks = fitter.project_landmarks(pose, identity, expression) + rng.normal(0.0, 1.0, (60, 2))
+            landmarks = fitter.project_landmarks(pose, identity, expression)
+            landmarks = landmarks + rng.normal(0.0, 1.0, landmarks.shape)
             fit = fitter.fit(landmarks, accumulate=False)
             errors.append(aligned_error_mm(builder.from_model(fit.identity, fit.expression)[region],
                                            builder.from_model(identity, expression)[region]))
@@ -137,11 +144,13 @@ def stage_times(sparse_model, builder) -> dict:
     rng = np.random.default_rng(11)
     identity, expression, pose = random_case(rng, sparse_model)
     fitter = MorphableFitter(sparse_model)
-    landmarks = fitter.project_landmarks(pose, identity, expression) + rng.normal(0.0, 1.0, (60, 2))
+    landmarks = fitter.project_landmarks(pose, identity, expression)
+    landmarks = landmarks + rng.normal(0.0, 1.0, landmarks.shape)
     fit = fitter.fit(landmarks, accumulate=False)
     shape = fitter.shape(fit.identity, fit.expression)
-    rows = fitter.silhouette_rows(fit.pose, shape)
-    weights = np.ones(60)
+    rows = fitter.landmark_rows(fit.pose, shape)
+    used = landmarks[fitter.used_points]
+    weights = np.ones(rows.size)
 
     def video_frame():
         # Consecutive frames of one person: identity evidence accumulates, β seeds the QP.
@@ -150,9 +159,9 @@ def stage_times(sparse_model, builder) -> dict:
     timings = {
         "photo_fit_ms": time_ms(lambda: MorphableFitter(sparse_model).fit(landmarks, accumulate=False), 30),
         "video_fit_ms": time_ms(video_frame, 100),
-        "pose_ms": time_ms(lambda: estimate_pose(landmarks, shape[rows], weights), 300),
-        "silhouette_ms": time_ms(lambda: fitter.silhouette_rows(fit.pose, shape), 300),
-        "gauss_newton_step_ms": time_ms(lambda: fitter._gauss_newton_step(landmarks, weights, fit.pose, rows, shape[rows],
+        "pose_ms": time_ms(lambda: estimate_pose(used, shape[rows], weights), 300),
+        "landmark_rows_ms": time_ms(lambda: fitter.landmark_rows(fit.pose, shape), 300),
+        "gauss_newton_step_ms": time_ms(lambda: fitter._gauss_newton_step(used, weights, fit.pose, rows, shape[rows],
                                                                           fit.identity, fit.expression), 100),
         # A new identity each call (as while it settles) and the same one (the cached neutral + B α).
         "dense_model_ms": time_ms(lambda: builder.from_model(fit.identity + rng.normal(0, 0.1, fit.identity.shape),
@@ -187,12 +196,12 @@ def main() -> int:
         report["stages"]["video_fit_plus_frame_tps_ms"] = (report["stages"]["video_fit_ms"]
                                                            + report["frame_tps"]["cached_ms"])
     print(f"(a) synthetic fit, {args.cases} faces per noise level, errors after similarity alignment")
-    print(f"{'noise':>6} {'method':>6} {'model mm':>9} {'tps mm':>7} {'sparse mm':>9} {'rot deg':>8} {'reproj px':>9}")
+    print(f"{'noise':>6} {'method':>12} {'model mm':>9} {'tps mm':>7} {'sparse mm':>9} {'rot deg':>8} {'reproj px':>9}")
     for noise, methods in report["accuracy"].items():
         for method, row in methods.items():
-            print(f"{noise:>6} {method:>6} {row['model_mm']:9.2f} {row['tps_mm']:7.2f} {row['sparse_mm']:9.2f} "
+            print(f"{noise:>6} {method:>12} {row['model_mm']:9.2f} {row['tps_mm']:7.2f} {row['sparse_mm']:9.2f} "
                   f"{row['rotation_deg']:8.2f} {row['reprojection_px']:9.2f}")
-    print("MAP dense error at 1 px by landmark sigma (cm):", {k: round(v, 3) for k, v in
+    print("MAP dense error at 1 px by face-mesh point sigma (cm):", {k: round(v, 3) for k, v in
                                                               report["map_sigma_sweep_1px_model_mm"].items()})
     for label, tps in (("every", report["tps"]), ("the drawn", report["frame_tps"])):
         print(f"(b) TPS over {label} {tps['vertices']} vertices: cached {tps['cached_ms']:.3f} ms, "

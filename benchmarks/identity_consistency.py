@@ -15,7 +15,8 @@ accumulated afresh in each, and over the whole clip. It reports:
 * per clip, the largest expression weight of each frame (median and p90):
   a talking face moves its mouth; phantom weights on a still face show here too.
 
-    python -m benchmarks.identity_consistency [CLIP ...] [--frames N]
+    python -m benchmarks.identity_consistency [CLIP ...] [--frames N] [--landmarks mesh|sparse60]
+        [--expression-sparsity X] [--mesh-sigma CM] [--frames-per-view N] [--view-bin DEG]
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.common import shared_dir, write_json
-from stream_cari.config import FitConfig, TrackingConfig
+from stream_cari.config import FIT_LANDMARKS, FitConfig, TrackingConfig
 from stream_cari.io.sources import open_source
 from stream_cari.pipeline import FitStage, LandmarkStage
 
@@ -79,9 +80,20 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("clips", nargs="*", type=Path)
     parser.add_argument("--frames", type=int, default=180, help="frames of each clip (default 180)")
+    parser.add_argument("--landmarks", choices=FIT_LANDMARKS, default=FitConfig().landmarks)
+    parser.add_argument("--expression-sparsity", type=float, default=FitConfig().expression_sparsity)
+    parser.add_argument("--mesh-sigma", type=float, default=FitConfig().mesh_sigma_cm)
+    parser.add_argument("--frames-per-view", type=float, default=FitConfig().frames_per_view)
+    parser.add_argument("--view-bin", type=float, default=FitConfig().view_bin_deg, help="degrees")
     args = parser.parse_args(argv)
     clips = args.clips or sorted((shared_dir() / "recordings").glob("*.mp4"))
-    result = consistency(clips, args.frames)
+    if not clips:
+        parser.error(f"no clips given and none under {shared_dir() / 'recordings'}")
+    config = FitConfig(landmarks=args.landmarks, expression_sparsity=args.expression_sparsity,
+                       mesh_sigma_cm=args.mesh_sigma, frames_per_view=args.frames_per_view,
+                       view_bin_deg=args.view_bin)
+    settings = ("landmarks", "expression_sparsity", "mesh_sigma_cm", "frames_per_view", "view_bin_deg")
+    result = {"config": {name: getattr(config, name) for name in settings}, **consistency(clips, args.frames, config)}
     write_json("identity_consistency.json", result)
     print(json.dumps(result, indent=1))
 
