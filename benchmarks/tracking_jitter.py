@@ -7,6 +7,9 @@ the portrait by A_t⁻¹; in frame t the truth is then A_t applied to them.
 * jitter: RMS distance of each landmark from its mean over the still hold
   (after the first frames, where the filter settles), in % of the outer-eye
   distance;
+* settle drift: over those first frames of the hold, the largest mean
+  distance of the landmarks from that mean (where they settle), in % of the
+  outer-eye distance: a still face must not swim while the tracker settles;
 * tracking error: mean distance from the truth over the moving part, in % of
   the outer-eye distance and in pixels — this is where smoothing lag would show.
 
@@ -58,10 +61,14 @@ def measure(tracks: np.ndarray, reference_portrait: np.ndarray, motion: dict) ->
     still = tracks[still_start + SETTLE_FRAMES:still_stop]
     deviation = np.linalg.norm(still - still.mean(axis=0), axis=2)
     jitter = float(np.sqrt(np.mean(deviation ** 2)) / eye[still_start] * 100)
+    # While the tracker settles: each of the hold's first frames against where the points settle.
+    settling = tracks[still_start:still_start + SETTLE_FRAMES]
+    drift = np.linalg.norm(settling - still.mean(axis=0), axis=2).mean(axis=1) / eye[still_start] * 100
     error_px = np.linalg.norm(tracks - truth, axis=2)
     moving = slice(still_stop, len(tracks))
     return {
         "jitter_pct_eye": jitter,
+        "settle_drift_pct_eye": float(np.nanmax(drift)),
         "tracking_error_pct_eye": float(np.nanmean(error_px[moving] / eye[moving, None]) * 100),
         "tracking_error_px": float(np.nanmean(error_px[moving])),
         "tracking_error_p95_px": float(np.nanpercentile(error_px[moving], 95)),
@@ -85,7 +92,8 @@ def main(argv: list[str]) -> int:
         "smoothed": LandmarkStage(TrackingConfig(), tracker),
     }
     report = {}
-    print(f"{'clip':<16} {'mode':<9} {'jitter %eye':>11} {'track %eye':>11} {'track px':>9} {'p95 px':>7} {'lost':>5}")
+    print(f"{'clip':<16} {'mode':<9} {'jitter %eye':>11} {'settle %eye':>11} {'track %eye':>11} {'track px':>9} "
+          f"{'p95 px':>7} {'lost':>5}")
     for clip in clips:
         motion = load_motion(clip)
         tracks = {label: track_clip(clip, stage) for label, stage in stages.items()}
@@ -94,7 +102,8 @@ def main(argv: list[str]) -> int:
         for label, points in tracks.items():
             row = measure(points, reference, motion)
             report[clip.name][label] = row
-            print(f"{clip.stem:<16} {label:<9} {row['jitter_pct_eye']:11.3f} {row['tracking_error_pct_eye']:11.2f} "
+            print(f"{clip.stem:<16} {label:<9} {row['jitter_pct_eye']:11.3f} {row['settle_drift_pct_eye']:11.3f} "
+                  f"{row['tracking_error_pct_eye']:11.2f} "
                   f"{row['tracking_error_px']:9.2f} {row['tracking_error_p95_px']:7.2f} {row['frames_without_face']:5d}")
     print(f"\nwrote {write_json('tracking_jitter.json', report)}")
     return 0

@@ -15,6 +15,8 @@ from stream_cari.pipeline import LandmarkStage
 MAX_MEAN_ERROR_PX = 3.0
 MAX_P95_ERROR_PX = 6.0
 MAX_SMOOTHED_JITTER_PCT = 0.3
+#: Every frame of a fresh track within this of where the still face's points settle (% of the eye distance).
+MAX_SETTLE_DRIFT_PCT = 0.5
 
 
 @pytest.mark.parametrize("clip", ["astronaut", "grace_hopper"])
@@ -29,7 +31,24 @@ def test_landmarks_follow_the_known_motion(tracker, clip):
     assert smooth_figures["tracking_error_px"] < MAX_MEAN_ERROR_PX
     assert smooth_figures["tracking_error_p95_px"] < MAX_P95_ERROR_PX
     assert smooth_figures["jitter_pct_eye"] < MAX_SMOOTHED_JITTER_PCT
-    assert smooth_figures["jitter_pct_eye"] < 0.5 * raw_figures["jitter_pct_eye"]
+    assert raw_figures["settle_drift_pct_eye"] < MAX_SETTLE_DRIFT_PCT
+    assert smooth_figures["settle_drift_pct_eye"] < MAX_SETTLE_DRIFT_PCT
+
+
+def test_a_still_face_keeps_its_crop_and_a_moved_one_is_followed(tracker, astronaut_clip):
+    from stream_cari.io.sources import open_source
+
+    with open_source(astronaut_clip) as source:
+        image = next(iter(source)).image
+    tracker.reset()
+    meshes = [tracker.track(image).face.mesh468 for _ in range(4)]
+    # The same picture, the same held crop: the same points, frame after frame (no wandering).
+    for mesh in meshes[1:]:
+        np.testing.assert_array_equal(mesh, meshes[0])
+    shifted = np.roll(image, (0, 12), axis=(0, 1))
+    moved = [tracker.track(shifted).face.mesh468 for _ in range(3)]
+    offset = np.median(moved[-1][:, 0] - meshes[0][:, 0])
+    assert offset == pytest.approx(12.0, abs=1.0)
 
 
 def test_sidecar_matches_its_clip():

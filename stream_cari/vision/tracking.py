@@ -3,8 +3,17 @@
 As in MediaPipe's face-mesh graph, the detector runs only when there is no
 track; afterwards each frame's crop comes from the previous frame's landmarks,
 and the track is dropped when the network's face-presence score falls below
-the threshold. Stills run the network twice: once on the detector's crop, once
-on the crop the first landmarks give, which is upright and tight.
+the threshold.
+
+The network's points depend a little on where its crop lies, and the crop on
+the last points: fed back frame after frame, a still face's points wander
+with its crop (0.5 % of the eye distance a frame on the embedded clips). So
+the crop is held while the face stays inside it, moving only when the points'
+crop is off it by more than ``ROI_HOLD_SHIFT`` or ``ROI_HOLD_SCALE`` of its
+size or ``ROI_HOLD_ANGLE_DEG`` of roll, and a fresh track refines the
+detector's loose crop until it settles (at most ``ROI_SETTLE_PASSES`` passes),
+so that the first frame's points are where the later ones will be (the first
+frame was 1.2 % off the settled points on the astronaut clip).
 """
 
 from __future__ import annotations
@@ -28,6 +37,13 @@ from stream_cari.vision.landmarks import (
 #: The detector's box is tight around eyes, nose and mouth; MediaPipe enlarges
 #: it by this factor for the landmark crop.
 DETECTION_ROI_SCALE = 1.5
+#: The crop is held until the points' own crop is off it by this share of its size (centre), this
+#: relative size, or this roll.
+ROI_HOLD_SHIFT = 0.01
+ROI_HOLD_SCALE = 0.01
+ROI_HOLD_ANGLE_DEG = 1.0
+#: Network passes a fresh track may take on its first frame while its crop settles.
+ROI_SETTLE_PASSES = 4
 
 
 def roi_from_detection(face: FaceBox) -> FaceRoi:
@@ -44,6 +60,14 @@ def roi_from_mesh(mesh_xy: np.ndarray, scale: float) -> FaceRoi:
     """The next crop from this frame's mesh points (image pixels, shape (468, 2))."""
     angle = eye_line_angle(mesh_xy[MESH_RIGHT_EYE_CORNER], mesh_xy[MESH_LEFT_EYE_CORNER])
     return FaceRoi.around(mesh_xy, angle, scale)
+
+
+def roi_moved(held: FaceRoi, proposed: FaceRoi) -> bool:
+    """Whether the points' crop ``proposed`` is off the ``held`` one by more than the hold allows."""
+    shift = np.hypot(proposed.centre_x - held.centre_x, proposed.centre_y - held.centre_y) / held.size
+    turn = abs((proposed.angle_rad - held.angle_rad + np.pi) % (2.0 * np.pi) - np.pi)
+    return bool(shift > ROI_HOLD_SHIFT or abs(proposed.size / held.size - 1.0) > ROI_HOLD_SCALE
+                or turn > np.radians(ROI_HOLD_ANGLE_DEG))
 
 
 def box_around(points_xy: np.ndarray, score: float) -> FaceBox:
@@ -127,12 +151,18 @@ class FaceTracker:
         if presence < self.tracker_config.presence_threshold:
             self._roi = None
             return FaceResult(None, detected, f"face lost (presence {presence:.2f})")
+        proposed = roi_from_mesh(mesh[:, :2], self.tracker_config.roi_scale)
         if detected:
-            # A detection crop is loose and only roughly upright: one more pass
-            # on the crop the landmarks give, so a fresh track starts accurate.
-            mesh, presence = self.mesh_network.run(
-                image_bgr, roi_from_mesh(mesh[:, :2], self.tracker_config.roi_scale))
-        self._roi = roi_from_mesh(mesh[:, :2], self.tracker_config.roi_scale)
+            # A detection crop is loose and only roughly upright: passes on the crop the landmarks give
+            # until it settles, so a fresh track starts where it will stay.
+            for _ in range(ROI_SETTLE_PASSES):
+                self._roi = proposed
+                mesh, presence = self.mesh_network.run(image_bgr, self._roi)
+                proposed = roi_from_mesh(mesh[:, :2], self.tracker_config.roi_scale)
+                if not roi_moved(self._roi, proposed):
+                    break
+        if roi_moved(self._roi, proposed):
+            self._roi = proposed
         ibug68 = self.layout.ibug68(mesh)
         face = TrackedFace(
             mesh468=mesh,
