@@ -1,14 +1,16 @@
-"""The photo fit's 68 3D landmarks against a 3D scan's, after a similarity alignment.
+"""The fit's 68 3D landmarks against a 3D scan's, after a similarity alignment.
 
-Given a photo of a scanned person and the scan's 68 landmarks (iBUG/Multi-PIE
-order, in 3D), runs the single-photo fit (``stream-cari photo``), aligns its
-``ibug68_3d_cm`` onto the scan's points by the least-squares similarity
-(rotation, translation and scale: one view fixes the face's size only up to
-the camera's distance) and reports the point errors in mm and in % of the
-scan's outer-eye-corner distance — over all 68, the jaw 17 and the inner 51.
-The GFM's mean face, aligned the same way, is the baseline the fit must beat.
+Given a photo or a clip of a scanned person and the scan's 68 landmarks
+(iBUG/Multi-PIE order, in 3D), runs ``stream-cari fit`` on it, aligns its
+``neutral_ibug68_3d_cm`` (identity only: mean plus identity modes) and its
+``ibug68_3d_cm`` (as fitted, with the last frame's expression) onto the scan's
+points by the least-squares similarity (rotation, translation and scale: one
+view fixes the face's size only up to the camera's distance) and reports the
+point errors in mm and in % of the scan's outer-eye-corner distance — over all
+68, the jaw 17 and the inner 51. The GFM's mean face, aligned the same way, is
+the baseline the fit must beat.
 
-    python -m benchmarks.scan_landmarks PHOTO LANDMARKS [--units mm] [--json OUT.json]
+    python -m benchmarks.scan_landmarks INPUT LANDMARKS [--units mm] [--json OUT.json]
 
 LANDMARKS: ``.npy`` (68 × 3), ``.json`` (a 68 × 3 list, or an object holding
 one under ``landmarks``, ``ibug68`` or ``ibug68_3d``), or text with 68 rows of
@@ -17,9 +19,14 @@ x y z (spaces or commas; ``#`` comments and an iBUG ``.pts``-style
 
 Without a scan, ``--rendered`` makes its own test cases: the embedded clips'
 people, fitted and textured by the pipeline, drawn unexaggerated as an avatar,
-with the drawn face's 68 landmark vertices as ground truth. It checks the
-whole chain (photo → landmarks → fit → 3D landmarks, axes and point order);
-being the model's own faces it is easier than a real scan.
+with the drawn face's 68 landmark vertices as ground truth; and each person's
+neutral face (fitted with no expression) drawn turning its head by ±35°, fitted
+as a clip, against its neutral landmark vertices. It checks the whole chain
+(picture → landmarks → fit → 3D landmarks, axes and point order); being the
+model's own faces it is easier than a real scan. Except in the turns: the
+embedded portraits are frontal, so the sides of their heads are the skin
+model's fill, and the network reads those side views worse than a real
+turn's (the single-frame error grows with the yaw).
 """
 
 from __future__ import annotations
@@ -39,7 +46,7 @@ from stream_cari.assets import load_face_model
 from stream_cari.config import RenderConfig
 from stream_cari.errors import InputError
 from stream_cari.io.sources import open_source
-from stream_cari.jobs import run_photo
+from stream_cari.jobs import run_fit
 from stream_cari.model.layouts import IBUG_INNER, IBUG_JAW, IBUG_LEFT_EYE_OUTER, IBUG_RIGHT_EYE_OUTER
 from stream_cari.model.sparse import SparseModel
 from stream_cari.pipeline import Pipeline, PipelineConfig
@@ -49,6 +56,8 @@ LANDMARK_COUNT = 68
 #: Centimetres per unit of a scan's coordinates.
 UNITS_CM = {"mm": 0.1, "cm": 1.0, "m": 100.0}
 JSON_KEYS = ("landmarks", "ibug68", "ibug68_3d", "ibug68_3d_cm")
+#: ``--rendered``: the head turn's amplitude, degrees.
+TURN_DEG = 35.0
 #: ``--rendered``: these frames of each embedded clip become test photos.
 RENDERED_CLIPS = ("astronaut", "grace_hopper")
 RENDERED_FRAMES = (20, 75, 130)
@@ -113,11 +122,19 @@ def mean_face_landmarks() -> np.ndarray:
     return model.mean[model.landmark_rows]
 
 
-def compare_photo(photo: Path, scan_cm: np.ndarray, mean_face_cm: np.ndarray) -> dict:
-    """Fit ``photo`` and score its 3D landmarks and the mean face's against ``scan_cm``."""
-    record = run_photo(photo)
-    return {"photo": str(photo), "fit": landmark_errors(np.array(record["ibug68_3d_cm"]), scan_cm),
-            "mean_face": landmark_errors(mean_face_cm, scan_cm), "reprojection_px": record["reprojection_px"]}
+def compare(picture: Path, scan_cm: np.ndarray, mean_face_cm: np.ndarray, as_fitted: bool = True) -> dict:
+    """Fit ``picture`` (a photo or a clip) and score its 3D landmarks and the mean face's against ``scan_cm``.
+
+    ``as_fitted`` False leaves out the landmarks with the expression (the truth is a neutral face's).
+    """
+    with tempfile.TemporaryDirectory() as folder:
+        record = run_fit(picture, json_path=Path(folder) / "fit.json")
+    row = {"photo": str(picture), "frames_used": record["frames_used"],
+           "fit_identity": landmark_errors(np.array(record["neutral_ibug68_3d_cm"]), scan_cm),
+           "mean_face": landmark_errors(mean_face_cm, scan_cm), "reprojection_px": record["reprojection_px"]}
+    if as_fitted:
+        row["fit"] = landmark_errors(np.array(record["ibug68_3d_cm"]), scan_cm)
+    return row
 
 
 def rendered_cases(folder: Path, clips: tuple[str, ...] = RENDERED_CLIPS,
@@ -152,6 +169,48 @@ def rendered_cases(folder: Path, clips: tuple[str, ...] = RENDERED_CLIPS,
     return cases
 
 
+def rendered_turns(folder: Path, clips: tuple[str, ...] = RENDERED_CLIPS) -> list[tuple[Path, np.ndarray]]:
+    """Each embedded clip's person, fitted with no expression, drawn turning its head: clips and truths.
+
+    The whole clip is fitted first (the identity settles, the texture takes in every view), then that
+    one face is drawn through a turn of ±``TURN_DEG`` (one turntable period), so every frame shows the
+    same face.
+
+    Returns
+    -------
+    list of (Path of an H.264 clip, ndarray of shape (68, 3), float64, model cm: the drawn neutral face's
+    landmark vertices)
+    """
+    from stream_cari.config import FitConfig
+    from stream_cari.io.sinks import open_sink
+    from stream_cari.pipeline import TURNTABLE_HZ
+    from stream_cari.types import Frame
+
+    config = PipelineConfig(fit=replace(FitConfig(), fit_expression=False),
+                            render=replace(RenderConfig(), mode="avatar"),
+                            caricature=replace(CaricatureParams(), strength=0.0))
+    turning = replace(config.render, camera="fixed", turntable_deg=TURN_DEG)
+    cases = []
+    for clip in clips:
+        path = folder / f"{clip}_turn.mp4"
+        with open_source(REPO_ROOT / "recordings" / f"{clip}.mp4") as source, Pipeline(config) as pipeline:
+            for frame in source:
+                pipeline.process(frame)
+                last = frame
+            if not pipeline.last_fit:
+                continue
+            sink = open_sink(path, source.size, source.fps)
+            for index in range(round(source.fps / TURNTABLE_HZ)):
+                drawn_at = Frame(last.image, last.index, last.timestamp_s + index / source.fps)
+                sink.write(pipeline.render_again(drawn_at, turning), index / source.fps)
+            sink.close()
+            cases.append((path, pipeline.last_fit.ibug68.astype(np.float64)))
+    return cases
+
+
+ROW_LABELS = {"fit_identity": "identity", "fit": "as fitted", "mean_face": "mean face"}
+
+
 def print_row(label: str, errors: dict[str, float]) -> None:
     print(f"  {label:<10} all {errors['all68_mm']:6.2f} mm  jaw {errors['jaw17_mm']:6.2f}  "
           f"inner {errors['inner51_mm']:6.2f}  median {errors['median_mm']:6.2f}  max {errors['max_mm']:6.2f}  "
@@ -175,27 +234,34 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.rendered:
             with tempfile.TemporaryDirectory() as folder:
-                rows = [compare_photo(photo, truth, mean_face) for photo, truth in rendered_cases(Path(folder))]
+                rows = [compare(photo, truth, mean_face) for photo, truth in rendered_cases(Path(folder))]
+                turns = [compare(clip, truth, mean_face, as_fitted=False)
+                         for clip, truth in rendered_turns(Path(folder))]
         else:
             scan = read_landmarks_3d(args.landmarks) * UNITS_CM[args.units]
-            rows = [compare_photo(args.photo, scan, mean_face)]
+            rows, turns = [compare(args.photo, scan, mean_face)], []
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if not rows:
         print("error: no face was tracked in the embedded clips' frames to render", file=sys.stderr)
         return 1
-    for row in rows:
-        print(f"{Path(row['photo']).name}: reprojection {row['reprojection_px']:.2f} px")
-        print_row("fit", row["fit"])
-        print_row("mean face", row["mean_face"])
-    summary = {key: {name: float(np.mean([row[key][name] for row in rows])) for name in rows[0][key]}
-               for key in ("fit", "mean_face")}
-    if len(rows) > 1:
-        print(f"mean of {len(rows)} photos:")
-        print_row("fit", summary["fit"])
-        print_row("mean face", summary["mean_face"])
-    report = {"cases": rows, "summary": summary, "rendered": args.rendered}
+    report = {"rendered": args.rendered}
+    for label, cases in (("photos", rows), ("head turns", turns)):
+        if not cases:
+            continue
+        keys = [key for key in ("fit_identity", "fit", "mean_face") if key in cases[0]]
+        for row in cases:
+            print(f"{Path(row['photo']).name}: {row['frames_used']} frames, reprojection {row['reprojection_px']:.2f} px")
+            for key in keys:
+                print_row(ROW_LABELS[key], row[key])
+        summary = {key: {name: float(np.mean([row[key][name] for row in cases])) for name in cases[0][key]}
+                   for key in keys}
+        if len(cases) > 1:
+            print(f"mean of {len(cases)} {label}:")
+            for key in keys:
+                print_row(ROW_LABELS[key], summary[key])
+        report[label.replace(" ", "_")] = {"cases": cases, "summary": summary}
     written = write_json("scan_landmarks_rendered.json" if args.rendered else "scan_landmarks.json", report)
     if args.json is not None:
         args.json.write_text(json.dumps(report, indent=1))

@@ -1,11 +1,12 @@
-"""The scan comparison benchmark's parts: reading a scan's 3D landmarks, the aligned errors, one render."""
+"""The scan comparison benchmark's parts: reading a scan's 3D landmarks, the aligned errors, a render, a head turn."""
 
 import json
 
 import numpy as np
 import pytest
 
-from benchmarks.scan_landmarks import landmark_errors, mean_face_landmarks, read_landmarks_3d, rendered_cases
+from benchmarks.scan_landmarks import (compare, landmark_errors, mean_face_landmarks, read_landmarks_3d, rendered_cases,
+                                      rendered_turns)
 from stream_cari.errors import InputError
 from stream_cari.fitting.camera import rotation_from_euler
 from stream_cari.jobs import run_photo
@@ -76,3 +77,10 @@ def test_the_fit_of_a_render_beats_the_mean_face(tmp_path, face_model_available)
     mean_face = landmark_errors(mean_face_landmarks(), truth)
     assert fit["all68_mm"] < 3.5
     assert fit["all68_mm"] < 0.6 * mean_face["all68_mm"]
+
+
+def test_a_rendered_head_turn_is_fitted_as_a_clip_and_beats_the_mean_face(tmp_path, face_model_available):
+    (clip, truth), = rendered_turns(tmp_path, clips=("astronaut",))
+    row = compare(clip, truth, mean_face_landmarks(), as_fitted=False)
+    assert row["frames_used"] == 120 and "fit" not in row
+    assert row["fit_identity"]["all68_mm"] < 0.6 * row["mean_face"]["all68_mm"]
