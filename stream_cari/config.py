@@ -184,7 +184,9 @@ class FitConfig:
         pitch this many degrees wide (:mod:`stream_cari.fitting.evidence`).
     frames_per_view : float
         The most frames' worth of evidence one view counts for: frames of one
-        view err alike, so a hundred of them must not outweigh the prior.
+        view err alike, so a hundred of them must not outweigh the prior (their
+        evidence is averaged, not added). 1 keeps the shared clips' identities
+        in the prior's range (10.9 σ) and their two halves as close as 2 does.
     identity_interval : int
         Over a video the identity evidence is added (counted for the frames
         since the last time: consecutive views are nearly the same) and the
@@ -213,7 +215,7 @@ class FitConfig:
     identity_limit: float = 4.0
     robust_threshold: float = 2.5
     view_bin_deg: float = 10.0
-    frames_per_view: float = 2.0
+    frames_per_view: float = 1.0
     identity_interval: int = 1
     paper_samples: int = 200
     dense_source: str = "model"

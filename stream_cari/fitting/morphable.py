@@ -46,7 +46,7 @@ wild input gives a bounded, finite fit.
 **Over a video** the identity is one person's, shared by every frame, and the
 expression is each frame's. :class:`MorphableFitter` gathers the identity's
 normal equations by view (:mod:`stream_cari.fitting.evidence`): each view
-counts for a couple of frames however long it is held, so a still stretch
+counts for one frame (its frames averaged) however long it is held, so a still stretch
 does not pile up one view's errors as identity and a head turn adds what the
 new views show. Pose and expression follow the (causally smoothed) landmarks
 of each frame. A video frame starts from the last frame's pose, contour and
