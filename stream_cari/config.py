@@ -229,15 +229,13 @@ class FitConfig:
             raise InputError(f"dense_source must be one of {DENSE_SOURCES}, got {self.dense_source!r}")
         if self.iterations < 1 or self.video_iterations < 1:
             raise InputError(f"fit iterations must be >= 1, got {self.iterations} and {self.video_iterations}")
-        for name in ("landmark_sigma_cm", "mesh_sigma_cm", "identity_limit", "robust_threshold"):
-            if getattr(self, name) <= 0.0:
-                raise InputError(f"fit {name} must be > 0, got {getattr(self, name)}")
-        for name in ("expression_prior", "expression_sparsity"):
-            if getattr(self, name) < 0.0:
-                raise InputError(f"fit {name} must be >= 0, got {getattr(self, name)}")
-        for name in ("view_bin_deg", "frames_per_view"):
+        for name in ("landmark_sigma_cm", "mesh_sigma_cm", "identity_limit", "robust_threshold", "view_bin_deg",
+                     "frames_per_view"):
             if not 0.0 < getattr(self, name) < float("inf"):
                 raise InputError(f"fit {name} must be finite and > 0, got {getattr(self, name)}")
+        for name in ("expression_prior", "expression_sparsity"):
+            if not 0.0 <= getattr(self, name) < float("inf"):
+                raise InputError(f"fit {name} must be finite and >= 0, got {getattr(self, name)}")
         if self.identity_interval < 1:
             raise InputError(f"fit identity_interval must be >= 1, got {self.identity_interval}")
         if self.paper_samples < 1:

@@ -347,3 +347,16 @@ def test_talking_blinking_and_smiling_still_come_through(sparse_model, name, wei
     fitted_motion = (sparse_model.expression[:, sparse_model.mesh_rows].T @ fit.expression).T
     share = float((fitted_motion * true_motion).sum() / (true_motion * true_motion).sum())
     assert share >= 0.6, (share, dict(zip(names, fit.expression.round(2))))
+
+
+@pytest.mark.parametrize("changes, named", [
+    ({"landmarks": "dlib"}, "landmarks"), ({"mesh_sigma_cm": float("nan")}, "mesh_sigma_cm"),
+    ({"mesh_sigma_cm": 0.0}, "mesh_sigma_cm"), ({"expression_sparsity": -1.0}, "expression_sparsity"),
+    ({"expression_sparsity": float("inf")}, "expression_sparsity"), ({"view_bin_deg": 0.0}, "view_bin_deg"),
+    ({"frames_per_view": float("nan")}, "frames_per_view"), ({"landmark_sigma_cm": float("inf")}, "landmark_sigma_cm"),
+])
+def test_fit_config_names_a_bad_value(changes, named):
+    from stream_cari.errors import InputError
+
+    with pytest.raises(InputError, match=named):
+        FitConfig(**changes)
