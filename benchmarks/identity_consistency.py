@@ -17,6 +17,7 @@ accumulated afresh in each, and over the whole clip. It reports:
 
     python -m benchmarks.identity_consistency [CLIP ...] [--frames N] [--landmarks mesh|sparse60]
         [--expression-sparsity X] [--mesh-sigma CM] [--frames-per-view N] [--view-bin DEG]
+        [--max-evidence-frames N]
 """
 
 from __future__ import annotations
@@ -73,6 +74,7 @@ def consistency(clips: list[Path], max_frames: int | None, config: FitConfig = F
             "shared_share": float(np.linalg.norm(mean) / mean_norm) if mean_norm else None,
             "independent_share": 1.0 / np.sqrt(len(wholes)),
             "largest_shared": {f"mode {int(k)}": round(float(mean[k]), 2) for k in largest},
+            "norm": {name: float(np.linalg.norm(fit["whole"])) for name, fit in fits.items()},
             "largest_expression": {name: fit["largest_expression"] for name, fit in fits.items()}}
 
 
@@ -85,14 +87,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--mesh-sigma", type=float, default=FitConfig().mesh_sigma_cm)
     parser.add_argument("--frames-per-view", type=float, default=FitConfig().frames_per_view)
     parser.add_argument("--view-bin", type=float, default=FitConfig().view_bin_deg, help="degrees")
+    parser.add_argument("--max-evidence-frames", type=float, default=FitConfig().max_evidence_frames)
     args = parser.parse_args(argv)
     clips = args.clips or sorted((shared_dir() / "recordings").glob("*.mp4"))
     if not clips:
         parser.error(f"no clips given and none under {shared_dir() / 'recordings'}")
     config = FitConfig(landmarks=args.landmarks, expression_sparsity=args.expression_sparsity,
                        mesh_sigma_cm=args.mesh_sigma, frames_per_view=args.frames_per_view,
-                       view_bin_deg=args.view_bin)
-    settings = ("landmarks", "expression_sparsity", "mesh_sigma_cm", "frames_per_view", "view_bin_deg")
+                       view_bin_deg=args.view_bin, max_evidence_frames=args.max_evidence_frames)
+    settings = ("landmarks", "expression_sparsity", "mesh_sigma_cm", "frames_per_view", "view_bin_deg",
+                "max_evidence_frames")
     result = {"config": {name: getattr(config, name) for name in settings}, **consistency(clips, args.frames, config)}
     write_json("identity_consistency.json", result)
     print(json.dumps(result, indent=1))

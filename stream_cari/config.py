@@ -144,9 +144,9 @@ class FitConfig:
         trait of the person (a long chin) stays identity rather than a jaw
         opened and a mouth closed over it. The eyelids' blendshapes are exempt.
         10 takes a neutral face's largest phantom weight on
-        ``benchmarks/phantom_expression.py`` from 0.34 to 0.18 while the
-        talking clips' jaw follows the lips' gap more closely (correlation
-        0.6–1.0) and blinks still follow the eyelids.
+        ``benchmarks/phantom_expression.py`` (median over three clips) from
+        0.28 to 0.12 while the talking clips' jaw follows the lips' gap more
+        closely (correlation 0.6–1.0) and blinks still follow the eyelids.
     identity_method : {"map", "paper"}
         ``"map"``: the MAP identity under the N(0, 1) prior on ICT's modes (one
         regularised solve). ``"paper"``: eq. 4–6, least squares over 200 sample
@@ -185,8 +185,15 @@ class FitConfig:
     frames_per_view : float
         The most frames' worth of evidence one view counts for: frames of one
         view err alike, so a hundred of them must not outweigh the prior (their
-        evidence is averaged, not added). 1 keeps the shared clips' identities
-        in the prior's range (10.9 σ) and their two halves as close as 2 does.
+        evidence is averaged, not added).
+    max_evidence_frames : float
+        The most frames' worth of evidence all views count for together: the
+        errors of neighbouring views lean the same way as well, and a long
+        clip's many views took the identity out of the prior's range (to 15 σ
+        over hamilton_stage's 13 views). With 4 the shared clips' identities
+        are 6–12 σ (a face drawn from the prior: about 10) and the rendered
+        head turns of ``benchmarks/scan_landmarks.py`` closest (2.46 % of the
+        eye distance, 2.75 uncapped).
     identity_interval : int
         Over a video the identity evidence is added (counted for the frames
         since the last time: consecutive views are nearly the same) and the
@@ -216,6 +223,7 @@ class FitConfig:
     robust_threshold: float = 2.5
     view_bin_deg: float = 10.0
     frames_per_view: float = 1.0
+    max_evidence_frames: float = 4.0
     identity_interval: int = 1
     paper_samples: int = 200
     dense_source: str = "model"
@@ -230,7 +238,7 @@ class FitConfig:
         if self.iterations < 1 or self.video_iterations < 1:
             raise InputError(f"fit iterations must be >= 1, got {self.iterations} and {self.video_iterations}")
         for name in ("landmark_sigma_cm", "mesh_sigma_cm", "identity_limit", "robust_threshold", "view_bin_deg",
-                     "frames_per_view"):
+                     "frames_per_view", "max_evidence_frames"):
             if not 0.0 < getattr(self, name) < float("inf"):
                 raise InputError(f"fit {name} must be finite and > 0, got {getattr(self, name)}")
         for name in ("expression_prior", "expression_sparsity"):

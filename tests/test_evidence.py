@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from stream_cari.fitting.evidence import VIEW_AVERAGING_FRAMES, ViewEvidence
+from stream_cari.fitting.evidence import VIEW_AVERAGING_FRAMES, VIEW_HYSTERESIS_DEG, ViewEvidence
 
 
 def random_evidence(rng, size=4):
@@ -14,7 +14,7 @@ def random_evidence(rng, size=4):
 def test_one_view_counts_for_at_most_frames_per_view_however_long_it_is_held():
     rng = np.random.default_rng(0)
     normal, rhs = random_evidence(rng)
-    evidence = ViewEvidence(4, bin_deg=10.0, frames_per_view=2.0)
+    evidence = ViewEvidence(4, bin_deg=10.0, frames_per_view=2.0, max_frames=100.0)
     for _ in range(500):
         evidence.add(normal, rhs, yaw_deg=1.0, pitch_deg=-2.0)
     np.testing.assert_allclose(evidence.normal, 2.0 * normal, rtol=1e-9)
@@ -24,7 +24,7 @@ def test_one_view_counts_for_at_most_frames_per_view_however_long_it_is_held():
 
 def test_new_views_add_and_the_totals_are_the_capped_means():
     rng = np.random.default_rng(1)
-    evidence = ViewEvidence(4, bin_deg=10.0, frames_per_view=3.0)
+    evidence = ViewEvidence(4, bin_deg=10.0, frames_per_view=3.0, max_frames=100.0)
     added = {}
     for frame in range(200):
         yaw = [-30.0, -12.0, 0.0, 11.0, 31.0][frame % 5]
@@ -50,7 +50,7 @@ def test_new_views_add_and_the_totals_are_the_capped_means():
 
 def test_a_held_view_follows_what_it_shows_now():
     rng = np.random.default_rng(2)
-    evidence = ViewEvidence(4, bin_deg=10.0, frames_per_view=1.0)
+    evidence = ViewEvidence(4, bin_deg=10.0, frames_per_view=1.0, max_frames=100.0)
     first, later = random_evidence(rng), random_evidence(rng)
     for _ in range(100):
         evidence.add(*first, 0.0, 0.0)
@@ -62,17 +62,43 @@ def test_a_held_view_follows_what_it_shows_now():
 
 def test_reset_forgets_every_view():
     rng = np.random.default_rng(3)
-    evidence = ViewEvidence(4, bin_deg=10.0, frames_per_view=2.0)
+    evidence = ViewEvidence(4, bin_deg=10.0, frames_per_view=2.0, max_frames=100.0)
     evidence.add(*random_evidence(rng), 20.0, 5.0)
     evidence.reset()
     assert evidence.views == 0 and evidence.frames == 0
     assert not evidence.normal.any() and not evidence.rhs.any()
 
 
-@pytest.mark.parametrize("bin_deg", [10.0, 4.0])
+@pytest.mark.parametrize("bin_deg", [10.0, 6.0])
 def test_views_are_bins_of_yaw_and_pitch(bin_deg):
     rng = np.random.default_rng(4)
-    evidence = ViewEvidence(4, bin_deg=bin_deg, frames_per_view=1.0)
-    for yaw, pitch in [(0.0, 0.0), (0.4 * bin_deg, 0.0), (0.0, 0.4 * bin_deg), (bin_deg, 0.0), (0.0, -bin_deg)]:
+    evidence = ViewEvidence(4, bin_deg=bin_deg, frames_per_view=1.0, max_frames=100.0)
+    for yaw, pitch in [(0.0, 0.0), (0.4 * bin_deg, 0.0), (0.0, 0.4 * bin_deg), (2 * bin_deg, 0.0), (0.0, -2 * bin_deg)]:
         evidence.add(*random_evidence(rng), yaw, pitch)
     assert evidence.views == 3
+
+
+def test_a_pose_wavering_on_a_bins_edge_stays_one_view():
+    rng = np.random.default_rng(5)
+    evidence = ViewEvidence(4, bin_deg=10.0, frames_per_view=1.0, max_frames=100.0)
+    # The bins' edge between yaw 0 and 10 is at 5: a head held there, its fitted yaw wavering across it.
+    evidence.add(*random_evidence(rng), 4.9, 0.0)
+    for yaw in np.clip(rng.normal(5.0, 0.5, 200), 5.0 - VIEW_HYSTERESIS_DEG, 5.0 + VIEW_HYSTERESIS_DEG):
+        evidence.add(*random_evidence(rng), float(yaw), 0.0)
+    assert evidence.views == 1 and evidence.weight == 1.0
+    # Past the edge by more than the hysteresis it is a new view.
+    evidence.add(*random_evidence(rng), 5.0 + VIEW_HYSTERESIS_DEG + 0.1, 0.0)
+    assert evidence.views == 2
+
+
+def test_all_views_together_count_for_at_most_max_frames():
+    rng = np.random.default_rng(6)
+    capped = ViewEvidence(4, bin_deg=10.0, frames_per_view=1.0, max_frames=3.0)
+    free = ViewEvidence(4, bin_deg=10.0, frames_per_view=1.0, max_frames=1e9)
+    for yaw in range(-40, 41, 10):
+        normal, rhs = random_evidence(rng)
+        capped.add(normal, rhs, float(yaw), 0.0)
+        free.add(normal, rhs, float(yaw), 0.0)
+    assert free.views == capped.views == 9 and capped.weight == 3.0
+    np.testing.assert_allclose(capped.normal, free.normal * 3.0 / 9.0, rtol=1e-12)
+    np.testing.assert_allclose(capped.rhs, free.rhs * 3.0 / 9.0, rtol=1e-12)

@@ -46,9 +46,9 @@ wild input gives a bounded, finite fit.
 **Over a video** the identity is one person's, shared by every frame, and the
 expression is each frame's. :class:`MorphableFitter` gathers the identity's
 normal equations by view (:mod:`stream_cari.fitting.evidence`): each view
-counts for one frame (its frames averaged) however long it is held, so a still stretch
-does not pile up one view's errors as identity and a head turn adds what the
-new views show. Pose and expression follow the (causally smoothed) landmarks
+counts for one frame (its frames averaged) however long it is held, and all
+views together for a few, so a still stretch does not pile up one view's
+errors as identity and a head turn adds what the new views show. Pose and expression follow the (causally smoothed) landmarks
 of each frame. A video frame starts from the last frame's pose, contour and
 shape (one closed-form scale and offset) unless the head moved too far for
 that; the re-weighted linear pose solves are for the first frame, a photo, or
@@ -232,7 +232,8 @@ class MorphableFitter:
             self._fixed_rows = model.sparse_rows
             self._point_weights = np.ones(SPARSE_POINT_COUNT)
         self._neutral_cache: tuple[np.ndarray, np.ndarray] | None = None
-        self._evidence = ViewEvidence(identity_count, config.view_bin_deg, config.frames_per_view)
+        self._evidence = ViewEvidence(identity_count, config.view_bin_deg, config.frames_per_view,
+                                      config.max_evidence_frames)
         self.reset()
         if config.identity_method == "paper":
             # The paper's sample faces as coefficient vectors: S_i = mean + B c_i.
@@ -252,7 +253,7 @@ class MorphableFitter:
     @property
     def identity_estimate(self) -> np.ndarray:
         """The identity the accumulated evidence alone gives; shape (100,)."""
-        posterior = self._evidence.normal.copy()
+        posterior = self._evidence.normal
         add_to_diagonal(posterior, 1.0)
         estimate = cholesky_solve(cholesky(posterior), self._evidence.rhs)
         return clip(estimate, -self.config.identity_limit, self.config.identity_limit)
