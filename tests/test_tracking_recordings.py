@@ -51,6 +51,45 @@ def test_a_still_face_keeps_its_crop_and_a_moved_one_is_followed(tracker, astron
     assert offset == pytest.approx(12.0, abs=1.0)
 
 
+def first_picture(clip):
+    from stream_cari.io.sources import open_source
+
+    with open_source(clip) as source:
+        return next(iter(source)).image
+
+
+def test_a_noisy_still_picture_does_not_make_the_points_wander(tracker, astronaut_clip):
+    # Sensor noise changes every frame: without the held crop the points' wander grew with time, to
+    # 0.3 % RMS over these 120 frames (0.1 % with it).
+    image = first_picture(astronaut_clip).astype(np.float64)
+    rng = np.random.default_rng(0)
+    tracker.reset()
+    meshes = np.array([tracker.track(np.clip(image + rng.normal(0, 2, image.shape), 0, 255).astype(np.uint8))
+                       .face.mesh468[:, :2] for _ in range(120)])[10:]
+    eye = np.linalg.norm(meshes[0, 33] - meshes[0, 263])
+    jitter = np.sqrt(np.mean(np.sum((meshes - meshes.mean(axis=0)) ** 2, axis=2))) / eye * 100
+    assert jitter < 0.2
+
+
+def test_a_slow_drift_moves_the_points_smoothly(tracker, astronaut_clip):
+    # A fifth of a pixel a frame: a crop that snapped once the hold was exceeded moved in steps and
+    # the points jumped 1.2 % of the eye distance with each step (0.9 % without the hold).
+    import cv2
+
+    image = first_picture(astronaut_clip)
+    height, width = image.shape[:2]
+    tracker.reset()
+    meshes = []
+    for frame in range(60):
+        shift = np.float32([[1, 0, 0.2 * frame], [0, 1, 0]])
+        drifted = cv2.warpAffine(image, shift, (width, height), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        meshes.append(tracker.track(drifted).face.mesh468[:, :2] - [0.2 * frame, 0.0])
+    meshes = np.array(meshes)
+    eye = np.linalg.norm(meshes[0, 33] - meshes[0, 263])
+    steps = np.median(np.linalg.norm(np.diff(meshes, axis=0), axis=2), axis=1) / eye * 100
+    assert steps.max() < 0.5
+
+
 def test_sidecar_matches_its_clip():
     for sidecar in RECORDINGS.glob("*.motion.json"):
         data = json.loads(sidecar.read_text())

@@ -7,13 +7,16 @@ the threshold.
 
 The network's points depend a little on where its crop lies, and the crop on
 the last points: fed back frame after frame, a still face's points wander
-with its crop (0.5 % of the eye distance a frame on the embedded clips). So
-the crop is held while the face stays inside it, moving only when the points'
+with its crop (0.5 % of the eye distance a frame on the embedded clips, 0.3 %
+RMS on a still picture with sensor noise). So the crop is held while the
+face stays inside it, and dragged along at the hold's edge once the points'
 crop is off it by more than ``ROI_HOLD_SHIFT`` or ``ROI_HOLD_SCALE`` of its
-size or ``ROI_HOLD_ANGLE_DEG`` of roll, and a fresh track refines the
-detector's loose crop until it settles (at most ``ROI_SETTLE_PASSES`` passes),
-so that the first frame's points are where the later ones will be (the first
-frame was 1.2 % off the settled points on the astronaut clip).
+size or ``ROI_HOLD_ANGLE_DEG`` of roll (snapped to the points' crop instead,
+it moved in steps and the points jumped 1.2 % with each). A fresh track
+refines the detector's loose crop until it settles (at most
+``ROI_SETTLE_PASSES`` passes), so that the first frame's points are where the
+later ones will be (the first frame was 1.2 % off the settled points on the
+astronaut clip).
 """
 
 from __future__ import annotations
@@ -38,9 +41,10 @@ from stream_cari.vision.landmarks import (
 #: it by this factor for the landmark crop.
 DETECTION_ROI_SCALE = 1.5
 #: The crop is held until the points' own crop is off it by this share of its size (centre), this
-#: relative size, or this roll.
-ROI_HOLD_SHIFT = 0.01
-ROI_HOLD_SCALE = 0.01
+#: relative size, or this roll. Half a percent: a noisy still picture's points 0.10 % RMS (0.30
+#: without the hold), the embedded clips' moving points 0.95 and 1.55 px off (0.88 and 1.35).
+ROI_HOLD_SHIFT = 0.005
+ROI_HOLD_SCALE = 0.005
 ROI_HOLD_ANGLE_DEG = 1.0
 #: Network passes a fresh track may take on its first frame while its crop settles.
 ROI_SETTLE_PASSES = 4
@@ -68,6 +72,25 @@ def roi_moved(held: FaceRoi, proposed: FaceRoi) -> bool:
     turn = abs((proposed.angle_rad - held.angle_rad + np.pi) % (2.0 * np.pi) - np.pi)
     return bool(shift > ROI_HOLD_SHIFT or abs(proposed.size / held.size - 1.0) > ROI_HOLD_SCALE
                 or turn > np.radians(ROI_HOLD_ANGLE_DEG))
+
+
+def follow_roi(held: FaceRoi, proposed: FaceRoi) -> FaceRoi:
+    """The held crop moved just enough towards ``proposed`` to bring it back to the hold's edge.
+
+    A crop that snapped to each proposal once it was off by the hold moved in steps, and the points
+    jumped with it; one dragged along at the hold's edge moves as smoothly as the face.
+    """
+    centre = np.array([held.centre_x, held.centre_y])
+    shift = np.array([proposed.centre_x, proposed.centre_y]) - centre
+    distance = float(np.hypot(*shift))
+    reach = ROI_HOLD_SHIFT * held.size
+    if distance > reach:
+        centre = centre + shift * (1.0 - reach / distance)
+    ratio = np.clip(proposed.size / held.size, 1.0 - ROI_HOLD_SCALE, 1.0 + ROI_HOLD_SCALE)
+    turn = (proposed.angle_rad - held.angle_rad + np.pi) % (2.0 * np.pi) - np.pi
+    limit = np.radians(ROI_HOLD_ANGLE_DEG)
+    angle = proposed.angle_rad - float(np.clip(turn, -limit, limit))
+    return FaceRoi(float(centre[0]), float(centre[1]), proposed.size / float(ratio), angle)
 
 
 def box_around(points_xy: np.ndarray, score: float) -> FaceBox:
@@ -162,7 +185,7 @@ class FaceTracker:
                 if not roi_moved(self._roi, proposed):
                     break
         if roi_moved(self._roi, proposed):
-            self._roi = proposed
+            self._roi = follow_roi(self._roi, proposed)
         ibug68 = self.layout.ibug68(mesh)
         face = TrackedFace(
             mesh468=mesh,
