@@ -142,7 +142,8 @@ class FitConfig:
         Weight of ``Σ expression`` (a Laplace prior: the weights are ≥ 0) against
         the landmark term, so that a face is explained by few blendshapes and a
         trait of the person (a long chin) stays identity rather than a jaw
-        opened and a mouth closed over it. The eyelids' blendshapes are exempt.
+        opened and a mouth closed over it. The eyes' blendshapes (lids and gaze)
+        are exempt.
         10 takes a neutral face's largest phantom weight on
         ``benchmarks/phantom_expression.py`` (median over three clips) from
         0.28 to 0.12 while the talking clips' jaw follows the lips' gap more

@@ -50,6 +50,30 @@ def test_bad_correspondence_arrays_are_named():
         MeshCorrespondence(good.triangle_vertices, good.barycentric[:10], good.weights, good.distance_cm)
     with pytest.raises(ValueError, match="weights"):
         MeshCorrespondence(good.triangle_vertices, good.barycentric, -good.weights, good.distance_cm)
+    with pytest.raises(ValueError, match="triangle_vertices"):
+        MeshCorrespondence(-good.triangle_vertices, good.barycentric, good.weights, good.distance_cm)
+    with pytest.raises(ValueError, match="at least 8"):
+        MeshCorrespondence(good.triangle_vertices, good.barycentric, 0 * good.weights, good.distance_cm)
+    huge = good.weights.copy()
+    huge[np.flatnonzero(huge)[0]] = 1e6
+    with pytest.raises(ValueError, match="factor"):
+        MeshCorrespondence(good.triangle_vertices, good.barycentric, huge, good.distance_cm)
+    data = good.to_json()
+    data["barycentric"] = (2 * good.barycentric).tolist()
+    with pytest.raises(ValueError, match="sum to 1"):
+        MeshCorrespondence.from_json(data)
+
+
+def test_a_correspondence_naming_vertices_the_model_lacks_is_refused(face_model_available):
+    from dataclasses import replace
+
+    from stream_cari.assets import load_face_model
+    from stream_cari.model.sparse import SparseModel
+
+    model = load_face_model()
+    good = MeshCorrespondence.load()
+    with pytest.raises(ValueError, match="names vertex"):
+        SparseModel.from_face_model(model, replace(good, triangle_vertices=good.triangle_vertices + model.vertex_count))
 
 
 def test_packaged_correspondence_lies_on_the_face_and_keeps_the_eyes_and_lips(face_model_available):

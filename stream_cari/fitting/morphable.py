@@ -35,8 +35,8 @@ because solving them in turn lets the first absorb what belongs to the other
 (a wide mouth read as a smile). The sparsity is the neutral hypothesis: a
 blendshape must pay for itself, so a trait of the person (a long chin, full
 cheeks) stays identity instead of an open jaw with a closed mouth over it or
-a puffed cheek; the eyelids' blendshapes are exempt (a blink is the eye's
-state, not a shape a face could have instead). The pose starts from the
+a puffed cheek; the eyes' blendshapes (lids and gaze) are exempt (a blink is
+the eye's state, not a shape a face could have instead). The pose starts from the
 scaled-orthographic solve of :mod:`stream_cari.fitting.camera`; then each
 Gauss–Newton round solves pose increments, α and β together (alternating pose
 and shape instead zig-zags: scale and face size pull on each other).
@@ -88,7 +88,7 @@ POSE_PARAMETERS = 6
 #: A video frame starts from the last frame's rotation while the landmarks' median distance from it
 #: (after scale and offset) stays below this, in model cm: a turn of about 4° a frame.
 WARM_START_MAX_CM = 0.5
-#: Blendshapes that the expression sparsity leaves alone (by name prefix).
+#: Blendshapes that the expression sparsity leaves alone (by name prefix): the eyelids' and the gaze's.
 EYELID_EXPRESSIONS = ("eyeBlink", "eyeSquint", "eyeWide", "eyeLook")
 #: A vanishing ridge on the pose increments, so the solve stays defined with few landmarks.
 POSE_RIDGE = 1e-9
@@ -214,7 +214,8 @@ class MorphableFitter:
         if len(model.expression_names) != expression_count:
             raise ValueError(f"the model has {expression_count} blendshapes but {len(model.expression_names)} names")
         self._expression_lower, self._expression_upper = np.zeros(expression_count), np.ones(expression_count)
-        # The eyelids' blendshapes are states of the eye, not shapes a face could have instead: no sparsity.
+        # The eyes' blendshapes (lids and gaze) are states of the eye, not shapes a face could have instead:
+        # no sparsity.
         self._expression_sparsity = config.expression_sparsity * np.array(
             [0.0 if name.startswith(EYELID_EXPRESSIONS) else 1.0 for name in model.expression_names])
         # The model rows the landmarks are matched to before any silhouette choice, and each one's weight

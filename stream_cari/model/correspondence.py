@@ -32,6 +32,10 @@ from scipy.spatial import cKDTree
 from stream_cari.model.face_model import FaceModel
 
 MESH_POINT_COUNT = 468
+#: A fit needs this many points at the least (``stream_cari.fitting.morphable.MIN_LANDMARKS``).
+MIN_FITTED_POINTS = 8
+#: Weights further apart than this leave the fit's normal equations ill-conditioned.
+MAX_WEIGHT_RATIO = 1e3
 CORRESPONDENCE_RESOURCE = "ict_from_mesh468.json"
 #: Nearest triangles (by centroid) searched exactly for each point's closest surface point.
 TRIANGLE_CANDIDATES = 48
@@ -69,10 +73,16 @@ class MeshCorrespondence:
                             ("weights", (MESH_POINT_COUNT,)), ("distance_cm", (MESH_POINT_COUNT,))):
             if getattr(self, name).shape != shape:
                 raise ValueError(f"{name} must have shape {shape}, got {getattr(self, name).shape}")
+        if (self.triangle_vertices < 0).any():
+            raise ValueError("triangle_vertices must be vertex ids (>= 0)")
         if (self.barycentric < -1e-9).any() or not np.allclose(self.barycentric.sum(axis=1), 1.0, atol=1e-6):
             raise ValueError("barycentric rows must be non-negative and sum to 1")
         if not np.isfinite(self.weights).all() or (self.weights < 0).any():
             raise ValueError("weights must be finite and non-negative")
+        if np.count_nonzero(self.weights) < MIN_FITTED_POINTS:
+            raise ValueError(f"weights must keep at least {MIN_FITTED_POINTS} points, got {np.count_nonzero(self.weights)}")
+        if self.weights.max() > MAX_WEIGHT_RATIO * self.weights[self.weights > 0].min():
+            raise ValueError(f"weights must lie within a factor {MAX_WEIGHT_RATIO:g} of each other")
 
     def points(self, values: np.ndarray) -> np.ndarray:
         """Per-vertex values at the 468 surface points: (..., V, D) → (..., 468, D), float64.
@@ -91,6 +101,9 @@ class MeshCorrespondence:
     @staticmethod
     def from_json(data: dict) -> "MeshCorrespondence":
         barycentric = np.array(data["barycentric"], np.float64)
+        # Stored to 6 decimals: renormalised, but a row that was not whole stays an error.
+        if not np.allclose(barycentric.sum(axis=1), 1.0, atol=1e-5):
+            raise ValueError("barycentric rows must sum to 1")
         return MeshCorrespondence(np.array(data["triangle_vertices"], np.int64),
                                   barycentric / barycentric.sum(axis=1, keepdims=True),
                                   np.array(data["weights"], np.float64), np.array(data["distance_cm"], np.float64))

@@ -147,8 +147,8 @@ class SparseModel:
     Attributes
     ----------
     vertex_ids : ndarray, shape (R,), int64
-        Kept-vertex ids of the rows; for a face-mesh point, the vertex of its
-        triangle it lies nearest to.
+        Kept-vertex ids of the rows; for a face-mesh point, the corner of its
+        triangle with the largest barycentric weight.
     mean : ndarray, shape (R, 3), float64
         The GFM at those vertices, cm. ``mean[:60]`` is S_a (eq. 7).
     identity : ndarray, shape (100, R, 3), float64
@@ -192,6 +192,9 @@ class SparseModel:
     def from_face_model(model: FaceModel, mesh: MeshCorrespondence | None = None) -> "SparseModel":
         """The SMM of ``model``; ``mesh`` places the face-mesh points (default: the packaged correspondence)."""
         mesh = mesh or MeshCorrespondence.load()
+        if mesh.triangle_vertices.max() >= model.vertex_count:
+            raise ValueError(f"the face-mesh correspondence names vertex {mesh.triangle_vertices.max()}, "
+                             f"but the model has {model.vertex_count}")
         anchors = sparse_vertex_ids(model)
         candidates = contour_candidates(model, anchors)
         landmarks = model.landmark_vertex_ids.astype(np.int64)
