@@ -18,7 +18,7 @@ import numpy as np
 from benchmarks.common import REPO_ROOT, annotated_faces, detection_for, shared_dir
 from stream_cari.model.layouts import IBUG_POINT_COUNT, LandmarkLayout, yaw_cue
 from stream_cari.vision.detect import FaceDetector
-from stream_cari.vision.tracking import FaceTracker
+from stream_cari.vision.tracking import STILL_SETTLE_PASSES, FaceTracker
 
 #: Mesh points combined per iBUG point.
 NEIGHBOUR_COUNT = 10
@@ -87,7 +87,7 @@ def main() -> int:
     meshes, targets, names = [], [], []
     for face in faces:
         box = detection_for(face, detector.detect(face.image, thorough=True))
-        result = tracker.start_from(face.image, box) if box is not None else None
+        result = tracker.start_from(face.image, box, STILL_SETTLE_PASSES) if box is not None else None
         if result:
             meshes.append(result.face.mesh468)
             targets.append(face.points)

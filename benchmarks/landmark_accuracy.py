@@ -18,7 +18,7 @@ import numpy as np
 from benchmarks.common import annotated_faces, detection_for, shared_dir, write_json
 from stream_cari.model.layouts import IBUG_INNER, IBUG_JAW, LandmarkLayout
 from stream_cari.vision.detect import FaceDetector
-from stream_cari.vision.tracking import FaceTracker
+from stream_cari.vision.tracking import STILL_SETTLE_PASSES, FaceTracker
 
 
 def errors(predicted: np.ndarray, truth: np.ndarray, eye_distance: float) -> dict[str, float]:
@@ -38,7 +38,7 @@ def main() -> int:
     rows = []
     for face in faces:
         box = detection_for(face, detector.detect(face.image, thorough=True))
-        result = tracker.start_from(face.image, box) if box is not None else None
+        result = tracker.start_from(face.image, box, STILL_SETTLE_PASSES) if box is not None else None
         row = {"name": face.name, "manual": face.manual, "source": face.source, "found": bool(result)}
         if result:
             for label, layout in layouts.items():

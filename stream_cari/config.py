@@ -49,6 +49,10 @@ class DetectorConfig:
             raise InputError(f"face index must be in 0-{MAX_FACE_INDEX}, got {self.face_index}")
 
 
+#: A fresh track's crop settles within a few passes; more would only cost time.
+MAX_SETTLE_PASSES = 10
+
+
 @dataclass(frozen=True)
 class TrackerConfig:
     """Landmark tracking from frame to frame.
@@ -61,10 +65,17 @@ class TrackerConfig:
     roi_scale : float
         The crop fed to the landmark network is this many times the size of
         the landmarks' bounding box (MediaPipe uses 1.5).
+    settle_passes : int
+        A fresh track refines the detector's crop for up to this many network
+        passes until it settles, so that a still face's first points are
+        where the later frames' will be (4 for video; a still image takes 1,
+        the crop the landmark map was fitted on and the most accurate one on
+        the annotated stills: see :mod:`stream_cari.vision.tracking`).
     """
 
     presence_threshold: float = 0.5
     roi_scale: float = 1.5
+    settle_passes: int = 4
 
     def __post_init__(self) -> None:
         if not 0.0 < self.presence_threshold < 1.0:
@@ -73,6 +84,8 @@ class TrackerConfig:
             )
         if self.roi_scale < 1.0:
             raise InputError(f"roi_scale must be >= 1, got {self.roi_scale}")
+        if not 1 <= self.settle_passes <= MAX_SETTLE_PASSES:
+            raise InputError(f"settle_passes must be in [1, {MAX_SETTLE_PASSES}], got {self.settle_passes}")
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,7 @@ from stream_cari.io.sinks import BackgroundSink, JsonListFile, check_sink_suffix
 from stream_cari.io.sources import input_files, open_source
 from stream_cari.pipeline import STAGES, FitStage, LandmarkStage, Pipeline, PipelineConfig
 from stream_cari.timings import Timings
+from stream_cari.vision.tracking import STILL_SETTLE_PASSES
 from stream_cari.types import Frame, RenderedFrame, TrackedFace
 from stream_cari.warp.caricature import CaricatureParams
 from stream_cari.warp.dense import DenseFaceBuilder
@@ -292,10 +293,12 @@ def _warn_of_a_missing_end(report: JobReport, source, shown: dict[str, float]) -
 
 
 def _for_source(config: TrackingConfig, source) -> TrackingConfig:
-    """``config`` with the thorough detection a still image can afford (every face, small ones too)."""
+    """``config`` with the thorough detection a still image can afford (every face, small ones too) and
+    its single crop refinement (:data:`~stream_cari.vision.tracking.STILL_SETTLE_PASSES`)."""
     if not source.is_still:
         return config
-    return replace(config, detector=replace(config.detector, thorough=True))
+    return replace(config, detector=replace(config.detector, thorough=True),
+                   tracker=replace(config.tracker, settle_passes=STILL_SETTLE_PASSES))
 
 
 def _build(source, make: Callable):

@@ -96,3 +96,21 @@ def test_sidecar_matches_its_clip():
         assert len(data["portrait_to_frame"]) == data["frames"]
         assert np.array(data["portrait_to_frame"]).shape[1:] == (2, 3)
         assert (RECORDINGS / data["clip"]).is_file()
+
+
+def test_a_still_image_keeps_its_single_crop_refinement_and_a_video_settles(tmp_path, astronaut_clip):
+    import cv2
+
+    from stream_cari.config import TrackerConfig, TrackingConfig
+    from stream_cari.errors import InputError
+    from stream_cari.io.sources import open_source
+    from stream_cari.jobs import _for_source
+    from stream_cari.vision.tracking import STILL_SETTLE_PASSES
+
+    picture = tmp_path / "face.png"
+    cv2.imwrite(str(picture), first_picture(astronaut_clip))
+    with open_source(picture) as still, open_source(astronaut_clip) as video:
+        assert _for_source(TrackingConfig(), still).tracker.settle_passes == STILL_SETTLE_PASSES
+        assert _for_source(TrackingConfig(), video).tracker.settle_passes == TrackerConfig().settle_passes
+    with pytest.raises(InputError, match="settle_passes"):
+        TrackerConfig(settle_passes=0)

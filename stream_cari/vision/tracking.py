@@ -14,9 +14,9 @@ crop is off it by more than ``ROI_HOLD_SHIFT`` or ``ROI_HOLD_SCALE`` of its
 size or ``ROI_HOLD_ANGLE_DEG`` of roll (snapped to the points' crop instead,
 it moved in steps and the points jumped 1.2 % with each). A fresh track
 refines the detector's loose crop until it settles (at most
-``ROI_SETTLE_PASSES`` passes), so that the first frame's points are where the
+``TrackerConfig.settle_passes`` passes), so that the first frame's points are where the
 later ones will be (the first frame was 1.2 % off the settled points on the
-astronaut clip).
+astronaut clip); a still keeps the single refinement it had.
 """
 
 from __future__ import annotations
@@ -46,8 +46,11 @@ DETECTION_ROI_SCALE = 1.5
 ROI_HOLD_SHIFT = 0.005
 ROI_HOLD_SCALE = 0.005
 ROI_HOLD_ANGLE_DEG = 1.0
-#: Network passes a fresh track may take on its first frame while its crop settles.
-ROI_SETTLE_PASSES = 4
+#: A still is refined once (``TrackerConfig.settle_passes``), as before tracks settled: the landmark
+#: map was fitted on such crops, and the manually annotated stills come out closer so (inner-51 NME
+#: 9.8 % of the eye distance against 10.7 after settling: the settled crop is the tracked frames'
+#: own, not the most accurate one).
+STILL_SETTLE_PASSES = 1
 
 
 def roi_from_detection(face: FaceBox) -> FaceRoi:
@@ -137,13 +140,13 @@ class FaceTracker:
         self.last_detect_ms = self.last_landmarks_ms = 0.0
         if self._roi is not None:
             return self._follow(image_bgr, detected=False)
-        return self._detect_and_start(image_bgr, self.detector_config.thorough)
+        return self._detect_and_start(image_bgr, self.detector_config.thorough, self.tracker_config.settle_passes)
 
-    def _detect_and_start(self, image_bgr: np.ndarray, thorough: bool) -> FaceResult:
+    def _detect_and_start(self, image_bgr: np.ndarray, thorough: bool, settle_passes: int) -> FaceResult:
         face = self._detect(image_bgr, thorough)
         if face is None:
             return FaceResult(None, True, "no face detected")
-        result = self.start_from(image_bgr, face)
+        result = self.start_from(image_bgr, face, settle_passes)
         if result.face is None:
             # The landmark network saw no face there: the detector passes it over for a while.
             self.detector.reject(face)
@@ -156,20 +159,22 @@ class FaceTracker:
         self.last_detect_ms = (time.perf_counter() - start) * 1e3
         return choose_face(faces, self.detector_config.face_index)
 
-    def start_from(self, image_bgr: np.ndarray, face: FaceBox) -> FaceResult:
-        """Start a new track on a given detection."""
+    def start_from(self, image_bgr: np.ndarray, face: FaceBox, settle_passes: int | None = None) -> FaceResult:
+        """Start a new track on a given detection, its crop refined for up to ``settle_passes`` passes
+        (default ``TrackerConfig.settle_passes``; ``STILL_SETTLE_PASSES`` for a still)."""
+        settle_passes = self.tracker_config.settle_passes if settle_passes is None else settle_passes
         self._track_id += 1
         self._roi = roi_from_detection(face)
-        return self._follow(image_bgr, detected=True)
+        return self._follow(image_bgr, detected=True, settle_passes=settle_passes)
 
-    def _follow(self, image_bgr: np.ndarray, detected: bool) -> FaceResult:
+    def _follow(self, image_bgr: np.ndarray, detected: bool, settle_passes: int = 0) -> FaceResult:
         start = time.perf_counter()
         try:
-            return self._landmarks(image_bgr, detected)
+            return self._landmarks(image_bgr, detected, settle_passes)
         finally:
             self.last_landmarks_ms = (time.perf_counter() - start) * 1e3
 
-    def _landmarks(self, image_bgr: np.ndarray, detected: bool) -> FaceResult:
+    def _landmarks(self, image_bgr: np.ndarray, detected: bool, settle_passes: int) -> FaceResult:
         mesh, presence = self.mesh_network.run(image_bgr, self._roi)
         if presence < self.tracker_config.presence_threshold:
             self._roi = None
@@ -178,7 +183,7 @@ class FaceTracker:
         if detected:
             # A detection crop is loose and only roughly upright: passes on the crop the landmarks give
             # until it settles, so a fresh track starts where it will stay.
-            for _ in range(ROI_SETTLE_PASSES):
+            for _ in range(settle_passes):
                 self._roi = proposed
                 mesh, presence = self.mesh_network.run(image_bgr, self._roi)
                 proposed = roi_from_mesh(mesh[:, :2], self.tracker_config.roi_scale)
@@ -201,4 +206,4 @@ class FaceTracker:
         """Landmarks in a still image: a thorough detection, then refinement."""
         self.reset()
         self.last_detect_ms = self.last_landmarks_ms = 0.0
-        return self._detect_and_start(image_bgr, thorough=True)
+        return self._detect_and_start(image_bgr, thorough=True, settle_passes=STILL_SETTLE_PASSES)
