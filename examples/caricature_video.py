@@ -1,6 +1,6 @@
 """Render a caricature video offscreen from Python, with the sound kept.
 
-    python examples/caricature_video.py recordings/grace_hopper.mp4 out/hopper.mp4 --strength 1.5
+    python examples/caricature_video.py recordings/grace_hopper.mp4 out/hopper.mp4 --strength 1
 
 The same objects ``stream-cari process`` drives: a source, a Pipeline and a sink.
 """
@@ -22,7 +22,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("input", type=Path)
     parser.add_argument("output", type=Path)
-    parser.add_argument("--strength", type=float, default=1.5)
+    parser.add_argument("--strength", type=float, default=1.0)
     parser.add_argument("--frames", type=int, default=None, help="stop after this many frames")
     args = parser.parse_args()
     config = PipelineConfig(caricature=CaricatureParams.from_style("local", strength=args.strength),

@@ -17,6 +17,7 @@ import sys
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, nullcontext
+from dataclasses import replace
 from pathlib import Path
 
 from stream_cari import __version__, assets
@@ -31,7 +32,7 @@ from stream_cari.limits import (MAX_CAMERA_INDEX, MAX_FACE_INDEX, MAX_FRAME_SIDE
 from stream_cari.live import VirtualCamera, run_live
 from stream_cari.model.sparse import ORGANS
 from stream_cari.pipeline import PipelineConfig
-from stream_cari.warp.caricature import STYLES, THRESHOLD_RULES, CaricatureParams
+from stream_cari.warp.caricature import NORMS, STYLES, THRESHOLD_RULES, CaricatureParams
 
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
@@ -174,7 +175,11 @@ def _add_caricature_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--style", choices=tuple(STYLES), default="balanced",
                        help="exaggerate the global structure, the organs' local shape, or both (default)")
     group.add_argument("--strength", type=_strength, default=defaults.strength, metavar="B",
-                       help=f"how much further from the mean face: 0 = as fitted (default {defaults.strength})")
+                       help=f"how much further from the mean face: 0 = as fitted, 0.5 subtle, 1 plain to see, "
+                            f"2 strong (default {defaults.strength})")
+    group.add_argument("--norm", choices=NORMS, default=defaults.norm,
+                       help="the average face to exaggerate against: the mean of real people's fits (population, "
+                            "default) or the face model's own mean (ict, the paper's)")
     group.add_argument("--local-weight", type=_unit_float, metavar="W",
                        help="blend weight of the local shape in [0, 1] (overrides --style)")
     group.add_argument("--organ", type=_organ_weight, action="append", default=[], metavar="ORGAN=W",
@@ -320,11 +325,9 @@ def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:
     organ_weights = CaricatureParams().organ_weights | dict(args.organ)
     caricature = CaricatureParams.from_style(args.style, strength=args.strength, threshold=args.threshold,
                                              organ_weights=organ_weights,
-                                             identity_only=not args.exaggerate_expression)
+                                             identity_only=not args.exaggerate_expression, norm=args.norm)
     if args.local_weight is not None:
-        caricature = CaricatureParams(strength=caricature.strength, local_weight=args.local_weight,
-                                      threshold=caricature.threshold, organ_weights=organ_weights,
-                                      identity_only=caricature.identity_only)
+        caricature = replace(caricature, local_weight=args.local_weight)
     colour, image = args.background if args.background else (RenderConfig().background_bgr, None)
     render = RenderConfig(mode=args.mode, style="cartoon" if args.cartoon else "textured", background_bgr=colour,
                           background_image=image, camera=args.avatar_camera, turntable_deg=args.turntable)

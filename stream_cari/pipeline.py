@@ -33,6 +33,7 @@ from stream_cari.model.face_model import FaceModel
 from stream_cari.model.geometry import (VertexNormals, facing_camera, live_region, occlusion_region,
                                         overlay_region)
 from stream_cari.model.layouts import IBUG_LEFT_EYE_OUTER, IBUG_RIGHT_EYE_OUTER
+from stream_cari.model.population import PopulationNorm
 from stream_cari.model.sparse import SparseModel, face_region_vertices, sparse_vertex_ids
 from stream_cari.render.renderer import FaceRenderer
 from stream_cari.threads import lower_current_thread_priority
@@ -201,7 +202,9 @@ class CaricatureStage:
 
     The caricature mesh is the fitted dense mesh plus the TPS displacement,
     anchored at the GFM's 60 sparse vertices, that takes its sparse points to
-    S_c (one product with the cached map). With ``identity_only`` the
+    S_c (one product with the cached map). S_a, the face the exaggeration
+    departs from, is the params' norm: the population's mean face
+    (:mod:`stream_cari.model.population`) or ICT's. With ``identity_only`` the
     exaggeration is of the neutral face S_a + B α and the expression's offset
     is added back unchanged. Each frame builds only the builder's rows (what
     is drawn); :meth:`full_caricature` gives every vertex on demand.
@@ -223,6 +226,10 @@ class CaricatureStage:
         rows = sparse_model.sparse_rows
         self.mean_sparse = sparse_model.mean[rows]
         self._identity_sparse = np.ascontiguousarray(sparse_model.identity[:, rows].transpose(1, 2, 0))
+        population = PopulationNorm.load(identity_count=sparse_model.identity_count)
+        #: S_a of eq. 13 under each norm (``CaricatureParams.norm``), (60, 3) cm.
+        self.norm_sparse = {"ict": self.mean_sparse,
+                            "population": self.mean_sparse + self._identity_sparse @ population.identity}
         self._full_builder: DenseFaceBuilder | None = None
         self.last_sparse: np.ndarray | None = None
         self.last_ms: dict[str, float] = {}
@@ -236,18 +243,19 @@ class CaricatureStage:
         fitted, caricature, self.last_sparse, self.last_ms = self._meshes(self.builder, fit)
         return fitted, caricature
 
-    def full_caricature(self, fit: FitResult) -> np.ndarray:
-        """The caricature of ``fit`` at every model vertex; shape (V, 3), float32, model cm."""
+    def full_meshes(self, fit: FitResult) -> tuple[np.ndarray, np.ndarray]:
+        """The fitted and the caricature meshes of ``fit`` at every model vertex; each (V, 3), float32, model cm."""
         if self._full_builder is None:
             self._full_builder = DenseFaceBuilder(self.builder.model)
-        return self._meshes(self._full_builder, fit)[1]
+        fitted, caricature, _, _ = self._meshes(self._full_builder, fit)
+        return fitted, caricature
 
     def _meshes(self, builder: DenseFaceBuilder, fit: FitResult):
         started = time.perf_counter()
         fitted = builder.build(self.dense_source, fit.identity, fit.expression, fit.sparse60)
         built = time.perf_counter()
         person = self.mean_sparse + self._identity_sparse @ fit.identity if self.params.identity_only else fit.sparse60
-        exaggerated = caricature_sparse(self.mean_sparse, person, self.params)
+        exaggerated = caricature_sparse(self.norm_sparse[self.params.norm], person, self.params)
         target = fit.sparse60 + (exaggerated - person)
         exaggerated_at = time.perf_counter()
         # The fitted mesh moved by the exaggeration's own displacement S_c − S_p: at strength 0 the
@@ -626,7 +634,7 @@ class Pipeline:
         """
         if not self.last_fit:
             return None
-        return self.caricature.full_caricature(self.last_fit)
+        return self.caricature.full_meshes(self.last_fit)[1]
 
     def warm_up(self, frame_size: tuple[int, int]) -> None:
         """Do now what the first frame of ``frame_size`` (width, height) would otherwise wait for.

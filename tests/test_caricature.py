@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from stream_cari.model.sparse import ORGANS
-from stream_cari.warp.caricature import CaricatureParams, caricature_sparse, exaggerate_difference
+from stream_cari.model.population import PopulationNorm
+from stream_cari.warp.caricature import STRENGTH_GAIN, CaricatureParams, caricature_sparse, exaggerate_difference
 
 
 def faces(seed=0):
@@ -58,7 +59,7 @@ def test_organ_weight_zero_freezes_that_organ():
 
 
 @pytest.mark.parametrize("kwargs, name", [({"strength": -1.0}, "strength"), ({"local_weight": 1.5}, "local_weight"),
-                                          ({"threshold": "both"}, "threshold"),
+                                          ({"threshold": "both"}, "threshold"), ({"norm": "mine"}, "norm"),
                                           ({"organ_weights": {"ear": 1.0}}, "organ_weights")])
 def test_bad_parameters_name_the_argument(kwargs, name):
     with pytest.raises(ValueError, match=name):
@@ -70,3 +71,48 @@ def test_bad_style_and_shape_are_named():
         CaricatureParams.from_style("cubist")
     with pytest.raises(ValueError, match="person"):
         caricature_sparse(np.zeros((60, 3)), np.zeros((68, 3)), CaricatureParams())
+
+
+def test_strength_one_moves_a_face_by_the_gain_times_its_difference():
+    mean = np.zeros((60, 3))
+    person = np.full((60, 3), 0.5)  # every coordinate past the threshold
+    result = caricature_sparse(mean, person, CaricatureParams.from_style("global", strength=1.0))
+    np.testing.assert_allclose(result, (1.0 + STRENGTH_GAIN) * person)
+    doubled = caricature_sparse(mean, person, CaricatureParams.from_style("global", strength=2.0))
+    np.testing.assert_allclose(doubled - person, 2.0 * (result - person))
+
+
+def test_the_packaged_population_norm_is_a_mean_of_real_people():
+    norm = PopulationNorm.load()
+    assert norm.identity.shape == (100,) and np.isfinite(norm.identity).all()
+    assert norm.people >= 20
+    # A mean of many fitted people sits well inside the prior (a single face drawn from it has norm ≈ 10).
+    assert 1.0 < np.linalg.norm(norm.identity) < 10.0
+
+
+@pytest.mark.parametrize("text, words", [('{"people": 5, "identity": [0.0]}', "100 finite"),
+                                         ('{"people": 5, "identity": [NaN' + ', 0.0' * 99 + ']}', "100 finite"),
+                                         ('{"people": 1, "identity": [0.0' + ', 0.0' * 99 + ']}', "at least 2")])
+def test_a_damaged_population_norm_is_refused_with_a_reason(text, words):
+    with pytest.raises(ValueError, match=words):
+        PopulationNorm.load(text)
+
+
+def test_exaggerating_against_the_shared_mean_gives_each_person_their_own_step():
+    """Faces that share one offset from the reference mean: against that mean every step is alike;
+    against their own mean each step is the person's own deviation."""
+    rng = np.random.default_rng(4)
+    reference = rng.normal(0.0, 5.0, (60, 3))
+    shared_offset = rng.normal(0.0, 0.4, (60, 3))
+    people = [reference + shared_offset + rng.normal(0.0, 0.2, (60, 3)) for _ in range(8)]
+    population = np.mean(people, axis=0)
+    params = CaricatureParams.from_style("global", strength=1.0)
+
+    def mean_pairwise_cosine(steps):
+        flat = [s.ravel() / np.linalg.norm(s) for s in steps]
+        return np.mean([a @ b for i, a in enumerate(flat) for b in flat[i + 1:]])
+
+    against_reference = [caricature_sparse(reference, p, params) - p for p in people]
+    against_population = [caricature_sparse(population, p, params) - p for p in people]
+    assert mean_pairwise_cosine(against_reference) > 0.6
+    assert abs(mean_pairwise_cosine(against_population)) < 0.2

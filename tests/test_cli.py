@@ -171,3 +171,21 @@ def test_a_reader_that_left_ends_the_command_quietly(tmp_path):
         message = stderr.read()
     assert done.returncode == 128 + signal.SIGPIPE
     assert "Traceback" not in message and "Exception ignored" not in message, message
+
+
+@pytest.mark.parametrize("arguments, norm, local_weight", [([], "population", 0.5), (["--norm", "ict"], "ict", 0.5),
+                                                          (["--norm", "ict", "--local-weight", "0.2"], "ict", 0.2)])
+def test_caricature_options_reach_the_configuration(arguments, norm, local_weight):
+    from stream_cari.cli import _pipeline_config, build_parser
+
+    args = build_parser().parse_args(["process", "in.mp4", "-o", "out.mp4", "--strength", "2", *arguments])
+    caricature = _pipeline_config(args).caricature
+    assert (caricature.norm, caricature.local_weight, caricature.strength) == (norm, local_weight, 2.0)
+
+
+def test_an_unknown_norm_is_refused_in_one_line(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["process", "in.mp4", "-o", "out.mp4", "--norm", "mine"])
+    assert exit_info.value.code == 2
+    error = capsys.readouterr().err
+    assert "--norm: invalid choice: 'mine'" in error and len(error.strip().splitlines()) == 1

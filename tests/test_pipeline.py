@@ -2,6 +2,7 @@
 
 import json
 import threading
+from dataclasses import replace
 from pathlib import Path
 
 import av
@@ -12,6 +13,7 @@ from media import fill_the_disk_of_every_video_output, read_back, write_h264
 from stream_cari.cli import main
 from stream_cari.config import RenderConfig
 from stream_cari.io.sources import open_source
+from stream_cari.model.population import PopulationNorm
 from stream_cari.model.sparse import sparse_vertex_ids
 from stream_cari.warp.caricature import CaricatureParams, caricature_sparse
 from stream_cari.warp.dense import DenseFaceBuilder
@@ -38,7 +40,7 @@ def test_caricature_sparse_points_equal_s_c(pipeline, frames):
     rendered = pipeline.process(frames[0])
     assert rendered.has_face
     fit = pipeline.last_fit
-    expected = caricature_sparse(pipeline.caricature.mean_sparse, fit.sparse60, params)
+    expected = caricature_sparse(pipeline.caricature.norm_sparse["population"], fit.sparse60, params)
     ids = sparse_vertex_ids(pipeline.fit.face_model)
     np.testing.assert_allclose(pipeline.last_caricature[ids], expected, atol=1e-4)
     # Frames build the drawn vertices only: those rows of the full mesh, exactly.
@@ -55,10 +57,30 @@ def test_identity_only_keeps_the_expression(pipeline, frames):
     pipeline.process(frames[0])
     fit, stage = pipeline.last_fit, pipeline.caricature
     neutral = stage.mean_sparse + np.tensordot(fit.identity, pipeline.fit.sparse_model.identity[:, :60], axes=1)
-    exaggerated = caricature_sparse(stage.mean_sparse, neutral, stage.params)
+    exaggerated = caricature_sparse(stage.norm_sparse["population"], neutral, stage.params)
     ids = sparse_vertex_ids(pipeline.fit.face_model)
     # S_c of the neutral face plus this frame's expression offset, S_p − S_p(neutral).
     np.testing.assert_allclose(pipeline.last_caricature[ids], exaggerated + fit.sparse60 - neutral, atol=1e-4)
+
+
+@pytest.mark.parametrize("norm", ["population", "ict"])
+def test_a_face_at_the_norm_is_left_as_it_is(pipeline, frames, norm):
+    """Exaggeration departs from the chosen average face: a person who is that face has nothing to exaggerate."""
+    pipeline.reset()
+    pipeline.process(frames[0])
+    stage = pipeline.caricature
+    population = PopulationNorm.load().identity
+    at_norm = replace(pipeline.last_fit, identity=population if norm == "population" else np.zeros(100))
+    stage.params = CaricatureParams(strength=2.0, norm=norm)
+    try:
+        fitted, caricature = stage.full_meshes(at_norm)
+        np.testing.assert_allclose(caricature, fitted, atol=1e-4)
+        other = CaricatureParams(strength=2.0, norm="ict" if norm == "population" else "population")
+        stage.params = other
+        fitted, caricature = stage.full_meshes(at_norm)
+        assert np.abs(caricature - fitted).max() > 0.3, "against the other norm the same face is exaggerated"
+    finally:
+        stage.params = CaricatureParams()
 
 
 def test_strength_zero_reproduces_the_fitted_face(pipeline, frames):

@@ -14,8 +14,10 @@ person's fitted sparse face, both (60, 3) in model cm:
   exaggerated, not its position.
 * **Blend** (eq. 16). S_c = (1 − w) S_g + w S_l.
 
-Here b = 1 + strength, so strength 0 gives S_c = S_p exactly. Per-organ
-weights scale the strength of that organ's points, in both steps.
+Here b = 1 + ``STRENGTH_GAIN`` × strength, so strength 0 gives S_c = S_p
+exactly. Per-organ weights scale the strength of that organ's points, in both
+steps. S_a is the population's mean face by default (Brennan's norm,
+:mod:`stream_cari.model.population`), ICT's mean face as an option.
 
 Pure numpy.
 """
@@ -40,6 +42,16 @@ _ORGAN_STARTS = np.concatenate([[0], np.cumsum(_ORGAN_SIZES)[:-1]])
 _ORGAN_OF_POINT = np.repeat(np.arange(len(ORGANS)), _ORGAN_SIZES)
 #: Presets of the local weight w (eq. 16).
 STYLES = {"global": 0.0, "local": 1.0, "balanced": 0.5}
+#: b − 1 per unit of strength. A fit's identity is a shrunk estimate of the person's: the prior pulls
+#: it towards the mean, and on the shared talking-head clips the fitted difference from the population's
+#: mean face, as dlib sees it projected onto the frame, is about a quarter of the person's own
+#: difference from the mean shape of real faces (``benchmarks/caricature_direction.py``). At b = 2
+#: the face moves by a quarter of that difference, too little to see. Strength 1 moves it by about
+#: three quarters (b = 4), the caricature of a 2D Brennan warp of 1.5–2×.
+STRENGTH_GAIN = 3.0
+#: The average face S_a the exaggeration departs from: the mean of real people's fits (Brennan's
+#: norm, :mod:`stream_cari.model.population`) or ICT's own mean face (the paper's GFM).
+NORMS = ("population", "ict")
 
 
 def default_organ_weights() -> dict[str, float]:
@@ -53,8 +65,9 @@ class CaricatureParams:
     Attributes
     ----------
     strength : float
-        b − 1 of eq. 13–15: 0 leaves the face as fitted, 1 doubles its
-        difference from the mean. In [0, ``MAX_STRENGTH``].
+        b = 1 + ``STRENGTH_GAIN`` × strength in eq. 13–15: 0 leaves the face
+        as fitted, 1 quadruples the fit's difference from the mean (a
+        caricature you see at a glance), 2 is strong. In [0, ``MAX_STRENGTH``].
     local_weight : float
         w of eq. 16 in [0, 1]: 0 global structure only, 1 local shape only.
     threshold : {"symmetric", "positive"}
@@ -66,6 +79,9 @@ class CaricatureParams:
         Exaggerate the neutral face only and add the expression back, so a
         smile stays the person's smile (default); False exaggerates the
         expressive face as fitted.
+    norm : {"population", "ict"}
+        Which average face is S_a: the mean of real people's fits (default),
+        or ICT's mean face, whose difference from real people every fit shares.
     """
 
     strength: float = 1.0
@@ -73,6 +89,7 @@ class CaricatureParams:
     threshold: str = "symmetric"
     organ_weights: dict[str, float] = field(default_factory=default_organ_weights)
     identity_only: bool = True
+    norm: str = "population"
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.strength <= MAX_STRENGTH:
@@ -81,6 +98,8 @@ class CaricatureParams:
             raise ValueError(f"local_weight must be in [0, 1], got {self.local_weight}")
         if self.threshold not in THRESHOLD_RULES:
             raise ValueError(f"threshold must be one of {THRESHOLD_RULES}, got {self.threshold!r}")
+        if self.norm not in NORMS:
+            raise ValueError(f"norm must be one of {NORMS}, got {self.norm!r}")
         unknown = set(self.organ_weights) - set(ORGANS)
         if unknown:
             raise ValueError(f"organ_weights has unknown organs {sorted(unknown)}; known: {sorted(ORGANS)}")
@@ -96,8 +115,8 @@ class CaricatureParams:
         return CaricatureParams(local_weight=STYLES[style], **overrides)
 
     def point_strengths(self) -> np.ndarray:
-        """Strength per sparse point, shape (60,): ``strength × organ weight``."""
-        strengths = np.full(SPARSE_POINT_COUNT, float(self.strength))
+        """b − 1 per sparse point, shape (60,): ``STRENGTH_GAIN × strength × organ weight``."""
+        strengths = np.full(SPARSE_POINT_COUNT, STRENGTH_GAIN * float(self.strength))
         for name, points in ORGANS.items():
             strengths[points] *= self.organ_weights.get(name, 1.0)
         return strengths

@@ -1,0 +1,99 @@
+"""Fit the population norm of :mod:`stream_cari.model.population`: the mean identity of real people.
+
+Every person in the shared data counts once. The clips in
+``../shared/recordings`` are fitted as ``stream-cari fit`` fits them, with the
+identity gathered over the clip. ``hamilton_stage`` is left out: it has
+several small faces and no one person. Each annotated photo in
+``../shared/faces`` is fitted alone. Frames of one 300-VW video are one
+person, so their fits are averaged first. The result is the project's own
+fit of these people, so the shared bias of its fits is in the norm. Rebuild
+it whenever the fit changes.
+
+Writes ``stream_cari/data/population_identity.json``. The file holds no
+picture or point of the data: only the mean coefficients and how many people
+they come from.
+
+    python -m benchmarks.fit_population_mean
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.common import REPO_ROOT, annotated_faces, detection_for, shared_dir
+from stream_cari.jobs import run_fit
+from stream_cari.model.population import POPULATION_RESOURCE
+from stream_cari.pipeline import FitStage
+from stream_cari.vision.detect import FaceDetector
+from stream_cari.vision.tracking import STILL_SETTLE_PASSES, FaceTracker
+
+OUTPUT = REPO_ROOT / "stream_cari" / "data" / POPULATION_RESOURCE
+#: Clips without one person to fit.
+LEFT_OUT_CLIPS = ("hamilton_stage.mp4",)
+#: Frames per clip: enough views for the identity to settle.
+CLIP_FRAMES = 300
+
+
+def person_of(photo_name: str) -> str:
+    """The person a photo shows: 300-VW names its frames ``300vw_<video>_<frame>``; others are one each."""
+    return photo_name.rsplit("_", 1)[0] if photo_name.startswith("300vw_") else photo_name
+
+
+def clip_identities() -> dict[str, np.ndarray]:
+    clips = sorted(p for p in (shared_dir() / "recordings").glob("*.mp4") if p.name not in LEFT_OUT_CLIPS)
+    identities = {}
+    with tempfile.TemporaryDirectory() as scratch:
+        for clip in clips:
+            record = run_fit(clip, json_path=Path(scratch) / f"{clip.stem}.json", max_frames=CLIP_FRAMES)
+            identities[clip.stem] = np.array(record["identity"])
+            print(f"{clip.stem:<24} {record['frames_used']:>4} frames  |identity| "
+                  f"{np.linalg.norm(identities[clip.stem]):.1f}")
+    return identities
+
+
+def photo_identities() -> dict[str, np.ndarray]:
+    detector = FaceDetector()
+    tracker = FaceTracker(detector=detector)
+    fit_stage = FitStage()
+    by_person = defaultdict(list)
+    for face in annotated_faces():
+        box = detection_for(face, detector.detect(face.image, thorough=True))
+        result = tracker.start_from(face.image, box, STILL_SETTLE_PASSES) if box is not None else None
+        fit = fit_stage(result.face, accumulate=False) if result else None
+        if fit:
+            by_person[person_of(face.name)].append(fit.identity)
+        fit_stage.reset()
+    return {person: np.mean(fits, axis=0) for person, fits in by_person.items()}
+
+
+def main() -> int:
+    if not (shared_dir() / "recordings").is_dir() or not annotated_faces():
+        print(f"no shared clips and photos under {shared_dir()}", file=sys.stderr)
+        return 1
+    clips, photos = clip_identities(), photo_identities()
+    people = clips | photos
+    identities = np.stack(list(people.values()))
+    mean = identities.mean(axis=0)
+    norms = np.linalg.norm(identities, axis=1)
+    print(f"{len(people)} people: mean identity norm {norms.mean():.1f} σ, norm of the mean {np.linalg.norm(mean):.1f} σ "
+          f"(share {np.linalg.norm(mean) / norms.mean():.2f})")
+    OUTPUT.write_text(json.dumps({
+        "description": "mean ICT identity coefficients of real people's fits; see stream_cari/model/population.py",
+        "fitted_by": "benchmarks/fit_population_mean.py",
+        "people": len(people),
+        "clips": len(clips),
+        "photo_people": len(photos),
+        "identity": np.round(mean, 6).tolist(),
+    }))
+    print(f"wrote {OUTPUT}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
