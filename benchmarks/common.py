@@ -19,11 +19,11 @@ RESULTS_DIR = REPO_ROOT / "benchmarks" / "results"
 
 
 def similarity_aligned(source: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """``source`` moved by the least-squares similarity onto ``target`` (Umeyama 1991)."""
+    """``source`` moved by the least-squares similarity onto ``target`` (Umeyama 1991); (n, d) points, d = 2 or 3."""
     source_mean, target_mean = source.mean(0), target.mean(0)
     a, b = source - source_mean, target - target_mean
     u, singular, vt = np.linalg.svd(a.T @ b)
-    fix = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    fix = np.diag([1.0] * (a.shape[1] - 1) + [np.sign(np.linalg.det(u @ vt))])
     rotation = (u @ fix @ vt).T
     scale = float((singular * np.diag(fix)).sum() / (a ** 2).sum())
     return scale * a @ rotation.T + target_mean

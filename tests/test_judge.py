@@ -42,3 +42,36 @@ def test_the_round_trip_judges_the_overlay(astronaut_clip, face_model_available,
         # The judge sees the caricature: the face and its points changed.
         assert result["psnr_face_db"] < 35 and result["landmark_shift_pct"] > 1.0
         assert result["descriptor_distance"] > 0.1
+
+
+def test_the_direction_measures_of_a_brennan_warp():
+    from benchmarks.caricature_direction import direction
+
+    rng = np.random.default_rng(1)
+    mean = rng.normal(0.0, 1.0, (51, 2))
+    deviation = rng.normal(0.0, 0.05, (51, 2))
+
+    def in_pixels(shape):  # the same face, scaled and moved into a frame
+        return 90.0 * shape + [320.0, 240.0]
+
+    away = direction(in_pixels(mean + deviation), in_pixels(mean + 1.5 * deviation), mean)
+    assert away["ratio"] == pytest.approx(1.5, abs=0.05) and away["cos"] > 0.95
+    towards = direction(in_pixels(mean + deviation), in_pixels(mean + 0.5 * deviation), mean)
+    assert towards["ratio"] == pytest.approx(0.5, abs=0.05) and towards["cos"] < -0.95
+
+
+def test_the_caricature_direction_judges_the_overlay(astronaut_clip, face_model_available, shared):
+    pytest.importorskip("dlib", reason="the bench extra is not installed (pip install -e '.[bench]')")
+    from benchmarks.caricature_direction import Judge, measure, population_mean_shape
+    from stream_cari.pipeline import PipelineConfig
+    from stream_cari.warp.caricature import CaricatureParams
+
+    judge, mean = Judge(), population_mean_shape()
+    figures = {strength: measure(astronaut_clip, PipelineConfig(caricature=CaricatureParams(strength=strength)),
+                                 mean, judge, samples=4, max_frames=24)
+               for strength in (0.0, 2.0)}
+    assert figures[0.0]["frames_compared"] >= 3
+    assert figures[0.0]["ratio"] == pytest.approx(1.0, abs=0.02) and figures[0.0]["identity"] < 0.1
+    # Exaggerated, the face the judge sees is further from the mean, and the model's own change is too.
+    assert figures[2.0]["ratio"] > 1.05 and figures[2.0]["stages"]["dense"]["ratio"] > 1.05
+    assert set(figures[2.0]["organ_ratio"]) == {"brows", "nose", "eyes", "mouth"}

@@ -1,0 +1,208 @@
+"""Does the caricature push the person's own features away from the average face? Judged by dlib.
+
+Brennan's caricature moves a face further from the average face along its own
+deviation from it. For sampled frames of each clip or photo, the independent
+judge (:mod:`benchmarks.judge`) finds 68 points on the input and on the output
+(overlay mode); both are similarity-aligned, over the inner 51 points, onto a
+population mean shape — the Procrustes mean of the annotated faces in
+``../shared/faces`` — and:
+
+* ``ratio`` = |output − mean| / |input − mean|: above 1 is exaggerated;
+* ``cos`` = cosine between (output − input) and (input − mean): above 0 moves
+  along the person's own deviation;
+* ``identity`` = the judge's face-descriptor distance, output vs input (dlib's
+  same-person threshold: 0.6);
+* ``organ_ratio``: the ratio of each organ's own shape (brows, nose, eyes,
+  mouth), its points aligned onto the mean's organ on their own, so that
+  where the organ sits does not count — what ``local`` exaggerates.
+
+Each is the median over the sampled frames. ``stages`` measures the same
+ratio and cos at each step of the change. For the model's steps, the change
+the model makes, projected with the frame's fitted pose, is added to the
+judge's input points: the figures the picture would give if it moved exactly
+as the model did and the judge followed (inner 51 points; the sparse face has
+43 of them):
+
+* ``fit``: the fitted model's iBUG-68 landmarks against the judge's input
+  points (``error_pct``: mean distance in % of the outer-eye distance) —
+  how far the face the exaggeration starts from is the person's;
+* ``sparse``: the change from the fitted S_p to the exaggerated S_c (eq. 13–16);
+* ``dense``: the change from the fitted mesh to the caricature mesh after TPS,
+  at ICT's 68 landmark vertices;
+* ``rendered``: the judge's points on the output against those on the input
+  (the headline figures).
+
+With more than one input, ``across`` compares people: the mean pairwise
+cosine of their mean steps (output − input) against that of their mean
+deviations (input − mean). A caricature that gives everyone the same
+deformation has steps far more alike than the deviations.
+
+    python -m benchmarks.caricature_direction CLIP|PHOTO [...] [--strength S] [--style global|local|balanced]
+        [--norm population|ict] [--samples N] [--frames N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from itertools import combinations
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.common import annotated_faces, similarity_aligned, write_json
+from benchmarks.judge import Judge, descriptor_distance
+from stream_cari.io.sources import open_source
+from stream_cari.pipeline import Pipeline, PipelineConfig
+from stream_cari.warp.caricature import NORMS, STYLES, CaricatureParams
+
+#: iBUG-68's inner points (brows, nose, eyes, mouth): the contour is where detectors disagree most.
+INNER = np.arange(17, 68)
+#: The inner points the 60-point sparse face has (no inner lip).
+SPARSE_INNER = np.arange(17, 60)
+#: iBUG-68's organs, for the ratio of each organ's own shape (each aligned onto the mean's on its own).
+ORGAN_POINTS = {"brows": np.arange(17, 27), "nose": np.arange(27, 36), "eyes": np.arange(36, 48),
+                "mouth": np.arange(48, 68)}
+PROCRUSTES_ROUNDS = 10
+
+
+def population_mean_shape() -> np.ndarray:
+    """The Procrustes mean of the annotated faces' 68 points, shape (68, 2); unit size, centred.
+
+    Raises
+    ------
+    FileNotFoundError
+        When ``../shared/faces`` is absent: the mean is of real people's faces.
+    """
+    shapes = [face.points for face in annotated_faces()]
+    if not shapes:
+        raise FileNotFoundError("the population mean shape needs the annotated faces in ../shared/faces")
+    mean = _normalised(shapes[0])
+    for _ in range(PROCRUSTES_ROUNDS):
+        mean = _normalised(np.mean([similarity_aligned(shape, mean) for shape in shapes], axis=0))
+    return mean
+
+
+def _normalised(points: np.ndarray) -> np.ndarray:
+    centred = points - points.mean(axis=0)
+    return centred / np.linalg.norm(centred)
+
+
+def direction(before: np.ndarray, after: np.ndarray, mean: np.ndarray) -> dict[str, float | np.ndarray]:
+    """Ratio and cos of a change of one face, both shapes aligned onto the mean shape.
+
+    Parameters
+    ----------
+    before, after : ndarray, shape (n, 2)
+        The face's points before and after the change, pixels.
+    mean : ndarray, shape (n, 2)
+        The mean shape at the same points.
+
+    Returns
+    -------
+    dict
+        ``ratio``, ``cos``, and the aligned ``step`` (after − before) and
+        ``deviation`` (before − mean), each (n, 2), in the mean shape's units.
+    """
+    before_aligned, after_aligned = similarity_aligned(before, mean), similarity_aligned(after, mean)
+    deviation, step = before_aligned - mean, after_aligned - before_aligned
+    step_norm = float(np.linalg.norm(step))
+    return {"ratio": float(np.linalg.norm(after_aligned - mean) / np.linalg.norm(deviation)),
+            "cos": float((step * deviation).sum() / (step_norm * np.linalg.norm(deviation))) if step_norm else 0.0,
+            "step": step, "deviation": deviation}
+
+
+def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, samples: int = 30,
+            max_frames: int | None = None) -> dict:
+    """The figures of one clip or photo (see the module docstring), with its mean step and deviation."""
+    per_stage: dict[str, dict[str, list]] = {name: {"ratio": [], "cos": []}
+                                            for name in ("sparse", "dense", "rendered")}
+    fit_error, identity, steps, deviations = [], [], [], []
+    organ_ratio: dict[str, list[float]] = {organ: [] for organ in ORGAN_POINTS}
+    with Pipeline(config) as pipeline, open_source(path) as source:
+        count = getattr(source, "frames_in_header", 0) or 1
+        limit = min(count, max_frames) if max_frames else count
+        step_frames = max(1, limit // samples)
+        landmark_vertices = pipeline.fit.face_model.landmark_vertex_ids
+        for frame in source:
+            if max_frames is not None and frame.index >= max_frames:
+                break
+            rendered = pipeline.process(frame)
+            if frame.index % step_frames or not rendered.has_face:
+                continue
+            seen = judge.face(frame.image)
+            if seen is None:
+                continue
+            # The output is detected anew: dlib's predictor keeps its points inside the box it is
+            # given, and a caricature's longer chin would be pulled back into the input's box.
+            drawn = judge.face(rendered.image) or judge.face(rendered.image, seen.box)
+            fit = pipeline.last_fit
+            fitted_68 = fit.pose.project(fit.ibug68)
+            fit_error.append(100.0 * float(np.linalg.norm(fitted_68[INNER] - seen.points[INNER], axis=1).mean())
+                             / seen.eye_distance)
+            # The model's own change, projected, applied to what the judge saw: what the rendered
+            # figures would be if the picture moved exactly as the model did and the judge followed.
+            sparse_step = fit.pose.project(pipeline.caricature.last_sparse) - fit.pose.project(fit.sparse60)
+            fitted_mesh, caricature_mesh = pipeline.caricature.full_meshes(fit)
+            dense_step = (fit.pose.project(caricature_mesh[landmark_vertices])
+                          - fit.pose.project(fitted_mesh[landmark_vertices]))
+            sparse = direction(seen.points[SPARSE_INNER], seen.points[SPARSE_INNER] + sparse_step[SPARSE_INNER],
+                               mean[SPARSE_INNER])
+            dense = direction(seen.points[INNER], seen.points[INNER] + dense_step[INNER], mean[INNER])
+            judged = direction(seen.points[INNER], drawn.points[INNER], mean[INNER])
+            for name, figures in (("sparse", sparse), ("dense", dense), ("rendered", judged)):
+                per_stage[name]["ratio"].append(figures["ratio"])
+                per_stage[name]["cos"].append(figures["cos"])
+            for organ, points in ORGAN_POINTS.items():
+                organ_ratio[organ].append(direction(seen.points[points], drawn.points[points], mean[points])["ratio"])
+            identity.append(descriptor_distance(seen, drawn))
+            steps.append(judged["step"])
+            deviations.append(judged["deviation"])
+    if not identity:
+        raise RuntimeError(f"{path}: no sampled frame had a face both the pipeline and the judge found")
+    stages = {name: {key: float(np.median(values)) for key, values in figures.items()}
+              for name, figures in per_stage.items()}
+    stages["fit"] = {"error_pct": float(np.median(fit_error))}
+    caricature = config.caricature
+    return {"input": str(path), "strength": caricature.strength, "local_weight": caricature.local_weight,
+            "norm": caricature.norm, "frames_compared": len(identity),
+            "ratio": stages["rendered"]["ratio"], "cos": stages["rendered"]["cos"],
+            "identity": float(np.median(identity)), "stages": stages,
+            "organ_ratio": {organ: float(np.median(values)) for organ, values in organ_ratio.items()},
+            "mean_step": np.mean(steps, axis=0), "mean_deviation": np.mean(deviations, axis=0)}
+
+
+def mean_pairwise_cosine(vectors: list[np.ndarray]) -> float:
+    """The mean cosine over every pair of the (flattened) vectors."""
+    flat = [v.ravel() / np.linalg.norm(v) for v in vectors]
+    return float(np.mean([a @ b for a, b in combinations(flat, 2)]))
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("inputs", nargs="+", type=Path, help="clips or photos")
+    parser.add_argument("--strength", type=float, default=CaricatureParams().strength)
+    parser.add_argument("--style", choices=tuple(STYLES), default="balanced")
+    parser.add_argument("--norm", choices=NORMS, default=CaricatureParams().norm)
+    parser.add_argument("--samples", type=int, default=30, help="frames compared per clip, spread over it")
+    parser.add_argument("--frames", type=int, help="use only the first N frames of each clip")
+    args = parser.parse_args(argv)
+    config = PipelineConfig(caricature=CaricatureParams.from_style(args.style, strength=args.strength,
+                                                                   norm=args.norm))
+    judge, mean = Judge(), population_mean_shape()
+    results = [measure(path, config, mean, judge, args.samples, args.frames) for path in args.inputs]
+    report = {"judge": f"dlib {judge.version}", "style": args.style,
+              "inputs": [{k: v for k, v in r.items() if not k.startswith("mean_")} for r in results]}
+    if len(results) > 1:
+        report["across"] = {
+            "step_pairwise_cos": mean_pairwise_cosine([r["mean_step"] for r in results]),
+            "deviation_pairwise_cos": mean_pairwise_cosine([r["mean_deviation"] for r in results]),
+            "median_ratio": float(np.median([r["ratio"] for r in results])),
+            "median_cos": float(np.median([r["cos"] for r in results])),
+            "median_identity": float(np.median([r["identity"] for r in results]))}
+    write_json(f"caricature_direction_{args.style}_s{args.strength:g}_{args.norm}.json", report)
+    print(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()
