@@ -12,9 +12,14 @@ population mean shape — the Procrustes mean of the annotated faces in
   along the person's own deviation;
 * ``identity`` = the judge's face-descriptor distance, output vs input (dlib's
   same-person threshold: 0.6);
-* ``organ_ratio``: the ratio of each organ's own shape (brows, nose, eyes,
-  mouth), its points aligned onto the mean's organ on their own, so that
-  where the organ sits does not count — what ``local`` exaggerates.
+* ``organ_ratio``: the ratio of each organ's own shape (the sparse model's
+  organs: jaw, each brow, nose, each eye, the outer lips), its points aligned
+  onto the mean's organ on their own, so that where the organ sits does not
+  count — what ``local`` exaggerates.
+
+Input and output are each judged in dlib's own detection on them. Frames
+whose output it does not find, or where it finds another face than the
+pipeline tracks, are left out and counted (``frames_left_out``).
 
 Each is the median over the sampled frames. ``stages`` measures the same
 ratio and cos at each step of the change. For the model's steps, the change
@@ -45,6 +50,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from itertools import combinations
 from pathlib import Path
 
@@ -52,7 +58,10 @@ import numpy as np
 
 from benchmarks.common import annotated_faces, similarity_aligned, write_json
 from benchmarks.judge import Judge, descriptor_distance
+from stream_cari.errors import StreamCariError
 from stream_cari.io.sources import open_source
+from stream_cari.limits import MAX_STRENGTH
+from stream_cari.model.sparse import ORGANS
 from stream_cari.pipeline import Pipeline, PipelineConfig
 from stream_cari.warp.caricature import NORMS, STYLES, CaricatureParams
 
@@ -60,9 +69,18 @@ from stream_cari.warp.caricature import NORMS, STYLES, CaricatureParams
 INNER = np.arange(17, 68)
 #: The inner points the 60-point sparse face has (no inner lip).
 SPARSE_INNER = np.arange(17, 60)
-#: iBUG-68's organs, for the ratio of each organ's own shape (each aligned onto the mean's on its own).
-ORGAN_POINTS = {"brows": np.arange(17, 27), "nose": np.arange(27, 36), "eyes": np.arange(36, 48),
-                "mouth": np.arange(48, 68)}
+#: Frames a source without a frame count is sampled over.
+DEFAULT_FRAMES = 300
+
+
+class NothingToJudge(RuntimeError):
+    """No sampled frame of an input had a face that both the pipeline and the judge found."""
+
+
+def _covers(box: tuple[int, int, int, int], face) -> bool:
+    """Whether the judge's ``box`` holds the centre of the pipeline's tracked ``face`` box (a FaceBox)."""
+    cx, cy = face.x + face.width / 2, face.y + face.height / 2
+    return box[0] <= cx <= box[2] and box[1] <= cy <= box[3]
 PROCRUSTES_ROUNDS = 10
 
 
@@ -118,24 +136,33 @@ def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, 
     per_stage: dict[str, dict[str, list]] = {name: {"ratio": [], "cos": []}
                                             for name in ("sparse", "dense", "rendered")}
     fit_error, identity, steps, deviations = [], [], [], []
-    organ_ratio: dict[str, list[float]] = {organ: [] for organ in ORGAN_POINTS}
+    organ_ratio: dict[str, list[float]] = {organ: [] for organ in ORGANS}
+    left_out = {"output_face_not_found": 0, "judge_saw_another_face": 0}
     with Pipeline(config) as pipeline, open_source(path) as source:
-        count = getattr(source, "frames_in_header", 0) or 1
-        limit = min(count, max_frames) if max_frames else count
+        count = getattr(source, "frames_in_header", 0)
+        limit = min(count, max_frames) if count and max_frames else (count or max_frames or DEFAULT_FRAMES)
         step_frames = max(1, limit // samples)
         landmark_vertices = pipeline.fit.face_model.landmark_vertex_ids
         for frame in source:
-            if max_frames is not None and frame.index >= max_frames:
+            if frame.index >= limit:
                 break
             rendered = pipeline.process(frame)
             if frame.index % step_frames or not rendered.has_face:
                 continue
-            seen = judge.face(frame.image)
-            if seen is None:
+            input_box, output_box = judge.detect(frame.image), judge.detect(rendered.image)
+            if input_box is None:
                 continue
-            # The output is detected anew: dlib's predictor keeps its points inside the box it is
-            # given, and a caricature's longer chin would be pulled back into the input's box.
-            drawn = judge.face(rendered.image) or judge.face(rendered.image, seen.box)
+            if output_box is None:
+                left_out["output_face_not_found"] += 1
+                continue
+            if not _covers(input_box, pipeline.last_face.box):
+                left_out["judge_saw_another_face"] += 1
+                continue
+            # Each picture is judged in its own detection, as dlib's predictor was trained: it keeps
+            # its points inside the box it is given, so in the input's box a caricature's longer
+            # chin is pulled back in, and in a box grown to hold a caricature made larger the
+            # input's points spread out to the box.
+            seen, drawn = judge.face(frame.image, input_box), judge.face(rendered.image, output_box)
             fit = pipeline.last_fit
             fitted_68 = fit.pose.project(fit.ibug68)
             fit_error.append(100.0 * float(np.linalg.norm(fitted_68[INNER] - seen.points[INNER], axis=1).mean())
@@ -153,46 +180,67 @@ def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, 
             for name, figures in (("sparse", sparse), ("dense", dense), ("rendered", judged)):
                 per_stage[name]["ratio"].append(figures["ratio"])
                 per_stage[name]["cos"].append(figures["cos"])
-            for organ, points in ORGAN_POINTS.items():
+            for organ, points in ORGANS.items():
                 organ_ratio[organ].append(direction(seen.points[points], drawn.points[points], mean[points])["ratio"])
             identity.append(descriptor_distance(seen, drawn))
             steps.append(judged["step"])
             deviations.append(judged["deviation"])
     if not identity:
-        raise RuntimeError(f"{path}: no sampled frame had a face both the pipeline and the judge found")
+        raise NothingToJudge(f"{path}: no sampled frame had a face both the pipeline and the judge found "
+                             f"({left_out})")
     stages = {name: {key: float(np.median(values)) for key, values in figures.items()}
               for name, figures in per_stage.items()}
     stages["fit"] = {"error_pct": float(np.median(fit_error))}
     caricature = config.caricature
     return {"input": str(path), "strength": caricature.strength, "local_weight": caricature.local_weight,
-            "norm": caricature.norm, "frames_compared": len(identity),
+            "norm": caricature.norm, "frames_compared": len(identity), "frames_left_out": left_out,
             "ratio": stages["rendered"]["ratio"], "cos": stages["rendered"]["cos"],
             "identity": float(np.median(identity)), "stages": stages,
             "organ_ratio": {organ: float(np.median(values)) for organ, values in organ_ratio.items()},
             "mean_step": np.mean(steps, axis=0), "mean_deviation": np.mean(deviations, axis=0)}
 
 
-def mean_pairwise_cosine(vectors: list[np.ndarray]) -> float:
-    """The mean cosine over every pair of the (flattened) vectors."""
-    flat = [v.ravel() / np.linalg.norm(v) for v in vectors]
+def mean_pairwise_cosine(vectors: list[np.ndarray]) -> float | None:
+    """The mean cosine over every pair of the (flattened) vectors; None when one of them is zero."""
+    norms = [np.linalg.norm(v) for v in vectors]
+    if min(norms) == 0.0:
+        return None
+    flat = [v.ravel() / n for v, n in zip(vectors, norms)]
     return float(np.mean([a @ b for a, b in combinations(flat, 2)]))
 
 
-def main(argv: list[str] | None = None) -> None:
+def _number_in(low: float, high: float, kind=float):
+    def parse(text: str):
+        value = kind(text)
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"must be in [{low:g}, {high:g}], got {text}")
+        return value
+    return parse
+
+
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("inputs", nargs="+", type=Path, help="clips or photos")
-    parser.add_argument("--strength", type=float, default=CaricatureParams().strength)
+    parser.add_argument("--strength", type=_number_in(0.0, MAX_STRENGTH), default=CaricatureParams().strength)
     parser.add_argument("--style", choices=tuple(STYLES), default="balanced")
     parser.add_argument("--norm", choices=NORMS, default=CaricatureParams().norm)
-    parser.add_argument("--samples", type=int, default=30, help="frames compared per clip, spread over it")
-    parser.add_argument("--frames", type=int, help="use only the first N frames of each clip")
+    parser.add_argument("--samples", type=_number_in(1, 10_000, int), default=30,
+                        help="frames compared per clip, spread over it")
+    parser.add_argument("--frames", type=_number_in(1, 10**9, int), help="use only the first N frames of each clip")
     args = parser.parse_args(argv)
     config = PipelineConfig(caricature=CaricatureParams.from_style(args.style, strength=args.strength,
                                                                    norm=args.norm))
     judge, mean = Judge(), population_mean_shape()
-    results = [measure(path, config, mean, judge, args.samples, args.frames) for path in args.inputs]
-    report = {"judge": f"dlib {judge.version}", "style": args.style,
-              "inputs": [{k: v for k, v in r.items() if not k.startswith("mean_")} for r in results]}
+    results, left_out = [], {}
+    for path in args.inputs:
+        try:
+            results.append(measure(path, config, mean, judge, args.samples, args.frames))
+        except (StreamCariError, NothingToJudge) as exc:
+            print(f"{path.name}: left out: {exc}", file=sys.stderr)
+            left_out[str(path)] = str(exc)
+    report = {"judge": f"dlib {judge.version}", "style": args.style, "strength": args.strength, "norm": args.norm,
+              "inputs": [{k: v for k, v in r.items() if not k.startswith("mean_")} for r in results],
+              "left_out": left_out}
     if len(results) > 1:
         report["across"] = {
             "step_pairwise_cos": mean_pairwise_cosine([r["mean_step"] for r in results]),
@@ -200,9 +248,11 @@ def main(argv: list[str] | None = None) -> None:
             "median_ratio": float(np.median([r["ratio"] for r in results])),
             "median_cos": float(np.median([r["cos"] for r in results])),
             "median_identity": float(np.median([r["identity"] for r in results]))}
-    write_json(f"caricature_direction_{args.style}_s{args.strength:g}_{args.norm}.json", report)
+    name = args.inputs[0].stem if len(args.inputs) == 1 else f"{len(args.inputs)}_inputs"
+    write_json(f"caricature_direction_{name}_{args.style}_s{args.strength:g}_{args.norm}.json", report)
     print(json.dumps(report, indent=1))
+    return 0 if results else 1
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

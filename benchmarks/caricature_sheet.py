@@ -56,7 +56,7 @@ def row(pipeline: Pipeline, path: Path, frame_index: int) -> np.ndarray | None:
             rendered = None
             for frame in frames:
                 rendered = pipeline.process(frame)
-            if not rendered.has_face:
+            if rendered is None or not rendered.has_face:
                 return None
             box = pipeline.last_face.box
             if not cells:
@@ -75,10 +75,17 @@ def default_inputs() -> list[Path]:
     return sorted((shared / "recordings").glob("*.mp4")) + manual_photos
 
 
+def _frame_index(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, got {text}")
+    return value
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("inputs", nargs="*", type=Path)
-    parser.add_argument("--frame", type=int, default=60, help="the clips' frame shown")
+    parser.add_argument("--frame", type=_frame_index, default=60, help="the clips' frame shown (0 or more)")
     parser.add_argument("--output", type=Path, default=REPO_ROOT / "out" / "caricature_sheet.png")
     args = parser.parse_args(argv)
     rows = []

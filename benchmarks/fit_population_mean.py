@@ -19,6 +19,7 @@ they come from.
 from __future__ import annotations
 
 import json
+import os
 import sys
 import tempfile
 from collections import defaultdict
@@ -83,7 +84,13 @@ def main() -> int:
     norms = np.linalg.norm(identities, axis=1)
     print(f"{len(people)} people: mean identity norm {norms.mean():.1f} σ, norm of the mean {np.linalg.norm(mean):.1f} σ "
           f"(share {np.linalg.norm(mean) / norms.mean():.2f})")
-    OUTPUT.write_text(json.dumps({
+    clip_mean, photo_mean = np.mean(list(clips.values()), axis=0), np.mean(list(photos.values()), axis=0)
+    print(f"clips' mean {np.linalg.norm(clip_mean):.1f} σ, photos' mean {np.linalg.norm(photo_mean):.1f} σ, "
+          f"{np.linalg.norm(clip_mean - photo_mean):.1f} σ apart, cosine "
+          f"{clip_mean @ photo_mean / np.linalg.norm(clip_mean) / np.linalg.norm(photo_mean):.2f}")
+    # Written beside the file and renamed over it, so that a failed run leaves the old norm whole.
+    partial = OUTPUT.with_name(OUTPUT.name + ".partial")
+    partial.write_text(json.dumps({
         "description": "mean ICT identity coefficients of real people's fits; see stream_cari/model/population.py",
         "fitted_by": "benchmarks/fit_population_mean.py",
         "people": len(people),
@@ -91,6 +98,7 @@ def main() -> int:
         "photo_people": len(photos),
         "identity": np.round(mean, 6).tolist(),
     }))
+    os.replace(partial, OUTPUT)
     print(f"wrote {OUTPUT}")
     return 0
 

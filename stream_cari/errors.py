@@ -26,3 +26,7 @@ class OutputError(StreamCariError, OSError):
 
 class RenderError(StreamCariError):
     """OpenGL is unavailable, or a shader failed to compile (message names file and line)."""
+
+
+class PackageDataError(StreamCariError, ValueError):
+    """A data file that ships inside the package is damaged (the message names the file and what is wrong)."""

@@ -207,7 +207,7 @@ class CaricatureStage:
     (:mod:`stream_cari.model.population`) or ICT's. With ``identity_only`` the
     exaggeration is of the neutral face S_a + B α and the expression's offset
     is added back unchanged. Each frame builds only the builder's rows (what
-    is drawn); :meth:`full_caricature` gives every vertex on demand.
+    is drawn); :meth:`full_meshes` gives every vertex on demand.
 
     Parameters
     ----------

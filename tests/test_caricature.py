@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from stream_cari.model.sparse import ORGANS
+from stream_cari.errors import PackageDataError
 from stream_cari.model.population import PopulationNorm
 from stream_cari.warp.caricature import STRENGTH_GAIN, CaricatureParams, caricature_sparse, exaggerate_difference
 
@@ -74,6 +75,7 @@ def test_bad_style_and_shape_are_named():
 
 
 def test_strength_one_moves_a_face_by_the_gain_times_its_difference():
+    assert STRENGTH_GAIN == 3.0, "b = 1 + 3 × strength: the README's and the CLI's scale"
     mean = np.zeros((60, 3))
     person = np.full((60, 3), 0.5)  # every coordinate past the threshold
     result = caricature_sparse(mean, person, CaricatureParams.from_style("global", strength=1.0))
@@ -90,29 +92,39 @@ def test_the_packaged_population_norm_is_a_mean_of_real_people():
     assert 1.0 < np.linalg.norm(norm.identity) < 10.0
 
 
-@pytest.mark.parametrize("text, words", [('{"people": 5, "identity": [0.0]}', "100 finite"),
-                                         ('{"people": 5, "identity": [NaN' + ', 0.0' * 99 + ']}', "100 finite"),
-                                         ('{"people": 1, "identity": [0.0' + ', 0.0' * 99 + ']}', "at least 2")])
+@pytest.mark.parametrize("text, words", [
+    ("{", "not JSON"), ("[]", "JSON object"),
+    ('{"people": 5, "identity": [0.0]}', "list of 100 numbers"),
+    ('{"people": 5, "identity": ["0"' + ', 0.0' * 99 + ']}', "list of 100 numbers"),
+    ('{"people": 5, "identity": [NaN' + ', 0.0' * 99 + ']}', "finite numbers"),
+    ('{"people": 5, "identity": [1e300' + ', 0.0' * 99 + ']}', "within"),
+    ('{"people": 1, "identity": [0.0' + ', 0.0' * 99 + ']}', "at least 2"),
+    ('{"people": 2.9, "identity": [0.0' + ', 0.0' * 99 + ']}', "integer")])
 def test_a_damaged_population_norm_is_refused_with_a_reason(text, words):
-    with pytest.raises(ValueError, match=words):
+    with pytest.raises(PackageDataError, match=f"population_identity.json: .*{words}"):
         PopulationNorm.load(text)
 
 
-def test_exaggerating_against_the_shared_mean_gives_each_person_their_own_step():
-    """Faces that share one offset from the reference mean: against that mean every step is alike;
-    against their own mean each step is the person's own deviation."""
+def test_exaggerating_against_the_people_s_mean_gives_each_person_their_own_step():
+    """Faces that share one offset from the model's mean: against that mean every step is alike;
+    against the mean of other people (the norm is estimated from a different set) each step is
+    the person's own deviation, nearly independent of the others'."""
     rng = np.random.default_rng(4)
     reference = rng.normal(0.0, 5.0, (60, 3))
     shared_offset = rng.normal(0.0, 0.4, (60, 3))
-    people = [reference + shared_offset + rng.normal(0.0, 0.2, (60, 3)) for _ in range(8)]
-    population = np.mean(people, axis=0)
+
+    def people(count):
+        return [reference + shared_offset + rng.normal(0.0, 0.2, (60, 3)) for _ in range(count)]
+
+    population = np.mean(people(60), axis=0)
+    measured = people(8)
     params = CaricatureParams.from_style("global", strength=1.0)
 
     def mean_pairwise_cosine(steps):
         flat = [s.ravel() / np.linalg.norm(s) for s in steps]
         return np.mean([a @ b for i, a in enumerate(flat) for b in flat[i + 1:]])
 
-    against_reference = [caricature_sparse(reference, p, params) - p for p in people]
-    against_population = [caricature_sparse(population, p, params) - p for p in people]
+    against_reference = [caricature_sparse(reference, p, params) - p for p in measured]
+    against_population = [caricature_sparse(population, p, params) - p for p in measured]
     assert mean_pairwise_cosine(against_reference) > 0.6
-    assert abs(mean_pairwise_cosine(against_population)) < 0.2
+    assert abs(mean_pairwise_cosine(against_population)) < 0.1

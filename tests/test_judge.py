@@ -63,15 +63,19 @@ def test_the_direction_measures_of_a_brennan_warp():
 def test_the_caricature_direction_judges_the_overlay(astronaut_clip, face_model_available, shared):
     pytest.importorskip("dlib", reason="the bench extra is not installed (pip install -e '.[bench]')")
     from benchmarks.caricature_direction import Judge, measure, population_mean_shape
+    from stream_cari.model.sparse import ORGANS
     from stream_cari.pipeline import PipelineConfig
     from stream_cari.warp.caricature import CaricatureParams
 
     judge, mean = Judge(), population_mean_shape()
     figures = {strength: measure(astronaut_clip, PipelineConfig(caricature=CaricatureParams(strength=strength)),
                                  mean, judge, samples=4, max_frames=24)
-               for strength in (0.0, 2.0)}
+               for strength in (0.0, 1.0, 2.0)}
     assert figures[0.0]["frames_compared"] >= 3
     assert figures[0.0]["ratio"] == pytest.approx(1.0, abs=0.02) and figures[0.0]["identity"] < 0.1
-    # Exaggerated, the face the judge sees is further from the mean, and the model's own change is too.
-    assert figures[2.0]["ratio"] > 1.05 and figures[2.0]["stages"]["dense"]["ratio"] > 1.05
-    assert set(figures[2.0]["organ_ratio"]) == {"brows", "nose", "eyes", "mouth"}
+    # Exaggerated, the face the judge sees moves away from the mean along its own deviation, more
+    # with more strength, and stays the same person.
+    assert 1.1 < figures[1.0]["ratio"] < figures[2.0]["ratio"]
+    assert figures[1.0]["cos"] > 0.3 and figures[2.0]["cos"] > 0.3
+    assert figures[1.0]["identity"] < 0.6
+    assert set(figures[1.0]["organ_ratio"]) == set(ORGANS)

@@ -20,7 +20,11 @@ from importlib import resources
 
 import numpy as np
 
+from stream_cari.errors import PackageDataError
+
 POPULATION_RESOURCE = "population_identity.json"
+#: A mean of people lies well inside the N(0, 1) prior: a coefficient past this is a damaged file.
+MAX_MEAN_COEFFICIENT = 10.0
 
 
 @dataclass(frozen=True)
@@ -40,22 +44,45 @@ class PopulationNorm:
 
     @staticmethod
     def load(text: str | None = None, identity_count: int = 100) -> "PopulationNorm":
-        """The packaged norm (or one from ``text``, the JSON file's content).
+        """The packaged norm, or one read from ``text``.
+
+        Parameters
+        ----------
+        text : str, optional
+            The content of a norm file (JSON: ``identity``, a list of
+            ``identity_count`` numbers, and ``people``, an integer ≥ 2);
+            default: the packaged ``stream_cari/data/population_identity.json``.
+        identity_count : int
+            The face model's number of identity modes.
+
+        Returns
+        -------
+        PopulationNorm
 
         Raises
         ------
-        ValueError
-            A file with the wrong number of coefficients, values that are not
-            finite, or fewer than two people.
+        PackageDataError
+            The file is not JSON, or its coefficients are not ``identity_count``
+            finite numbers within the prior's range, or ``people`` is not an
+            integer of at least 2.
         """
         text = text if text is not None else (
             resources.files("stream_cari.data").joinpath(POPULATION_RESOURCE).read_text())
-        record = json.loads(text)
-        identity = np.asarray(record.get("identity", []), np.float64)
-        people = int(record.get("people", 0))
-        if identity.shape != (identity_count,) or not np.isfinite(identity).all():
-            raise ValueError(f"{POPULATION_RESOURCE}: identity must be {identity_count} finite numbers, "
-                             f"got shape {identity.shape}")
-        if people < 2:
-            raise ValueError(f"{POPULATION_RESOURCE}: a mean of real people needs at least 2, got {people}")
+        try:
+            record = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise PackageDataError(f"{POPULATION_RESOURCE}: not JSON ({exc})") from None
+        if not isinstance(record, dict):
+            raise PackageDataError(f"{POPULATION_RESOURCE}: must hold a JSON object, got {type(record).__name__}")
+        values, people = record.get("identity"), record.get("people")
+        if (not isinstance(values, list) or len(values) != identity_count
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)):
+            raise PackageDataError(f"{POPULATION_RESOURCE}: identity must be a list of {identity_count} numbers")
+        identity = np.asarray(values, np.float64)
+        if not np.isfinite(identity).all() or np.abs(identity).max(initial=0.0) > MAX_MEAN_COEFFICIENT:
+            raise PackageDataError(f"{POPULATION_RESOURCE}: identity must be {identity_count} finite numbers within "
+                                   f"±{MAX_MEAN_COEFFICIENT:g} standard deviations")
+        if not isinstance(people, int) or isinstance(people, bool) or people < 2:
+            raise PackageDataError(f"{POPULATION_RESOURCE}: people must be an integer of at least 2 (a mean of real "
+                                   f"people), got {people!r}")
         return PopulationNorm(identity, people)
