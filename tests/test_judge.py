@@ -51,12 +51,14 @@ def test_the_direction_measures_of_a_brennan_warp():
     mean = rng.normal(0.0, 1.0, (51, 2))
     deviation = rng.normal(0.0, 0.05, (51, 2))
 
-    def in_pixels(shape):  # the same face, scaled and moved into a frame
-        return 90.0 * shape + [320.0, 240.0]
+    def in_pixels(shape, scale, angle, shift):  # a face placed in a frame by a similarity of its own
+        turn = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+        return scale * shape @ turn.T + shift
 
-    away = direction(in_pixels(mean + deviation), in_pixels(mean + 1.5 * deviation), mean)
+    before = in_pixels(mean + deviation, 90.0, 0.0, [320.0, 240.0])
+    away = direction(before, in_pixels(mean + 1.5 * deviation, 120.0, 0.3, [300.0, 260.0]), mean)
     assert away["ratio"] == pytest.approx(1.5, abs=0.05) and away["cos"] > 0.95
-    towards = direction(in_pixels(mean + deviation), in_pixels(mean + 0.5 * deviation), mean)
+    towards = direction(before, in_pixels(mean + 0.5 * deviation, 70.0, -0.2, [350.0, 200.0]), mean)
     assert towards["ratio"] == pytest.approx(0.5, abs=0.05) and towards["cos"] < -0.95
 
 
