@@ -75,11 +75,9 @@ def face_box(pipeline: Pipeline, shape: tuple[int, ...]) -> tuple[slice, slice]:
 def threshold_effect(pipeline: Pipeline, rule: str) -> tuple[float, float]:
     """For the last fit: mean |S_c − S_p| (mm) under a threshold rule, and the share of coordinates pushed."""
     stage = pipeline.caricature
-    person = stage.mean_sparse + np.tensordot(pipeline.last_fit.identity,
-                                              pipeline.fit.sparse_model.identity[:, :60], axes=1)
-    params = replace(stage.params, threshold=rule)
-    exaggerated = caricature_sparse(stage.mean_sparse, person, params)
-    pushed = passes_threshold(person - stage.mean_sparse, rule)
+    norm, person = stage.departure(pipeline.last_fit)
+    exaggerated = caricature_sparse(norm, person, replace(stage.params, threshold=rule))
+    pushed = passes_threshold(person - norm, rule)
     return float(np.linalg.norm(exaggerated - person, axis=1).mean() * 10.0), float(pushed.mean())
 
 

@@ -250,12 +250,21 @@ class CaricatureStage:
         fitted, caricature, _, _ = self._meshes(self._full_builder, fit)
         return fitted, caricature
 
+    def departure(self, fit: FitResult) -> tuple[np.ndarray, np.ndarray]:
+        """S_a and S_p of eq. 13 for ``fit`` under the current params; each (60, 3), float64, model cm.
+
+        S_a is the params' norm; S_p the neutral face S_a(ICT) + B α with
+        ``identity_only``, the face as fitted otherwise.
+        """
+        person = self.mean_sparse + self._identity_sparse @ fit.identity if self.params.identity_only else fit.sparse60
+        return self.norm_sparse[self.params.norm], person
+
     def _meshes(self, builder: DenseFaceBuilder, fit: FitResult):
         started = time.perf_counter()
         fitted = builder.build(self.dense_source, fit.identity, fit.expression, fit.sparse60)
         built = time.perf_counter()
-        person = self.mean_sparse + self._identity_sparse @ fit.identity if self.params.identity_only else fit.sparse60
-        exaggerated = caricature_sparse(self.norm_sparse[self.params.norm], person, self.params)
+        norm, person = self.departure(fit)
+        exaggerated = caricature_sparse(norm, person, self.params)
         target = fit.sparse60 + (exaggerated - person)
         exaggerated_at = time.perf_counter()
         # The fitted mesh moved by the exaggeration's own displacement S_c − S_p: at strength 0 the
