@@ -58,9 +58,10 @@ import numpy as np
 
 from benchmarks.common import annotated_faces, similarity_aligned, write_json
 from benchmarks.judge import Judge, descriptor_distance
+from stream_cari.cli import float_in, int_in
 from stream_cari.errors import StreamCariError
 from stream_cari.io.sources import open_source
-from stream_cari.limits import MAX_STRENGTH
+from stream_cari.limits import MAX_FRAMES, MAX_STRENGTH
 from stream_cari.model.sparse import ORGANS
 from stream_cari.pipeline import Pipeline, PipelineConfig
 from stream_cari.warp.caricature import NORMS, STYLES, CaricatureParams
@@ -71,6 +72,8 @@ INNER = np.arange(17, 68)
 SPARSE_INNER = np.arange(17, 60)
 #: Frames a source without a frame count is sampled over.
 DEFAULT_FRAMES = 300
+#: Frames compared per input at most: each costs two judged faces.
+MAX_SAMPLES = 10_000
 
 
 class NothingToJudge(RuntimeError):
@@ -209,24 +212,15 @@ def mean_pairwise_cosine(vectors: list[np.ndarray]) -> float | None:
     return float(np.mean([a @ b for a, b in combinations(flat, 2)]))
 
 
-def _number_in(low: float, high: float, kind=float):
-    def parse(text: str):
-        value = kind(text)
-        if not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"must be in [{low:g}, {high:g}], got {text}")
-        return value
-    return parse
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("inputs", nargs="+", type=Path, help="clips or photos")
-    parser.add_argument("--strength", type=_number_in(0.0, MAX_STRENGTH), default=CaricatureParams().strength)
+    parser.add_argument("--strength", type=float_in(0.0, MAX_STRENGTH), default=CaricatureParams().strength)
     parser.add_argument("--style", choices=tuple(STYLES), default="balanced")
     parser.add_argument("--norm", choices=NORMS, default=CaricatureParams().norm)
-    parser.add_argument("--samples", type=_number_in(1, 10_000, int), default=30,
+    parser.add_argument("--samples", type=int_in(1, MAX_SAMPLES), default=30,
                         help="frames compared per clip, spread over it")
-    parser.add_argument("--frames", type=_number_in(1, 10**9, int), help="use only the first N frames of each clip")
+    parser.add_argument("--frames", type=int_in(1, MAX_FRAMES), help="use only the first N frames of each clip")
     args = parser.parse_args(argv)
     config = PipelineConfig(caricature=CaricatureParams.from_style(args.style, strength=args.strength,
                                                                    norm=args.norm))

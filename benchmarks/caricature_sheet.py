@@ -20,8 +20,10 @@ import numpy as np
 
 from benchmarks.caricature_quality import label
 from benchmarks.common import REPO_ROOT, shared_dir
+from stream_cari.cli import int_in
 from stream_cari.errors import InputError
 from stream_cari.io.sources import open_source
+from stream_cari.limits import MAX_FRAMES
 from stream_cari.pipeline import Pipeline
 from stream_cari.warp.caricature import STYLES, CaricatureParams
 
@@ -75,17 +77,10 @@ def default_inputs() -> list[Path]:
     return sorted((shared / "recordings").glob("*.mp4")) + manual_photos
 
 
-def _frame_index(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be 0 or more, got {text}")
-    return value
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("inputs", nargs="*", type=Path)
-    parser.add_argument("--frame", type=_frame_index, default=60, help="the clips' frame shown (0 or more)")
+    parser.add_argument("--frame", type=int_in(0, MAX_FRAMES - 1), default=60, help="the clips' frame shown (0 or more)")
     parser.add_argument("--output", type=Path, default=REPO_ROOT / "out" / "caricature_sheet.png")
     args = parser.parse_args(argv)
     rows = []

@@ -42,7 +42,7 @@ DESCRIPTION = ("Textured, exaggerated 3D caricatures of faces in video, images a
                "'3D Facial Caricaturing Based on Sparse Morphable Model' (2010).")
 
 
-def _int_in(smallest: int, largest: int) -> Callable[[str], int]:
+def int_in(smallest: int, largest: int) -> Callable[[str], int]:
     """An argparse type: a whole number in [``smallest``, ``largest``], refused with a message saying so."""
     def parse(text: str) -> int:
         try:
@@ -57,10 +57,10 @@ def _int_in(smallest: int, largest: int) -> Callable[[str], int]:
 
 
 #: Frame counts: none at all would end a job with "no frame could be decoded", about a good input.
-_frame_count = _int_in(1, MAX_FRAMES)
+_frame_count = int_in(1, MAX_FRAMES)
 
 
-def _float_in(smallest: float, largest: float, above_smallest: bool = False) -> Callable[[str], float]:
+def float_in(smallest: float, largest: float, above_smallest: bool = False) -> Callable[[str], float]:
     """An argparse type: a number in [``smallest``, ``largest``] (``(smallest, largest]`` with
     ``above_smallest``), refused with a message saying so."""
     interval = f"{'(' if above_smallest else '['}{smallest:g}, {largest:g}]"
@@ -77,8 +77,8 @@ def _float_in(smallest: float, largest: float, above_smallest: bool = False) -> 
     return parse
 
 
-_strength = _float_in(0.0, MAX_STRENGTH)
-_unit_float = _float_in(0.0, 1.0)
+_strength = float_in(0.0, MAX_STRENGTH)
+_unit_float = float_in(0.0, 1.0)
 
 
 def _frame_size(text: str) -> tuple[int, int]:
@@ -121,7 +121,7 @@ def _organ_weight(text: str) -> tuple[str, float]:
     name, _, weight = text.partition("=")
     if name not in ORGANS or not weight:
         raise argparse.ArgumentTypeError(f"expected ORGAN=WEIGHT with ORGAN one of {', '.join(ORGANS)}, got {text!r}")
-    return name, _float_in(0.0, MAX_ORGAN_WEIGHT)(weight)
+    return name, float_in(0.0, MAX_ORGAN_WEIGHT)(weight)
 
 
 def _background(text: str) -> tuple[tuple[int, int, int], str | None]:
@@ -139,7 +139,7 @@ def _background(text: str) -> tuple[tuple[int, int, int], str | None]:
 
 def _add_input_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", nargs="?", help="video file, image, or folder of images")
-    parser.add_argument("--camera", type=_int_in(0, MAX_CAMERA_INDEX), metavar="N",
+    parser.add_argument("--camera", type=int_in(0, MAX_CAMERA_INDEX), metavar="N",
                         help="read camera N instead of a file")
     _add_detection_arguments(parser)
     parser.add_argument("--no-smooth", action="store_true", help="turn the One Euro landmark filter off")
@@ -155,7 +155,7 @@ def _add_replace_argument(parser: argparse.ArgumentParser) -> None:
 def _add_detection_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--detector", choices=DETECTOR_KINDS, default="blazeface",
                         help="face detector (default: blazeface, with haar as fallback)")
-    parser.add_argument("--face", type=_int_in(0, MAX_FACE_INDEX), metavar="N",
+    parser.add_argument("--face", type=int_in(0, MAX_FACE_INDEX), metavar="N",
                         help="with several faces, use the N-th from the left (default: the largest)")
 
 
@@ -197,7 +197,7 @@ def _add_caricature_arguments(parser: argparse.ArgumentParser) -> None:
                         help="avatar background colour or picture")
     render.add_argument("--avatar-camera", choices=AVATAR_CAMERAS, default="follow",
                         help="avatar: follow the person (default) or a fixed frontal view")
-    render.add_argument("--turntable", type=_float_in(0.0, MAX_TURNTABLE_DEG), default=0.0, metavar="DEG",
+    render.add_argument("--turntable", type=float_in(0.0, MAX_TURNTABLE_DEG), default=0.0, metavar="DEG",
                         help="avatar: swing the head by up to DEG degrees to show it is 3D")
 
 
@@ -243,7 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_fit_arguments(fit)
 
     live = commands.add_parser("live", help="process a camera, or a file paced like one, as frames arrive")
-    live.add_argument("--camera", type=_int_in(0, MAX_CAMERA_INDEX), metavar="N",
+    live.add_argument("--camera", type=int_in(0, MAX_CAMERA_INDEX), metavar="N",
                       help="camera N (default 0 without --input)")
     live.add_argument("--input", type=Path, metavar="FILE", help="a video file instead of a camera")
     live.add_argument("--realtime", action="store_true",
@@ -254,13 +254,13 @@ def build_parser() -> argparse.ArgumentParser:
     live.add_argument("--virtual-cam", nargs="?", const="", metavar="DEVICE",
                       help="show the output as a webcam (pip install 'stream-cari[virtualcam]'); optional device")
     live.add_argument("--vc-size", type=_frame_size, metavar="WxH", help="virtual camera size (default: the input's)")
-    live.add_argument("--vc-fps", type=_float_in(0.0, MAX_VIRTUAL_CAMERA_FPS, above_smallest=True), metavar="FPS",
+    live.add_argument("--vc-fps", type=float_in(0.0, MAX_VIRTUAL_CAMERA_FPS, above_smallest=True), metavar="FPS",
                       help="virtual camera rate (default: the input's)")
     live.add_argument("--preview", type=_preview_address, metavar="[HOST:]PORT",
                       help="serve the browser control panel (output and settings) on localhost:PORT, "
                            "or on HOST (anyone who reaches it can change the settings)")
     live.add_argument("--loop", action="store_true", help="start the --input file over when it ends")
-    live.add_argument("--retry", type=_int_in(0, MAX_RETRIES), default=0, metavar="N",
+    live.add_argument("--retry", type=int_in(0, MAX_RETRIES), default=0, metavar="N",
                       help="when the camera is lost, reopen it up to N times, a second apart (default 0: end)")
     live.add_argument("--max-frames", type=_frame_count, metavar="N", help="stop after N processed frames")
     live.add_argument("--report", type=_output_path, metavar="REPORT.json",
