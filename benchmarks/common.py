@@ -11,7 +11,8 @@ import cv2
 import numpy as np
 
 from stream_cari.model.layouts import IBUG_LEFT_EYE_OUTER, IBUG_RIGHT_EYE_OUTER
-from stream_cari.types import FaceBox
+from stream_cari.types import FaceBox, FaceResult
+from stream_cari.vision.tracking import STILL_SETTLE_PASSES, FaceTracker
 
 SHARED_ENV = "STREAM_CARI_SHARED"
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -83,6 +84,17 @@ def detection_for(face: AnnotatedFace, boxes: list[FaceBox]) -> FaceBox | None:
     if not covering:
         return None
     return min(covering, key=lambda b: np.hypot(b.x + b.width / 2 - centre[0], b.y + b.height / 2 - centre[1]))
+
+
+def track_annotated(face: AnnotatedFace, tracker: FaceTracker) -> FaceResult | None:
+    """The tracker's landmarks on an annotated photo, as every benchmark on the photos takes them.
+
+    The detector runs thoroughly; the detection nearest the annotation (see
+    :func:`detection_for`) starts a track refined as a still. None when no
+    detection covers the annotated face.
+    """
+    box = detection_for(face, tracker.detector.detect(face.image, thorough=True))
+    return tracker.start_from(face.image, box, STILL_SETTLE_PASSES) if box is not None else None
 
 
 def write_json(name: str, data: dict) -> Path:

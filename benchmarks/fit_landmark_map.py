@@ -15,10 +15,9 @@ import sys
 
 import numpy as np
 
-from benchmarks.common import REPO_ROOT, annotated_faces, detection_for, shared_dir
+from benchmarks.common import REPO_ROOT, annotated_faces, shared_dir, track_annotated
 from stream_cari.model.layouts import IBUG_POINT_COUNT, LandmarkLayout, yaw_cue
-from stream_cari.vision.detect import FaceDetector
-from stream_cari.vision.tracking import STILL_SETTLE_PASSES, FaceTracker
+from stream_cari.vision.tracking import FaceTracker
 
 #: Mesh points combined per iBUG point.
 NEIGHBOUR_COUNT = 10
@@ -82,12 +81,10 @@ def main() -> int:
         return 1
     correspondence = json.loads(
         (shared_dir() / "assets/landmark-maps/mediapipe468_to_ibug68.json").read_text())["ibug68_to_mediapipe"]
-    detector = FaceDetector()
-    tracker = FaceTracker(detector=detector, layout=LandmarkLayout.load(corrected=False))
+    tracker = FaceTracker(layout=LandmarkLayout.load(corrected=False))
     meshes, targets, names = [], [], []
     for face in faces:
-        box = detection_for(face, detector.detect(face.image, thorough=True))
-        result = tracker.start_from(face.image, box, STILL_SETTLE_PASSES) if box is not None else None
+        result = track_annotated(face, tracker)
         if result:
             meshes.append(result.face.mesh468)
             targets.append(face.points)

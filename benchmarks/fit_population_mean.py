@@ -27,12 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import REPO_ROOT, annotated_faces, detection_for, shared_dir
+from benchmarks.common import REPO_ROOT, annotated_faces, shared_dir, track_annotated
 from stream_cari.jobs import run_fit
 from stream_cari.model.population import POPULATION_RESOURCE
 from stream_cari.pipeline import FitStage
-from stream_cari.vision.detect import FaceDetector
-from stream_cari.vision.tracking import STILL_SETTLE_PASSES, FaceTracker
+from stream_cari.vision.tracking import FaceTracker
 
 OUTPUT = REPO_ROOT / "stream_cari" / "data" / POPULATION_RESOURCE
 #: Clips without one person to fit.
@@ -59,13 +58,11 @@ def clip_identities() -> dict[str, np.ndarray]:
 
 
 def photo_identities() -> dict[str, np.ndarray]:
-    detector = FaceDetector()
-    tracker = FaceTracker(detector=detector)
+    tracker = FaceTracker()
     fit_stage = FitStage()
     by_person = defaultdict(list)
     for face in annotated_faces():
-        box = detection_for(face, detector.detect(face.image, thorough=True))
-        result = tracker.start_from(face.image, box, STILL_SETTLE_PASSES) if box is not None else None
+        result = track_annotated(face, tracker)
         fit = fit_stage(result.face, accumulate=False) if result else None
         if fit:
             by_person[person_of(face.name)].append(fit.identity)

@@ -15,10 +15,9 @@ from collections import defaultdict
 
 import numpy as np
 
-from benchmarks.common import annotated_faces, detection_for, shared_dir, write_json
+from benchmarks.common import annotated_faces, shared_dir, track_annotated, write_json
 from stream_cari.model.layouts import IBUG_INNER, IBUG_JAW, LandmarkLayout
-from stream_cari.vision.detect import FaceDetector
-from stream_cari.vision.tracking import STILL_SETTLE_PASSES, FaceTracker
+from stream_cari.vision.tracking import FaceTracker
 
 
 def errors(predicted: np.ndarray, truth: np.ndarray, eye_distance: float) -> dict[str, float]:
@@ -32,13 +31,11 @@ def main() -> int:
     if not faces:
         print(f"no annotated faces under {shared_dir()}", file=sys.stderr)
         return 1
-    detector = FaceDetector()
-    tracker = FaceTracker(detector=detector)
+    tracker = FaceTracker()
     layouts = {"raw": LandmarkLayout.load(corrected=False), "corrected": tracker.layout}
     rows = []
     for face in faces:
-        box = detection_for(face, detector.detect(face.image, thorough=True))
-        result = tracker.start_from(face.image, box, STILL_SETTLE_PASSES) if box is not None else None
+        result = track_annotated(face, tracker)
         row = {"name": face.name, "manual": face.manual, "source": face.source, "found": bool(result)}
         if result:
             for label, layout in layouts.items():
