@@ -10,6 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from stream_cari.model.correspondence import similarity_transform
 from stream_cari.model.layouts import IBUG_LEFT_EYE_OUTER, IBUG_RIGHT_EYE_OUTER
 from stream_cari.types import FaceBox, FaceResult
 from stream_cari.vision.tracking import STILL_SETTLE_PASSES, FaceTracker
@@ -21,13 +22,8 @@ RESULTS_DIR = REPO_ROOT / "benchmarks" / "results"
 
 def similarity_aligned(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     """``source`` moved by the least-squares similarity onto ``target`` (Umeyama 1991); (n, d) points, d = 2 or 3."""
-    source_mean, target_mean = source.mean(0), target.mean(0)
-    a, b = source - source_mean, target - target_mean
-    u, singular, vt = np.linalg.svd(a.T @ b)
-    fix = np.diag([1.0] * (a.shape[1] - 1) + [np.sign(np.linalg.det(u @ vt))])
-    rotation = (u @ fix @ vt).T
-    scale = float((singular * np.diag(fix)).sum() / (a ** 2).sum())
-    return scale * a @ rotation.T + target_mean
+    scale, rotation, translation = similarity_transform(source, target)
+    return scale * source @ rotation.T + translation
 
 
 def aligned_error_mm(estimate: np.ndarray, truth: np.ndarray) -> float:

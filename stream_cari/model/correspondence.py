@@ -120,19 +120,20 @@ def similarity_transform(source: np.ndarray, target: np.ndarray) -> tuple[float,
 
     Parameters
     ----------
-    source, target : ndarray, shape (n, 3)
+    source, target : ndarray, shape (n, d)
+        Corresponding points, d = 2 or 3.
 
     Returns
     -------
     scale : float
-    rotation : ndarray, shape (3, 3)
-    translation : ndarray, shape (3,)
+    rotation : ndarray, shape (d, d)
+    translation : ndarray, shape (d,)
         ``target ≈ scale · source @ rotation.T + translation``.
     """
     source_mean, target_mean = source.mean(axis=0), target.mean(axis=0)
     centred_source, centred_target = source - source_mean, target - target_mean
     u, singular, vt = np.linalg.svd(centred_target.T @ centred_source)
-    reflection = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    reflection = np.diag([1.0] * (source.shape[1] - 1) + [np.sign(np.linalg.det(u @ vt))])
     rotation = u @ reflection @ vt
     scale = float((singular * reflection.diagonal()).sum() / (centred_source ** 2).sum())
     return scale, rotation, target_mean - scale * rotation @ source_mean
