@@ -69,12 +69,16 @@ def roi_from_mesh(mesh_xy: np.ndarray, scale: float) -> FaceRoi:
     return FaceRoi.around(mesh_xy, angle, scale)
 
 
+def _roll_between(held: FaceRoi, proposed: FaceRoi) -> float:
+    """``proposed``'s roll less ``held``'s, wrapped to [−π, π), radians."""
+    return (proposed.angle_rad - held.angle_rad + np.pi) % (2.0 * np.pi) - np.pi
+
+
 def roi_moved(held: FaceRoi, proposed: FaceRoi) -> bool:
     """Whether the points' crop ``proposed`` is off the ``held`` one by more than the hold allows."""
     shift = np.hypot(proposed.centre_x - held.centre_x, proposed.centre_y - held.centre_y) / held.size
-    turn = abs((proposed.angle_rad - held.angle_rad + np.pi) % (2.0 * np.pi) - np.pi)
     return bool(shift > ROI_HOLD_SHIFT or abs(proposed.size / held.size - 1.0) > ROI_HOLD_SCALE
-                or turn > np.radians(ROI_HOLD_ANGLE_DEG))
+                or abs(_roll_between(held, proposed)) > np.radians(ROI_HOLD_ANGLE_DEG))
 
 
 def follow_roi(held: FaceRoi, proposed: FaceRoi) -> FaceRoi:
@@ -90,9 +94,8 @@ def follow_roi(held: FaceRoi, proposed: FaceRoi) -> FaceRoi:
     if distance > reach:
         centre = centre + shift * (1.0 - reach / distance)
     ratio = np.clip(proposed.size / held.size, 1.0 - ROI_HOLD_SCALE, 1.0 + ROI_HOLD_SCALE)
-    turn = (proposed.angle_rad - held.angle_rad + np.pi) % (2.0 * np.pi) - np.pi
     limit = np.radians(ROI_HOLD_ANGLE_DEG)
-    angle = proposed.angle_rad - float(np.clip(turn, -limit, limit))
+    angle = proposed.angle_rad - float(np.clip(_roll_between(held, proposed), -limit, limit))
     return FaceRoi(float(centre[0]), float(centre[1]), proposed.size / float(ratio), angle)
 
 
