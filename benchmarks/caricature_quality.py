@@ -46,7 +46,7 @@ from stream_cari.jobs import run_process
 from stream_cari.model.sparse import face_region_vertices
 from stream_cari.pipeline import STAGES, Pipeline, PipelineConfig
 from stream_cari.warp.caricature import THRESHOLD_RULES, caricature_sparse, passes_threshold
-from stream_cari.warp.skin import skin_mask
+from stream_cari.texture.skin import skin_mask
 
 STILL_SEGMENT = (10, 45)
 TILE_HEIGHT = 240

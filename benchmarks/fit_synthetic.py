@@ -33,7 +33,8 @@ from threadpoolctl import threadpool_limits
 from benchmarks.common import aligned_error_mm, write_json
 from stream_cari.assets import load_drawn_mesh, load_face_model
 from stream_cari.config import FitConfig, RenderConfig
-from stream_cari.fitting.camera import Pose, estimate_pose, rotation_from_euler
+from stream_cari.fitting.camera import estimate_pose
+from stream_cari.types import Pose, rotation_from_euler
 from stream_cari.fitting.morphable import MorphableFitter
 from stream_cari.jobs import tps_speed as tps_speed_against_naive
 from stream_cari.model.atlas import build_atlas

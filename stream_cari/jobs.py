@@ -26,7 +26,7 @@ from stream_cari.errors import InputError
 from stream_cari.fitting.morphable import FitResult
 from stream_cari.io.atomic import Output, Publication, check_paths, write_file_atomic
 from stream_cari.io.mesh import check_mesh_path, mesh_outputs, write_mesh
-from stream_cari.io.overlay import draw_landmarks
+from stream_cari.vision.drawing import draw_landmarks
 from stream_cari.io.sinks import BackgroundSink, JsonListFile, check_sink_suffix, is_folder_output, open_sink
 from stream_cari.io.sources import input_files, open_source
 from stream_cari.pipeline import STAGES, FitStage, LandmarkStage, Pipeline, PipelineConfig

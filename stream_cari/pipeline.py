@@ -23,7 +23,7 @@ from threadpoolctl import ThreadpoolController
 
 from stream_cari.assets import load_drawn_mesh, load_face_model
 from stream_cari.config import FitConfig, RenderConfig, SmoothingConfig, TrackingConfig
-from stream_cari.fitting.camera import Pose, nearest_rotation, rotation_from_euler
+from stream_cari.fitting.camera import nearest_rotation
 from stream_cari.fitting.morphable import FitResult, MorphableFitter
 from stream_cari.fitting.smoothing import OneEuroFilter, PoseExpressionSmoother
 from stream_cari.heap import HeapTrimmer
@@ -37,12 +37,12 @@ from stream_cari.model.population import PopulationNorm
 from stream_cari.model.sparse import SparseModel, face_region_vertices, sparse_vertex_ids
 from stream_cari.render.renderer import FaceRenderer
 from stream_cari.threads import lower_current_thread_priority
-from stream_cari.types import FaceResult, Frame, RenderedFrame, TrackedFace
+from stream_cari.types import FaceResult, Frame, Pose, RenderedFrame, TrackedFace, rotation_from_euler
 from stream_cari.vision.landmarks import use_one_opencv_thread
 from stream_cari.vision.tracking import FaceTracker, box_around
 from stream_cari.warp.caricature import CaricatureParams, caricature_sparse
 from stream_cari.warp.dense import DenseFaceBuilder
-from stream_cari.warp.texture import FaceTexture, push_pull_fill
+from stream_cari.texture.face_texture import FaceTexture, push_pull_fill
 
 #: Per-frame stages, in order, as the reports name them.
 STAGES = ("decode", "detect", "landmarks", "smoothing", "fit", "dense", "exaggerate", "tps", "texture", "render",

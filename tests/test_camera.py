@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from stream_cari.fitting.camera import Pose, estimate_pose, nearest_rotation, rotation_from_euler
+from stream_cari.fitting.camera import estimate_pose, nearest_rotation
+from stream_cari.types import Pose, rotation_from_euler
 
 
 def cloud(seed=0, count=60):

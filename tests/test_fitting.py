@@ -11,7 +11,7 @@ import pytest
 
 from benchmarks.common import similarity_aligned
 from stream_cari.config import FIT_LANDMARKS, FitConfig
-from stream_cari.fitting.camera import Pose, rotation_from_euler
+from stream_cari.types import Pose, rotation_from_euler
 from stream_cari.fitting.morphable import MorphableFitter, image_residual, projected_basis
 from stream_cari.model.sparse import SLIDING_CONTOUR, SPARSE_POINT_COUNT
 

@@ -454,7 +454,7 @@ def test_with_several_faces_the_largest_or_the_chosen_one_is_tracked(tmp_path, f
 
 
 def test_bakes_come_for_new_views_not_for_a_head_swinging_between_old_ones():
-    from stream_cari.fitting.camera import rotation_from_euler
+    from stream_cari.types import rotation_from_euler
     from stream_cari.pipeline import BAKE_MAX_INTERVAL, BAKE_MIN_INTERVAL, BakeSchedule
 
     schedule, neutral = BakeSchedule(), np.zeros(53)
@@ -483,7 +483,7 @@ def test_later_bakes_are_taken_into_the_texture_beside_the_gl_thread_the_same_wa
         pipeline, frames, monkeypatch):
     import threading
 
-    from stream_cari.warp.texture import FaceTexture
+    from stream_cari.texture.face_texture import FaceTexture
 
     update, updated_on = FaceTexture.update, []
 

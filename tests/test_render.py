@@ -6,7 +6,7 @@ import pytest
 
 from stream_cari.config import RenderConfig
 from stream_cari.errors import RenderError
-from stream_cari.fitting.camera import Pose
+from stream_cari.types import Pose
 from stream_cari.render.renderer import model_to_clip
 from stream_cari.render.shaders import describe_compile_error, load_program, shader_source, with_defines
 

@@ -8,7 +8,7 @@ import pytest
 from benchmarks.scan_landmarks import (compare, landmark_errors, mean_face_landmarks, read_landmarks_3d, rendered_cases,
                                       rendered_turns)
 from stream_cari.errors import InputError
-from stream_cari.fitting.camera import rotation_from_euler
+from stream_cari.types import rotation_from_euler
 from stream_cari.jobs import run_photo
 
 

@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from stream_cari.warp.skin import SkinTable, rgb_to_ycbcr601, skin_mask, transformed_chroma
+from stream_cari.texture.skin import SkinTable, rgb_to_ycbcr601, skin_mask, transformed_chroma
 
 
 def test_ycbcr_pins_known_values():

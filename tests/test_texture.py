@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from stream_cari.warp.texture import FILL_INTERVAL, REFRESH_INTERVAL, FaceTexture, push_pull_fill
+from stream_cari.texture.face_texture import FILL_INTERVAL, REFRESH_INTERVAL, FaceTexture, push_pull_fill
 
 SKIN_RGB = (224, 172, 105)
 HAIR_RGB = (20, 90, 30)  # green: no skin model would call it skin

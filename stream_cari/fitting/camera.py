@@ -18,80 +18,10 @@ Pure numpy.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 
-#: Model y points up, image y down.
-FLIP_Y = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-
-
-@dataclass(frozen=True)
-class Pose:
-    """A scaled-orthographic camera.
-
-    Attributes
-    ----------
-    rotation : ndarray, shape (3, 3), float64
-        Model space to camera space (x right, y up, z towards the viewer);
-        orthonormal, determinant +1.
-    translation : ndarray, shape (2,), float64
-        Image position (pixels, y down) of the model origin.
-    scale : float
-        Pixels per centimetre (the weak-perspective scale of the frame).
-
-    Like the dataclass, its arrays are not to be changed in place: the
-    projection matrix is computed from them once.
-    """
-
-    rotation: np.ndarray
-    translation: np.ndarray
-    scale: float
-
-    def project(self, points: np.ndarray) -> np.ndarray:
-        """Image positions of model points; (N, 3) cm → (N, 2) pixels, y down."""
-        return np.asarray(points, np.float64) @ self._linear.T + self.translation
-
-    def projection_matrix(self) -> np.ndarray:
-        """``s Π R``, shape (2, 3): the linear part of :meth:`project` (read-only)."""
-        return self._linear
-
-    @cached_property
-    def _linear(self) -> np.ndarray:
-        # A fit projects through one pose half a dozen times a frame: s Π R once, then one product each.
-        linear = self.scale * FLIP_Y @ self.rotation
-        linear.flags.writeable = False
-        return linear
-
-    def euler_degrees(self) -> tuple[float, float, float]:
-        """Yaw (about y), pitch (about x) and roll (about z), degrees.
-
-        Decomposes ``rotation = Ry(yaw) · Rx(pitch) · Rz(roll)``. A positive yaw
-        turns the face towards the subject's left (image right).
-        """
-        r = self.rotation
-        pitch = np.arcsin(np.clip(-r[1, 2], -1.0, 1.0))
-        yaw = np.arctan2(r[0, 2], r[2, 2])
-        roll = np.arctan2(r[1, 0], r[1, 1])
-        return float(np.degrees(yaw)), float(np.degrees(pitch)), float(np.degrees(roll))
-
-    def as_json(self) -> dict:
-        yaw, pitch, roll = self.euler_degrees()
-        return {"rotation": np.round(self.rotation, 6).tolist(),
-                "translation": np.round(self.translation, 3).tolist(),
-                "scale": round(float(self.scale), 6),
-                "yaw_pitch_roll_deg": [round(yaw, 3), round(pitch, 3), round(roll, 3)]}
-
-
-def rotation_from_euler(yaw_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:
-    """``Ry(yaw) · Rx(pitch) · Rz(roll)``, shape (3, 3); the inverse of :meth:`Pose.euler_degrees`."""
-    y, p, r = np.radians([yaw_deg, pitch_deg, roll_deg])
-    ry = np.array([[np.cos(y), 0, np.sin(y)], [0, 1, 0], [-np.sin(y), 0, np.cos(y)]])
-    rx = np.array([[1, 0, 0], [0, np.cos(p), -np.sin(p)], [0, np.sin(p), np.cos(p)]])
-    rz = np.array([[np.cos(r), -np.sin(r), 0], [np.sin(r), np.cos(r), 0], [0, 0, 1]])
-    return ry @ rx @ rz
-
+from stream_cari.types import FLIP_Y, Pose
 
 def rotation_from_vector(rotation_vector: np.ndarray) -> np.ndarray:
     """Rodrigues' formula: the rotation by |ω| radians about ω; shape (3,) → (3, 3)."""

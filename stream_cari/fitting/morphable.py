@@ -68,11 +68,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stream_cari.config import FitConfig
-from stream_cari.fitting.camera import (Pose, estimate_pose, refine_scale_translation,
-                                       rotation_from_vector)
+from stream_cari.fitting.camera import estimate_pose, refine_scale_translation, rotation_from_vector
 from stream_cari.fitting.evidence import ViewEvidence
 from stream_cari.fitting.qp import add_to_diagonal, cholesky, cholesky_solve, clip, solve_box_qp, whiten
 from stream_cari.model.sparse import SLIDING_CONTOUR, SPARSE_POINT_COUNT, SparseModel
+from stream_cari.types import Pose
 
 #: A fit needs at least this many usable landmarks (a pose has 6 degrees of freedom).
 MIN_LANDMARKS = 8

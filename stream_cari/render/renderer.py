@@ -23,7 +23,6 @@ import moderngl
 import numpy as np
 
 from stream_cari.config import RenderConfig
-from stream_cari.fitting.camera import Pose
 from stream_cari.model.atlas import Atlas
 from stream_cari.model.drawn_mesh import DrawnMesh, full_mesh
 from stream_cari.model.face_model import FaceModel
@@ -31,6 +30,7 @@ from stream_cari.model.geometry import outer_border_points
 from stream_cari.render.context import create_context
 from stream_cari.render.shaders import load_program
 from stream_cari.render.unlocked import UnlockedGL
+from stream_cari.types import Pose
 from stream_cari.warp.surround import GRID_CELLS, grid_points, grid_triangles, surround_box, surround_positions
 
 #: Depth range of the orthographic camera: ±this many cm around the model origin.

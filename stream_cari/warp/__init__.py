@@ -1,1 +1,1 @@
-"""Pure numpy/scipy geometry: thin-plate splines, texture, caricature."""
+"""Pure numpy/scipy geometry: thin-plate splines, the dense mesh, the caricature, the surround warp."""

@@ -29,7 +29,7 @@ Pure numpy.
 from __future__ import annotations
 
 import numpy as np
-from stream_cari.warp.skin import SkinTable
+from stream_cari.texture.skin import SkinTable
 
 #: A view must be this much more frontal (cosine) to replace a texel outright.
 REPLACE_MARGIN = 0.05
