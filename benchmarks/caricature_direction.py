@@ -172,7 +172,7 @@ def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, 
                              / seen.eye_distance)
             # The model's own change, projected, applied to what the judge saw: what the rendered
             # figures would be if the picture moved exactly as the model did and the judge followed.
-            sparse_step = fit.pose.project(pipeline.caricature.last_sparse) - fit.pose.project(fit.sparse60)
+            sparse_step = fit.pose.project(pipeline.caricature.exaggerated_sparse(fit)) - fit.pose.project(fit.sparse60)
             fitted_mesh, caricature_mesh = pipeline.caricature.full_meshes(fit)
             dense_step = (fit.pose.project(caricature_mesh[landmark_vertices])
                           - fit.pose.project(fitted_mesh[landmark_vertices]))

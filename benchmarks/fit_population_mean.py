@@ -30,7 +30,7 @@ import numpy as np
 from benchmarks.common import REPO_ROOT, annotated_faces, shared_dir, track_annotated
 from stream_cari.jobs import run_fit
 from stream_cari.model.population import POPULATION_RESOURCE
-from stream_cari.pipeline import FitStage
+from stream_cari.stages import FitStage
 from stream_cari.vision.tracking import FaceTracker
 
 OUTPUT = REPO_ROOT / "stream_cari" / "data" / POPULATION_RESOURCE

@@ -32,7 +32,7 @@ import numpy as np
 from benchmarks.common import shared_dir, write_json
 from stream_cari.config import FIT_LANDMARKS, FitConfig, TrackingConfig
 from stream_cari.io.sources import open_source
-from stream_cari.pipeline import FitStage, LandmarkStage
+from stream_cari.stages import FitStage, LandmarkStage
 
 
 def fitted_identities(path: Path, max_frames: int | None, config: FitConfig) -> dict:

@@ -27,7 +27,8 @@ import numpy as np
 from benchmarks.common import shared_dir, write_json
 from stream_cari.config import FIT_LANDMARKS, FitConfig, RenderConfig, TrackingConfig
 from stream_cari.io.sources import open_source
-from stream_cari.pipeline import FitStage, LandmarkStage, Pipeline, PipelineConfig
+from stream_cari.pipeline import Pipeline, PipelineConfig
+from stream_cari.stages import FitStage, LandmarkStage
 from stream_cari.types import Frame
 from stream_cari.warp.caricature import CaricatureParams
 

@@ -27,7 +27,7 @@ import numpy as np
 from benchmarks.common import REPO_ROOT, write_json
 from stream_cari.config import SmoothingConfig, TrackingConfig
 from stream_cari.io.sources import open_source
-from stream_cari.pipeline import LandmarkStage
+from stream_cari.stages import LandmarkStage
 from stream_cari.vision.tracking import FaceTracker
 
 #: Frames at the start of the hold ignored for jitter while the filter settles.

@@ -29,8 +29,9 @@ from stream_cari.io.mesh import check_mesh_path, mesh_outputs, write_mesh
 from stream_cari.vision.drawing import draw_landmarks
 from stream_cari.io.sinks import BackgroundSink, JsonListFile, check_sink_suffix, is_folder_output, open_sink
 from stream_cari.io.sources import input_files, open_source
-from stream_cari.pipeline import STAGES, FitStage, LandmarkStage, Pipeline, PipelineConfig
-from stream_cari.timings import Timings
+from stream_cari.pipeline import STAGES, Pipeline, PipelineConfig
+from stream_cari.stages import FitStage, LandmarkStage
+from stream_cari.timings import FrameTimings, Timings
 from stream_cari.vision.tracking import STILL_SETTLE_PASSES
 from stream_cari.types import Frame, RenderedFrame, TrackedFace
 from stream_cari.warp.caricature import CaricatureParams
@@ -326,7 +327,7 @@ def _caricature_images(pipeline: Pipeline, report: JobReport) -> Callable[[Itera
 
         for rendered in pipeline.process_stream(frames, on_drawn=drawn):
             report.frames_with_face += int(rendered.has_face)
-            report.detections += int("detect" in rendered.stage_ms)
+            report.detections += int(rendered.detected)
             for name, value in rendered.stage_ms.items():
                 report.stage_ms[name].add(value)
             yield
@@ -395,23 +396,21 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
                                                       "frames")) if json_path is not None else None
 
     def handle(frame: Frame) -> np.ndarray | None:
-        result = stage(frame)
+        timings = FrameTimings()
+        result = stage(frame, timings)
         report.detections += int(result.detected)
         report.frames_with_face += int(bool(result))
-        for name, value in stage.timings(result).items():
-            report.stage_ms[name].add(value)
         if fit_stage is not None:
-            fit = fit_stage(result.face, timestamp_s=frame.timestamp_s)
-            report.stage_ms["fit"].add(fit_stage.last_fit_ms)
+            fit = fit_stage(result.face, timestamp_s=frame.timestamp_s, timings=timings)
             faces = [face_json(result.face) | fit_json(fit, fit_stage.sparse_model.expression_names)
                      ] if result else []
             frames_file.write({"index": frame.index, "timestamp_s": frame.timestamp_s, "faces": faces})
-        if video_path is None:
-            return None
-        start = time.perf_counter()
-        drawn = draw_landmarks(frame.image, result.face)
-        report.stage_ms["draw"].add((time.perf_counter() - start) * 1e3)
-        return drawn
+        if video_path is not None:
+            with timings.stage("draw"):
+                drawn = draw_landmarks(frame.image, result.face)
+        for name, value in timings.ms.items():
+            report.stage_ms[name].add(value)
+        return drawn if video_path is not None else None
 
     def stream(frames: Iterator[Frame], deliver: Deliver) -> Iterator[None]:
         for frame in frames:

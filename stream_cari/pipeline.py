@@ -15,34 +15,30 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
-from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from stream_cari.assets import load_drawn_mesh, load_face_model
-from stream_cari.config import FitConfig, RenderConfig, SmoothingConfig, TrackingConfig
-from stream_cari.fitting.camera import nearest_rotation
-from stream_cari.fitting.morphable import FitResult, MorphableFitter
-from stream_cari.fitting.smoothing import OneEuroFilter, PoseExpressionSmoother
+from stream_cari.assets import load_drawn_mesh
+from stream_cari.config import FitConfig, RenderConfig, TrackingConfig
+from stream_cari.fitting.morphable import FitResult
 from stream_cari.heap import HeapTrimmer
 from stream_cari.io.sources import load_colour_image, resize_image
 from stream_cari.model.atlas import build_atlas
 from stream_cari.model.face_model import FaceModel
 from stream_cari.model.geometry import (VertexNormals, facing_camera, live_region, occlusion_region,
                                         overlay_region)
-from stream_cari.model.layouts import IBUG_LEFT_EYE_OUTER, IBUG_RIGHT_EYE_OUTER
-from stream_cari.model.population import PopulationNorm
-from stream_cari.model.sparse import SparseModel, face_region_vertices, sparse_vertex_ids
+from stream_cari.model.sparse import face_region_vertices, sparse_vertex_ids
 from stream_cari.render.renderer import FaceRenderer
-from stream_cari.threads import lower_current_thread_priority
-from stream_cari.types import FaceResult, Frame, Pose, RenderedFrame, TrackedFace, rotation_from_euler
-from stream_cari.vision.landmarks import use_one_opencv_thread
-from stream_cari.vision.tracking import FaceTracker, box_around
-from stream_cari.warp.caricature import CaricatureParams, caricature_sparse
-from stream_cari.warp.dense import DenseFaceBuilder
+from stream_cari.stages import CaricatureStage, FitStage, LandmarkStage
 from stream_cari.texture.face_texture import FaceTexture, push_pull_fill
+from stream_cari.threads import lower_current_thread_priority
+from stream_cari.timings import FrameTimings
+from stream_cari.types import Frame, Pose, RenderedFrame, TrackedFace, rotation_from_euler
+from stream_cari.vision.landmarks import use_one_opencv_thread
+from stream_cari.warp.caricature import CaricatureParams
+from stream_cari.warp.dense import DenseFaceBuilder
 
 #: Per-frame stages, in order, as the reports name them.
 STAGES = ("decode", "detect", "landmarks", "smoothing", "fit", "dense", "exaggerate", "tps", "texture", "render",
@@ -77,205 +73,6 @@ STREAM_DEPTH = 1
 FILL_LAG_FRAMES = 2
 
 
-class LandmarkStage:
-    """Tracking plus causal smoothing: one frame in, one :class:`FaceResult` out.
-
-    Parameters
-    ----------
-    config : TrackingConfig
-    tracker : FaceTracker, optional
-        A prebuilt tracker (to share loaded networks).
-    """
-
-    def __init__(self, config: TrackingConfig = TrackingConfig(), tracker: FaceTracker | None = None) -> None:
-        self.config = config
-        self.tracker = tracker or FaceTracker(config.detector, config.tracker)
-        self.filter = OneEuroFilter(config.smoothing)
-        self._track_id: int | None = None
-        self.last_smoothing_ms = 0.0
-
-    def reset(self) -> None:
-        self.tracker.reset()
-        self.filter.reset()
-        self._track_id = None
-
-    def __call__(self, frame: Frame) -> FaceResult:
-        result = self.tracker.track(frame.image)
-        start = time.perf_counter()
-        try:
-            if not result:
-                self.filter.reset()
-                self._track_id = None
-                return result
-            if not self.config.smoothing.enabled:
-                return result
-            return FaceResult(self._smooth(result.face, frame.timestamp_s), result.detected)
-        finally:
-            self.last_smoothing_ms = (time.perf_counter() - start) * 1e3
-
-    def timings(self, result: FaceResult) -> dict[str, float]:
-        """The last frame's milliseconds: landmarks, smoothing, and detect when the detector ran."""
-        timings = {"landmarks": self.tracker.last_landmarks_ms, "smoothing": self.last_smoothing_ms}
-        if result.detected:
-            timings["detect"] = self.tracker.last_detect_ms
-        return timings
-
-    def _smooth(self, face: TrackedFace, timestamp_s: float) -> TrackedFace:
-        if face.track_id != self._track_id:
-            self.filter.reset()
-            self._track_id = face.track_id
-        eye_distance = float(np.linalg.norm(face.ibug68[IBUG_RIGHT_EYE_OUTER] - face.ibug68[IBUG_LEFT_EYE_OUTER]))
-        mesh = self.filter(face.mesh468, timestamp_s, eye_distance).astype(np.float32)
-        layout = self.tracker.layout
-        ibug68 = layout.ibug68(mesh)
-        return replace(face, mesh468=mesh, ibug68=ibug68, sparse60=layout.sparse60(ibug68),
-                       box=box_around(ibug68, face.presence))
-
-
-class FitStage:
-    """The SMM fit per frame, with the identity accumulated per tracked person.
-
-    Pose and expression then go through causal One Euro filters (the landmark
-    stage's parameters): the pose from landmarks wobbles more than they do.
-
-    Parameters
-    ----------
-    config : FitConfig
-    face_model : FaceModel, optional
-        Default: :func:`stream_cari.assets.load_face_model`.
-    smoothing : SmoothingConfig
-        ``enabled=False`` passes pose and expression through as fitted.
-    limit_blas : bool
-        Hold BLAS to one thread during each fit (OpenBLAS's threads only
-        wait on a 100-column problem). False when the caller already holds
-        the limit around whole frames, as :class:`Pipeline` does: setting it
-        costs about 20 µs a call.
-    """
-
-    def __init__(self, config: FitConfig = FitConfig(), face_model: FaceModel | None = None,
-                 smoothing: SmoothingConfig = SmoothingConfig(), limit_blas: bool = True) -> None:
-        self.face_model = face_model or load_face_model()
-        self.sparse_model = SparseModel.from_face_model(self.face_model)
-        self.fitter = MorphableFitter(self.sparse_model, config)
-        self.smoothing = smoothing
-        self.smoother = PoseExpressionSmoother(smoothing)
-        self._blas = ThreadpoolController() if limit_blas else None
-        self._track_id: int | None = None
-        self.last_fit_ms = 0.0
-
-    def reset(self) -> None:
-        self.fitter.reset()
-        self.smoother.reset()
-        self._track_id = None
-
-    def __call__(self, face: TrackedFace | None, accumulate: bool = True, timestamp_s: float = 0.0) -> FitResult:
-        """Fit one frame's face (``None``: no face, which also resets the per-person state)."""
-        start = time.perf_counter()
-        try:
-            if face is None:
-                self.reset()
-                return FitResult(pose=None, reason="no face")
-            if face.track_id != self._track_id:
-                # A new person (or the same one re-acquired): their identity evidence starts again.
-                self.fitter.reset()
-                self.smoother.reset()
-                self._track_id = face.track_id
-            with self._blas.limit(limits=1, user_api="blas") if self._blas else nullcontext():
-                points = face.mesh468 if self.fitter.config.landmarks == "mesh" else face.sparse60
-                fit = self.fitter.fit(points, accumulate=accumulate)
-                if fit and self.smoothing.enabled:
-                    fit = self._smoothed(fit, timestamp_s)
-                return fit
-        finally:
-            self.last_fit_ms = (time.perf_counter() - start) * 1e3
-
-    def _smoothed(self, fit: FitResult, timestamp_s: float) -> FitResult:
-        rotation, translation, scale, expression = self.smoother(
-            fit.pose.rotation, fit.pose.translation, fit.pose.scale, fit.expression, timestamp_s)
-        shape = self.fitter.shape(fit.identity, expression)
-        return replace(fit, pose=Pose(nearest_rotation(rotation), translation, scale), expression=expression,
-                       sparse60=shape[self.sparse_model.sparse_rows], ibug68=shape[self.sparse_model.landmark_rows])
-
-
-class CaricatureStage:
-    """Dense meshes from a fit: the person's (for texturing) and the caricature (eq. 13–16, then TPS).
-
-    The caricature mesh is the fitted dense mesh plus the TPS displacement,
-    anchored at the GFM's 60 sparse vertices, that takes its sparse points to
-    S_c (one product with the cached map). S_a, the face the exaggeration
-    departs from, is the params' norm: the population's mean face
-    (:mod:`stream_cari.model.population`) or ICT's. With ``identity_only`` the
-    exaggeration is of the neutral face S_a + B α and the expression's offset
-    is added back unchanged. Each frame builds only the builder's rows (what
-    is drawn); :meth:`full_meshes` gives every vertex on demand.
-
-    Parameters
-    ----------
-    sparse_model : SparseModel
-    builder : DenseFaceBuilder
-        The rows built every frame.
-    dense_source : {"model", "tps"}
-    params : CaricatureParams
-    """
-
-    def __init__(self, sparse_model: SparseModel, builder: DenseFaceBuilder, dense_source: str,
-                 params: CaricatureParams = CaricatureParams()) -> None:
-        self.builder = builder
-        self.dense_source = dense_source
-        self.params = params
-        rows = sparse_model.sparse_rows
-        self.mean_sparse = sparse_model.mean[rows]
-        self._identity_sparse = np.ascontiguousarray(sparse_model.identity[:, rows].transpose(1, 2, 0))
-        population = PopulationNorm.load(identity_count=sparse_model.identity_count)
-        #: S_a of eq. 13 under each norm (``CaricatureParams.norm``), (60, 3) cm.
-        self.norm_sparse = {"ict": self.mean_sparse,
-                            "population": self.mean_sparse + self._identity_sparse @ population.identity}
-        self._full_builder: DenseFaceBuilder | None = None
-        self.last_sparse: np.ndarray | None = None
-        self.last_ms: dict[str, float] = {}
-
-    def __call__(self, fit: FitResult) -> tuple[np.ndarray, np.ndarray]:
-        """The fitted and the caricature dense meshes at the builder's rows; each (R, 3), float32, model cm.
-
-        ``last_ms`` then holds the milliseconds of its three steps: ``dense``
-        (the fitted mesh), ``exaggerate`` (eq. 13–16) and ``tps`` (the warp).
-        """
-        fitted, caricature, self.last_sparse, self.last_ms = self._meshes(self.builder, fit)
-        return fitted, caricature
-
-    def full_meshes(self, fit: FitResult) -> tuple[np.ndarray, np.ndarray]:
-        """The fitted and the caricature meshes of ``fit`` at every model vertex; each (V, 3), float32, model cm."""
-        if self._full_builder is None:
-            self._full_builder = DenseFaceBuilder(self.builder.model)
-        fitted, caricature, _, _ = self._meshes(self._full_builder, fit)
-        return fitted, caricature
-
-    def departure(self, fit: FitResult) -> tuple[np.ndarray, np.ndarray]:
-        """S_a and S_p of eq. 13 for ``fit`` under the current params; each (60, 3), float64, model cm.
-
-        S_a is the params' norm; S_p the neutral face S_a(ICT) + B α with
-        ``identity_only``, the face as fitted otherwise.
-        """
-        person = self.mean_sparse + self._identity_sparse @ fit.identity if self.params.identity_only else fit.sparse60
-        return self.norm_sparse[self.params.norm], person
-
-    def _meshes(self, builder: DenseFaceBuilder, fit: FitResult):
-        started = time.perf_counter()
-        fitted = builder.build(self.dense_source, fit.identity, fit.expression, fit.sparse60)
-        built = time.perf_counter()
-        norm, person = self.departure(fit)
-        exaggerated = caricature_sparse(norm, person, self.params)
-        target = fit.sparse60 + (exaggerated - person)
-        exaggerated_at = time.perf_counter()
-        # The fitted mesh moved by the exaggeration's own displacement S_c − S_p: at strength 0 the
-        # caricature is the fitted mesh itself, bit for bit (the mesh's anchors may stand a rounding or a
-        # kept identity's 0.03 cm off S_p, and a displacement onto S_p would move the face by as much).
-        caricature = fitted + builder.tps.warp_points(exaggerated - person).astype(np.float32)
-        timings = {"dense": (built - started) * 1e3, "exaggerate": (exaggerated_at - built) * 1e3,
-                   "tps": (time.perf_counter() - exaggerated_at) * 1e3}
-        return fitted, caricature, target, timings
-
-
 @dataclass(frozen=True)
 class PipelineConfig:
     """Everything a :class:`Pipeline` needs; each part validates itself."""
@@ -290,7 +87,8 @@ class PipelineConfig:
 class DrawJob:
     """What the front of the pipeline hands the render stage for one frame.
 
-    ``fit`` is falsy when there is no face; the meshes are then None. ``normals`` are the
+    ``fit`` is falsy when there is no face; the meshes are then None. ``timings`` holds the front's
+    milliseconds so far, and the GL side adds its own; ``detected``: the detector ran. ``normals`` are the
     caricature's vertex and drawn-triangle normals, made on the front's thread: the GL thread
     is the longer of the two.
     """
@@ -301,7 +99,8 @@ class DrawJob:
     caricature: np.ndarray | None
     new_track: bool
     settings: RenderConfig
-    stage_ms: dict[str, float]
+    timings: FrameTimings
+    detected: bool
     reason: str = ""
     normals: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -468,10 +267,10 @@ class RenderStage:
     def draw(self, job: DrawJob) -> RenderedFrame:
         """Bake (when due) and draw one frame; a bake's texels are in the texture from the next frame on
         (a new person's first, at once)."""
-        frame, fit, timings = job.frame, job.fit, dict(job.stage_ms)
+        frame, fit, timings = job.frame, job.fit, job.timings
         if not fit:
             return RenderedFrame(self._without_face(frame, job.settings), frame.index, frame.timestamp_s, False,
-                                 timings, job.reason)
+                                 timings.ms, job.reason, detected=job.detected)
         if job.new_track:
             # A new person: their texture starts empty (filled from what the first bake sees).
             self.reset()
@@ -494,17 +293,16 @@ class RenderStage:
             if self.texture.version != self._uploaded_texture:
                 self.renderer.set_texture(atlas)
                 self._uploaded_texture = self.texture.version
-        timings["texture"] = (time.perf_counter() - start) * 1e3
+        timings.add("texture", (time.perf_counter() - start) * 1e3)
         self._last = (fit, job.fitted, job.caricature, job.normals)
-        image = self.draw_again(frame, job.settings)
-        timings["render"] = self.renderer.last_draw_ms
-        timings["readback"] = self.renderer.last_readback_ms
+        image = self.draw_again(frame, job.settings, timings)
         if job.settings.mode == "avatar":
             self._last_avatar = image
-        return RenderedFrame(image, frame.index, frame.timestamp_s, True, timings)
+        return RenderedFrame(image, frame.index, frame.timestamp_s, True, timings.ms, detected=job.detected)
 
-    def draw_again(self, frame: Frame, settings: RenderConfig) -> np.ndarray:
-        """The last drawn caricature over ``frame`` (or the background) as ``settings`` say."""
+    def draw_again(self, frame: Frame, settings: RenderConfig, timings: FrameTimings | None = None) -> np.ndarray:
+        """The last drawn caricature over ``frame`` (or the background) as ``settings`` say; the drawing's
+        and read-back's milliseconds into ``timings``."""
         if self._last is None:
             raise ValueError("nothing to draw again: no frame with a face since the last reset")
         fit, fitted, caricature, (normals, face_normals) = self._last
@@ -512,7 +310,7 @@ class RenderStage:
         base = frame.image if settings.mode == "overlay" else self._background_for(frame, settings)
         return self.renderer.render(caricature, normals, pose, settings, base,
                                     facing_camera(face_normals, pose.rotation), frame_bgr=frame.image,
-                                    fitted=fitted, fit_pose=fit.pose)
+                                    fitted=fitted, fit_pose=fit.pose, timings=timings)
 
     def _background_for(self, frame: Frame, settings: RenderConfig) -> np.ndarray:
         """The avatar's background at the frame's size: the picture, or the colour (kept between frames)."""
@@ -758,19 +556,18 @@ class Pipeline:
         """Landmarks, fit and meshes for one frame: everything before the GL side."""
         # Before the frame's work: a long run's heap gives its free pages back now and then.
         self._heap.frame_done()
-        result = self.landmarks(frame)
-        timings = self.landmarks.timings(result)
-        fit = self.fit(result.face, timestamp_s=frame.timestamp_s)
-        timings["fit"] = self.fit.last_fit_ms
+        timings = FrameTimings()
+        result = self.landmarks(frame, timings)
+        fit = self.fit(result.face, timestamp_s=frame.timestamp_s, timings=timings)
         self.last_face, self.last_fit = result.face, fit
         settings = self.config.render
         if not fit:
-            return DrawJob(frame, fit, None, None, False, settings, timings, result.reason or fit.reason)
+            return DrawJob(frame, fit, None, None, False, settings, timings, result.detected,
+                           result.reason or fit.reason)
         new_track = result.face.track_id != self._track_id
         self._track_id = result.face.track_id
-        fitted, caricature = self.caricature(fit)
-        timings.update(self.caricature.last_ms)
-        start = time.perf_counter()
-        normals = self._render.normals.with_faces(caricature)
-        timings["dense"] = timings.get("dense", 0.0) + (time.perf_counter() - start) * 1e3
-        return DrawJob(frame, fit, fitted, caricature, new_track, settings, timings, normals=normals)
+        fitted, caricature = self.caricature(fit, timings)
+        with timings.stage("normals"):
+            normals = self._render.normals.with_faces(caricature)
+        return DrawJob(frame, fit, fitted, caricature, new_track, settings, timings, result.detected,
+                       normals=normals)

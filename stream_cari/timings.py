@@ -1,4 +1,8 @@
-"""Median and p95 of per-frame figures (milliseconds) in constant memory, for runs of hours.
+"""Per-frame stage timings: one frame's collector, and a series' median and p95 in constant memory.
+
+A stage times itself into the frame's :class:`FrameTimings` (``with
+timings.stage("fit"):``); a job adds each frame's figures to one
+:class:`Timings` series per stage.
 
 A job over a long recording times a dozen stages of every frame; kept as
 lists, the figures grew by 0.7 KB a frame (600 MB over 8 hours at 30 fps).
@@ -9,6 +13,9 @@ quantile comes back within half a bin's width, 0.5 %, of a value seen.
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -60,3 +67,27 @@ class Timings:
             return 0.0 if index == 0 else SMALLEST_MS * BIN_RATIO ** (index - 0.5)
 
         return {"median_ms": quantile(0.5), "p95_ms": quantile(0.95)}
+
+
+class FrameTimings:
+    """One frame's milliseconds by stage name, filled in as its stages run.
+
+    A stage that did not run has no entry (no detection on a tracked frame);
+    one timed twice adds up.
+    """
+
+    def __init__(self) -> None:
+        self.ms: dict[str, float] = {}
+
+    @contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        """Time the ``with`` block as stage ``name`` (an exception inside still counts its time)."""
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.add(name, (time.perf_counter() - start) * 1e3)
+
+    def add(self, name: str, value_ms: float) -> None:
+        """Count ``value_ms`` to stage ``name``."""
+        self.ms[name] = self.ms.get(name, 0.0) + value_ms

@@ -152,6 +152,8 @@ class RenderedFrame:
         Milliseconds per stage for this frame (names as in ``pipeline.STAGES``).
     reason : str
         Why there is no face; empty otherwise.
+    detected : bool
+        Whether the face detector ran on this frame (a new track, or a search for one).
     """
 
     image: np.ndarray
@@ -160,6 +162,7 @@ class RenderedFrame:
     has_face: bool
     stage_ms: dict[str, float] = field(default_factory=dict)
     reason: str = ""
+    detected: bool = False
 
 
 #: Model y points up, image y down.

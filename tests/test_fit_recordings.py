@@ -12,7 +12,7 @@ from benchmarks.tracking_jitter import load_motion
 from conftest import RECORDINGS
 from stream_cari.config import TrackingConfig
 from stream_cari.io.sources import open_source
-from stream_cari.pipeline import FitStage, LandmarkStage
+from stream_cari.stages import FitStage, LandmarkStage
 
 #: Stated bounds (degrees, relative scale); the clips' faces are 70–110 px between the eyes.
 #: The first frames are left out while the identity evidence builds up (it moves the pose too).

@@ -8,7 +8,7 @@ import pytest
 from benchmarks.tracking_jitter import load_motion, measure, reference_from, track_clip
 from conftest import RECORDINGS
 from stream_cari.config import SmoothingConfig, TrackingConfig
-from stream_cari.pipeline import LandmarkStage
+from stream_cari.stages import LandmarkStage
 
 #: Stated bounds for the embedded clips (640×480, eye distance ≈ 70–110 px):
 #: the benchmark measures about 1.4 px mean and 3 px p95 (smoothed).

@@ -30,6 +30,7 @@ from stream_cari.model.geometry import outer_border_points
 from stream_cari.render.context import create_context
 from stream_cari.render.shaders import load_program
 from stream_cari.render.unlocked import UnlockedGL
+from stream_cari.timings import FrameTimings
 from stream_cari.types import Pose
 from stream_cari.warp.surround import GRID_CELLS, grid_points, grid_triangles, surround_box, surround_positions
 
@@ -261,9 +262,6 @@ class FaceRenderer:
         self._frame_size: tuple[int, int] | None = None
         self._uploaded_frame: np.ndarray | None = None
         self._uploaded_box: tuple[int, int, int, int] | None = None
-        #: Milliseconds of the last render's draw calls and of reading its pixels back.
-        self.last_draw_ms = 0.0
-        self.last_readback_ms = 0.0
 
     # -- per-frame resources -------------------------------------------------------------------------
 
@@ -382,7 +380,8 @@ class FaceRenderer:
 
     def render(self, vertices: np.ndarray, normals: np.ndarray, pose: Pose, settings: RenderConfig,
                base_bgr: np.ndarray, facing: np.ndarray | None = None, frame_bgr: np.ndarray | None = None,
-               fitted: np.ndarray | None = None, fit_pose: Pose | None = None) -> np.ndarray:
+               fitted: np.ndarray | None = None, fit_pose: Pose | None = None,
+               timings: FrameTimings | None = None) -> np.ndarray:
         """Draw the caricature over a picture.
 
         The base's part under the mesh's bounding box is uploaded and copied
@@ -408,6 +407,9 @@ class FaceRenderer:
             The current frame, the fitted (not exaggerated) mesh and its pose:
             with all three the inner face is coloured from the frame where it
             sees it well (eq. 8), without them from the kept texture alone.
+        timings : FrameTimings, optional
+            Gets the draw calls' milliseconds as ``render`` and the read-back's
+            as ``readback`` (neither when nothing of the mesh is in the picture).
 
         Returns
         -------
@@ -421,7 +423,6 @@ class FaceRenderer:
         box = drawn_box(pose, vertices[self._mode_rows[settings.mode]], settings.outline_cm, (width, height))
         x0, y0, x1, y1 = box
         if x1 <= x0 or y1 <= y0:
-            self.last_draw_ms = self.last_readback_ms = 0.0
             return base_bgr.copy()
         self._upload_mesh(vertices, normals)
         overlay = settings.mode == "overlay"
@@ -513,8 +514,9 @@ class FaceRenderer:
         drawn = time.perf_counter()
         image = base_bgr.copy()
         self._unlocked.read_box(self._output, image, box)
-        self.last_readback_ms = (time.perf_counter() - drawn) * 1e3
-        self.last_draw_ms = (drawn - started) * 1e3
+        if timings is not None:
+            timings.add("render", (drawn - started) * 1e3)
+            timings.add("readback", (time.perf_counter() - drawn) * 1e3)
         return image
 
     def _surround(self, vertices: np.ndarray, pose: Pose, fitted: np.ndarray, fit_pose: Pose,

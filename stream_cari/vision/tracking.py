@@ -21,12 +21,11 @@ astronaut clip); a still keeps the single refinement it had.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from stream_cari.config import DetectorConfig, TrackerConfig
 from stream_cari.model.layouts import LandmarkLayout
+from stream_cari.timings import FrameTimings
 from stream_cari.types import FaceBox, FaceResult, TrackedFace
 from stream_cari.vision.detect import FaceDetector, choose_face
 from stream_cari.vision.landmarks import (
@@ -129,27 +128,28 @@ class FaceTracker:
         self._roi: FaceRoi | None = None
         self._track_id = -1
         self.detections_run = 0
-        #: Milliseconds spent in the detector and the landmark network on the last frame.
-        self.last_detect_ms = 0.0
-        self.last_landmarks_ms = 0.0
 
     def reset(self) -> None:
         """Forget the current track; the next frame runs the detector (with its Haar fallback)."""
         self._roi = None
         self.detector.reset()
 
-    def track(self, image_bgr: np.ndarray) -> FaceResult:
-        """Landmarks in the next video frame (BGR uint8, shape (H, W, 3))."""
-        self.last_detect_ms = self.last_landmarks_ms = 0.0
+    def track(self, image_bgr: np.ndarray, timings: FrameTimings | None = None) -> FaceResult:
+        """Landmarks in the next video frame (BGR uint8, shape (H, W, 3)); the detector's and the
+        landmark network's milliseconds into ``timings`` as ``detect`` and ``landmarks``, when they ran."""
+        timings = FrameTimings() if timings is None else timings
         if self._roi is not None:
-            return self._follow(image_bgr, detected=False)
-        return self._detect_and_start(image_bgr, self.detector_config.thorough, self.tracker_config.settle_passes)
+            return self._follow(image_bgr, timings, detected=False)
+        return self._detect_and_start(image_bgr, timings, self.detector_config.thorough,
+                                      self.tracker_config.settle_passes)
 
-    def _detect_and_start(self, image_bgr: np.ndarray, thorough: bool, settle_passes: int) -> FaceResult:
-        face = self._detect(image_bgr, thorough)
+    def _detect_and_start(self, image_bgr: np.ndarray, timings: FrameTimings, thorough: bool,
+                          settle_passes: int) -> FaceResult:
+        with timings.stage("detect"):
+            face = self._detect(image_bgr, thorough)
         if face is None:
             return FaceResult(None, True, "no face detected")
-        result = self.start_from(image_bgr, face, settle_passes)
+        result = self.start_from(image_bgr, face, settle_passes, timings)
         if result.face is None:
             # The landmark network saw no face there: the detector passes it over for a while.
             self.detector.reject(face)
@@ -157,25 +157,23 @@ class FaceTracker:
 
     def _detect(self, image_bgr: np.ndarray, thorough: bool) -> FaceBox | None:
         self.detections_run += 1
-        start = time.perf_counter()
         faces = self.detector.detect(image_bgr, thorough)
-        self.last_detect_ms = (time.perf_counter() - start) * 1e3
         return choose_face(faces, self.detector_config.face_index)
 
-    def start_from(self, image_bgr: np.ndarray, face: FaceBox, settle_passes: int | None = None) -> FaceResult:
+    def start_from(self, image_bgr: np.ndarray, face: FaceBox, settle_passes: int | None = None,
+                   timings: FrameTimings | None = None) -> FaceResult:
         """Start a new track on a given detection, its crop refined for up to ``settle_passes`` passes
         (default ``TrackerConfig.settle_passes``; ``STILL_SETTLE_PASSES`` for a still)."""
         settle_passes = self.tracker_config.settle_passes if settle_passes is None else settle_passes
         self._track_id += 1
         self._roi = roi_from_detection(face)
-        return self._follow(image_bgr, detected=True, settle_passes=settle_passes)
+        return self._follow(image_bgr, FrameTimings() if timings is None else timings, detected=True,
+                            settle_passes=settle_passes)
 
-    def _follow(self, image_bgr: np.ndarray, detected: bool, settle_passes: int = 0) -> FaceResult:
-        start = time.perf_counter()
-        try:
+    def _follow(self, image_bgr: np.ndarray, timings: FrameTimings, detected: bool,
+                settle_passes: int = 0) -> FaceResult:
+        with timings.stage("landmarks"):
             return self._landmarks(image_bgr, detected, settle_passes)
-        finally:
-            self.last_landmarks_ms = (time.perf_counter() - start) * 1e3
 
     def _landmarks(self, image_bgr: np.ndarray, detected: bool, settle_passes: int) -> FaceResult:
         mesh, presence = self.mesh_network.run(image_bgr, self._roi)
@@ -205,8 +203,8 @@ class FaceTracker:
         )
         return FaceResult(face, detected)
 
-    def find(self, image_bgr: np.ndarray) -> FaceResult:
+    def find(self, image_bgr: np.ndarray, timings: FrameTimings | None = None) -> FaceResult:
         """Landmarks in a still image: a thorough detection, then refinement."""
         self.reset()
-        self.last_detect_ms = self.last_landmarks_ms = 0.0
-        return self._detect_and_start(image_bgr, thorough=True, settle_passes=STILL_SETTLE_PASSES)
+        return self._detect_and_start(image_bgr, FrameTimings() if timings is None else timings, thorough=True,
+                                      settle_passes=STILL_SETTLE_PASSES)
