@@ -183,7 +183,7 @@ def rendered_turns(folder: Path, clips: tuple[str, ...] = RENDERED_CLIPS) -> lis
     """
     from stream_cari.config import FitConfig
     from stream_cari.io.sinks import open_sink
-    from stream_cari.pipeline import TURNTABLE_HZ
+    from stream_cari.render.avatar import TURNTABLE_HZ
     from stream_cari.types import Frame
 
     config = PipelineConfig(fit=replace(FitConfig(), fit_expression=False),
