@@ -455,7 +455,7 @@ def test_with_several_faces_the_largest_or_the_chosen_one_is_tracked(tmp_path, f
 
 def test_bakes_come_for_new_views_not_for_a_head_swinging_between_old_ones():
     from stream_cari.types import rotation_from_euler
-    from stream_cari.pipeline import BAKE_MAX_INTERVAL, BAKE_MIN_INTERVAL, BakeSchedule
+    from stream_cari.texture.keeper import BAKE_MAX_INTERVAL, BAKE_MIN_INTERVAL, BakeSchedule
 
     schedule, neutral = BakeSchedule(), np.zeros(53)
 
