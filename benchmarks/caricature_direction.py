@@ -142,7 +142,7 @@ def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, 
     organ_ratio: dict[str, list[float]] = {organ: [] for organ in ORGANS}
     left_out = {"output_face_not_found": 0, "judge_saw_another_face": 0}
     with Pipeline(config) as pipeline, open_source(path) as source:
-        count = getattr(source, "frames_in_header", 0)
+        count = source.frames_in_header
         limit = min(count, max_frames) if count and max_frames else (count or max_frames or DEFAULT_FRAMES)
         step_frames = max(1, limit // samples)
         landmark_vertices = pipeline.fit.face_model.landmark_vertex_ids

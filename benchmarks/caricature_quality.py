@@ -104,7 +104,7 @@ def measure_clip(path: Path, pipeline: Pipeline, max_frames: int, sides: np.ndar
     kept = {}
     rules = {rule: {"moved_mm": [], "pushed_share": []} for rule in THRESHOLD_RULES}
     with open_source(path) as source:
-        total = min(getattr(source, "frames_in_header", 0) or max_frames, max_frames)
+        total = min(source.frames_in_header or max_frames, max_frames)
         picks = {total // 3, (2 * total) // 3}
         for frame in source:
             if frames_in >= max_frames:

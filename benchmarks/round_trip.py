@@ -50,7 +50,7 @@ SURROUND_BOX_SCALE = 2.0
 def _sampled_frames(path: Path, config: PipelineConfig, samples: int, max_frames: int | None):
     """(input, output, whether a face was drawn) of about ``samples`` frames spread over the clip."""
     with open_source(path) as source:
-        count = source.frames_in_header if hasattr(source, "frames_in_header") else 0
+        count = source.frames_in_header
         limit = min(count, max_frames) if count and max_frames else (count or max_frames or 300)
         step = max(1, limit // samples)
         kept: dict[int, np.ndarray] = {}

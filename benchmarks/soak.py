@@ -23,8 +23,9 @@ from pathlib import Path
 import av
 
 from benchmarks.common import REPO_ROOT, write_json
+from stream_cari.io.background_sink import BackgroundSink
 from stream_cari.io.clock import RestartingClock
-from stream_cari.io.sinks import BackgroundSink, open_sink
+from stream_cari.io.sinks import open_sink
 from stream_cari.io.sources import open_source
 from stream_cari.pipeline import Pipeline
 from stream_cari.types import Frame

@@ -15,7 +15,7 @@ import numpy as np
 from stream_cari.assets import load_drawn_mesh
 from stream_cari.config import RenderConfig
 from stream_cari.fitting.morphable import FitResult
-from stream_cari.io.sources import load_colour_image, resize_image
+from stream_cari.io.image_sources import load_colour_image, resize_image
 from stream_cari.model.atlas import build_atlas
 from stream_cari.model.face_model import FaceModel
 from stream_cari.model.geometry import (VertexNormals, facing_camera, live_region, occlusion_region,

@@ -157,7 +157,7 @@ class DiskFillingUp:
 
 def fill_the_disk_of_every_video_output(monkeypatch, packets_that_fit: int = 5) -> None:
     """From now on each :class:`VideoFileSink` writes to a disk that is full after ``packets_that_fit``."""
-    from stream_cari.io.sinks import VideoFileSink
+    from stream_cari.io.video_sink import VideoFileSink
 
     original_init = VideoFileSink.__init__
 

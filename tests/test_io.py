@@ -13,11 +13,14 @@ import pytest
 from media import (DiskFillingUp, frame_times_s, read_back, synthetic_frames, write_h264, write_joined_segments,
                    write_rotated_video, write_wav, write_with_a_still_stream_first)
 from stream_cari.errors import InputError, OutputError
-from stream_cari.io.clock import RestartingClock
 from stream_cari.io.atomic import frame_folder_frames
-from stream_cari.io.sinks import (BACKGROUND_QUEUE_FRAMES, BackgroundSink, JsonListFile, VideoFileSink,
-                                  open_sink)
-from stream_cari.io.sources import VideoFileSource, open_source
+from stream_cari.io.background_sink import BACKGROUND_QUEUE_FRAMES, BackgroundSink
+from stream_cari.io.clock import RestartingClock
+from stream_cari.io.json_list import JsonListFile
+from stream_cari.io.sinks import open_sink
+from stream_cari.io.sources import open_source
+from stream_cari.io.video_sink import VideoFileSink
+from stream_cari.io.video_source import VideoFileSource
 
 
 def test_video_written_and_read_back_keeps_count_size_and_audio(tmp_path):

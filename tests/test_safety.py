@@ -396,7 +396,7 @@ def test_a_publication_that_cannot_finish_one_output_publishes_none(tmp_path):
     with pytest.raises(OutputError, match="no frame was written"):
         with Unfinishable() as outputs:
             outputs.add_bytes(written, b"{}")
-            from stream_cari.io.sinks import ImageFileSink
+            from stream_cari.io.image_sinks import ImageFileSink
             outputs.add(ImageFileSink(tmp_path / "never.png", (8, 8)))
     assert list(tmp_path.iterdir()) == []
 

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from media import synthetic_frames, write_h264
-from stream_cari.io.sinks import BackgroundSink, VideoFileSink
-from stream_cari.io.sources import VideoFileSource
+from stream_cari.io.background_sink import BackgroundSink
+from stream_cari.io.video_sink import VideoFileSink
+from stream_cari.io.video_source import VideoFileSource
 from stream_cari.threads import BACKGROUND_NICE_INCREMENT, MAX_NICE, lower_current_thread_priority
 
 linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread nice values are Linux's")

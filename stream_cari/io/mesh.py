@@ -101,8 +101,8 @@ def write_mesh(path: Path, vertices_cm: np.ndarray, triangles: np.ndarray, trian
             publication.add_bytes(path.with_name(library), material.encode())
         payload = obj_text(vertices_m, uvs, triangles, triangle_uvs, library).encode()
     else:
-        # Imported here, for the one output that needs it: importing trimesh took 0.17 s of
-        # every command's start-up (0.77 s of imports against 0.60 without it).
+        # Imported here, for the one output that needs it: importing trimesh at the top would add a
+        # large share to every command's start-up.
         import trimesh
 
         vertex_ids, uv_ids, faces = split_seams(triangles, triangle_uvs)
