@@ -36,7 +36,7 @@ from stream_cari.config import FitConfig, RenderConfig
 from stream_cari.fitting.camera import estimate_pose
 from stream_cari.types import Pose, rotation_from_euler
 from stream_cari.fitting.morphable import MorphableFitter
-from stream_cari.jobs import tps_speed as tps_speed_against_naive
+from stream_cari.bench import tps_speed as tps_speed_against_naive
 from stream_cari.model.atlas import build_atlas
 from stream_cari.model.geometry import overlay_region
 from stream_cari.model.sparse import SparseModel, face_region_vertices, sparse_vertex_ids
@@ -118,7 +118,7 @@ def sigma_sweep(sparse_model, builder, region, cases: int) -> dict:
 
 
 def tps_speed(face_model, builder) -> dict:
-    """The library's cached-vs-naive timing (``jobs.tps_speed``) plus scipy's RBF of the same spline."""
+    """The library's cached-vs-naive timing (``bench.tps_speed``) plus scipy's RBF of the same spline."""
     cached = builder.tps
     result = tps_speed_against_naive(cached, repeats=200)
     targets = cached.anchors + np.random.default_rng(3).normal(0.0, 0.3, cached.anchors.shape)

@@ -25,8 +25,9 @@ from stream_cari.config import (AVATAR_CAMERAS, DENSE_SOURCES, DETECTOR_KINDS, F
                                 RENDER_MODES, DetectorConfig, FitConfig, RenderConfig, SmoothingConfig, TrackingConfig)
 from stream_cari.errors import InputError, StreamCariError
 from stream_cari.io.preview import parse_address
-from stream_cari.io.sources import quiet_opencv_log
-from stream_cari.jobs import JobReport, run_bench, run_fit, run_landmarks, run_photo, run_process
+from stream_cari.io.image_sources import quiet_opencv_log
+from stream_cari.bench import run_bench
+from stream_cari.jobs import JobReport, run_fit, run_landmarks, run_photo, run_process
 from stream_cari.limits import (MAX_CAMERA_INDEX, MAX_FACE_INDEX, MAX_FRAME_SIDE, MAX_FRAMES, MAX_ORGAN_WEIGHT,
                                 MAX_RETRIES, MAX_STRENGTH, MAX_TURNTABLE_DEG, MAX_VIRTUAL_CAMERA_FPS, MIN_SCALED_SIDE)
 from stream_cari.live import VirtualCamera, run_live
@@ -402,7 +403,7 @@ def _run_live(args: argparse.Namespace) -> int:
                           announce=lambda line: print(line, file=sys.stderr, flush=True), report_path=args.report,
                           replace_folder=args.replace)
     summary = report.summary()
-    latency, recorded = summary["capture_to_output"], summary["capture_to_recorded"]
+    latency, recorded = summary["arrival_to_output"], summary["arrival_to_written"]
     latency_text = f", capture to output {latency['median_ms']:.0f} ms median" if latency else ""
     if recorded:
         latency_text += f" (to the recording's encoder {recorded['median_ms']:.0f} ms)"
@@ -425,7 +426,7 @@ def _run_bench(args: argparse.Namespace) -> int:
           f"{first['waited_ms']:.1f} ms of it waited for")
     for name, figures in result["stages"].items():
         print(f"  {name:<11} median {figures['median_ms']:6.2f} ms   p95 {figures['p95_ms']:6.2f} ms")
-    for label, key in (("decode to processed", "decode_to_processed"), ("decode to encoded", "decode_to_encoded")):
+    for label, key in (("decode to output", "arrival_to_output"), ("decode to encoded", "arrival_to_written")):
         latency = result[key]
         if latency:
             print(f"  {label}: median {latency['median_ms']:.1f} ms ({latency['median_frames']:.2f} frames), "

@@ -8,94 +8,60 @@ under a temporary name that is renamed only when it is complete.
 from __future__ import annotations
 
 import json
-import tempfile
 import threading
 import time
-from collections import defaultdict
 from collections.abc import Callable, Iterator
-from contextlib import closing
 from dataclasses import dataclass, field, replace
 from itertools import islice
 from pathlib import Path
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from stream_cari.config import FitConfig, TrackingConfig
 from stream_cari.errors import InputError
 from stream_cari.fitting.morphable import FitResult
 from stream_cari.io.atomic import Output, Publication, check_paths, write_file_atomic
+from stream_cari.io.background_sink import BackgroundSink
+from stream_cari.io.json_list import JsonListFile
 from stream_cari.io.mesh import check_mesh_path, mesh_outputs, write_mesh
-from stream_cari.vision.drawing import draw_landmarks
-from stream_cari.io.sinks import BackgroundSink, JsonListFile, check_sink_suffix, is_folder_output, open_sink
+from stream_cari.io.sinks import check_sink_suffix, is_folder_output, open_sink
 from stream_cari.io.sources import input_files, open_source
-from stream_cari.pipeline import STAGES, Pipeline, PipelineConfig
+from stream_cari.loop import Deliver, FrameTally, Latency, Outputs, Stream, caricature_stream, run_frames
+from stream_cari.pipeline import Pipeline, PipelineConfig
 from stream_cari.stages import FitStage, LandmarkStage
-from stream_cari.timings import FrameTimings, Timings
+from stream_cari.timings import FrameTimings
+from stream_cari.types import Frame, TrackedFace
+from stream_cari.vision.drawing import draw_landmarks
 from stream_cari.vision.tracking import STILL_SETTLE_PASSES
-from stream_cari.types import Frame, RenderedFrame, TrackedFace
 from stream_cari.warp.caricature import CaricatureParams
 from stream_cari.warp.dense import DenseFaceBuilder
-from stream_cari.warp.tps import ThinPlateSpline
 
 Progress = Callable[[int, int, float], None]
-#: Where a job's stream hands each frame's output as soon as it has it, in order, on whichever thread
-#: made it: ``deliver(index, timestamp_s, image)``, the image None where nothing is drawn.
-Deliver = Callable[[int, float, np.ndarray | None], None]
 #: Texture size of ``photo`` (relative to the full atlas): its mesh file carries the texture.
 PHOTO_TEXTURE_SCALE = 1.0
 
 
-@dataclass
-class JobReport:
-    """What a run read, wrote and how long each stage took (each series in constant memory)."""
+@dataclass(kw_only=True)
+class JobReport(FrameTally):
+    """What a run read, wrote and how long each stage and frame took (each series in constant memory)."""
 
     input: str
     frames_in: int = 0
     frames_out: int = 0
-    frames_with_face: int = 0
-    detections: int = 0
     frames_in_header: int = 0
     #: Damaged frames the decoder could not read and the job went past.
     frames_skipped: int = 0
     warnings: list[str] = field(default_factory=list)
-    stage_ms: dict[str, Timings] = field(default_factory=lambda: defaultdict(Timings))
-    #: Per frame, from the end of its decoding to the end of its write into the encoder, which has
-    #: encoded it and put its packet into the file by then (the pipeline works ahead), or to its
-    #: hand-over when nothing is encoded.
-    latency_ms: Timings = field(default_factory=Timings)
-    #: Per frame, from the end of its decoding to its hand-over to the outputs once drawn (into the
-    #: encoder's queue): what a camera's frame waits before a virtual camera could show it.
-    processed_ms: Timings = field(default_factory=Timings)
-    #: Between one frame's hand-over and the next's.
-    interval_ms: Timings = field(default_factory=Timings)
-    #: ``time.perf_counter()`` when the last frame was handed over (None before the first).
-    last_output_at: float | None = None
+    latency: Latency = field(default_factory=Latency)
     wall_s: float = 0.0
 
-    def frame_out(self, decoded_at: float) -> None:
-        """Count a frame handed over now, decoded at ``decoded_at`` (``perf_counter``)."""
-        now = time.perf_counter()
-        self.processed_ms.add((now - decoded_at) * 1e3)
-        if self.last_output_at is not None:
-            self.interval_ms.add((now - self.last_output_at) * 1e3)
-        self.last_output_at = now
-
     def summary(self) -> dict:
-        """JSON-ready figures: counts, per-stage median and p95 ms (in pipeline order), fps."""
-        stages = {}
-        for name in [*STAGES, *sorted(set(self.stage_ms) - set(STAGES))]:
-            values = self.stage_ms.get(name)
-            if values:
-                stages[name] = values.median_p95() | {"frames": len(values)}
+        """JSON-ready figures: counts, per-stage median and p95 ms (in pipeline order), latency, fps."""
         return {"input": self.input, "frames_in": self.frames_in, "frames_out": self.frames_out,
                 "frames_with_face": self.frames_with_face, "detections": self.detections,
                 "frames_in_header": self.frames_in_header, "frames_skipped": self.frames_skipped,
-                "warnings": self.warnings, "stages": stages,
-                "decode_to_written": self.latency_ms.median_p95(),
-                "decode_to_processed": self.processed_ms.median_p95(),
-                "frame_interval": self.interval_ms.median_p95(), "wall_s": self.wall_s,
-                "fps": self.frames_in / self.wall_s if self.wall_s > 0 else 0.0}
+                "warnings": self.warnings, "stages": self.stages_summary(), **self.latency.summary(),
+                "wall_s": self.wall_s, "fps": self.frames_in / self.wall_s if self.wall_s > 0 else 0.0}
 
 
 def face_json(face: TrackedFace) -> dict:
@@ -168,10 +134,9 @@ def check_frame_count(name: str, count: int | None) -> None:
         raise ValueError(f"{name} must be >= 1 (or None for every frame), got {count}")
 
 
-def _timed_frames(source, report: JobReport, decoded_at: dict[int, float],
-                  stop: threading.Event | None) -> Iterator[Frame]:
-    """The frames of ``source`` until ``stop`` is set, their decode times into ``report``; when each was
-    ready into ``decoded_at``, by its index."""
+def _timed_frames(source, report: JobReport, outputs: Outputs, stop: threading.Event | None) -> Iterator[Frame]:
+    """The frames of ``source`` until ``stop`` is set, their decode times into ``report``, each's
+    arrival into ``outputs``."""
     frames = iter(source)
     # A video file's first frame decodes from its opening on; what the job waited for it before this
     # is counted here (a wait inside the iteration is timed with it).
@@ -182,91 +147,61 @@ def _timed_frames(source, report: JobReport, decoded_at: dict[int, float],
         if frame is None:
             return
         ready = time.perf_counter()
-        decoded_at[frame.index] = ready
+        outputs.arrived(frame, ready)
         report.stage_ms["decode"].add((ready - start + decoded_before_s) * 1e3)
         decoded_before_s = 0.0
         yield frame
 
 
-def _drive(source, report: JobReport, stream: Callable[[Iterator[Frame], Deliver], Iterator[None]],
-           video_path: Path | None, max_frames: int | None, progress: Progress | None,
-           stop: threading.Event | None = None, publication: Publication | None = None,
-           replace_folder: bool = False) -> None:
+def drive(source, report: JobReport, stream: Stream, video_path: Path | None, max_frames: int | None,
+          progress: Progress | None, outputs: Publication, stop: threading.Event | None = None,
+          replace_folder: bool = False) -> None:
     """Every frame of ``source`` through ``stream``; its images to ``video_path`` with the audio kept.
 
-    ``stream(frames, deliver)`` hands each frame's image (or None, for no
-    video) to ``deliver``, in order, and yields once per frame after that;
-    it may work ahead, and deliver from another thread. Nothing is left
-    under ``video_path`` when anything fails; a source that yields no frame
-    is an :class:`InputError`; a container that claims more frames than
-    decode is reported as a warning.
-    ``stop``, once set, ends the input there as its end would (a camera's
-    job is finished, its output kept); with one given, the sound ends with
-    the picture, as with ``max_frames``. With a ``publication`` the video is
-    finished into it, to be published with the job's other outputs; without
-    one it is published here. A frame folder under ``video_path`` is
-    replaced only with ``replace_folder`` (see :class:`PngSequenceSink`).
+    ``stream`` is as :func:`stream_cari.loop.run_frames` takes it. The
+    video is finished into ``outputs``, to be published with the job's other
+    outputs; nothing is left under ``video_path`` when anything fails. A
+    source that yields no frame is an :class:`InputError`; a container that
+    claims more frames than decode is reported as a warning. ``stop``, once
+    set, ends the input there as its end would (a camera's job is finished,
+    its output kept); with one given, the sound ends with the picture, as
+    with ``max_frames``. A frame folder under ``video_path`` is replaced only
+    with ``replace_folder`` (see :class:`PngSequenceSink`).
     """
     started = time.perf_counter()
     waited_before_s = source.first_frame_wait_s
-    shown: dict[str, float] = {}
     with source:
-        sink = None
+        recording = None
         if video_path is not None:
             # Encoded on a thread of its own, overlapping the next frames' tracking and rendering.
             # A job told to stop after some frames keeps the sound of those frames only.
-            sink = BackgroundSink(open_sink(video_path, source.size, source.fps, audio_from=source.audio_path,
-                                            single_frame=source.is_still,
-                                            sound_ends_with_picture=max_frames is not None or stop is not None,
-                                            replace_folder=replace_folder))
-        try:
-            decoded_at: dict[int, float] = {}
-            frames = islice(_timed_frames(source, report, decoded_at, stop), max_frames)
+            recording = outputs.add(BackgroundSink(open_sink(
+                video_path, source.size, source.fps, audio_from=source.audio_path, single_frame=source.is_still,
+                sound_ends_with_picture=max_frames is not None or stop is not None, replace_folder=replace_folder)))
+        fan_out = Outputs(report.latency, recording)
+        frames = islice(_timed_frames(source, report, fan_out, stop), max_frames)
 
-            def deliver(index: int, timestamp_s: float, image: np.ndarray | None) -> None:
-                # The first frame's time and the last's: how much of the input came through.
-                shown.setdefault("first", timestamp_s)
-                shown["last"] = timestamp_s
-                decoded = decoded_at.pop(index)
-                report.frame_out(decoded)
-                if sink is not None and image is not None:
-                    # At the frame's own time: a variable-rate video keeps in step with its sound.
-                    sink.write(image, timestamp_s, latency_from=decoded)
-                    report.frames_out += 1
-                else:
-                    report.latency_ms.add((time.perf_counter() - decoded) * 1e3)
+        def count() -> None:
+            report.frames_in += 1
+            if progress is not None:
+                progress(report.frames_in, report.frames_in_header, time.perf_counter() - started)
 
-            # Closed before the output on any error: a frame still being drawn is delivered first.
-            with closing(stream(frames, deliver)) as delivered:
-                for _ in delivered:
-                    report.frames_in += 1
-                    if progress is not None:
-                        progress(report.frames_in, report.frames_in_header, time.perf_counter() - started)
-            if report.frames_in == 0:
-                raise InputError(f"input {source.path}: no frame could be decoded")
-            if sink is not None:
-                sink.finish()
-                if publication is not None:
-                    publication.add(sink)
-                else:
-                    sink.publish()
-                report.stage_ms["encode"].extend(sink.write_ms)
-                report.latency_ms.extend(sink.latency_ms)
-        except BaseException:
-            if sink is not None:
-                sink.abort()
-            raise
+        run_frames(frames, stream, fan_out, count)
+        if report.frames_in == 0:
+            raise InputError(f"input {source.path}: no frame could be decoded")
+        report.frames_out = fan_out.frames_written
+        report.stage_ms["encode"].extend(fan_out.finish_recording())
     report.frames_skipped = source.frames_skipped
     if report.frames_skipped:
         count = report.frames_skipped
         report.warnings.append(f"{count} damaged frame{'s' if count != 1 else ''} could not be decoded and "
                                f"{'were' if count != 1 else 'was'} skipped")
-    decode_error = getattr(source, "decode_error", None)
+    decode_error = source.decode_error
     if decode_error:
         report.warnings.append(f"decoding stopped after {report.frames_in} frames: {decode_error}")
     stopped = stop is not None and stop.is_set()
     if max_frames is None and not stopped:
-        _warn_of_a_missing_end(report, source, shown)
+        _warn_of_a_missing_end(report, source, fan_out)
     accounted = report.frames_in + report.frames_skipped
     if max_frames is None and not stopped and report.frames_in_header and accounted != report.frames_in_header:
         report.warnings.append(f"the container claims {report.frames_in_header} frames; "
@@ -281,19 +216,19 @@ MISSING_END_S = 1.0
 MISSING_END_SHARE = 0.1
 
 
-def _warn_of_a_missing_end(report: JobReport, source, shown: dict[str, float]) -> None:
+def _warn_of_a_missing_end(report: JobReport, source, delivered: Outputs) -> None:
     """Warn when the frames stopped well before the end the container gives (damage that the
     demuxer could not get past, in a file with no frame count to compare with)."""
     duration = source.duration_s
-    if not duration or "last" not in shown:
+    if not duration or delivered.last_timestamp_s is None:
         return
-    until = shown["last"] - shown["first"] + 1.0 / source.fps
+    until = delivered.last_timestamp_s - delivered.first_timestamp_s + 1.0 / source.fps
     if duration - until > max(MISSING_END_S, MISSING_END_SHARE * duration):
         report.warnings.append(f"the frames stop at {until:.2f} s of the {duration:.2f} s the file says it lasts: "
                                f"about {round((duration - until) * source.fps)} frames past them could not be read")
 
 
-def _for_source(config: TrackingConfig, source) -> TrackingConfig:
+def for_source(config: TrackingConfig, source) -> TrackingConfig:
     """``config`` with the thorough detection a still image can afford (every face, small ones too) and
     its single crop refinement (:data:`~stream_cari.vision.tracking.STILL_SETTLE_PASSES`)."""
     if not source.is_still:
@@ -302,7 +237,7 @@ def _for_source(config: TrackingConfig, source) -> TrackingConfig:
                    tracker=replace(config.tracker, settle_passes=STILL_SETTLE_PASSES))
 
 
-def _build(source, make: Callable):
+def build(source, make: Callable):
     """``make()``, closing ``source`` if it fails (a missing model, no OpenGL): the job never started."""
     try:
         return make()
@@ -311,32 +246,15 @@ def _build(source, make: Callable):
         raise
 
 
-def _warm_up(pipeline: Pipeline, source) -> None:
+def warm_up(pipeline: Pipeline, source) -> None:
     """Compile the renderer's shaders at the source's size before its first frame (a still's one frame
     would wait as long either way)."""
     if not source.is_still:
         pipeline.warm_up(source.size)
 
 
-def _caricature_images(pipeline: Pipeline, report: JobReport) -> Callable[[Iterator[Frame], Deliver], Iterator[None]]:
-    """The ``stream`` of :func:`_drive` for caricature jobs: streamed frames, each delivered from the GL
-    thread once drawn (not after the next frame's tracking), their figures into ``report``."""
-    def stream(frames: Iterator[Frame], deliver: Deliver) -> Iterator[None]:
-        def drawn(rendered: RenderedFrame) -> None:
-            deliver(rendered.index, rendered.timestamp_s, rendered.image)
-
-        for rendered in pipeline.process_stream(frames, on_drawn=drawn):
-            report.frames_with_face += int(rendered.has_face)
-            report.detections += int(rendered.detected)
-            for name, value in rendered.stage_ms.items():
-                report.stage_ms[name].add(value)
-            yield
-
-    return stream
-
-
-def _report_for(source) -> JobReport:
-    return JobReport(input=str(source.path), frames_in_header=getattr(source, "frames_in_header", 0))
+def report_for(source) -> JobReport:
+    return JobReport(input=str(source.path), frames_in_header=source.frames_in_header)
 
 
 def run_landmarks(input_path: str | Path | None = None, camera: int | None = None, *,
@@ -387,12 +305,12 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
     check_paths(job_inputs(input_path), [output_of("--json", json_path), output_of("--draw", video_path, frames=True)],
                 replace_folder=replace_folder)
     source = open_source(input_path, camera)
-    report = _report_for(source)
-    stage, fit_stage = _build(source, lambda: (
-        LandmarkStage(_for_source(config, source)),
+    report = report_for(source)
+    stage, fit_stage = build(source, lambda: (
+        LandmarkStage(for_source(config, source)),
         FitStage(fit_config, smoothing=config.smoothing) if json_path is not None else None))
     # Each frame's record written as it comes: a long video's would not fit in memory.
-    frames_file = _build(source, lambda: JsonListFile(json_path, {"input": str(source.path), "fps": source.fps},
+    frames_file = build(source, lambda: JsonListFile(json_path, {"input": str(source.path), "fps": source.fps},
                                                       "frames")) if json_path is not None else None
 
     def handle(frame: Frame) -> np.ndarray | None:
@@ -420,7 +338,7 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
     with Publication() as outputs:
         if frames_file is not None:
             outputs.add(frames_file)
-        _drive(source, report, stream, video_path, max_frames, progress, stop, outputs, replace_folder)
+        drive(source, report, stream, video_path, max_frames, progress, outputs, stop, replace_folder)
     return report
 
 
@@ -459,13 +377,13 @@ def run_process(input_path: str | Path | None = None, camera: int | None = None,
                 [output_of("-o", output_path, frames=True), output_of("--report", report_path)],
                 replace_folder=replace_folder)
     source = open_source(input_path, camera)
-    report = _report_for(source)
-    tracking = _for_source(config.tracking, source)
-    pipeline = _build(source, lambda: Pipeline(replace(config, tracking=tracking)))
+    report = report_for(source)
+    tracking = for_source(config.tracking, source)
+    pipeline = build(source, lambda: Pipeline(replace(config, tracking=tracking)))
     with pipeline, Publication() as outputs:
-        _warm_up(pipeline, source)
-        _drive(source, report, _caricature_images(pipeline, report), output_path, max_frames, progress, stop,
-               outputs, replace_folder)
+        warm_up(pipeline, source)
+        drive(source, report, caricature_stream(pipeline, report), output_path, max_frames, progress, outputs, stop,
+              replace_folder)
         if report_path is not None:
             outputs.add_bytes(report_path, json.dumps(report.summary()).encode())
     return report
@@ -513,7 +431,7 @@ def run_photo(image_path: str | Path, *, config: PipelineConfig = PipelineConfig
         frame = next(iter(source))
     # The exported mesh carries the texture: at least the full atlas size.
     render = replace(config.render, texture_scale=max(config.render.texture_scale, PHOTO_TEXTURE_SCALE))
-    tracking = _for_source(config.tracking, source)
+    tracking = for_source(config.tracking, source)
     with Pipeline(replace(config, render=render, tracking=tracking)) as pipeline, Publication() as outputs:
         rendered = pipeline.process(frame)
         if not rendered.has_face:
@@ -580,11 +498,11 @@ def run_fit(input_path: str | Path | None = None, camera: int | None = None, *, 
     unexaggerated = CaricatureParams(strength=0.0)
     render = replace(config.render, mode="overlay", texture_scale=max(config.render.texture_scale,
                                                                        PHOTO_TEXTURE_SCALE))
-    tracking = _for_source(config.tracking, source)
-    pipeline = _build(source, lambda: Pipeline(replace(config, caricature=unexaggerated, render=render,
+    tracking = for_source(config.tracking, source)
+    pipeline = build(source, lambda: Pipeline(replace(config, caricature=unexaggerated, render=render,
                                                        tracking=tracking)))
-    report = _report_for(source)
-    images = _caricature_images(pipeline, report)
+    report = report_for(source)
+    images = caricature_stream(pipeline, report)
     fits: list[FitResult] = []
 
     def stream(frames: Iterator[Frame], deliver: Deliver) -> Iterator[None]:
@@ -595,8 +513,8 @@ def run_fit(input_path: str | Path | None = None, camera: int | None = None, *, 
             yield
 
     with pipeline, Publication() as outputs:
-        _warm_up(pipeline, source)
-        _drive(source, report, stream, None, max_frames, progress, stop)
+        warm_up(pipeline, source)
+        drive(source, report, stream, None, max_frames, progress, outputs, stop)
         if not fits:
             raise InputError(f"input {source.path}: no face found in any of its {report.frames_in} frames")
         last_fit = fits[0]
@@ -614,96 +532,3 @@ def run_fit(input_path: str | Path | None = None, camera: int | None = None, *, 
                        texture_rgb=pipeline.texture_image(), publication=outputs)
         outputs.add_bytes(json_path, json.dumps(record).encode())
     return record
-
-
-#: ``stream-cari bench`` without an input uses the embedded clip beside the package (a source checkout).
-DEFAULT_BENCH_INPUT = Path(__file__).resolve().parent.parent / "recordings" / "astronaut.mp4"
-#: Repeats of the TPS timing: the cached product is sub-millisecond.
-TPS_REPEATS = 50
-
-
-def turned_upright(size: tuple[int, int], source_size: tuple[int, int]) -> tuple[int, int]:
-    """``size`` = (width, height) turned to the source's orientation, as a camera held upright.
-
-    A landscape size becomes portrait for a portrait source (taller than
-    wide) and the other way round; a square one, or any size for a square
-    source, stays as it is. A 1080×1920 portrait clip squeezed into 640×480 had
-    a face found on 3 of its 125 frames, and on all of them at 480×640.
-    """
-    width, height = size
-    source_width, source_height = source_size
-    if width == height or source_width == source_height or (width > height) == (source_width > source_height):
-        return width, height
-    return height, width
-
-
-def tps_speed(builder_tps: ThinPlateSpline, repeats: int = TPS_REPEATS) -> dict:
-    """The cached dense warp against a naive re-solve (system and evaluation matrix built anew), timed now.
-
-    BLAS runs on one thread for both, as in the pipeline: a re-solve's
-    factorisation on two threads sharing the cores would time thread start-up.
-    """
-    with threadpool_limits(limits=1, user_api="blas"):
-        return _tps_speed(builder_tps, repeats)
-
-
-def _tps_speed(builder_tps: ThinPlateSpline, repeats: int) -> dict:
-    anchors, points = builder_tps.anchors, builder_tps.points
-    targets = anchors + np.random.default_rng(0).normal(0.0, 0.3, anchors.shape)
-
-    def timed(function, count):
-        function()
-        start = time.perf_counter()
-        for _ in range(count):
-            result = function()
-        return (time.perf_counter() - start) / count * 1e3, result
-
-    cached_ms, cached = timed(lambda: builder_tps.warp_points(targets), repeats)
-    naive_ms, naive = timed(lambda: ThinPlateSpline(anchors).warp(points, targets), max(repeats // 10, 3))
-    return {"cached_ms": cached_ms, "naive_ms": naive_ms, "naive_over_cached": naive_ms / cached_ms,
-            "max_difference_cm": float(np.abs(cached - naive).max())}
-
-
-def run_bench(input_path: str | Path | None = None, *, frames: int | None = 300,
-              size: tuple[int, int] | None = (640, 480), config: PipelineConfig = PipelineConfig(),
-              json_path: Path | None = None) -> dict:
-    """The whole job's speed on one input, frames scaled to ``size`` (:func:`turned_upright`), the encoder included.
-
-    Returns (and writes to ``json_path``) per-stage median and p95 ms,
-    end-to-end fps with the median and p95 time between output frames
-    (``frame_interval``), each frame's latency from its decoding to its
-    hand-over to the outputs once drawn (``decode_to_processed``) and to the end of its
-    write into the encoder (``decode_to_encoded``), in ms and in frames of the output rate,
-    and the cached-vs-naive TPS ratio measured in the same run. ``first_frame``
-    says how long the first frame took to decode, beside the set-up, and
-    how much of it the job waited for (and counts).
-    """
-    check_frame_count("frames", frames)
-    path = Path(input_path) if input_path is not None else DEFAULT_BENCH_INPUT
-    check_paths(job_inputs(path, config), [output_of("--json", json_path)])
-    source = open_source(path)
-    # Set up as the process job is: the first frame decodes meanwhile.
-    pipeline = _build(source, lambda: Pipeline(config))
-    with pipeline, tempfile.TemporaryDirectory() as scratch:
-        if size is not None:
-            size = turned_upright(size, source.size)
-            source = _build(source, lambda: source.scaled(size))
-        report = _report_for(source)
-        _warm_up(pipeline, source)
-        _drive(source, report, _caricature_images(pipeline, report), Path(scratch) / "bench.mp4", frames, None)
-        tps = tps_speed(pipeline.caricature.builder.tps)
-    summary = report.summary()
-    for latency in (summary["decode_to_processed"], summary["decode_to_written"]):
-        if latency and summary["fps"] > 0:
-            # In frames of the measured output rate: how many frames behind the input the output runs.
-            latency["median_frames"] = latency["median_ms"] * summary["fps"] / 1e3
-    result = {"input": str(path), "size": list(size or source.size), "frames": report.frames_in,
-              "frames_with_face": report.frames_with_face, "fps": summary["fps"],
-              "frame_interval": summary["frame_interval"], "stages": summary["stages"],
-              "decode_to_processed": summary["decode_to_processed"], "decode_to_encoded": summary["decode_to_written"],
-              # Decoded beside the pipeline's set-up; the job counts only the wait.
-              "first_frame": {"decode_ms": source.first_decode_s * 1e3, "waited_ms": source.first_frame_wait_s * 1e3},
-              "tps": tps | {"vertices": int(pipeline.caricature.builder.rows.size)}}
-    if json_path is not None:
-        write_json_atomic(json_path, result)
-    return result

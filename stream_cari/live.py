@@ -18,24 +18,24 @@ import json
 import logging
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
-from contextlib import closing
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from stream_cari.controls import LiveControls, LiveSettings
 from stream_cari.errors import InputError, OutputError, StreamCariError
+from stream_cari.io.atomic import Publication, check_paths
+from stream_cari.io.background_sink import BackgroundSink
 from stream_cari.io.clock import RestartingClock
 from stream_cari.io.preview import PreviewServer
-from stream_cari.io.atomic import Publication, check_paths
-from stream_cari.io.sinks import BackgroundSink, open_sink
+from stream_cari.io.sinks import open_sink
 from stream_cari.io.sources import open_source
 from stream_cari.io.virtualcam import VirtualCameraSink
 from stream_cari.jobs import check_frame_count, job_inputs, output_of
+from stream_cari.loop import FrameTally, Latency, Outputs, caricature_stream, run_frames
 from stream_cari.pipeline import Pipeline, PipelineConfig
-from stream_cari.timings import Timings
-from stream_cari.types import Frame, RenderedFrame
+from stream_cari.types import Frame
 
 log = logging.getLogger(__name__)
 
@@ -196,10 +196,9 @@ class CaptureThread(threading.Thread):
         150-frame clip that way raised resident memory by 3.9–5.8 % over
         10,000 frames, where rewinding kept it within 2 % (``benchmarks.soak``).
         """
-        rewind = getattr(source, "rewind", None)
-        if rewind is not None:
+        if source.can_rewind:
             try:
-                rewind()
+                source.rewind()
                 return source
             except InputError as exc:
                 log.debug("%s; opening it again instead", exc)
@@ -246,41 +245,36 @@ class CaptureThread(threading.Thread):
         finally:
             # A next pass, reopened, starts its clock again: one frame after this one's last.
             self._clock.restart()
-        if str(source.path).startswith("camera:"):
+        if source.is_camera:
             return delivered, f"{source.path} stopped delivering frames"
-        decode_error = getattr(source, "decode_error", None)
+        decode_error = source.decode_error
         if decode_error:
             return delivered, f"input {source.path}: decoding failed after {delivered} frames: {decode_error}"
         return delivered, None
 
 
-@dataclass
-class LiveReport:
-    """What a live run captured, processed and dropped, and how long each frame took to come out
-    (``latency``) and, with a recording, to the end of its write into the encoder (``capture_to_recorded``)."""
+@dataclass(kw_only=True)
+class LiveReport(FrameTally):
+    """What a live run captured, processed and dropped, how long each stage took, and each frame's latency
+    from its capture (see :mod:`stream_cari.loop`)."""
 
     input: str
     frames_captured: int = 0
-    frames_processed: int = 0
     frames_dropped: int = 0
-    frames_with_face: int = 0
     frame_errors: int = 0
     ended_because: str = ""
     reopened: int = 0
     preview_url: str | None = None
-    latency: Timings = field(default_factory=Timings)
-    capture_to_recorded: Timings = field(default_factory=Timings)
+    latency: Latency = field(default_factory=Latency)
     wall_s: float = 0.0
 
     def summary(self) -> dict:
-        latency = self.latency.median_p95()
         return {"input": self.input, "frames_captured": self.frames_captured,
                 "frames_processed": self.frames_processed, "frames_dropped": self.frames_dropped,
-                "frames_with_face": self.frames_with_face, "frame_errors": self.frame_errors,
-                "ended_because": self.ended_because, "reopened": self.reopened,
-                "preview_url": self.preview_url, "capture_to_output": latency,
-                "capture_to_recorded": self.capture_to_recorded.median_p95(), "wall_s": self.wall_s,
-                "fps": self.frames_processed / self.wall_s if self.wall_s > 0 else 0.0}
+                "frames_with_face": self.frames_with_face, "detections": self.detections,
+                "frame_errors": self.frame_errors, "ended_because": self.ended_because, "reopened": self.reopened,
+                "preview_url": self.preview_url, "stages": self.stages_summary(), **self.latency.summary(),
+                "wall_s": self.wall_s, "fps": self.frames_processed / self.wall_s if self.wall_s > 0 else 0.0}
 
 
 def run_live(input_path: str | Path | None = None, camera: int | None = None, *, realtime: bool = False,
@@ -354,85 +348,45 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
     source = reopen()
     report = LiveReport(input=str(source.path))
     controls = LiveControls(LiveSettings(config.caricature, config.render))
-    server = pipeline = None
-    try:
-        if preview is not None:
-            server = PreviewServer(preview, controls)
-        pipeline = Pipeline(config)
-    except BaseException:
-        source.close()
-        if server is not None:
-            server.close()
-        raise
-    if server is not None:
-        report.preview_url = server.url
-        announce(f"control panel: {server.url}")
     slot = FrameSlot()
     capture = CaptureThread(source, slot, realtime, reopen, loop=loop, retries=retries,
                             retry_delay_s=retry_delay_s, every_frame=camera is None and not realtime)
-    sink = webcam = None
-    applied_version = controls.version
     started = time.perf_counter()
-    with Publication() as outputs, pipeline:
-        try:
+    with Publication() as outputs:
+        # Closed in the reverse order: the capture is stopped first (frames captured while the outputs
+        # close would be counted as dropped), then the outputs, the pipeline and the panel, and the
+        # capture thread joined last (it owns the source once started).
+        with ExitStack() as running:
+            running.callback(_end_capture, capture, source)
+            server = running.enter_context(PreviewServer(preview, controls)) if preview is not None else None
+            pipeline = running.enter_context(Pipeline(config))
+            if server is not None:
+                report.preview_url = server.url
+                announce(f"control panel: {server.url}")
             # Before the camera starts: its first frame would otherwise wait for the shaders to compile.
             pipeline.warm_up(source.size)
+            webcam = None
             if virtual_camera is not None:
-                webcam = VirtualCameraSink(virtual_camera.size or source.size, virtual_camera.fps or source.fps,
-                                           virtual_camera.device)
+                webcam = running.enter_context(VirtualCameraSink(
+                    virtual_camera.size or source.size, virtual_camera.fps or source.fps, virtual_camera.device))
+            recording = None
             if record_path is not None:
                 # A file that may start over (looped, or retried after a loss) would outrun its sound.
                 sound = None if loop or retries else source.audio_path
-                sink = outputs.add(BackgroundSink(open_sink(record_path, source.size, source.fps, audio_from=sound,
-                                                            single_frame=source.is_still and not loop,
-                                                            sound_ends_with_picture=True,
-                                                            replace_folder=replace_folder)))
+                recording = outputs.add(BackgroundSink(open_sink(
+                    record_path, source.size, source.fps, audio_from=sound, single_frame=source.is_still and not loop,
+                    sound_ends_with_picture=True, replace_folder=replace_folder)))
+            fan_out = Outputs(report.latency, recording, [screen for screen in (webcam, server) if screen is not None],
+                              on_output=controls.frame_finished)
+            frames = LiveFrames(slot, fan_out, controls, pipeline, stop, max_frames)
+            running.callback(_stop_capture, capture, report, started)
             capture.start()
-            captured_at: deque[tuple[int, float]] = deque()
-            taken = failed = 0
-
-            def live_frames():
-                """The slot's newest frames, with the panel's settings applied before each."""
-                nonlocal applied_version, taken
-                while (stop is None or not stop.is_set()) and (max_frames is None or taken - failed < max_frames):
-                    item = slot.take(stop)
-                    if item is None:
-                        return
-                    frame, at = item
-                    captured_at.append((frame.index, at))
-                    taken += 1
-                    if controls.version != applied_version:
-                        applied_version = controls.version
-                        _apply(pipeline, controls.settings())
-                    yield frame
-
-            def deliver(rendered: RenderedFrame) -> None:
-                """On the GL thread as soon as a frame is drawn: to the outputs, its latency counted."""
-                while captured_at[0][0] != rendered.index:
-                    captured_at.popleft()  # a frame that failed
-                captured = captured_at.popleft()[1]
-                if sink is not None:
-                    # At its timestamp (the camera's clock, or the file's): frames dropped as
-                    # stale leave a gap, so the recording plays in real time.
-                    sink.write(rendered.image, rendered.timestamp_s, latency_from=captured)
-                for output in (webcam, server):
-                    if output is not None:
-                        output.write(rendered.image)
-                latency_ms = (time.perf_counter() - captured) * 1e3
-                controls.frame_finished(latency_ms)
-                report.latency.add(latency_ms)
-
-            frames = live_frames()
+            # One frame renders while the next is tracked when the camera is ahead of the pipeline;
+            # when the next frame is not there yet, the last one is finished first.
+            stream = caricature_stream(pipeline, report, next_ready=slot.waiting)
             while True:
                 try:
-                    # One frame renders while the next is tracked when the camera is ahead of the
-                    # pipeline; when the next frame is not there yet, the last one is finished first.
-                    # Closed before the outputs on any error: a frame still being drawn is delivered.
-                    with closing(pipeline.process_stream(frames, next_ready=slot.waiting,
-                                                         on_drawn=deliver)) as processed:
-                        for rendered in processed:
-                            report.frames_processed += 1
-                            report.frames_with_face += int(rendered.has_face)
+                    run_frames(frames, stream, fan_out)
                     break
                 except OutputError:
                     # A recording that cannot take frames (a full disk) would fail every frame from
@@ -440,38 +394,86 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
                     raise
                 except Exception:
                     log.exception("a frame failed; going on with the next")
-                    failed += 1
-            report.frame_errors = taken - report.frames_processed
-            if sink is not None:
-                sink.finish()
-                report.capture_to_recorded.extend(sink.latency_ms)
-        finally:
-            # The run's time and the capture end here: frames captured while the outputs close
-            # would be counted as dropped.
-            report.wall_s = time.perf_counter() - started
-            capture.stopping.set()
-            if server is not None:
-                server.close()
-            if webcam is not None:
-                webcam.close()
-            if capture.ident is not None:
-                capture.join(JOIN_TIMEOUT_S)
-            else:
-                source.close()
-            report.frames_captured, report.frames_dropped = slot.captured, slot.dropped
-            report.reopened = capture.reopened
-            report.ended_because = slot.ended or "stopped"
+                    frames.failed += 1
+            report.frame_errors = frames.taken - report.frames_processed
+            report.stage_ms["encode"].extend(fan_out.finish_recording())
+        report.frames_captured, report.frames_dropped = slot.captured, slot.dropped
+        report.reopened = capture.reopened
+        report.ended_because = slot.ended or "stopped"
         if not report.frames_processed:
             # Nothing to record: an input that failed is an error, and leaves no file behind; a run
             # stopped before its first frame leaves none either.
             if report.ended_because != "stopped":
                 raise InputError(f"input {report.input}: no frame could be processed ({report.ended_because})")
-            if sink is not None:
-                sink.abort()
+            if recording is not None:
+                recording.abort()
                 report.ended_because = "stopped before the first frame; nothing was recorded"
         if report_path is not None:
             outputs.add_bytes(report_path, json.dumps(report.summary()).encode())
     return report
+
+
+class LiveFrames:
+    """The slot's newest frames, each's capture time into the outputs and the panel's settings applied
+    before it, until ``stop`` is set, capture ends, or ``max_frames`` went through.
+
+    Parameters
+    ----------
+    slot : FrameSlot
+    outputs : Outputs
+    controls : LiveControls
+    pipeline : Pipeline
+        Where a changed setting is applied.
+    stop : threading.Event, optional
+    max_frames : int, optional
+        Frames processed (taken, less those that failed) before the run ends.
+
+    Attributes
+    ----------
+    taken, failed : int
+        Frames taken from the slot; the caller counts those whose processing failed.
+    """
+
+    def __init__(self, slot: FrameSlot, outputs: Outputs, controls: LiveControls, pipeline: Pipeline,
+                 stop: threading.Event | None, max_frames: int | None) -> None:
+        self.slot, self.outputs, self.controls, self.pipeline = slot, outputs, controls, pipeline
+        self.stop, self.max_frames = stop, max_frames
+        self.taken = self.failed = 0
+        self._applied_version = controls.version
+
+    def __iter__(self) -> LiveFrames:
+        return self
+
+    def __next__(self) -> Frame:
+        if self.stop is not None and self.stop.is_set():
+            raise StopIteration
+        if self.max_frames is not None and self.taken - self.failed >= self.max_frames:
+            raise StopIteration
+        item = self.slot.take(self.stop)
+        if item is None:
+            raise StopIteration
+        frame, captured_at = item
+        self.outputs.arrived(frame, captured_at)
+        self.taken += 1
+        if self.controls.version != self._applied_version:
+            self._applied_version = self.controls.version
+            _apply(self.pipeline, self.controls.settings())
+        return frame
+
+
+def _stop_capture(capture: CaptureThread, report: LiveReport, started: float) -> None:
+    """The run's time ends here, and the capture with it."""
+    report.wall_s = time.perf_counter() - started
+    capture.stopping.set()
+
+
+def _end_capture(capture: CaptureThread, source) -> None:
+    """Wait for a started capture thread to end (it closes its sources); close the source of one never
+    started."""
+    if capture.ident is not None:
+        capture.join(JOIN_TIMEOUT_S)
+    else:
+        source.close()
 
 
 def _apply(pipeline: Pipeline, settings: LiveSettings) -> None:
