@@ -6,6 +6,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import av
+import cv2
 import numpy as np
 import pytest
 
@@ -154,13 +155,79 @@ def test_process_writes_every_frame_with_audio_and_a_changed_face(tmp_path, astr
     assert top_change < 4 and face_change > 3 * top_change, "the face region changed, the rest did not"
 
 
-@pytest.mark.parametrize("flags", [["--mode", "avatar", "--cartoon", "--style", "local"],
-                                   ["--mode", "avatar", "--avatar-camera", "fixed", "--turntable", "30",
-                                    "--background", "#102030"]])
-def test_process_options(tmp_path, astronaut_clip, face_model_available, flags):
-    out = tmp_path / "avatar.mp4"
-    assert main(["process", str(astronaut_clip), "-o", str(out), "--max-frames", "10", *flags]) == 0
-    assert read_back(out)["frames"] == 10
+#: Largest difference the encoder makes to a flat colour, per channel.
+FLAT_COLOUR_TOLERANCE = 6
+#: A pixel differing from the avatar's background by more than this is the drawn head.
+DRAWN_THRESHOLD = 12
+#: A pixel whose channels are all under this is dark (the cartoon outline is 5 % grey).
+DARK_THRESHOLD = 40
+
+
+def _last_frame_processed(folder: Path, clip: Path, flags: list[str], frames: int = 3) -> np.ndarray:
+    """``stream-cari process CLIP FLAGS`` on its first ``frames`` frames: the last one written, BGR int."""
+    out = folder / f"out{len(list(folder.iterdir()))}.mp4"
+    assert main(["process", str(clip), "-o", str(out), "--max-frames", str(frames), *flags]) == 0
+    assert read_back(out)["frames"] == frames
+    with av.open(str(out)) as container:
+        return [picture.to_ndarray(format="bgr24") for picture in container.decode(video=0)][-1].astype(int)
+
+
+def _corners(image: np.ndarray, side: int = 8) -> list[np.ndarray]:
+    """The mean colour of each corner's ``side``-pixel square: top left, top right, bottom left, bottom right."""
+    return [image[rows, columns].reshape(-1, 3).mean(axis=0)
+            for rows in (slice(0, side), slice(-side, None)) for columns in (slice(0, side), slice(-side, None))]
+
+
+def _drawn(image: np.ndarray, background_bgr) -> np.ndarray:
+    return np.abs(image - np.asarray(background_bgr)).max(axis=-1) > DRAWN_THRESHOLD
+
+
+def test_process_options_avatar_and_cartoon(tmp_path, astronaut_clip, face_model_available):
+    background = RenderConfig().background_bgr
+    overlay = _last_frame_processed(tmp_path, astronaut_clip, [])
+    avatar = _last_frame_processed(tmp_path, astronaut_clip, ["--mode", "avatar"])
+    cartoon = _last_frame_processed(tmp_path, astronaut_clip, ["--mode", "avatar", "--cartoon"])
+    # The avatar is the head alone: the background colour wherever it is not, where the overlay shows the frame.
+    for avatar_corner, overlay_corner in zip(_corners(avatar), _corners(overlay)):
+        np.testing.assert_allclose(avatar_corner, background, atol=FLAT_COLOUR_TOLERANCE)
+        assert np.abs(overlay_corner - background).max() > DRAWN_THRESHOLD
+    head = _drawn(avatar, background)
+    assert 0.02 < head.mean() < 0.5, "a head is drawn, and not over the whole frame"
+    # The cartoon recolours the head (cel bands, flattened colours) and leaves the background alone.
+    assert np.abs(cartoon - avatar)[head].mean() > FLAT_COLOUR_TOLERANCE
+    assert np.abs(cartoon - avatar)[~head].mean() < 1
+    # And rings it with a dark outline: beside nearly every pixel of its silhouette a dark one, which the
+    # plain avatar has only where its own colours are dark.
+    def ringed(image):
+        drawn = _drawn(image, background).astype(np.uint8)
+        silhouette = drawn.astype(bool) & ~cv2.erode(drawn, np.ones((3, 3), np.uint8)).astype(bool)
+        dark = (image.max(axis=-1) < DARK_THRESHOLD).astype(np.uint8)
+        return cv2.dilate(dark, np.ones((5, 5), np.uint8)).astype(bool)[silhouette].mean()
+
+    assert ringed(cartoon) > 0.75 and ringed(cartoon) > 2 * ringed(avatar), (ringed(cartoon), ringed(avatar))
+
+
+def test_process_options_background_and_fixed_camera(tmp_path, astronaut_clip, face_model_available):
+    # #102030 is (B, G, R) = (48, 32, 16); with a fixed camera the head is centred across the frame.
+    coloured = _last_frame_processed(tmp_path, astronaut_clip, ["--mode", "avatar", "--style", "local",
+                                                                "--avatar-camera", "fixed", "--turntable", "30",
+                                                                "--background", "#102030"])
+    for corner in _corners(coloured):
+        np.testing.assert_allclose(corner, (48, 32, 16), atol=FLAT_COLOUR_TOLERANCE)
+    followed = _last_frame_processed(tmp_path, astronaut_clip, ["--mode", "avatar", "--background", "#102030"])
+    width = coloured.shape[1]
+    centre_x = [np.nonzero(_drawn(image, (48, 32, 16)))[1].mean() for image in (coloured, followed)]
+    assert abs(centre_x[0] - width / 2) < 0.02 * width, centre_x
+    assert abs(centre_x[1] - width / 2) > 0.05 * width, "the person stands off the middle of this clip"
+    # A picture, scaled to the frame, shows in each corner: one colour to each quarter.
+    quarters = np.zeros((240, 320, 3), np.uint8)
+    quarters[:120, :160], quarters[:120, 160:] = (0, 0, 255), (0, 255, 0)
+    quarters[120:, :160], quarters[120:, 160:] = (255, 0, 0), (255, 255, 255)
+    cv2.imwrite(str(tmp_path / "quarters.png"), quarters)
+    pictured = _last_frame_processed(tmp_path, astronaut_clip, ["--mode", "avatar", "--background",
+                                                                str(tmp_path / "quarters.png")])
+    for corner, expected in zip(_corners(pictured), [(0, 0, 255), (0, 255, 0), (255, 0, 0), (255, 255, 255)]):
+        np.testing.assert_allclose(corner, expected, atol=FLAT_COLOUR_TOLERANCE)
 
 
 @pytest.mark.parametrize("flags, message", [(["--strength", "-1"], "--strength"), (["--style", "cubist"], "--style"),
@@ -280,7 +347,8 @@ def test_an_error_in_the_stream_reaches_the_caller(pipeline, frames):
     from stream_cari.types import Frame
 
     broken = Frame(np.zeros((4, 4), np.uint8), 0, 0.0)  # not a colour image
-    with pytest.raises(Exception):
+    # Nothing checks a frame's channels before the landmark network, which refuses it.
+    with pytest.raises(cv2.error, match="input channels should be multiple of 3 but got 1"):
         list(pipeline.process_stream(iter([frames[0], broken, frames[1]])))
     pipeline.reset()
     assert pipeline.process(frames[0]).has_face, "the pipeline still works afterwards"
