@@ -6,7 +6,6 @@ import subprocess
 import sys
 import threading
 import time
-from itertools import islice
 from pathlib import Path
 
 import av
@@ -49,33 +48,40 @@ def test_a_stop_ends_the_wait_for_a_camera_that_delivers_nothing():
     assert slot.take(stop, timeout_s=0.01) is None and slot.ended is None
 
 
-def _started_job(arguments: list[str], folder: Path, settle_s: float) -> subprocess.Popen:
-    """``stream-cari ARGUMENTS`` in a process of its own, ``settle_s`` after its output's temporary file
-    appeared in ``folder`` (frames are being written)."""
+def _started_job(arguments: list[str], folder: Path, written: bool) -> subprocess.Popen:
+    """``stream-cari ARGUMENTS`` in a process of its own, once its output's temporary file is in ``folder``;
+    with ``written``, once something is written into it (a frame went through the pipeline into the
+    encoder), however long this machine takes for that."""
     job = subprocess.Popen([sys.executable, "-m", "stream_cari", *arguments], stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while not list(folder.glob(".*")) and job.poll() is None and time.monotonic() < deadline:
+
+    def ready() -> bool:
+        temporary = [path for path in folder.glob(".*") if path.is_file()]
+        return bool(temporary) and (not written or any(path.stat().st_size > 0 for path in temporary))
+
+    deadline = time.monotonic() + 120
+    while not ready() and job.poll() is None and time.monotonic() < deadline:
         time.sleep(0.02)
-    time.sleep(settle_s)
     return job
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
 def test_a_live_run_stopped_by_a_signal_keeps_its_recording(tmp_path, astronaut_clip, face_model_available, signum):
-    record = tmp_path / "call.mp4"
-    job = _started_job(["live", "--input", str(astronaut_clip), "--realtime", "--loop", "-o", str(record)], tmp_path,
-                       settle_s=1.0)
+    record, report = tmp_path / "call.mp4", tmp_path / "call.json"
+    job = _started_job(["live", "--input", str(astronaut_clip), "--realtime", "--loop", "-o", str(record),
+                        "--report", str(report)], tmp_path, written=True)
     job.send_signal(signum)
     out, err = job.communicate(timeout=60)
     assert job.returncode == 0, err
     assert "stopping" in err and out.strip().endswith("; stopped")
-    assert read_back(record)["frames"] > 10 and sorted(tmp_path.iterdir()) == [record]
+    # However many frames this machine got through before the signal: all of them, in a valid file.
+    processed = json.loads(report.read_text())["frames_processed"]
+    assert read_back(record)["frames"] == processed >= 1 and sorted(tmp_path.iterdir()) == [report, record]
 
 
 def test_a_file_job_ended_by_sigterm_leaves_nothing(tmp_path, astronaut_clip, face_model_available):
-    # Signalled a moment into its 150 frames: the job was still running (it exits 0 once done).
-    job = _started_job(["process", str(astronaut_clip), "-o", str(tmp_path / "out.mp4")], tmp_path, settle_s=0.3)
+    # Signalled as its output opens, before its 150 frames: the job is still running (it exits 0 once done).
+    job = _started_job(["process", str(astronaut_clip), "-o", str(tmp_path / "out.mp4")], tmp_path, written=False)
     job.send_signal(signal.SIGTERM)
     _, err = job.communicate(timeout=60)
     assert job.returncode == 130 and "interrupted" in err, err
@@ -87,12 +93,15 @@ def test_realtime_file_run_counts_add_up_and_the_recording_is_valid(tmp_path, as
     assert main(["live", "--input", str(astronaut_clip), "--realtime", "--max-frames", "40", "-o", str(record),
                  "--report", str(report_path)]) == 0
     report = json.loads(report_path.read_text())
-    assert report["frames_processed"] == 40 and report["frame_errors"] == 0
+    # Paced at the clip's 30 fps, a slower machine drops frames and may reach the clip's end before 40:
+    # what holds on any machine is that every frame captured is accounted for, and every one processed recorded.
+    processed = report["frames_processed"]
+    assert 1 <= processed <= 40 and report["frame_errors"] == 0
     accounted = report["frames_processed"] + report["frames_dropped"] + report["frame_errors"]
     assert report["frames_captured"] - accounted in (0, 1)
     for latency in (report["capture_to_output"], report["capture_to_recorded"]):
         assert 0 < latency["median_ms"] <= latency["p95_ms"]
-    assert read_back(record)["frames"] == 40
+    assert read_back(record)["frames"] == processed
 
 
 def test_a_file_not_paced_like_a_camera_has_every_frame_processed(astronaut_clip, face_model_available):
@@ -156,7 +165,8 @@ def test_an_exception_inside_a_frame_is_counted_and_the_loop_goes_on(monkeypatch
     monkeypatch.setattr(Pipeline, "_front", flaky)
     record = tmp_path / "gap.mp4"
     report = run_live(astronaut_clip, realtime=True, max_frames=10, record_path=record)
-    assert report.frame_errors == 1 and report.frames_processed == 10
+    # Every frame taken was processed but the failed one (a machine slower than the clip may see it end first).
+    assert report.frame_errors == 1 and report.frames_processed == len(calls) - 1 <= 10
     assert "injected failure" in caplog.text and "Traceback" in caplog.text
     # The recording keeps real time: where the failed frame (or one dropped as stale) was, a gap.
     processed = [index for index in calls if index != calls[2]]
@@ -351,14 +361,29 @@ def test_virtual_camera_without_a_backend_names_what_to_set_up():
 
 
 def test_frames_captured_while_the_outputs_close_are_not_counted_as_dropped(astronaut_clip, face_model_available,
-                                                                            tmp_path):
-    # A 60 fps camera; the panel's server takes a moment to close, and the capture has stopped by then.
-    with av.open(str(astronaut_clip)) as container:
-        images = [frame.to_ndarray(format="bgr24") for frame in islice(container.decode(video=0), 120)]
-    camera = write_h264(tmp_path / "camera60.mp4", images, fps=60)
-    report = run_live(camera, realtime=True, preview=("127.0.0.1", 0), max_frames=30)
-    assert report.frames_processed == 30
-    # However fast this machine is (a slow one drops frames, as a camera's user would see): no frame
-    # is captured past the run's end, whose time ends where the capture stops.
-    assert report.frames_captured <= report.wall_s * 60 + 2, report.summary()
-    assert report.frames_captured <= report.frames_processed + report.frames_dropped + 1, report.summary()
+                                                                            monkeypatch):
+    # The panel's server takes a while to close; the capture stops before the outputs close, so none of
+    # the frames the clip (played as a camera, looped: it never ends first) goes on giving meanwhile is
+    # captured, to be counted as dropped. However slow this machine: at most the one frame the capture
+    # was pacing when told to stop.
+    from stream_cari.io.preview import PreviewServer
+
+    placed, closing = [], []
+    place, close = FrameSlot._place, PreviewServer.close
+
+    def placing(slot, frame, captured_at):
+        placed.append(time.perf_counter())
+        place(slot, frame, captured_at)
+
+    def slow_close(server):
+        closing.append(time.perf_counter())
+        time.sleep(10 / 30)  # ten of the clip's frames
+        close(server)
+
+    monkeypatch.setattr(FrameSlot, "_place", placing)
+    monkeypatch.setattr(PreviewServer, "close", slow_close)
+    report = run_live(astronaut_clip, realtime=True, loop=True, preview=("127.0.0.1", 0), max_frames=5)
+    assert report.frames_processed == 5 and report.frame_errors == 0
+    assert closing and sum(at > closing[0] for at in placed) <= 1, report.summary()
+    accounted = report.frames_processed + report.frames_dropped + report.frame_errors
+    assert report.frames_captured == len(placed) and report.frames_captured - accounted in (0, 1), report.summary()
