@@ -184,8 +184,8 @@ def _source_files(folder: Path) -> tuple[Path, Path, list[Path], list[Path], lis
 def _content_key(paths: list[Path]) -> str:
     """The face-model cache's key: a digest of the cache format and the files' names and contents.
 
-    Reading the ICT model's 116 MB to hash it took 0.19 s of every start-up,
-    so the key is also kept in the cache folder, in a file named by the
+    Reading the ICT model's 116 MB to hash it would be a large part of every
+    start-up, so the key is also kept in the cache folder, in a file named by the
     files' sizes, modification times, devices and inodes: while those stay,
     the files are only looked at. A file written anew has a new modification
     time, so another name, and is hashed again. Not kept while a file is

@@ -30,8 +30,8 @@ class DetectorConfig:
         N takes the N-th from the left (0-based).
     thorough : bool
         Run BlazeFace's full-range model even when the short-range one found
-        a face, so small faces beside a large one count too (about 12 ms more
-        per detection). The jobs turn it on for still images.
+        a face, so small faces beside a large one count too (the full-range
+        model's cost on every detection). The jobs turn it on for still images.
     """
 
     kind: str = "blazeface"
@@ -202,18 +202,17 @@ class FitConfig:
         evidence is averaged, not added).
     max_evidence_frames : float
         The most frames' worth of evidence all views count for together: the
-        errors of neighbouring views lean the same way as well, and a long
-        clip's many views took the identity out of the prior's range (to 15 σ
-        over hamilton_stage's 13 views). With 4 the shared clips' identities
-        are 6–12 σ (a face drawn from the prior: about 10) and the rendered
-        head turns of ``benchmarks/scan_landmarks.py`` closest (2.46 % of the
-        eye distance, 2.75 uncapped).
+        errors of neighbouring views lean the same way as well, and uncapped,
+        a long clip's many views take the identity out of the prior's range.
+        4 keeps the shared clips' identities about as far from the mean as a
+        face drawn from the prior, and brings the rendered head turns of
+        ``benchmarks/scan_landmarks.py`` closest.
     identity_interval : int
         Over a video the identity evidence is added (counted for the frames
         since the last time: consecutive views are nearly the same) and the
-        identity updated every this many frames. 4 takes the fit from 1.45 to
-        1.0 ms a frame, but the identity then moves in steps: a still head's
-        caricature changes 30 % more from frame to frame
+        identity updated every this many frames. Less often saves part of the
+        fit's time, but the identity then moves in steps: a still head's
+        caricature changes more from frame to frame
         (``benchmarks/caricature_quality.py``), so the default is every frame.
     paper_samples : int
         Sample faces of the paper's raw SMM (eq. 1).

@@ -2,14 +2,13 @@
 
 Frame-sized buffers (decoded frames, drawn images, the encoder's input) are
 allocated and freed every frame, on several threads. glibc keeps freed memory
-for reuse, but around the buffers that live longer the heap fragments: over
-24,000 frames of the astronaut clip looped through the pipeline (as
-``benchmarks.soak`` runs it) the heap grew from 121 to 129 MiB while what was
-in use stayed at 97–101 MiB, and resident memory grew with it, 338 to 347 MiB.
-glibc's ``malloc_trim`` gives back every whole free page inside the heap, not
-only at its top: called every 1,000 frames (3 ms, at most 6), it kept resident
-memory at 323–327 MiB over the same run. A C library without it (musl,
-macOS) is left alone.
+for reuse, but around the buffers that live longer the heap fragments: over a
+long run what is in use stays flat while the heap, and resident memory with
+it, creeps up (``benchmarks.soak`` measures it; the README's "Speed" section
+gives the figures). glibc's ``malloc_trim`` gives back every whole free page
+inside the heap, not only at its top: called every ``TRIM_EVERY_FRAMES``
+frames, it holds resident memory flat for a few milliseconds each time. A C
+library without it (musl, macOS) is left alone.
 """
 
 from __future__ import annotations

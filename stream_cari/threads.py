@@ -8,25 +8,12 @@ is used whenever it comes) and FFmpeg's decoding threads (they work on the
 next frames while this one is tracked). At a lower priority they take the
 time the frame's own threads leave idle instead of preempting them, and no
 frame waits longer for them: one that needs their result blocks, which
-leaves them the core.
-``stream-cari bench`` at 640×480, alternating runs against the same code
-with every thread at one priority (the video encoder lowered too, as it
-then was): liveportrait_d3 64.1–65.0 fps against 61.4–62.1, astronaut
-78.2–79.4 against 75.1, hamilton_stage 67.7–70.3 against 65.4–67.0 (p95
-frame interval 22.6–23.2 ms against 24.7–26.2), liveportrait_d0 58.1–58.5
-against 57.0–57.9. Lowering the decoder's threads as well, against the
-encoder, fill and fallback alone: a 1920×1080 copy of hamilton_stage
-60.3–61.1 fps against 56.6–59.4, liveportrait_d0 61.5–64.4 against
-61.2–63.1, obama 52.0–53.0 against 51.3–51.9.
+leaves them the core. What it gains is in the README's "Speed" section.
 
-The video encoder runs at the frames' priority. Lowered, while x264 ran
-three threads of its own at its "superfast" preset, it held each frame
-longer (decode to encoded 2.3–4.2 frames against 2.1–2.3). As one
-"ultrafast" thread (3–4 ms a 640×480 frame) it is as fast either way and
-takes each frame 0.1–0.3 frames sooner at the frames' priority, benched
-alternately: obama 61.7–65.7 fps against 57.9–62.5 lowered, decode to
-encoded 1.90–2.06 frames against 2.12–2.22; astronaut, liveportrait_d0 and
-liveportrait_d3 within each other's ranges.
+The video encoder runs at the frames' priority: a frame is written only once
+it is encoded, so an encoder lowered behind the next frame's work holds each
+frame back longer; as one thread of x264's fastest preset it keeps up at
+either priority.
 """
 
 from __future__ import annotations

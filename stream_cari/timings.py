@@ -5,9 +5,10 @@ timings.stage("fit"):``); a job adds each frame's figures to one
 :class:`Timings` series per stage.
 
 A job over a long recording times a dozen stages of every frame; kept as
-lists, the figures grew by 0.7 KB a frame (600 MB over 8 hours at 30 fps).
-Counted in logarithmic bins instead, each series takes a fixed 17 KB, and a
-quantile comes back within half a bin's width, 0.5 %, of a value seen.
+lists, the figures would grow with every frame, without end on a camera.
+Counted in logarithmic bins instead (``BIN_RATIO`` apart), each series takes
+a fixed size, and a quantile comes back within half a bin's width of a value
+seen.
 """
 
 from __future__ import annotations

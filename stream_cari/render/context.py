@@ -14,12 +14,11 @@ from stream_cari.errors import RenderError
 #: GLSL 3.30 is all the shaders use.
 REQUIRED_GL = 330
 GL_PACKAGES = "libegl1 libgl1 libgbm1 libgl1-mesa-dri"
-#: llvmpipe's rasteriser threads (read when Mesa starts; the environment's value wins). The other
-#: core already tracks the next frame and encodes the last: with one thread the caricature job runs
-#: about 2 fps faster on two cores than with llvmpipe's default of one per core, and with none
-#: (0: the GL thread rasterises itself when it waits for the drawing, without the GIL, see
-#: ``render/unlocked.py``) 1–2 fps faster again where the face fills the frame (liveportrait_d3:
-#: 60.0–61.5 against 57.5–60.1, alternating runs), as fast elsewhere. No effect on a GPU.
+#: llvmpipe's rasteriser threads (read when Mesa starts; the environment's value wins). None (0): the
+#: GL thread rasterises itself when it waits for the drawing, without the GIL (``render/unlocked.py``).
+#: The other core already tracks the next frame and encodes the last, so rasteriser threads of
+#: llvmpipe's own (its default is one per core) would only compete with them (README, "Speed"). No
+#: effect on a GPU.
 LLVMPIPE_THREADS = "0"
 
 

@@ -39,8 +39,8 @@ DEPTH_HALF_RANGE_CM = 30.0
 #: How far behind the visible surface (cm) a texel still counts as seen (depth precision, TPS smoothing).
 BAKE_DEPTH_TOLERANCE_CM = 0.4
 #: The bake's visibility pass runs at this fraction of the frame's size: it only tells seen from
-#: hidden, a quarter of the pixels halves its time (4.4 → 2.5 ms for a face filling the frame), and
-#: the kept texture differs by more than 10 levels in 4 % of its texels, at silhouettes.
+#: hidden, a quarter of the pixels about halves its time, and the kept texture differs only at
+#: silhouettes (by more than 10 levels in 4 % of its texels).
 BAKE_DEPTH_SCALE = 0.5
 #: Light from the camera (camera space, towards the light): a surface facing the camera keeps its
 #: texture's colour exactly — the texture already holds the frame's shading — and surfaces the
@@ -217,8 +217,8 @@ class FaceRenderer:
         # The shading program in four builds, keyed (build, style): blending over the picture under
         # it, or without the picture ("opaque") for the triangles whose corners all have seam weight 1
         # (four fifths of overlay mode's face, all of avatar mode's); each textured or cartoon.
-        # llvmpipe runs both sides of a branch: without the fetch liveportrait_d3's face draws in
-        # 7.7 ms instead of 8.3, and without the cartoon's lines in 7.4 instead of 7.7.
+        # llvmpipe runs both sides of a branch, so a build without the fetch, or without the cartoon's
+        # lines, is what skips that work (README, "Speed").
         self._shade_programs = {
             (build, style): load_program(ctx, "shade.vert", "shade.frag", defines)
             for build, build_defines in (("blended", ()), ("opaque", ("OPAQUE",)))

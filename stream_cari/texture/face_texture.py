@@ -175,9 +175,8 @@ class FaceTexture:
         candidate = flat[:, 3].astype(np.int16) >= np.maximum(stored - margin if refresh else stored + margin,
                                                               round(MIN_FRONTALITY * 255))
         seen = np.flatnonzero(candidate)
-        # Rows gathered with take, converted whole and scattered as one opaque item each: a person's
-        # first bake (liveportrait_d3: 41,700 texels) took 6.1 ms with row indexing, 3.3 ms this way;
-        # later bakes 1.26 ms on average, 0.80 ms.
+        # Rows gathered with take, converted whole and scattered as one opaque item each: about half
+        # the time of row indexing, for a first bake's tens of thousands of texels and the later ones'.
         texels = np.take(flat, seen, axis=0).astype(np.float32)
         frontality = texels[:, 3] / 255.0
         better = frontality > np.take(self.frontality, seen) + REPLACE_MARGIN
@@ -233,8 +232,8 @@ class FaceTexture:
         ----------
         filled : ndarray, shape (H, W, 3), float32
         """
-        # Every texel converted, then a masked copy over the flat bytes: 0.3 ms for the 384 × 256
-        # atlas, where gathering and scattering the unknown texels' rows took 2.6 ms.
+        # Every texel converted, then a masked copy over the flat bytes: several times faster than
+        # gathering and scattering the unknown texels' rows.
         filled_bytes = np.clip(filled, 0, 255).astype(np.uint8).reshape(-1)
         np.copyto(self._output.reshape(-1), filled_bytes, where=np.repeat(~self._trusted, 3))
         self.version += 1

@@ -223,20 +223,19 @@ class HaarDetector:
 #: A full-range box is re-detected by the short-range model in a square crop
 #: this many times its side, where the face is as large as that model expects.
 REFINE_CROP_SCALE = 2.0
-#: In video the Haar fallback (0.15–0.3 s on a 640 × 480 frame, on one core) runs on the first of
-#: every this many frames in a row where BlazeFace finds nothing: a face only Haar finds is rare,
-#: and finding it a second late beats three frames a second while nobody is in view.
+#: In video the Haar fallback (a fraction of a second on a 640 × 480 frame, on one core) runs on the
+#: first of every this many frames in a row where BlazeFace finds nothing: a face only Haar finds is
+#: rare, and finding it a second late beats a few frames a second while nobody is in view.
 HAAR_FALLBACK_INTERVAL = 30
-#: In video the full-range model (13 ms at 640 × 480, three times the short-range one) runs on one
+#: In video the full-range model (three times the short-range one's cost) runs on one
 #: in this many frames in a row where neither model finds a face: a small face that comes into view
 #: is found a frame later, and frames with nobody in view cost a third less.
 FULL_RANGE_INTERVAL = 2
 #: In video a full-range face the landmark network then found no face in (:meth:`FaceDetector.reject`)
 #: is passed over on the next this many frames the detector runs on, while the full-range model keeps
 #: finding it there (its box's centre inside the rejected box): a false detection (a pattern, a
-#: poster) or a face too small to track cost a refinement and a landmark pass each time, 28 ms on
-#: one frame in three of hamilton_stage while nobody is tracked (its bench: 71–74 fps against 69–70,
-#: p95 21.6–23.3 ms against 23.3–25.1). A second later it is tried again.
+#: poster) or a face too small to track would cost a refinement and a landmark pass each time it is
+#: found, frame after frame while nobody is tracked. A second later it is tried again.
 REJECTED_FOR_FRAMES = 30
 
 

@@ -27,9 +27,8 @@ def use_one_opencv_thread() -> None:
 
     OpenCV's thread pool splits a 192×192 network's layers over both cores and
     waits for them; when the software rasteriser and the encoder already keep
-    the other core busy, that synchronisation costs more than it gives (the
-    caricature job runs 56 fps with the pool, 59 without). Process-wide: for
-    jobs that render.
+    the other core busy, that synchronisation costs more than it gives
+    (README, "Speed"). Process-wide: for jobs that render.
     """
     cv2.setNumThreads(1)
 
@@ -105,8 +104,8 @@ class FaceMeshNetwork:
         path = model_path or assets.network_path(assets.LANDMARK_NETWORK)
         self._net = cv2.dnn.readNetFromTFLite(str(path))
         self._outputs = list(self._net.getUnconnectedOutLayersNames())
-        # The first forward allocates the network's buffers (3 ms more than the next): done here,
-        # not on the first frame.
+        # The first forward allocates the network's buffers, which makes it slower than the next: done
+        # here, not on the first frame.
         self._net.setInput(np.zeros((1, 3, MESH_INPUT_SIZE, MESH_INPUT_SIZE), np.float32))
         self._net.forward(self._outputs)
 

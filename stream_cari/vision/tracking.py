@@ -7,16 +7,15 @@ the threshold.
 
 The network's points depend a little on where its crop lies, and the crop on
 the last points: fed back frame after frame, a still face's points wander
-with its crop (0.5 % of the eye distance a frame on the embedded clips, 0.3 %
-RMS on a still picture with sensor noise). So the crop is held while the
-face stays inside it, and dragged along at the hold's edge once the points'
-crop is off it by more than ``ROI_HOLD_SHIFT`` or ``ROI_HOLD_SCALE`` of its
-size or ``ROI_HOLD_ANGLE_DEG`` of roll (snapped to the points' crop instead,
-it moved in steps and the points jumped 1.2 % with each). A fresh track
-refines the detector's loose crop until it settles (at most
-``TrackerConfig.settle_passes`` passes), so that the first frame's points are where the
-later ones will be (the first frame was 1.2 % off the settled points on the
-astronaut clip); a still keeps the single refinement it had.
+with its crop (``benchmarks/tracking_jitter.py`` measures it). So the crop is
+held while the face stays inside it, and dragged along at the hold's edge once
+the points' crop is off it by more than ``ROI_HOLD_SHIFT`` or
+``ROI_HOLD_SCALE`` of its size or ``ROI_HOLD_ANGLE_DEG`` of roll (snapped to
+the points' crop instead, it would move in steps and the points jump with
+each). A fresh track refines the detector's loose crop until it settles (at
+most ``TrackerConfig.settle_passes`` passes), so that the first frame's points
+are where the later ones will be rather than a crop's correction off them; a
+still keeps the single refinement it had.
 """
 
 from __future__ import annotations
@@ -40,15 +39,16 @@ from stream_cari.vision.landmarks import (
 #: it by this factor for the landmark crop.
 DETECTION_ROI_SCALE = 1.5
 #: The crop is held until the points' own crop is off it by this share of its size (centre), this
-#: relative size, or this roll. Half a percent: a noisy still picture's points 0.10 % RMS (0.30
-#: without the hold), the embedded clips' moving points 0.95 and 1.55 px off (0.88 and 1.35).
+#: relative size, or this roll. Half a percent holds a noisy still picture's points still (a third of
+#: their wander without the hold) and puts moving points only a fraction of a pixel further from
+#: the truth (``benchmarks/tracking_jitter.py``: jitter and tracking error).
 ROI_HOLD_SHIFT = 0.005
 ROI_HOLD_SCALE = 0.005
 ROI_HOLD_ANGLE_DEG = 1.0
-#: A still is refined once (``TrackerConfig.settle_passes``), as before tracks settled: the landmark
-#: map was fitted on such crops, and the manually annotated stills come out closer so (inner-51 NME
-#: 9.8 % of the eye distance against 10.7 after settling: the settled crop is the tracked frames'
-#: own, not the most accurate one).
+#: A still is refined once (``TrackerConfig.settle_passes``), not settled as a track is: the landmark
+#: map was fitted on such crops, and the manually annotated stills come out closer so
+#: (``benchmarks/landmark_accuracy.py``): the settled crop is the tracked frames' own, not the most
+#: accurate one.
 STILL_SETTLE_PASSES = 1
 
 
@@ -83,8 +83,8 @@ def roi_moved(held: FaceRoi, proposed: FaceRoi) -> bool:
 def follow_roi(held: FaceRoi, proposed: FaceRoi) -> FaceRoi:
     """The held crop moved just enough towards ``proposed`` to bring it back to the hold's edge.
 
-    A crop that snapped to each proposal once it was off by the hold moved in steps, and the points
-    jumped with it; one dragged along at the hold's edge moves as smoothly as the face.
+    A crop that snapped to each proposal once it was off by the hold would move in steps, and the
+    points jump with it; one dragged along at the hold's edge moves as smoothly as the face.
     """
     centre = np.array([held.centre_x, held.centre_y])
     shift = np.array([proposed.centre_x, proposed.centre_y]) - centre
