@@ -58,7 +58,7 @@ import numpy as np
 
 from benchmarks.common import annotated_faces, similarity_aligned, write_json
 from benchmarks.judge import Judge, descriptor_distance
-from stream_cari.cli import float_in, int_in
+from stream_cari.arguments import float_in, int_in
 from stream_cari.errors import StreamCariError
 from stream_cari.io.sources import open_source
 from stream_cari.limits import MAX_FRAMES, MAX_STRENGTH

@@ -20,7 +20,7 @@ import numpy as np
 
 from benchmarks.caricature_quality import label
 from benchmarks.common import REPO_ROOT, shared_dir
-from stream_cari.cli import int_in
+from stream_cari.arguments import int_in
 from stream_cari.errors import InputError
 from stream_cari.io.sources import open_source
 from stream_cari.limits import MAX_FRAMES

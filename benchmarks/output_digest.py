@@ -22,7 +22,7 @@ import tempfile
 from pathlib import Path
 
 from benchmarks.common import shared_dir
-from stream_cari.cli import int_in
+from stream_cari.arguments import int_in
 from stream_cari.io.atomic import write_file_atomic
 
 #: Frames of each clip: enough for a new track, bakes, fills and an avatar's turn.

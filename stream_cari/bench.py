@@ -1,6 +1,6 @@
 """``stream-cari bench``: the whole job's speed on one input, and the cached TPS against a naive re-solve.
 
-It runs the process job's own set-up and frame loop (:func:`stream_cari.jobs.drive`)
+It runs the process job's own set-up and frame loop (:func:`stream_cari.job_driver.drive`)
 into a scratch file, so its figures are the job's.
 """
 
@@ -15,8 +15,8 @@ from threadpoolctl import threadpool_limits
 
 from stream_cari.io.atomic import Publication, check_paths
 from stream_cari.io.sources import open_source
-from stream_cari.jobs import (build, check_frame_count, drive, job_inputs, output_of, report_for, warm_up,
-                              write_json_atomic)
+from stream_cari.job_driver import (build, check_frame_count, drive, job_inputs, output_of, report_for, warm_up,
+                                    write_json_atomic)
 from stream_cari.loop import caricature_stream
 from stream_cari.pipeline import Pipeline, PipelineConfig
 from stream_cari.warp.tps import ThinPlateSpline

@@ -15,21 +15,20 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager, nullcontext
-from dataclasses import replace
 from pathlib import Path
 
-from stream_cari import __version__, assets
-from stream_cari.config import (AVATAR_CAMERAS, DENSE_SOURCES, DETECTOR_KINDS, FIT_LANDMARKS, IDENTITY_METHODS,
-                                RENDER_MODES, DetectorConfig, FitConfig, RenderConfig, SmoothingConfig, TrackingConfig)
-from stream_cari.errors import InputError, StreamCariError
-from stream_cari.io.preview import parse_address
-from stream_cari.io.image_sources import quiet_opencv_log
+from stream_cari import __version__, arguments, assets
 from stream_cari.bench import run_bench
-from stream_cari.jobs import JobReport, run_fit, run_landmarks, run_photo, run_process
-from stream_cari.limits import (MAX_CAMERA_INDEX, MAX_FACE_INDEX, MAX_FRAME_SIDE, MAX_FRAMES, MAX_ORGAN_WEIGHT,
-                                MAX_RETRIES, MAX_STRENGTH, MAX_TURNTABLE_DEG, MAX_VIRTUAL_CAMERA_FPS, MIN_SCALED_SIDE)
+from stream_cari.config import (AVATAR_CAMERAS, DENSE_SOURCES, DETECTOR_KINDS, FIT_LANDMARKS, IDENTITY_METHODS,
+                                RENDER_MODES, FitConfig)
+from stream_cari.errors import StreamCariError
+from stream_cari.io.image_sources import quiet_opencv_log
+from stream_cari.job_driver import JobReport
+from stream_cari.jobs import run_fit, run_landmarks, run_photo, run_process
+from stream_cari.limits import (MAX_CAMERA_INDEX, MAX_FACE_INDEX, MAX_RETRIES, MAX_TURNTABLE_DEG,
+                                MAX_VIRTUAL_CAMERA_FPS)
 from stream_cari.live import VirtualCamera, run_live
 from stream_cari.model.sparse import ORGANS
 from stream_cari.pipeline import PipelineConfig
@@ -43,67 +42,6 @@ DESCRIPTION = ("Textured, exaggerated 3D caricatures of faces in video, images a
                "'3D Facial Caricaturing Based on Sparse Morphable Model' (2010).")
 
 
-def int_in(smallest: int, largest: int) -> Callable[[str], int]:
-    """An argparse type: a whole number in [``smallest``, ``largest``], refused with a message saying so."""
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a whole number in {smallest}-{largest}, got {text!r}") from None
-        if not smallest <= value <= largest:
-            raise argparse.ArgumentTypeError(f"must be in {smallest}-{largest}, got {text}")
-        return value
-
-    return parse
-
-
-#: Frame counts: none at all would end a job with "no frame could be decoded", about a good input.
-_frame_count = int_in(1, MAX_FRAMES)
-
-
-def float_in(smallest: float, largest: float, above_smallest: bool = False) -> Callable[[str], float]:
-    """An argparse type: a number in [``smallest``, ``largest``] (``(smallest, largest]`` with
-    ``above_smallest``), refused with a message saying so."""
-    interval = f"{'(' if above_smallest else '['}{smallest:g}, {largest:g}]"
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a number in {interval}, got {text!r}") from None
-        if not smallest <= value <= largest or (above_smallest and value == smallest):
-            raise argparse.ArgumentTypeError(f"must be a number in {interval}, got {text}")
-        return value
-
-    return parse
-
-
-_strength = float_in(0.0, MAX_STRENGTH)
-_unit_float = float_in(0.0, 1.0)
-
-
-def _frame_size(text: str) -> tuple[int, int]:
-    width, _, height = text.lower().partition("x")
-    try:
-        size = int(width), int(height)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 640x480, got {text!r}") from None
-    if not MIN_SCALED_SIDE <= min(size) <= max(size) <= MAX_FRAME_SIDE:
-        raise argparse.ArgumentTypeError(f"each side must be {MIN_SCALED_SIDE}-{MAX_FRAME_SIDE} pixels, got {text}")
-    return size
-
-
-def _output_path(text: str) -> Path:
-    """An argparse type for an output's name: refused when empty (``Path("")`` would be the current
-    folder), or when it ends in a slash but has a file's suffix (``new.mp4/`` would write a file)."""
-    if not text.strip():
-        raise argparse.ArgumentTypeError("an output needs a name, got an empty one")
-    if text.endswith(("/", os.sep)) and Path(text).suffix:
-        raise argparse.ArgumentTypeError(f"{text!r} ends in a slash, as a folder does, but has a file's suffix; "
-                                         f"name the file without the slash, or a folder of frames without a suffix")
-    return Path(text)
-
-
 class _OneLineErrors(argparse.ArgumentParser):
     """Argument errors in one line, as every other error is, pointing at ``--help`` for the usage."""
 
@@ -111,40 +49,13 @@ class _OneLineErrors(argparse.ArgumentParser):
         self.exit(EXIT_ERROR, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def _preview_address(text: str) -> tuple[str, int]:
-    try:
-        return parse_address(text)
-    except InputError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _organ_weight(text: str) -> tuple[str, float]:
-    name, _, weight = text.partition("=")
-    if name not in ORGANS or not weight:
-        raise argparse.ArgumentTypeError(f"expected ORGAN=WEIGHT with ORGAN one of {', '.join(ORGANS)}, got {text!r}")
-    return name, float_in(0.0, MAX_ORGAN_WEIGHT)(weight)
-
-
-def _background(text: str) -> tuple[tuple[int, int, int], str | None]:
-    """``#RRGGBB`` → a colour (as B, G, R); anything else is an image path."""
-    if text.startswith("#") and len(text) == 7:
-        try:
-            red, green, blue = (int(text[i:i + 2], 16) for i in (1, 3, 5))
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not a #RRGGBB colour: {text!r}") from None
-        return (blue, green, red), None
-    if not Path(text).is_file():
-        raise argparse.ArgumentTypeError(f"background must be #RRGGBB or an image file; {text} does not exist")
-    return RenderConfig().background_bgr, text
-
-
 def _add_input_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", nargs="?", help="video file, image, or folder of images")
-    parser.add_argument("--camera", type=int_in(0, MAX_CAMERA_INDEX), metavar="N",
+    parser.add_argument("--camera", type=arguments.int_in(0, MAX_CAMERA_INDEX), metavar="N",
                         help="read camera N instead of a file")
     _add_detection_arguments(parser)
     parser.add_argument("--no-smooth", action="store_true", help="turn the One Euro landmark filter off")
-    parser.add_argument("--max-frames", type=_frame_count, metavar="N", help="stop after N frames")
+    parser.add_argument("--max-frames", type=arguments.frame_count, metavar="N", help="stop after N frames")
 
 
 def _add_replace_argument(parser: argparse.ArgumentParser) -> None:
@@ -156,7 +67,7 @@ def _add_replace_argument(parser: argparse.ArgumentParser) -> None:
 def _add_detection_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--detector", choices=DETECTOR_KINDS, default="blazeface",
                         help="face detector (default: blazeface, with haar as fallback)")
-    parser.add_argument("--face", type=int_in(0, MAX_FACE_INDEX), metavar="N",
+    parser.add_argument("--face", type=arguments.int_in(0, MAX_FACE_INDEX), metavar="N",
                         help="with several faces, use the N-th from the left (default: the largest)")
 
 
@@ -175,15 +86,15 @@ def _add_caricature_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("caricature")
     group.add_argument("--style", choices=tuple(STYLES), default="balanced",
                        help="exaggerate the global structure, the organs' local shape, or both (default)")
-    group.add_argument("--strength", type=_strength, default=defaults.strength, metavar="B",
+    group.add_argument("--strength", type=arguments.strength, default=defaults.strength, metavar="B",
                        help=f"how much further from the mean face: 0 = as fitted, 0.5 subtle, 1 plain to see, "
                             f"2 strong (default {defaults.strength})")
     group.add_argument("--norm", choices=NORMS, default=defaults.norm,
                        help="the average face to exaggerate against: the mean of real people's fits (population, "
                             "default) or the face model's own mean (ict, the paper's)")
-    group.add_argument("--local-weight", type=_unit_float, metavar="W",
+    group.add_argument("--local-weight", type=arguments.unit_float, metavar="W",
                        help="blend weight of the local shape in [0, 1] (overrides --style)")
-    group.add_argument("--organ", type=_organ_weight, action="append", default=[], metavar="ORGAN=W",
+    group.add_argument("--organ", type=arguments.organ_weight, action="append", default=[], metavar="ORGAN=W",
                        help=f"strength multiplier for one organ ({', '.join(ORGANS)}); repeatable")
     group.add_argument("--threshold", choices=THRESHOLD_RULES, default=defaults.threshold,
                        help="exaggerate differences beyond 20%% either way (symmetric, default) or only positive "
@@ -194,11 +105,11 @@ def _add_caricature_arguments(parser: argparse.ArgumentParser) -> None:
     render.add_argument("--mode", choices=RENDER_MODES, default="overlay",
                         help="overlay: over the frame at the person's pose (default); avatar: the head alone")
     render.add_argument("--cartoon", action="store_true", help="cel-shaded colours and an outline")
-    render.add_argument("--background", type=_background, metavar="#RRGGBB|IMAGE",
+    render.add_argument("--background", type=arguments.background, metavar="#RRGGBB|IMAGE",
                         help="avatar background colour or picture")
     render.add_argument("--avatar-camera", choices=AVATAR_CAMERAS, default="follow",
                         help="avatar: follow the person (default) or a fixed frontal view")
-    render.add_argument("--turntable", type=float_in(0.0, MAX_TURNTABLE_DEG), default=0.0, metavar="DEG",
+    render.add_argument("--turntable", type=arguments.float_in(0.0, MAX_TURNTABLE_DEG), default=0.0, metavar="DEG",
                         help="avatar: swing the head by up to DEG degrees to show it is 3D")
 
 
@@ -210,26 +121,29 @@ def build_parser() -> argparse.ArgumentParser:
 
     landmarks = commands.add_parser("landmarks", help="track face landmarks; write JSON and/or a drawn video")
     _add_input_arguments(landmarks)
-    landmarks.add_argument("--json", type=_output_path, metavar="OUT.json",
+    landmarks.add_argument("--json", type=arguments.output_path, metavar="OUT.json",
                            help="per-frame landmarks, pose, expression")
-    landmarks.add_argument("--draw", type=_output_path, metavar="OUT.mp4", help="the input with landmarks drawn")
+    landmarks.add_argument("--draw", type=arguments.output_path, metavar="OUT.mp4",
+                           help="the input with landmarks drawn")
     _add_replace_argument(landmarks)
     _add_fit_arguments(landmarks)
 
     process = commands.add_parser("process", help="turn a video, image or camera into its caricature")
     _add_input_arguments(process)
-    process.add_argument("-o", "--output", type=_output_path, required=True, metavar="OUT.mp4",
+    process.add_argument("-o", "--output", type=arguments.output_path, required=True, metavar="OUT.mp4",
                          help="output video (.mp4/.mkv/.mov, audio kept), image, or new folder for PNG frames")
-    process.add_argument("--report", type=_output_path, metavar="REPORT.json", help="counts and per-stage timings")
+    process.add_argument("--report", type=arguments.output_path, metavar="REPORT.json",
+                         help="counts and per-stage timings")
     _add_replace_argument(process)
     _add_fit_arguments(process)
     _add_caricature_arguments(process)
 
     photo = commands.add_parser("photo", help="fit and caricature one photo; write the fit, picture and mesh")
     photo.add_argument("image", type=Path, help="an image file")
-    photo.add_argument("--json", type=_output_path, metavar="OUT.json", help="pose, identity, expression, 3D landmarks")
-    photo.add_argument("-o", "--output", type=_output_path, metavar="OUT.png", help="the caricature, drawn")
-    photo.add_argument("--mesh", type=_output_path, metavar="OUT.obj|OUT.glb",
+    photo.add_argument("--json", type=arguments.output_path, metavar="OUT.json",
+                       help="pose, identity, expression, 3D landmarks")
+    photo.add_argument("-o", "--output", type=arguments.output_path, metavar="OUT.png", help="the caricature, drawn")
+    photo.add_argument("--mesh", type=arguments.output_path, metavar="OUT.obj|OUT.glb",
                        help="the caricature's textured mesh (--strength 0: the fitted face)")
     _add_detection_arguments(photo)
     _add_fit_arguments(photo)
@@ -237,34 +151,36 @@ def build_parser() -> argparse.ArgumentParser:
 
     fit = commands.add_parser("fit", help="the person's own 3D face from an image, images, a video or a camera")
     _add_input_arguments(fit)
-    fit.add_argument("--json", type=_output_path, required=True, metavar="OUT.json",
+    fit.add_argument("--json", type=arguments.output_path, required=True, metavar="OUT.json",
                      help="identity, neutral and expressive 3D landmarks, expression, frames used")
-    fit.add_argument("--mesh", type=_output_path, metavar="OUT.obj|OUT.glb",
+    fit.add_argument("--mesh", type=arguments.output_path, metavar="OUT.obj|OUT.glb",
                      help="the neutral head with the texture the input gave it")
     _add_fit_arguments(fit)
 
     live = commands.add_parser("live", help="process a camera, or a file paced like one, as frames arrive")
-    live.add_argument("--camera", type=int_in(0, MAX_CAMERA_INDEX), metavar="N",
+    live.add_argument("--camera", type=arguments.int_in(0, MAX_CAMERA_INDEX), metavar="N",
                       help="camera N (default 0 without --input)")
     live.add_argument("--input", type=Path, metavar="FILE", help="a video file instead of a camera")
     live.add_argument("--realtime", action="store_true",
                       help="deliver the file's frames at its own frame rate, as a camera (default: each frame "
                            "once the last was processed, none dropped)")
-    live.add_argument("-o", "--output", type=_output_path, metavar="RECORD.mp4", help="record the processed frames")
+    live.add_argument("-o", "--output", type=arguments.output_path, metavar="RECORD.mp4",
+                      help="record the processed frames")
     _add_replace_argument(live)
     live.add_argument("--virtual-cam", nargs="?", const="", metavar="DEVICE",
                       help="show the output as a webcam (pip install 'stream-cari[virtualcam]'); optional device")
-    live.add_argument("--vc-size", type=_frame_size, metavar="WxH", help="virtual camera size (default: the input's)")
-    live.add_argument("--vc-fps", type=float_in(0.0, MAX_VIRTUAL_CAMERA_FPS, above_smallest=True), metavar="FPS",
-                      help="virtual camera rate (default: the input's)")
-    live.add_argument("--preview", type=_preview_address, metavar="[HOST:]PORT",
+    live.add_argument("--vc-size", type=arguments.frame_size, metavar="WxH",
+                      help="virtual camera size (default: the input's)")
+    live.add_argument("--vc-fps", type=arguments.float_in(0.0, MAX_VIRTUAL_CAMERA_FPS, above_smallest=True),
+                      metavar="FPS", help="virtual camera rate (default: the input's)")
+    live.add_argument("--preview", type=arguments.preview_address, metavar="[HOST:]PORT",
                       help="serve the browser control panel (output and settings) on localhost:PORT, "
                            "or on HOST (anyone who reaches it can change the settings)")
     live.add_argument("--loop", action="store_true", help="start the --input file over when it ends")
-    live.add_argument("--retry", type=int_in(0, MAX_RETRIES), default=0, metavar="N",
+    live.add_argument("--retry", type=arguments.int_in(0, MAX_RETRIES), default=0, metavar="N",
                       help="when the camera is lost, reopen it up to N times, a second apart (default 0: end)")
-    live.add_argument("--max-frames", type=_frame_count, metavar="N", help="stop after N processed frames")
-    live.add_argument("--report", type=_output_path, metavar="REPORT.json",
+    live.add_argument("--max-frames", type=arguments.frame_count, metavar="N", help="stop after N processed frames")
+    live.add_argument("--report", type=arguments.output_path, metavar="REPORT.json",
                       help="captured, processed and dropped frames, capture-to-output latency")
     _add_detection_arguments(live)
     live.add_argument("--no-smooth", action="store_true", help="turn the One Euro filters off")
@@ -273,11 +189,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = commands.add_parser("bench", help="the whole job's speed per stage on one input, at a chosen size")
     bench.add_argument("input", nargs="?", type=Path, help="a video (default: the embedded recordings/astronaut.mp4)")
-    bench.add_argument("--frames", type=_frame_count, default=300, metavar="N", help="frames at most (300)")
-    bench.add_argument("--size", type=_frame_size, default=(640, 480), metavar="WxH",
+    bench.add_argument("--frames", type=arguments.frame_count, default=300, metavar="N", help="frames at most (300)")
+    bench.add_argument("--size", type=arguments.frame_size, default=(640, 480), metavar="WxH",
                        help="scale the frames to this size, turned for a portrait input (default 640x480; "
                             "480x640 for a portrait video)")
-    bench.add_argument("--json", type=_output_path, metavar="OUT.json", help="write the figures")
+    bench.add_argument("--json", type=arguments.output_path, metavar="OUT.json", help="write the figures")
     _add_detection_arguments(bench)
     _add_fit_arguments(bench)
     _add_caricature_arguments(bench)
@@ -312,30 +228,6 @@ class Progress:
             sys.stderr.write("\n")
 
 
-def _tracking_config(args: argparse.Namespace) -> TrackingConfig:
-    return TrackingConfig(detector=DetectorConfig(kind=args.detector, face_index=args.face),
-                          smoothing=SmoothingConfig(enabled=not getattr(args, "no_smooth", False)))
-
-
-def _fit_config(args: argparse.Namespace) -> FitConfig:
-    return FitConfig(landmarks=args.fit_landmarks, identity_method=args.identity_method,
-                     dense_source=args.dense_source)
-
-
-def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:
-    organ_weights = CaricatureParams().organ_weights | dict(args.organ)
-    caricature = CaricatureParams.from_style(args.style, strength=args.strength, threshold=args.threshold,
-                                             organ_weights=organ_weights,
-                                             identity_only=not args.exaggerate_expression, norm=args.norm)
-    if args.local_weight is not None:
-        caricature = replace(caricature, local_weight=args.local_weight)
-    colour, image = args.background if args.background else (RenderConfig().background_bgr, None)
-    render = RenderConfig(mode=args.mode, style="cartoon" if args.cartoon else "textured", background_bgr=colour,
-                          background_image=image, camera=args.avatar_camera, turntable_deg=args.turntable)
-    return PipelineConfig(tracking=_tracking_config(args), fit=_fit_config(args), caricature=caricature,
-                          render=render)
-
-
 def _finish(report: JobReport) -> int:
     summary = report.summary()
     for warning in report.warnings:
@@ -348,7 +240,7 @@ def _finish(report: JobReport) -> int:
 def _run_photo(args: argparse.Namespace) -> int:
     if args.json is None and args.mesh is None and args.output is None:
         raise StreamCariError("photo: give -o OUT.png, --json OUT.json and/or --mesh OUT.obj|OUT.glb")
-    record = run_photo(args.image, config=_pipeline_config(args), json_path=args.json, output_path=args.output,
+    record = run_photo(args.image, config=arguments.pipeline_config(args), json_path=args.json, output_path=args.output,
                        mesh_path=args.mesh)
     yaw, pitch, roll = record["pose"]["yaw_pitch_roll_deg"]
     print(f"{record['input']}: face fitted, yaw {yaw:.1f}° pitch {pitch:.1f}° roll {roll:.1f}°, "
@@ -398,7 +290,7 @@ def _run_live(args: argparse.Namespace) -> int:
               f"add --realtime to play it at its own rate", file=sys.stderr)
     with _signals_stop_the_run() as stop:
         report = run_live(args.input, camera, realtime=args.realtime, record_path=args.output,
-                          virtual_camera=webcam, preview=args.preview, config=_pipeline_config(args),
+                          virtual_camera=webcam, preview=args.preview, config=arguments.pipeline_config(args),
                           max_frames=args.max_frames, loop=args.loop, retries=args.retry, stop=stop,
                           announce=lambda line: print(line, file=sys.stderr, flush=True), report_path=args.report,
                           replace_folder=args.replace)
@@ -414,7 +306,7 @@ def _run_live(args: argparse.Namespace) -> int:
 
 
 def _run_bench(args: argparse.Namespace) -> int:
-    result = run_bench(args.input, frames=args.frames, size=args.size, config=_pipeline_config(args),
+    result = run_bench(args.input, frames=args.frames, size=args.size, config=arguments.pipeline_config(args),
                        json_path=args.json)
     interval = result["frame_interval"]
     interval_text = (f" (a frame every {interval['median_ms']:.1f} ms median, {interval['p95_ms']:.1f} ms p95)"
@@ -464,18 +356,19 @@ def _run(args: argparse.Namespace) -> int:
     # job interrupted is abandoned (its output would be cut short).
     with _signals_stop_the_run() if args.camera is not None else nullcontext() as stop:
         if args.command == "landmarks":
-            report = run_landmarks(args.input, args.camera, config=_tracking_config(args),
-                                   fit_config=_fit_config(args), json_path=args.json, video_path=args.draw,
+            report = run_landmarks(args.input, args.camera, config=arguments.tracking_config(args),
+                                   fit_config=arguments.fit_config(args), json_path=args.json, video_path=args.draw,
                                    max_frames=args.max_frames, progress=progress, stop=stop,
                                    replace_folder=args.replace)
         elif args.command == "fit":
             record = run_fit(args.input, args.camera, json_path=args.json, mesh_path=args.mesh,
-                             config=PipelineConfig(tracking=_tracking_config(args), fit=_fit_config(args)),
+                             config=PipelineConfig(tracking=arguments.tracking_config(args),
+                                                   fit=arguments.fit_config(args)),
                              max_frames=args.max_frames, progress=progress, stop=stop)
         else:
-            report = run_process(args.input, args.camera, output_path=args.output, config=_pipeline_config(args),
-                                 max_frames=args.max_frames, progress=progress, stop=stop, report_path=args.report,
-                                 replace_folder=args.replace)
+            report = run_process(args.input, args.camera, output_path=args.output,
+                                 config=arguments.pipeline_config(args), max_frames=args.max_frames,
+                                 progress=progress, stop=stop, report_path=args.report, replace_folder=args.replace)
     progress.finish()
     return _print_fit(record) if args.command == "fit" else _finish(report)
 

@@ -1,7 +1,8 @@
-"""File and camera jobs over the pipeline: what ``stream-cari landmarks``, ``process`` and ``photo`` run.
+"""File and camera jobs over the pipeline: what ``stream-cari landmarks``, ``process``, ``photo`` and ``fit`` run.
 
-Each job opens its source and sinks, drives frames through the stages,
-records per-stage timings in a :class:`JobReport`, and writes every output
+Each job checks its paths, opens its source, drives its frames through the
+frame loop (:func:`stream_cari.job_driver.drive`), records per-stage timings
+in a :class:`~stream_cari.job_driver.JobReport`, and writes every output
 under a temporary name that is renamed only when it is complete.
 """
 
@@ -9,10 +10,8 @@ from __future__ import annotations
 
 import json
 import threading
-import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field, replace
-from itertools import islice
+from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,241 +19,25 @@ import numpy as np
 from stream_cari.config import FitConfig, TrackingConfig
 from stream_cari.errors import InputError
 from stream_cari.fitting.morphable import FitResult
-from stream_cari.io.atomic import Output, Publication, check_paths, write_file_atomic
-from stream_cari.io.background_sink import BackgroundSink
+from stream_cari.io.atomic import Publication, check_paths
 from stream_cari.io.json_list import JsonListFile
 from stream_cari.io.mesh import check_mesh_path, mesh_outputs, write_mesh
-from stream_cari.io.sinks import check_sink_suffix, is_folder_output, open_sink
-from stream_cari.io.sources import input_files, open_source
-from stream_cari.loop import Deliver, FrameTally, Latency, Outputs, Stream, caricature_stream, run_frames
+from stream_cari.io.sinks import open_sink
+from stream_cari.io.sources import open_source
+from stream_cari.job_driver import (JobReport, Progress, build, check_frame_count, drive, for_source, job_inputs,
+                                    output_of, report_for, warm_up)
+from stream_cari.loop import Deliver, caricature_stream
 from stream_cari.pipeline import Pipeline, PipelineConfig
+from stream_cari.records import face_json, fit_json, neutral_landmarks, photo_json, rounded
 from stream_cari.stages import FitStage, LandmarkStage
 from stream_cari.timings import FrameTimings
-from stream_cari.types import Frame, TrackedFace
+from stream_cari.types import Frame
 from stream_cari.vision.drawing import draw_landmarks
-from stream_cari.vision.tracking import STILL_SETTLE_PASSES
 from stream_cari.warp.caricature import CaricatureParams
 from stream_cari.warp.dense import DenseFaceBuilder
 
-Progress = Callable[[int, int, float], None]
 #: Texture size of ``photo`` (relative to the full atlas): its mesh file carries the texture.
 PHOTO_TEXTURE_SCALE = 1.0
-
-
-@dataclass(kw_only=True)
-class JobReport(FrameTally):
-    """What a run read, wrote and how long each stage and frame took (each series in constant memory)."""
-
-    input: str
-    frames_in: int = 0
-    frames_out: int = 0
-    frames_in_header: int = 0
-    #: Damaged frames the decoder could not read and the job went past.
-    frames_skipped: int = 0
-    warnings: list[str] = field(default_factory=list)
-    latency: Latency = field(default_factory=Latency)
-    wall_s: float = 0.0
-
-    def summary(self) -> dict:
-        """JSON-ready figures: counts, per-stage median and p95 ms (in pipeline order), latency, fps."""
-        return {"input": self.input, "frames_in": self.frames_in, "frames_out": self.frames_out,
-                "frames_with_face": self.frames_with_face, "detections": self.detections,
-                "frames_in_header": self.frames_in_header, "frames_skipped": self.frames_skipped,
-                "warnings": self.warnings, "stages": self.stages_summary(), **self.latency.summary(),
-                "wall_s": self.wall_s, "fps": self.frames_in / self.wall_s if self.wall_s > 0 else 0.0}
-
-
-def face_json(face: TrackedFace) -> dict:
-    """The per-face landmark record of ``stream-cari landmarks --json``."""
-    return {"box": face.box.as_list(), "score": float(face.presence),
-            "ibug68": np.round(face.ibug68.astype(np.float64), 3).tolist(),
-            "sparse60": np.round(face.sparse60.astype(np.float64), 3).tolist(),
-            "mesh468": np.round(face.mesh468.astype(np.float64), 3).tolist()}
-
-
-def fit_json(fit: FitResult, expression_names: tuple[str, ...]) -> dict:
-    """Per-face fit fields of the JSON outputs: pose and expression (or why there is none)."""
-    if not fit:
-        return {"pose": None, "expression": None, "fit_failure": fit.reason}
-    return {"pose": fit.pose.as_json(),
-            "expression": {name: round(float(w), 4) for name, w in zip(expression_names, fit.expression)},
-            "reprojection_px": round(fit.reprojection_px, 3)}
-
-
-def _rounded(array: np.ndarray, digits: int) -> list:
-    return np.round(np.asarray(array, np.float64), digits).tolist()
-
-
-def neutral_landmarks(fit_stage: FitStage, identity: np.ndarray) -> np.ndarray:
-    """The person's face without expression (mean plus identity modes) at ICT's 68 landmark vertices;
-    (68, 3) cm, model space."""
-    model = fit_stage.sparse_model
-    return fit_stage.fitter.shape(identity, np.zeros(model.expression_count), model.landmark_rows)
-
-
-def photo_json(source_path: Path, size: tuple[int, int], face: TrackedFace, fit: FitResult,
-               expression_names: tuple[str, ...], dense_source: str, neutral_ibug68: np.ndarray) -> dict:
-    """The record of ``stream-cari photo --json``."""
-    return {"input": str(source_path), "image_size": list(size), "box": face.box.as_list(),
-            "landmarks_ibug68_px": _rounded(face.ibug68, 3),
-            "pose": fit.pose.as_json(), "identity": _rounded(fit.identity, 5),
-            "expression": {name: round(float(w), 5) for name, w in zip(expression_names, fit.expression)},
-            "sparse60_3d_cm": _rounded(fit.sparse60, 5), "ibug68_3d_cm": _rounded(fit.ibug68, 5),
-            "neutral_ibug68_3d_cm": _rounded(neutral_ibug68, 5),
-            "reprojection_px": round(fit.reprojection_px, 4), "dense_source": dense_source}
-
-
-def write_json_atomic(path: Path, data: dict) -> None:
-    """Write JSON under a temporary name and rename it into place."""
-    write_file_atomic(path, json.dumps(data).encode())
-
-
-def output_of(role: str, path: Path | None, frames: bool = False) -> Output | None:
-    """``path`` as an :class:`Output` for :func:`check_paths` (None stays None); ``frames``: written
-    by :func:`open_sink`, so its suffix must be one it knows, and a name without one is a folder."""
-    if path is None:
-        return None
-    if frames:
-        check_sink_suffix(path)
-    return Output(role, Path(path), folder=frames and is_folder_output(path))
-
-
-def job_inputs(input_path: str | Path | None, config: PipelineConfig | None = None) -> list[tuple[str, Path]]:
-    """What a job reads, as the inputs of :func:`check_paths`: the input (a folder's pictures too) and
-    the avatar's background picture."""
-    inputs = [("input", path) for path in input_files(input_path)]
-    if config is not None and config.render.background_image is not None:
-        inputs.append(("--background", Path(config.render.background_image)))
-    return inputs
-
-
-def check_frame_count(name: str, count: int | None) -> None:
-    """A limit on frames (``max_frames``, ``frames``) must let at least one through; None is no limit."""
-    if count is not None and count < 1:
-        raise ValueError(f"{name} must be >= 1 (or None for every frame), got {count}")
-
-
-def _timed_frames(source, report: JobReport, outputs: Outputs, stop: threading.Event | None) -> Iterator[Frame]:
-    """The frames of ``source`` until ``stop`` is set, their decode times into ``report``, each's
-    arrival into ``outputs``."""
-    frames = iter(source)
-    # A video file's first frame decodes from its opening on; what the job waited for it before this
-    # is counted here (a wait inside the iteration is timed with it).
-    decoded_before_s = source.first_frame_wait_s
-    while stop is None or not stop.is_set():
-        start = time.perf_counter()
-        frame = next(frames, None)
-        if frame is None:
-            return
-        ready = time.perf_counter()
-        outputs.arrived(frame, ready)
-        report.stage_ms["decode"].add((ready - start + decoded_before_s) * 1e3)
-        decoded_before_s = 0.0
-        yield frame
-
-
-def drive(source, report: JobReport, stream: Stream, video_path: Path | None, max_frames: int | None,
-          progress: Progress | None, outputs: Publication, stop: threading.Event | None = None,
-          replace_folder: bool = False) -> None:
-    """Every frame of ``source`` through ``stream``; its images to ``video_path`` with the audio kept.
-
-    ``stream`` is as :func:`stream_cari.loop.run_frames` takes it. The
-    video is finished into ``outputs``, to be published with the job's other
-    outputs; nothing is left under ``video_path`` when anything fails. A
-    source that yields no frame is an :class:`InputError`; a container that
-    claims more frames than decode is reported as a warning. ``stop``, once
-    set, ends the input there as its end would (a camera's job is finished,
-    its output kept); with one given, the sound ends with the picture, as
-    with ``max_frames``. A frame folder under ``video_path`` is replaced only
-    with ``replace_folder`` (see :class:`PngSequenceSink`).
-    """
-    started = time.perf_counter()
-    waited_before_s = source.first_frame_wait_s
-    with source:
-        recording = None
-        if video_path is not None:
-            # Encoded on a thread of its own, overlapping the next frames' tracking and rendering.
-            # A job told to stop after some frames keeps the sound of those frames only.
-            recording = outputs.add(BackgroundSink(open_sink(
-                video_path, source.size, source.fps, audio_from=source.audio_path, single_frame=source.is_still,
-                sound_ends_with_picture=max_frames is not None or stop is not None, replace_folder=replace_folder)))
-        fan_out = Outputs(report.latency, recording)
-        frames = islice(_timed_frames(source, report, fan_out, stop), max_frames)
-
-        def count() -> None:
-            report.frames_in += 1
-            if progress is not None:
-                progress(report.frames_in, report.frames_in_header, time.perf_counter() - started)
-
-        run_frames(frames, stream, fan_out, count)
-        if report.frames_in == 0:
-            raise InputError(f"input {source.path}: no frame could be decoded")
-        report.frames_out = fan_out.frames_written
-        report.stage_ms["encode"].extend(fan_out.finish_recording())
-    report.frames_skipped = source.frames_skipped
-    if report.frames_skipped:
-        count = report.frames_skipped
-        report.warnings.append(f"{count} damaged frame{'s' if count != 1 else ''} could not be decoded and "
-                               f"{'were' if count != 1 else 'was'} skipped")
-    decode_error = source.decode_error
-    if decode_error:
-        report.warnings.append(f"decoding stopped after {report.frames_in} frames: {decode_error}")
-    stopped = stop is not None and stop.is_set()
-    if max_frames is None and not stopped:
-        _warn_of_a_missing_end(report, source, fan_out)
-    accounted = report.frames_in + report.frames_skipped
-    if max_frames is None and not stopped and report.frames_in_header and accounted != report.frames_in_header:
-        report.warnings.append(f"the container claims {report.frames_in_header} frames; "
-                               f"{report.frames_in} decoded and processed")
-    # With the wait for the first frame before the start, as _timed_frames counts it.
-    report.wall_s = time.perf_counter() - started + waited_before_s
-
-
-#: A video whose frames end this much before the file says it does (seconds, or this share of its
-#: length if more) warns that its end could not be read: an audio track may outlast the picture a little.
-MISSING_END_S = 1.0
-MISSING_END_SHARE = 0.1
-
-
-def _warn_of_a_missing_end(report: JobReport, source, delivered: Outputs) -> None:
-    """Warn when the frames stopped well before the end the container gives (damage that the
-    demuxer could not get past, in a file with no frame count to compare with)."""
-    duration = source.duration_s
-    if not duration or delivered.last_timestamp_s is None:
-        return
-    until = delivered.last_timestamp_s - delivered.first_timestamp_s + 1.0 / source.fps
-    if duration - until > max(MISSING_END_S, MISSING_END_SHARE * duration):
-        report.warnings.append(f"the frames stop at {until:.2f} s of the {duration:.2f} s the file says it lasts: "
-                               f"about {round((duration - until) * source.fps)} frames past them could not be read")
-
-
-def for_source(config: TrackingConfig, source) -> TrackingConfig:
-    """``config`` with the thorough detection a still image can afford (every face, small ones too) and
-    its single crop refinement (:data:`~stream_cari.vision.tracking.STILL_SETTLE_PASSES`)."""
-    if not source.is_still:
-        return config
-    return replace(config, detector=replace(config.detector, thorough=True),
-                   tracker=replace(config.tracker, settle_passes=STILL_SETTLE_PASSES))
-
-
-def build(source, make: Callable):
-    """``make()``, closing ``source`` if it fails (a missing model, no OpenGL): the job never started."""
-    try:
-        return make()
-    except BaseException:
-        source.close()
-        raise
-
-
-def warm_up(pipeline: Pipeline, source) -> None:
-    """Compile the renderer's shaders at the source's size before its first frame (a still's one frame
-    would wait as long either way)."""
-    if not source.is_still:
-        pipeline.warm_up(source.size)
-
-
-def report_for(source) -> JobReport:
-    return JobReport(input=str(source.path), frames_in_header=source.frames_in_header)
 
 
 def run_landmarks(input_path: str | Path | None = None, camera: int | None = None, *,
@@ -520,8 +303,8 @@ def run_fit(input_path: str | Path | None = None, camera: int | None = None, *, 
         last_fit = fits[0]
         names = pipeline.fit.sparse_model.expression_names
         neutral = neutral_landmarks(pipeline.fit, last_fit.identity)
-        record = {"input": str(source.path), "identity": _rounded(last_fit.identity, 5),
-                  "neutral_ibug68_3d_cm": _rounded(neutral, 5), "ibug68_3d_cm": _rounded(last_fit.ibug68, 5),
+        record = {"input": str(source.path), "identity": rounded(last_fit.identity, 5),
+                  "neutral_ibug68_3d_cm": rounded(neutral, 5), "ibug68_3d_cm": rounded(last_fit.ibug68, 5),
                   "expression": {name: round(float(w), 5) for name, w in zip(names, last_fit.expression)},
                   "frames_in": report.frames_in, "frames_used": report.frames_with_face,
                   "reprojection_px": round(last_fit.reprojection_px, 4)}

@@ -35,9 +35,9 @@ FLOORS = {
     "io": {"io"},
     "render": {"render"},
     # Where the stages are put together and driven.
-    "wiring": {"stages", "pipeline", "jobs", "live", "loop", "bench", "render_stage"},
-    # The console entry.
-    "entry": {"cli", "__main__"},
+    "wiring": {"stages", "pipeline", "render_stage", "loop", "job_driver", "jobs", "records", "live", "bench"},
+    # The console entry and its argument types.
+    "entry": {"cli", "arguments", "__main__"},
 }
 
 #: Floor → the floors its modules may import from, besides its own.

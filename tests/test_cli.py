@@ -144,7 +144,7 @@ def test_a_job_stopped_after_some_frames_keeps_their_sound_only(tmp_path):
 
 
 @pytest.mark.parametrize("job, limit", [("jobs.run_process", "max_frames"), ("jobs.run_landmarks", "max_frames"),
-                                        ("jobs.run_bench", "frames"), ("live.run_live", "max_frames")])
+                                        ("bench.run_bench", "frames"), ("live.run_live", "max_frames")])
 def test_a_job_asked_for_no_frames_names_the_limit(tmp_path, job, limit):
     import importlib
 
@@ -176,10 +176,11 @@ def test_a_reader_that_left_ends_the_command_quietly(tmp_path):
 @pytest.mark.parametrize("arguments, norm, local_weight", [([], "population", 0.5), (["--norm", "ict"], "ict", 0.5),
                                                           (["--norm", "ict", "--local-weight", "0.2"], "ict", 0.2)])
 def test_caricature_options_reach_the_configuration(arguments, norm, local_weight):
-    from stream_cari.cli import _pipeline_config, build_parser
+    from stream_cari.arguments import pipeline_config
+    from stream_cari.cli import build_parser
 
     args = build_parser().parse_args(["process", "in.mp4", "-o", "out.mp4", "--strength", "2", *arguments])
-    caricature = _pipeline_config(args).caricature
+    caricature = pipeline_config(args).caricature
     assert (caricature.norm, caricature.local_weight, caricature.strength) == (norm, local_weight, 2.0)
 
 

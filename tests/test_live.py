@@ -15,8 +15,10 @@ import pytest
 from media import fill_the_disk_of_every_video_output, frame_times_s, read_back, synthetic_frames, write_h264
 from stream_cari.cli import main
 from stream_cari.errors import InputError, OutputError
-from stream_cari.io.sources import FrameSource, open_source
-from stream_cari.live import CaptureThread, FrameSlot, run_live
+from stream_cari.io.capture import CaptureThread, FrameSlot
+from stream_cari.io.source_base import SourceBase
+from stream_cari.io.sources import open_source
+from stream_cari.live import run_live
 from stream_cari.types import Frame
 
 
@@ -99,7 +101,7 @@ def test_realtime_file_run_counts_add_up_and_the_recording_is_valid(tmp_path, as
     assert 1 <= processed <= 40 and report["frame_errors"] == 0
     accounted = report["frames_processed"] + report["frames_dropped"] + report["frame_errors"]
     assert report["frames_captured"] - accounted in (0, 1)
-    for latency in (report["capture_to_output"], report["capture_to_recorded"]):
+    for latency in (report["arrival_to_output"], report["arrival_to_written"]):
         assert 0 < latency["median_ms"] <= latency["p95_ms"]
     assert read_back(record)["frames"] == processed
 
@@ -109,7 +111,7 @@ def test_a_file_not_paced_like_a_camera_has_every_frame_processed(astronaut_clip
     report = run_live(astronaut_clip)
     assert report.frames_processed == report.frames_captured == len(frame_times_s(astronaut_clip))
     assert report.frames_dropped == 0 and report.ended_because == "the input ended"
-    assert report.summary()["capture_to_recorded"] == {}  # nothing recorded
+    assert report.summary()["arrival_to_written"] == {}  # nothing recorded
 
 
 def test_a_file_shown_to_others_without_realtime_is_warned_of(astronaut_clip, face_model_available, capsys):
@@ -204,12 +206,14 @@ def test_loop_runs_a_file_past_its_end_with_one_monotonic_clock(tmp_path, astron
     assert read_back(record)["frames"] == 170
 
 
-class UnpluggedCamera(FrameSource):
+class UnpluggedCamera(SourceBase):
     """Real frames of a recording, then the device fails, as an unplugged USB camera does.
 
     There is no camera on the test machines: this stands in for the device
     only, so the capture thread's own retry logic is what runs.
     """
+
+    is_camera = True
 
     def __init__(self, frames: list[Frame], failure: Exception) -> None:
         self.frames, self.failure = frames, failure
@@ -295,7 +299,7 @@ def test_a_looped_video_is_rewound_and_one_that_cannot_seek_is_opened_again(tmp_
     assert all(np.array_equal(frame.image, decoded[frame.index % 5]) for frame in taken)
 
 
-class EmptyPass(FrameSource):
+class EmptyPass(SourceBase):
     """A file that opens and then gives no frame (every real one that opens gives one: this stands in
     for the input only, so the capture thread's own loop is what runs)."""
 

@@ -364,7 +364,7 @@ def test_bench_reports_every_stage_and_the_tps_ratio(tmp_path, astronaut_clip, f
         assert result["stages"][stage]["median_ms"] > 0, stage
     assert result["tps"]["naive_over_cached"] > 1 and result["tps"]["max_difference_cm"] < 1e-9
     # Each frame waits behind at most the frames the pipeline works ahead on (two) and its own.
-    processed, encoded = result["decode_to_processed"], result["decode_to_encoded"]
+    processed, encoded = result["arrival_to_output"], result["arrival_to_written"]
     for latency in (processed, encoded):
         assert 0 < latency["median_ms"] <= latency["p95_ms"]
         assert latency["median_frames"] == pytest.approx(latency["median_ms"] * result["fps"] / 1e3)
@@ -381,7 +381,7 @@ def test_bench_reports_every_stage_and_the_tps_ratio(tmp_path, astronaut_clip, f
 
 def test_bench_turns_its_size_upright_for_a_portrait_video(tmp_path, astronaut_clip, face_model_available):
     from stream_cari.io.sinks import open_sink
-    from stream_cari.jobs import turned_upright
+    from stream_cari.bench import turned_upright
 
     assert turned_upright((640, 480), (1080, 1920)) == (480, 640)
     assert turned_upright((480, 640), (1920, 1080)) == (640, 480)

@@ -104,13 +104,13 @@ def test_a_still_image_keeps_its_single_crop_refinement_and_a_video_settles(tmp_
     from stream_cari.config import TrackerConfig, TrackingConfig
     from stream_cari.errors import InputError
     from stream_cari.io.sources import open_source
-    from stream_cari.jobs import _for_source
+    from stream_cari.job_driver import for_source
     from stream_cari.vision.tracking import STILL_SETTLE_PASSES
 
     picture = tmp_path / "face.png"
     cv2.imwrite(str(picture), first_picture(astronaut_clip))
     with open_source(picture) as still, open_source(astronaut_clip) as video:
-        assert _for_source(TrackingConfig(), still).tracker.settle_passes == STILL_SETTLE_PASSES
-        assert _for_source(TrackingConfig(), video).tracker.settle_passes == TrackerConfig().settle_passes
+        assert for_source(TrackingConfig(), still).tracker.settle_passes == STILL_SETTLE_PASSES
+        assert for_source(TrackingConfig(), video).tracker.settle_passes == TrackerConfig().settle_passes
     with pytest.raises(InputError, match="settle_passes"):
         TrackerConfig(settle_passes=0)
