@@ -19,6 +19,7 @@ import numpy as np
 
 from stream_cari.config import DENSE_SOURCES
 from stream_cari.model.face_model import FaceModel
+from stream_cari.model.linear_shape import LinearShape
 from stream_cari.model.sparse import sparse_vertex_ids
 from stream_cari.warp.tps import ThinPlateSpline
 
@@ -36,7 +37,7 @@ class DenseFaceBuilder:
     model : FaceModel
     tps : ThinPlateSpline, optional
         A prebuilt spline from the GFM's sparse vertices to the ``rows``
-        (building one takes ~50 ms for every vertex; share it between builders).
+        (its dense evaluation matrix is the expensive part: share it between builders).
     rows : ndarray of int, shape (R,), optional
         Sorted, distinct model vertices to build, which must include the 60
         sparse ones: a video frame needs only what is drawn. Default: all.
@@ -60,33 +61,23 @@ class DenseFaceBuilder:
                 raise ValueError("rows must be sorted distinct model vertices that include the 60 sparse ones")
         self.sparse_ids = np.searchsorted(self.rows, model_sparse)
         self.tps = tps or ThinPlateSpline(model.neutral[model_sparse], model.neutral[self.rows])
-        # (K, R·3) arrays: a reconstruction is a vector–matrix product over contiguous rows (views of the
-        # model's arrays when every vertex is built).
-        identity, expression, neutral = model.identity_basis, model.expression_basis, model.neutral
-        if rows is not None:
-            identity, expression, neutral = identity[:, self.rows], expression[:, self.rows], neutral[self.rows]
-        self._identity = identity.reshape(identity.shape[0], -1)
-        self._expression = expression.reshape(expression.shape[0], -1)
-        self._neutral = neutral.reshape(-1)
-        self.reset()
+        # Modes first: with every vertex built the bases are the model's own arrays, not a copy.
+        self._shape = LinearShape(model.neutral, model.identity_basis, model.expression_basis,
+                                  None if rows is None else self.rows, layout="modes_first",
+                                  identity_reuse=IDENTITY_REUSE)
 
     def reset(self) -> None:
-        """Drop the cached identity shape (a new person, or a fresh start)."""
-        self._identity_key: np.ndarray | None = None
-        self._identity_shape = self._neutral
+        """Drop the kept identity shape (a new person, or a fresh start)."""
+        self._shape.reset()
 
     def from_model(self, identity: np.ndarray, expression: np.ndarray) -> np.ndarray:
         """neutral + B α + C β at the builder's rows; shape (R, 3), float32, model cm.
 
-        Over a video the identity settles, so neutral + B α is kept and only
-        recomputed when a coefficient moved by more than ``IDENTITY_REUSE``:
-        most frames pay for C β only.
+        Over a video the identity settles, so neutral + B α is kept until a
+        coefficient moves by more than ``IDENTITY_REUSE``: most frames pay for
+        C β only.
         """
-        identity = np.asarray(identity, np.float32)
-        if self._identity_key is None or np.abs(identity - self._identity_key).max() > IDENTITY_REUSE:
-            self._identity_shape = self._neutral + identity @ self._identity
-            self._identity_key = identity.copy()
-        return (self._identity_shape + np.asarray(expression, np.float32) @ self._expression).reshape(-1, 3)
+        return self._shape.shape(identity, expression)
 
     def from_sparse(self, sparse60: np.ndarray) -> np.ndarray:
         """The GFM TPS-warped onto a sparse face; (60, 3) cm → (R, 3) float32."""
