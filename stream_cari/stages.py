@@ -20,12 +20,13 @@ from stream_cari.fitting.morphable import FitResult, MorphableFitter
 from stream_cari.fitting.smoothing import OneEuroFilter, PoseExpressionSmoother
 from stream_cari.model.face_model import FaceModel
 from stream_cari.model.layouts import IBUG_LEFT_EYE_OUTER, IBUG_RIGHT_EYE_OUTER
+from stream_cari.model.linear_shape import LinearShape
 from stream_cari.model.population import PopulationNorm
 from stream_cari.model.sparse import SparseModel
 from stream_cari.timings import FrameTimings
 from stream_cari.types import FaceResult, Frame, Pose, TrackedFace
 from stream_cari.vision.tracking import FaceTracker, box_around
-from stream_cari.warp.caricature import CaricatureParams, caricature_sparse
+from stream_cari.warp.caricature import CaricatureParams, caricature_sparse, departure_faces
 from stream_cari.warp.dense import DenseFaceBuilder
 
 
@@ -93,7 +94,7 @@ class FitStage:
         Hold BLAS to one thread during each fit (OpenBLAS's threads only
         wait on a 100-column problem). False when the caller already holds
         the limit around whole frames, as :class:`Pipeline` does: setting it
-        costs about 20 µs a call.
+        has a cost of its own, paid there once a frame.
     """
 
     def __init__(self, config: FitConfig = FitConfig(), face_model: FaceModel | None = None,
@@ -147,9 +148,10 @@ class CaricatureStage:
     S_c (one product with the cached map). S_a, the face the exaggeration
     departs from, is the params' norm: the population's mean face
     (:mod:`stream_cari.model.population`) or ICT's. With ``identity_only`` the
-    exaggeration is of the neutral face S_a + B α and the expression's offset
-    is added back unchanged. Each frame builds only the builder's rows (what
-    is drawn); :meth:`full_meshes` gives every vertex on demand.
+    exaggeration is of the neutral face mean + B α and the expression's offset
+    is carried over unchanged (:func:`~stream_cari.warp.caricature.departure_faces`).
+    Each frame builds only the builder's rows (what is drawn); :meth:`full_meshes`
+    gives every vertex on demand.
 
     Parameters
     ----------
@@ -165,13 +167,14 @@ class CaricatureStage:
         self.builder = builder
         self.dense_source = dense_source
         self.params = params
-        rows = sparse_model.sparse_rows
-        self.mean_sparse = sparse_model.mean[rows]
-        self._identity_sparse = np.ascontiguousarray(sparse_model.identity[:, rows].transpose(1, 2, 0))
+        # mean + B α at the 60 sparse points, for the population's norm and each fit's neutral face.
+        self._sparse_shape = LinearShape(sparse_model.mean, sparse_model.identity, sparse_model.expression,
+                                         sparse_model.sparse_rows, layout="per_row")
+        #: ICT's mean sparse face, (60, 3) float64 cm.
+        self.mean_sparse = self._sparse_shape.mean
         population = PopulationNorm.load(identity_count=sparse_model.identity_count)
         #: S_a of eq. 13 under each norm (``CaricatureParams.norm``), (60, 3) cm.
-        self.norm_sparse = {"ict": self.mean_sparse,
-                            "population": self.mean_sparse + self._identity_sparse @ population.identity}
+        self.norm_sparse = {"ict": self.mean_sparse, "population": self._sparse_shape.neutral(population.identity)}
         self._full_builder: DenseFaceBuilder | None = None
 
     def __call__(self, fit: FitResult, timings: FrameTimings | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -195,13 +198,9 @@ class CaricatureStage:
         return fit.sparse60 + (caricature_sparse(norm, person, self.params) - person)
 
     def departure(self, fit: FitResult) -> tuple[np.ndarray, np.ndarray]:
-        """S_a and S_p of eq. 13 for ``fit`` under the current params; each (60, 3), float64, model cm.
-
-        S_a is the params' norm; S_p the neutral face S_a(ICT) + B α with
-        ``identity_only``, the face as fitted otherwise.
-        """
-        person = self.mean_sparse + self._identity_sparse @ fit.identity if self.params.identity_only else fit.sparse60
-        return self.norm_sparse[self.params.norm], person
+        """S_a and S_p of eq. 13 for ``fit`` under the current params (:func:`departure_faces`); each
+        (60, 3), float64, model cm."""
+        return departure_faces(self.params, self.norm_sparse, fit.sparse60, self._sparse_shape.neutral(fit.identity))
 
     def _meshes(self, builder: DenseFaceBuilder, fit: FitResult,
                 timings: FrameTimings) -> tuple[np.ndarray, np.ndarray]:

@@ -6,7 +6,8 @@ import pytest
 from stream_cari.model.sparse import ORGANS
 from stream_cari.errors import PackageDataError
 from stream_cari.model.population import PopulationNorm
-from stream_cari.warp.caricature import STRENGTH_GAIN, CaricatureParams, caricature_sparse, exaggerate_difference
+from stream_cari.warp.caricature import (STRENGTH_GAIN, CaricatureParams, caricature_sparse, departure_faces,
+                                         exaggerate_difference)
 
 
 def faces(seed=0):
@@ -128,3 +129,29 @@ def test_exaggerating_against_the_people_s_mean_gives_each_person_their_own_step
     against_population = [caricature_sparse(population, p, params) - p for p in measured]
     assert mean_pairwise_cosine(against_reference) > 0.6
     assert abs(mean_pairwise_cosine(against_population)) < 0.1
+
+
+def departure_inputs(seed=4):
+    rng = np.random.default_rng(seed)
+    norms = {"ict": rng.normal(0.0, 5.0, (60, 3)), "population": rng.normal(0.0, 5.0, (60, 3))}
+    neutral = norms["ict"] + rng.normal(0.0, 0.4, (60, 3))
+    return norms, neutral + rng.normal(0.0, 0.1, (60, 3)), neutral
+
+
+@pytest.mark.parametrize("norm", ["population", "ict"])
+def test_departure_is_from_the_chosen_norm_to_the_neutral_face_or_the_fitted_one(norm):
+    norms, fitted, neutral = departure_inputs()
+    mean, person = departure_faces(CaricatureParams(norm=norm), norms, fitted, neutral)
+    assert mean is norms[norm] and person is neutral
+    mean, person = departure_faces(CaricatureParams(norm=norm, identity_only=False), norms, fitted, neutral)
+    assert mean is norms[norm] and person is fitted
+
+
+def test_departure_names_a_missing_norm_and_a_bad_face():
+    norms, fitted, neutral = departure_inputs()
+    with pytest.raises(ValueError, match="norms must hold the face of norm 'population'"):
+        departure_faces(CaricatureParams(), {"ict": norms["ict"]}, fitted, neutral)
+    with pytest.raises(ValueError, match=r"neutral must have shape \(60, 3\)"):
+        departure_faces(CaricatureParams(), norms, fitted, neutral[:59])
+    with pytest.raises(ValueError, match=r"fitted must have shape \(60, 3\)"):
+        departure_faces(CaricatureParams(identity_only=False), norms, fitted[:, :2], neutral)

@@ -24,6 +24,7 @@ Pure numpy.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,7 +36,8 @@ from stream_cari.model.sparse import ORGANS, SPARSE_POINT_COUNT
 THRESHOLD_FRACTION = 0.2
 THRESHOLD_RULES = ("symmetric", "positive")
 #: The organs' points one organ after another, where each organ starts, and each point's organ:
-#: eq. 16's per-organ steps as whole-array operations (a loop over the seven cost 0.4 ms a frame).
+#: eq. 16's per-organ steps as whole-array operations (a Python loop over the seven costs more than
+#: the arithmetic).
 _ORGAN_POINTS = np.concatenate(list(ORGANS.values()))
 _ORGAN_SIZES = np.array([len(points) for points in ORGANS.values()])
 _ORGAN_STARTS = np.concatenate([[0], np.cumsum(_ORGAN_SIZES)[:-1]])
@@ -160,6 +162,39 @@ def passes_threshold(difference: np.ndarray, threshold: str) -> np.ndarray:
 def _passes(difference: np.ndarray, limit: np.ndarray, threshold: str) -> np.ndarray:
     """The threshold rule for limits given per axis (3,) or per point and axis (n, 3)."""
     return np.abs(difference) > limit if threshold == "symmetric" else difference > limit
+
+
+def departure_faces(params: CaricatureParams, norms: Mapping[str, np.ndarray], fitted: np.ndarray,
+                    neutral: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """S_a and S_p of eq. 13: the average face the exaggeration departs from, and the face it exaggerates.
+
+    With ``params.identity_only`` S_p is the person's neutral face, so that
+    the caller, adding the exaggeration's displacement S_c − S_p to the
+    fitted face, carries the expression over unchanged (a smile stays the
+    person's smile); otherwise S_p is the fitted face, expression and all.
+
+    Parameters
+    ----------
+    params : CaricatureParams
+        ``norm`` picks S_a, ``identity_only`` S_p.
+    norms : mapping of str to ndarray, shape (60, 3)
+        S_a under each name of ``NORMS``, model cm.
+    fitted : ndarray, shape (60, 3)
+        The fitted sparse face (``FitResult.sparse60``), model cm.
+    neutral : ndarray, shape (60, 3)
+        The same person without expression, mean + B α, model cm.
+
+    Returns
+    -------
+    norm, person : ndarray, shape (60, 3)
+        S_a and S_p, the arrays given (not copies).
+    """
+    for name, points in (("fitted", fitted), ("neutral", neutral)):
+        if np.shape(points) != (SPARSE_POINT_COUNT, 3):
+            raise ValueError(f"{name} must have shape ({SPARSE_POINT_COUNT}, 3), got {np.shape(points)}")
+    if params.norm not in norms:
+        raise ValueError(f"norms must hold the face of norm {params.norm!r}, got {sorted(norms)}")
+    return norms[params.norm], neutral if params.identity_only else fitted
 
 
 def caricature_sparse(mean: np.ndarray, person: np.ndarray, params: CaricatureParams) -> np.ndarray:
