@@ -34,6 +34,7 @@ from benchmarks.common import aligned_error_mm, write_json
 from stream_cari.assets import load_drawn_mesh, load_face_model
 from stream_cari.config import FitConfig, RenderConfig
 from stream_cari.fitting.camera import estimate_pose
+from stream_cari.fitting.design import FitRound
 from stream_cari.types import Pose, rotation_from_euler
 from stream_cari.fitting.morphable import MorphableFitter
 from stream_cari.bench import tps_speed as tps_speed_against_naive
@@ -162,8 +163,8 @@ def stage_times(sparse_model, builder) -> dict:
         "video_fit_ms": time_ms(video_frame, 100),
         "pose_ms": time_ms(lambda: estimate_pose(used, shape[rows], weights), 300),
         "landmark_rows_ms": time_ms(lambda: fitter.landmark_rows(fit.pose, shape), 300),
-        "gauss_newton_step_ms": time_ms(lambda: fitter._gauss_newton_step(used, weights, fit.pose, rows, shape[rows],
-                                                                          fit.identity, fit.expression), 100),
+        "gauss_newton_step_ms": time_ms(lambda: fitter.method.step(FitRound(used, weights, fit.pose, rows, shape[rows],
+                                                                            fit.identity, fit.expression)), 100),
         # A new identity each call (as while it settles) and the same one (the cached neutral + B α).
         "dense_model_ms": time_ms(lambda: builder.from_model(fit.identity + rng.normal(0, 0.1, fit.identity.shape),
                                                             fit.expression), 50),

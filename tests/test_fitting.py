@@ -12,7 +12,8 @@ import pytest
 from benchmarks.common import similarity_aligned
 from stream_cari.config import FIT_LANDMARKS, FitConfig
 from stream_cari.types import Pose, rotation_from_euler
-from stream_cari.fitting.morphable import MorphableFitter, image_residual, projected_basis
+from stream_cari.fitting.design import FitRound, image_residual, projected_basis
+from stream_cari.fitting.morphable import MorphableFitter
 from stream_cari.model.sparse import SLIDING_CONTOUR, SPARSE_POINT_COUNT
 
 
@@ -177,12 +178,12 @@ def test_identity_evidence_accumulates_and_resets(sparse_model, layout):
         single_errors.append(identity_error(MorphableFitter(sparse_model, layout()).fit(landmarks,
                                                                                         accumulate=False).identity))
         last = fitter.fit(landmarks)
-    assert fitter.frames_accumulated == 30
+    assert fitter.track.frames_accumulated == 30
     # (With 468 points one frame is already within about 1 mm; the expressions' sparsity prior leaves a
     # floor that more views do not lower.)
     assert identity_error(last.identity) < 0.9 * np.mean(single_errors)
     fitter.reset()
-    assert fitter.frames_accumulated == 0 and not np.any(fitter.identity_estimate)
+    assert fitter.track.frames_accumulated == 0 and not np.any(fitter.track.identity_estimate)
 
 
 def test_identity_evidence_from_the_whole_face_equals_the_direct_normal_equations(sparse_model):
@@ -195,7 +196,8 @@ def test_identity_evidence_from_the_whole_face_equals_the_direct_normal_equation
     targets = fitter.project_landmarks(pose, identity, expression) + np.random.default_rng(8).normal(0, 2.0, (60, 2))
     weights = np.random.default_rng(9).uniform(0.2, 1.0, 60)
     residual = image_residual(pose, fitter.shape(identity, expression, rows), targets)
-    normal, rhs = fitter._identity_evidence(residual, weights, pose, rows, identity)
+    evidence = fitter.method.identity_evidence(residual, weights, pose, rows, identity)
+    normal, rhs = evidence.normal, evidence.rhs
 
     sigma = FitConfig().landmark_sigma_cm
     linear = (np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]) @ pose.rotation)
@@ -212,6 +214,21 @@ def test_identity_evidence_from_the_whole_face_equals_the_direct_normal_equation
     np.testing.assert_allclose(rhs, design.T @ direct_residual, rtol=1e-10, atol=1e-8)
 
 
+def test_a_round_that_holds_the_identity_keeps_it_and_gives_no_evidence(sparse_model):
+    identity, expression, pose = synthetic(sparse_model, seed=3)
+    fitter = MorphableFitter(sparse_model)
+    shape = fitter.shape(identity, expression)
+    rows = fitter.landmark_rows(pose, shape)
+    targets = fitter.project_landmarks(pose, identity, expression)[fitter.used_points]
+    start = FitRound(targets, np.ones(rows.size), pose, rows, shape[rows], identity, expression, solve_identity=False)
+    held = fitter.method.step(start)
+    assert held.evidence is None and held.identity is identity
+    solved = fitter.method.step(replace(start, solve_identity=True))
+    count = sparse_model.identity_count
+    assert solved.evidence.normal.shape == (count, count) and solved.evidence.rhs.shape == (count,)
+    assert not np.array_equal(solved.identity, identity)
+
+
 def test_a_video_solves_the_identity_every_interval_and_it_still_settles(sparse_model, layout):
     # A head swinging slowly: every frame starts from the last, the identity is solved every fourth.
     rng = np.random.default_rng(3)
@@ -226,7 +243,7 @@ def test_a_video_solves_the_identity_every_interval_and_it_still_settles(sparse_
             pose = Pose(rotation_from_euler(20.0 * np.sin(frame / 6.0), 5.0, 0.0), np.array([320.0, 240.0]), 20.0)
             landmarks = fitter.project_landmarks(pose, identity, neutral)
             fit = fitter.fit(landmarks + noise.normal(0.0, 1.0, landmarks.shape))
-        assert fitter.frames_accumulated == 1 + 39 // interval
+        assert fitter.track.frames_accumulated == 1 + 39 // interval
         errors[interval] = aligned_error_cm(fitter.shape(fit.identity, neutral, sparse_model.sparse_rows), truth)
     single = MorphableFitter(sparse_model, layout()).fit(landmarks, accumulate=False).identity
     single_error = aligned_error_cm(fitter.shape(single, neutral, sparse_model.sparse_rows), truth)

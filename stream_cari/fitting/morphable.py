@@ -58,6 +58,12 @@ its identity evidence at that pose and expression and takes the identity the
 gathered evidence gives, not re-solved jointly with each frame's expression
 (which let it soak up a smile one frame and give it back the next).
 
+The rounds themselves are the identity method's (``FitConfig.identity_method``):
+:mod:`stream_cari.fitting.map_identity` (the above) or
+:mod:`stream_cari.fitting.paper_identity` (the paper's eq. 5–6, each frame on
+its own); what a track carries from frame to frame is a
+:class:`~stream_cari.fitting.track.TrackState`.
+
 Pure numpy/scipy.
 """
 
@@ -68,9 +74,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stream_cari.config import FitConfig
-from stream_cari.fitting.camera import estimate_pose, refine_scale_translation, rotation_from_vector
-from stream_cari.fitting.evidence import ViewEvidence
-from stream_cari.fitting.qp import add_to_diagonal, cholesky, cholesky_solve, clip, solve_box_qp, whiten
+from stream_cari.fitting.camera import estimate_pose, refine_scale_translation
+from stream_cari.fitting.design import FitRound, ModeDesigns, image_residual
+from stream_cari.fitting.map_identity import MapIdentity
+from stream_cari.fitting.paper_identity import PaperIdentity
+from stream_cari.fitting.track import LastFrame, TrackState
+from stream_cari.model.linear_shape import LinearShape
 from stream_cari.model.sparse import SLIDING_CONTOUR, SPARSE_POINT_COUNT, SparseModel
 from stream_cari.types import Pose
 
@@ -83,15 +92,9 @@ ROBUST_SCALE_FLOOR_PX = 1.0
 MAD_TO_SIGMA = 1.4826
 #: Iteratively re-weighted pose solves before the shape is touched.
 ROBUST_POSE_ROUNDS = 2
-#: Pose increments of a Gauss–Newton step: rotation (3), relative scale (1), translation (2).
-POSE_PARAMETERS = 6
 #: A video frame starts from the last frame's rotation while the landmarks' median distance from it
 #: (after scale and offset) stays below this, in model cm: a turn of about 4° a frame.
 WARM_START_MAX_CM = 0.5
-#: Blendshapes that the expression sparsity leaves alone (by name prefix): the eyelids' and the gaze's.
-EYELID_EXPRESSIONS = ("eyeBlink", "eyeSquint", "eyeWide", "eyeLook")
-#: A vanishing ridge on the pose increments, so the solve stays defined with few landmarks.
-POSE_RIDGE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -134,20 +137,6 @@ class FitResult:
         return self.pose is not None
 
 
-def root_weights(weights: np.ndarray) -> np.ndarray:
-    """√w per image row in the order of :func:`image_residual`; (n,) → (2n,)."""
-    root = np.sqrt(weights)
-    return np.concatenate((root, root))
-
-
-def image_residual(pose: Pose, points: np.ndarray, targets: np.ndarray) -> np.ndarray:
-    """Targets minus projected points over the pose scale, in model cm; (n, 3), (n, 2) → (2n,).
-
-    Rows x0, …, x_{n−1}, then y0, …, y_{n−1}: the order of :func:`projected_basis`.
-    """
-    return ((targets - pose.project(points)) / pose.scale).T.reshape(-1)
-
-
 def image_distances(pose: Pose, points: np.ndarray, targets: np.ndarray) -> np.ndarray:
     """Pixel distance of each projected model point from its target; (n, 3), (n, 2) → (n,)."""
     offset = pose.project(points) - targets
@@ -155,31 +144,10 @@ def image_distances(pose: Pose, points: np.ndarray, targets: np.ndarray) -> np.n
 
 
 def median(values: np.ndarray) -> float:
-    """The median of a 1-D array by partial sorting: ten times cheaper than ``np.median`` for 60 values."""
+    """The median of a 1-D array by partial sorting, without ``np.median``'s full sort and checks."""
     count = values.size
     middle = np.partition(values, [(count - 1) // 2, count // 2])
     return 0.5 * float(middle[(count - 1) // 2] + middle[count // 2])
-
-
-def projected_basis(basis: np.ndarray, pose: Pose) -> np.ndarray:
-    """Each mode's image displacement per unit coefficient, in model cm.
-
-    Parameters
-    ----------
-    basis : ndarray, shape (3, n, K)
-        Modes at n model rows by axis: ``basis[a, i, k]`` is coordinate a of row i in mode k.
-    pose : Pose
-
-    Returns
-    -------
-    ndarray, shape (2n, K)
-        Rows x0, …, x_{n−1}, then y0, …, y_{n−1} (as :func:`image_residual`); divided by the
-        pose scale, so in cm.
-    """
-    linear = pose.projection_matrix() / pose.scale
-    # One (2 × 3)·(3 × nK) product: by axis, every row and mode is projected at once. (Gather the rows
-    # with ``take``: ``basis[:, rows]`` is a non-contiguous view that the reshape would copy again.)
-    return (linear @ basis.reshape(3, -1)).reshape(-1, basis.shape[2])
 
 
 class MorphableFitter:
@@ -189,19 +157,19 @@ class MorphableFitter:
     ----------
     model : SparseModel
     config : FitConfig
+
+    Attributes
+    ----------
+    track : TrackState
+        The tracked person's state: identity evidence, where the next frame starts.
+    method : MapIdentity or PaperIdentity
+        The identity method of ``config.identity_method``, which solves each round.
     """
 
     def __init__(self, model: SparseModel, config: FitConfig = FitConfig()) -> None:
         self.model = model
         self.config = config
-        # Coefficient axis last and contiguous: a shape at any rows is one matrix product.
-        self._identity = np.ascontiguousarray(model.identity.transpose(1, 2, 0))
-        self._expression = np.ascontiguousarray(model.expression.transpose(1, 2, 0))
-        # The same by axis, (3, R, K), for projections (see ``projected_basis``); identity and expression
-        # together for the Gauss–Newton design.
-        self._identity_by_axis = np.ascontiguousarray(model.identity.transpose(2, 1, 0))
-        self._expression_by_axis = np.ascontiguousarray(model.expression.transpose(2, 1, 0))
-        self._modes_by_axis = np.concatenate([self._identity_by_axis, self._expression_by_axis], axis=2)
+        self._shape = LinearShape(model.mean, model.identity, model.expression, layout="modes_last")
         self._candidates = np.concatenate(model.candidate_rows)
         # Per sliding contour point, its candidates' positions in ``_candidates``, padded with its last one
         # (a repeat never wins argmax over the first occurrence), and the side of the face it is on.
@@ -210,14 +178,7 @@ class MorphableFitter:
         self._candidate_table = np.array([np.minimum(np.arange(start, start + widest), end - 1)
                                           for start, end in zip(starts[:-1], starts[1:])])
         self._candidate_side = np.sign(model.mean[SLIDING_CONTOUR, 0])[:, None]
-        identity_count, expression_count = model.identity_count, model.expression_count
-        if len(model.expression_names) != expression_count:
-            raise ValueError(f"the model has {expression_count} blendshapes but {len(model.expression_names)} names")
-        self._expression_lower, self._expression_upper = np.zeros(expression_count), np.ones(expression_count)
-        # The eyes' blendshapes (lids and gaze) are states of the eye, not shapes a face could have instead:
-        # no sparsity.
-        self._expression_sparsity = config.expression_sparsity * np.array(
-            [0.0 if name.startswith(EYELID_EXPRESSIONS) else 1.0 for name in model.expression_names])
+        designs = ModeDesigns(model, config)
         # The model rows the landmarks are matched to before any silhouette choice, and each one's weight
         # (σ folded in, so that both layouts share the landmark sigma of the design).
         # Points of weight 0 (face-mesh points left out of the fit) are dropped from the input.
@@ -232,54 +193,25 @@ class MorphableFitter:
             self._used_points = np.arange(SPARSE_POINT_COUNT)
             self._fixed_rows = model.sparse_rows
             self._point_weights = np.ones(SPARSE_POINT_COUNT)
-        self._neutral_cache: tuple[np.ndarray, np.ndarray] | None = None
-        self._evidence = ViewEvidence(identity_count, config.view_bin_deg, config.frames_per_view,
-                                      config.max_evidence_frames)
-        self.reset()
+        self.track = TrackState(model.identity_count, model.expression_count, config)
+        self.method: MapIdentity | PaperIdentity
         if config.identity_method == "paper":
-            # The paper's sample faces as coefficient vectors: S_i = mean + B c_i.
-            self._sample_coefficients = model.sample_coefficients(config.paper_samples)
+            self.method = PaperIdentity(model, config, designs)
+        else:
+            self.method = MapIdentity(model, config, designs, self._shape, self.track.evidence)
 
     def reset(self) -> None:
         """Forget the accumulated identity (the tracked person changed)."""
-        self._evidence.reset()
-        self.frames_accumulated = 0
-        # Video frames since the identity was last solved and its evidence added.
-        self._frames_since_evidence = 0
-        # Seeds the expression QP's active set only; the optimum does not depend on it.
-        self._last_expression = np.zeros(self.model.expression_count)
-        # The last video frame's pose, contour rows and identity: where the next frame's fit starts.
-        self._previous: tuple[Pose, np.ndarray, np.ndarray] | None = None
-
-    @property
-    def identity_estimate(self) -> np.ndarray:
-        """The identity the accumulated evidence alone gives; shape (100,)."""
-        posterior = self._evidence.normal
-        add_to_diagonal(posterior, 1.0)
-        estimate = cholesky_solve(cholesky(posterior), self._evidence.rhs)
-        return clip(estimate, -self.config.identity_limit, self.config.identity_limit)
+        self.track.reset()
 
     def shape(self, identity: np.ndarray, expression: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
-        """Model shape at ``rows`` (default: every row of the SMM); shape (n, 3), cm."""
-        neutral, expression_modes = self._neutral(identity), self._expression
-        if rows is not None:
-            neutral, expression_modes = neutral[rows], expression_modes[rows]
-        return neutral + (expression_modes.reshape(-1, expression.size) @ expression).reshape(-1, 3)
+        """Model shape at ``rows`` (default: every row of the SMM); shape (n, 3), cm.
 
-    def _neutral(self, identity: np.ndarray) -> np.ndarray:
-        """Mean plus identity modes at every row, (R, 3), kept for the last identity asked for.
-
-        A video frame holds one identity through its warm start, its
-        Gauss–Newton steps and the pipeline's smoothed shape: five shapes a
-        frame, each re-adding a hundred modes, where the 53 expressions change.
+        A video frame holds one identity through its warm start, its rounds
+        and the smoothed shape, so mean + B α is kept for the last identity
+        (:class:`~stream_cari.model.linear_shape.LinearShape`).
         """
-        cached = self._neutral_cache
-        if cached is None or not np.array_equal(cached[0], identity):
-            # As one (3R × K) matrix–vector product: numpy's stacked (R, 3, K) @ (K,) is twice as slow.
-            offset = self._identity.reshape(-1, identity.size) @ identity
-            neutral = (self.model.mean.reshape(-1) + offset).reshape(-1, 3)
-            cached = self._neutral_cache = (np.array(identity, np.float64), neutral)
-        return cached[1]
+        return self._shape.shape(identity, expression, rows)
 
     def silhouette_rows(self, pose: Pose, shape: np.ndarray) -> np.ndarray:
         """Model rows for the 60 landmarks, each sliding contour point on the silhouette.
@@ -362,16 +294,16 @@ class MorphableFitter:
         if np.count_nonzero(valid) < MIN_LANDMARKS:
             return FitResult(pose=None, reason=f"only {np.count_nonzero(valid)} usable landmarks "
                                                f"(need {MIN_LANDMARKS})")
-        model, config = self.model, self.config
+        model, config, track = self.model, self.config, self.track
         targets = np.where(valid[:, None], points, 0.0)
         weights = np.where(valid, self._point_weights, 0.0)
         try:
-            start = self._warm_start(targets, valid) if self._previous is not None else None
+            start = self._warm_start(targets, valid) if track.last_frame is not None else None
             if start is not None:
                 pose, rows, identity, expression, shape, weights = start
             else:
-                if self.frames_accumulated:
-                    identity, expression = self.identity_estimate, self._last_expression
+                if track.frames_accumulated:
+                    identity, expression = track.identity_estimate, track.last_expression
                 else:
                     identity, expression = np.zeros(model.identity_count), np.zeros(model.expression_count)
                 rows = self._fixed_rows.copy()
@@ -384,53 +316,32 @@ class MorphableFitter:
             # evidence accumulated below.
             solve_identity = start is None
             evidence = None
-            for _ in range(config.video_iterations if self.frames_accumulated else config.iterations):
+            for _ in range(config.video_iterations if track.frames_accumulated else config.iterations):
                 rows = self.landmark_rows(pose, shape)
-                if config.identity_method == "paper":
-                    pose = estimate_pose(targets, shape[rows], weights)
-                    identity, expression = self._paper_step(targets, weights, pose, rows, identity, expression)
-                else:
-                    pose, identity, expression, evidence = self._gauss_newton_step(
-                        targets, weights, pose, rows, shape[rows], identity, expression, solve_identity)
+                result = self.method.step(FitRound(targets, weights, pose, rows, shape[rows], identity, expression,
+                                                   solve_identity))
+                pose, identity, expression, evidence = result.pose, result.identity, result.expression, result.evidence
                 shape = self.shape(identity, expression)
                 residual = image_residual(pose, shape[rows], targets)
                 weights = self._robust_weights(valid, pose.scale * np.hypot(residual[:rows.size], residual[rows.size:]))
-            if (accumulate and not solve_identity and config.identity_method == "map"
-                    and self._frames_since_evidence + 1 >= config.identity_interval):
-                evidence = self._identity_evidence(residual, weights, pose, rows, identity)
+            if accumulate and not solve_identity and track.evidence_due(config.identity_interval):
+                evidence = self.method.identity_evidence(residual, weights, pose, rows, identity)
         except (ValueError, np.linalg.LinAlgError) as exc:
             return FitResult(pose=None, reason=f"the fit failed: {exc}")
-        self._last_expression = expression
+        track.last_expression = expression
         if accumulate:
-            if config.identity_method == "map" and evidence is not None:
-                # This frame's evidence stands for the frames since the last (nearly the same views).
-                yaw, pitch, _ = pose.euler_degrees()
-                self._evidence.add(*evidence, yaw, pitch, frames=self._frames_since_evidence + 1)
-                self.frames_accumulated += 1
-                self._frames_since_evidence = 0
+            if evidence is not None:
+                track.add_evidence(evidence, pose)
                 if not solve_identity:
-                    identity = self.identity_estimate
+                    identity = track.identity_estimate
                     shape = self.shape(identity, expression)
             else:
-                self._frames_since_evidence += 1
-            self._previous = (pose, rows, identity)
+                track.skip_evidence()
+            track.last_frame = LastFrame(pose, rows, identity)
         error = image_distances(pose, shape[rows], targets)[valid]
         return FitResult(pose=pose, identity=identity, expression=expression,
                          sparse60=shape[model.sparse_rows], ibug68=shape[model.landmark_rows],
                          matched_rows=rows, reprojection_px=float(error.sum()) / error.size, weights=weights)
-
-    def _identity_evidence(self, residual, weights, pose, rows, identity):
-        """This frame's identity normal equations with its pose and expression held: (AᵀWA/σ², AᵀWr/σ²).
-
-        r is the residual to the face without its identity, mean + Cβ. It is found from the residual
-        of the whole face fitted with ``identity`` (α), which the robust weights needed anyway:
-        r = residual + Aα, so AᵀWr/σ² = AᵀW residual/σ² + (AᵀWA/σ²) α.
-        """
-        # √(w/σ²), so that the products come out divided by σ².
-        root_w = root_weights(weights) / self.config.landmark_sigma_cm
-        design = root_w[:, None] * projected_basis(self._identity_by_axis.take(rows, axis=1), pose)
-        normal = design.T @ design
-        return normal, design.T @ (root_w * residual) + normal @ identity
 
     def _warm_start(self, targets, valid):
         """Start a video frame from the last one's fit, or None when the face moved too far for that.
@@ -440,8 +351,9 @@ class MorphableFitter:
         while the head turns by less than about ``WARM_START_MAX_CM`` of
         landmark motion a frame; a faster turn starts over from the linear pose.
         """
-        previous_pose, rows, identity = self._previous
-        expression = self._last_expression
+        last = self.track.last_frame
+        previous_pose, rows, identity = last.pose, last.rows, last.identity
+        expression = self.track.last_expression
         shape = self.shape(identity, expression)
         points = shape[rows]
         pose = refine_scale_translation(targets, points, previous_pose.rotation, valid.astype(np.float64))
@@ -450,131 +362,6 @@ class MorphableFitter:
             return None
         weights = self._robust_weights(valid, error)
         return pose, rows, identity, expression, shape, weights
-
-    def _designs(self, targets, weights, pose, rows):
-        """√w-weighted residual to the mean face and the identity and expression designs, in cm."""
-        root_w = root_weights(weights)
-        residual = root_w * image_residual(pose, self.model.mean[rows], targets)
-        identity_design = root_w[:, None] * projected_basis(self._identity_by_axis.take(rows, axis=1), pose)
-        expression_design = root_w[:, None] * projected_basis(self._expression_by_axis.take(rows, axis=1), pose)
-        return root_w, residual, identity_design, expression_design
-
-    def _gauss_newton_step(self, targets, weights, pose, rows, current, identity, expression, solve_identity=True):
-        """One joint Gauss–Newton step in pose, identity and expression (MAP).
-
-        Linearised about the current pose and shape X₀, the landmarks are
-
-            (x − t − sΠR X̄)/s ≈ ΠR B α + ΠR C β + δ ΠR X₀ + Π(ω × R X₀) + Δt/s,
-
-        linear in the rotation increment ω, the relative scale change δ, the
-        translation change Δt and the (absolute) coefficients α, β. Solving
-        them together avoids the slow zig-zag of alternating pose and shape
-        (scale and face size pull on each other). One design matrix holds all
-        of them, so one Gram product gives every block; the unbounded block
-        (pose, α) is eliminated by its Schur complement, leaving a box QP in β.
-
-        With ``solve_identity`` False the identity stays as given (its modes
-        leave the design, a fifth of the work) and there is no evidence.
-
-        Returns the new pose, identity and expression, and this frame's
-        identity evidence (AᵀWA/σ², AᵀW(r − J Δpose − Cβ)/σ²) for the running sum, or None.
-        """
-        config = self.config
-        count = rows.size
-        # √(w/σ²): the Gram matrix and right-hand side come out divided by σ².
-        root_w = root_weights(weights) / config.landmark_sigma_cm
-        if solve_identity:
-            modes, base = self._modes_by_axis, self.model.mean[rows]
-        else:
-            modes = self._expression_by_axis
-            base = self._neutral(identity)[rows]
-        residual = root_w * image_residual(pose, base, targets)
-        # Columns: pose increments (ω₀, ω₁, ω₂, δ, Δt/s), identity modes (when solved), expression
-        # blendshapes; rows x0, …, x_{n−1}, y0, …, y_{n−1}, image plane, y down.
-        design = np.empty((2 * count, POSE_PARAMETERS + modes.shape[2]))
-        pose_block = design[:, :POSE_PARAMETERS].reshape(2, count, POSE_PARAMETERS)
-        vx, vy, vz = (current @ pose.rotation.T).T
-        # Π(e_k × v) for ω, Πv for δ, the identity for Δt/s.
-        pose_block[0, :, 0], pose_block[0, :, 1], pose_block[0, :, 2] = 0.0, vz, -vy
-        pose_block[0, :, 3], pose_block[0, :, 4], pose_block[0, :, 5] = vx, 1.0, 0.0
-        pose_block[1, :, 0], pose_block[1, :, 1], pose_block[1, :, 2] = vz, 0.0, -vx
-        pose_block[1, :, 3], pose_block[1, :, 4], pose_block[1, :, 5] = -vy, 0.0, 1.0
-        design[:, POSE_PARAMETERS:] = projected_basis(modes.take(rows, axis=1), pose)
-        design *= root_w[:, None]
-        gram = design.T @ design
-        linear = design.T @ residual
-        free = POSE_PARAMETERS + (identity.size if solve_identity else 0)
-        identity_block = slice(POSE_PARAMETERS, free)
-        free_hessian = gram[:free, :free].copy()
-        add_to_diagonal(free_hessian, POSE_RIDGE, stop=POSE_PARAMETERS)
-        free_linear = linear[:free].copy()
-        if solve_identity:
-            identity_normal = gram[identity_block, identity_block].copy()
-            free_hessian[identity_block, identity_block] += self._evidence.normal
-            add_to_diagonal(free_hessian, 1.0, start=POSE_PARAMETERS)
-            free_linear[identity_block] += self._evidence.rhs
-        cross = gram[:free, free:]
-        factor = cholesky(free_hessian)
-        if config.fit_expression:
-            # Schur complement of the free block, Cᵀ F⁻¹ C = WᵀW with W = U⁻ᵀ C (F = UᵀU).
-            whitened_cross = whiten(factor, cross)
-            expression_hessian = gram[free:, free:] - whitened_cross.T @ whitened_cross
-            add_to_diagonal(expression_hessian, config.expression_prior)
-            expression_linear = linear[free:] - whitened_cross.T @ whiten(factor, free_linear) \
-                - self._expression_sparsity
-            expression = solve_box_qp(expression_hessian, expression_linear, self._expression_lower,
-                                      self._expression_upper, start=expression)
-        free_linear -= cross @ expression
-        solution = cholesky_solve(factor, free_linear)
-        pose_step = solution[:POSE_PARAMETERS]
-        omega, delta, shift = pose_step[:3], pose_step[3], pose_step[4:]
-        # A product of two rotations: orthonormal to rounding, no SVD needed (over a million frames the
-        # drift stays below 1e-9).
-        rotation = rotation_from_vector(omega) @ pose.rotation
-        new_pose = Pose(rotation, pose.translation + pose.scale * shift, pose.scale * (1.0 + delta))
-        if not solve_identity:
-            return new_pose, identity, expression, None
-        identity = clip(solution[POSE_PARAMETERS:], -config.identity_limit, config.identity_limit)
-        # Aᵀ W (r − J Δpose − C β)/σ², from the Gram's blocks instead of the design.
-        explained = linear[identity_block] - gram[identity_block, :POSE_PARAMETERS] @ pose_step \
-            - gram[identity_block, free:] @ expression
-        return new_pose, identity, expression, (identity_normal, explained)
-
-    def _paper_step(self, targets, weights, pose, rows, identity, expression):
-        """Expression, then identity by the paper's eq. 5–6, for a fixed pose."""
-        config = self.config
-        root_w, residual, identity_design, expression_design = self._designs(targets, weights, pose, rows)
-        if config.fit_expression:
-            expression = self._solve_expression(expression_design, residual - identity_design @ identity,
-                                                1.0 / config.landmark_sigma_cm ** 2, expression)
-        identity = self._solve_identity_paper(identity_design, residual - expression_design @ expression,
-                                              root_w, pose, rows)
-        return identity, expression
-
-    def _solve_expression(self, design, residual, inverse_variance, start) -> np.ndarray:
-        """Bounded ridge least squares for β ∈ [0, 1] alone (the paper mode's step)."""
-        hessian = inverse_variance * design.T @ design
-        add_to_diagonal(hessian, self.config.expression_prior)
-        return solve_box_qp(hessian, inverse_variance * design.T @ residual - self._expression_sparsity,
-                            self._expression_lower, self._expression_upper, start=start)
-
-    def _solve_identity_paper(self, identity_design, residual, root_w, pose, rows) -> np.ndarray:
-        """Eq. 5–6 over the sample faces, with the pseudo-inverse for the singular SᵀS.
-
-        The solution a combines whole sample faces, mean included, so its
-        mean weight Σa acts as a scale; we return the equivalent identity
-        coefficients Cᵀa / Σa and let the camera scale absorb Σa.
-        """
-        samples = self._sample_coefficients
-        mean_projected = root_w * projected_basis(self.model.mean[rows].T[:, :, None], pose)[:, 0]
-        # Columns: each sample face projected without translation (eq. 2), in cm.
-        design = mean_projected[:, None] + identity_design @ samples.T
-        # residual is the landmarks minus the projected mean: add the mean back for S a.
-        combination = np.linalg.pinv(design) @ (residual + mean_projected)
-        mean_weight = combination.sum()
-        if abs(mean_weight) < 1e-6:
-            raise ValueError("the paper's solution gives the mean face no weight")
-        return clip(samples.T @ combination / mean_weight, -self.config.identity_limit, self.config.identity_limit)
 
     def _robust_weights(self, valid, error) -> np.ndarray:
         """Huber weights from the reprojection errors (pixels, (n,)); 0 for missing landmarks."""

@@ -1,0 +1,166 @@
+"""What one round of the SMM fit works with: landmark residuals, the modes' designs, its input and result.
+
+A landmark of model row i falls at s Π R X_i + t in the image, with
+X = mean + B α + C β (:mod:`stream_cari.model.linear_shape`). Divided by the
+camera scale s, its residual and each mode's image displacement are in model
+centimetres whatever the face's size in the frame. The identity methods
+(:mod:`stream_cari.fitting.map_identity`, :mod:`stream_cari.fitting.paper_identity`)
+solve rounds of these for :class:`~stream_cari.fitting.morphable.MorphableFitter`.
+
+Pure numpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from stream_cari.config import FitConfig
+from stream_cari.model.sparse import SparseModel
+from stream_cari.types import Pose
+
+#: Blendshapes that the expression sparsity leaves alone (by name prefix): the eyelids' and the gaze's.
+EYELID_EXPRESSIONS = ("eyeBlink", "eyeSquint", "eyeWide", "eyeLook")
+
+
+def root_weights(weights: np.ndarray) -> np.ndarray:
+    """√w per image row in the order of :func:`image_residual`; (n,) → (2n,)."""
+    root = np.sqrt(weights)
+    return np.concatenate((root, root))
+
+
+def image_residual(pose: Pose, points: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Targets minus projected points over the pose scale, in model cm; (n, 3), (n, 2) → (2n,).
+
+    Rows x0, …, x_{n−1}, then y0, …, y_{n−1}: the order of :func:`projected_basis`.
+    """
+    return ((targets - pose.project(points)) / pose.scale).T.reshape(-1)
+
+
+def projected_basis(basis: np.ndarray, pose: Pose) -> np.ndarray:
+    """Each mode's image displacement per unit coefficient, in model cm.
+
+    Parameters
+    ----------
+    basis : ndarray, shape (3, n, K)
+        Modes at n model rows by axis: ``basis[a, i, k]`` is coordinate a of row i in mode k.
+    pose : Pose
+
+    Returns
+    -------
+    ndarray, shape (2n, K)
+        Rows x0, …, x_{n−1}, then y0, …, y_{n−1} (as :func:`image_residual`); divided by the
+        pose scale, so in cm.
+    """
+    linear = pose.projection_matrix() / pose.scale
+    # One (2 × 3)·(3 × nK) product: by axis, every row and mode is projected at once. (Gather the rows
+    # with ``take``: ``basis[:, rows]`` is a non-contiguous view that the reshape would copy again.)
+    return (linear @ basis.reshape(3, -1)).reshape(-1, basis.shape[2])
+
+
+@dataclass(frozen=True)
+class IdentityEvidence:
+    """One frame's identity normal equations, its pose and expression held.
+
+    Attributes
+    ----------
+    normal : ndarray, shape (K, K), float64
+        AᵀWA/σ², A the identity modes' design.
+    rhs : ndarray, shape (K,), float64
+        AᵀWr/σ², r the residual to the face without its identity.
+    """
+
+    normal: np.ndarray
+    rhs: np.ndarray
+
+
+@dataclass(frozen=True)
+class FitRound:
+    """Where one round of the fit starts: a frame's landmarks and the fit so far.
+
+    Attributes
+    ----------
+    targets : ndarray, shape (U, 2), float64
+        The landmarks used, image pixels, y down; 0 where missing.
+    weights : ndarray, shape (U,), float64
+        Each landmark's weight (0: missing).
+    pose : Pose
+    rows : ndarray, shape (U,), int64
+        The SMM row matched to each landmark.
+    current : ndarray, shape (U, 3), float64
+        The current face at ``rows``, model cm.
+    identity : ndarray, shape (K,), float64
+    expression : ndarray, shape (E,), float64
+    solve_identity : bool
+        False holds ``identity`` as it is (a warm video frame).
+    """
+
+    targets: np.ndarray
+    weights: np.ndarray
+    pose: Pose
+    rows: np.ndarray
+    current: np.ndarray
+    identity: np.ndarray
+    expression: np.ndarray
+    solve_identity: bool = True
+
+
+@dataclass(frozen=True)
+class RoundResult:
+    """What one round of the fit gives.
+
+    Attributes
+    ----------
+    pose : Pose
+    identity : ndarray, shape (K,), float64
+    expression : ndarray, shape (E,), float64
+    evidence : IdentityEvidence or None
+        This frame's identity evidence for the track's running sum, where the round gives it.
+    """
+
+    pose: Pose
+    identity: np.ndarray
+    expression: np.ndarray
+    evidence: IdentityEvidence | None
+
+
+class ModeDesigns:
+    """The SMM's modes laid out for the rounds' designs, and the bounds and sparsity of β.
+
+    Parameters
+    ----------
+    model : SparseModel
+    config : FitConfig
+
+    Attributes
+    ----------
+    identity : ndarray, shape (3, R, K), float64
+        The identity modes by axis (see :func:`projected_basis`).
+    expression : ndarray, shape (3, R, E), float64
+        The blendshapes by axis.
+    modes : ndarray, shape (3, R, K + E), float64
+        Both, for the joint Gauss–Newton design.
+    expression_lower, expression_upper : ndarray, shape (E,), float64
+        β's box, [0, 1].
+    expression_sparsity : ndarray, shape (E,), float64
+        λ of the Laplace prior per blendshape.
+    """
+
+    def __init__(self, model: SparseModel, config: FitConfig) -> None:
+        expression_count = model.expression_count
+        if len(model.expression_names) != expression_count:
+            raise ValueError(f"the model has {expression_count} blendshapes but {len(model.expression_names)} names")
+        self.identity = np.ascontiguousarray(model.identity.transpose(2, 1, 0))
+        self.expression = np.ascontiguousarray(model.expression.transpose(2, 1, 0))
+        self.modes = np.concatenate([self.identity, self.expression], axis=2)
+        self.expression_lower, self.expression_upper = np.zeros(expression_count), np.ones(expression_count)
+        # The eyes' blendshapes (lids and gaze) are states of the eye, not shapes a face could have instead:
+        # no sparsity.
+        self.expression_sparsity = config.expression_sparsity * np.array(
+            [0.0 if name.startswith(EYELID_EXPRESSIONS) else 1.0 for name in model.expression_names])
+
+    @staticmethod
+    def weighted(basis: np.ndarray, rows: np.ndarray, pose: Pose, root_w: np.ndarray) -> np.ndarray:
+        """The √w-weighted projected design of ``basis`` (3, R, K) at ``rows``; shape (2n, K), cm."""
+        return root_w[:, None] * projected_basis(basis.take(rows, axis=1), pose)
