@@ -5,9 +5,9 @@ AᵀWr/σ²). Adding every frame's as if it were independent lets a long video
 pile up hundreds of frames' worth: the prior stops counting and whatever the
 landmarks get wrong the same way in every frame of a view (the network's
 reading of this face, the camera model) is fitted as identity, at full
-strength; on the shared clips the identity grew from 5 standard deviations
-after one frame to 19 after 180. Frames of one view tell little that the
-first did not. What does tell more is a new view: a turned head shows depth
+strength; on the shared clips the identity grew to several times its first
+frame's size within seconds. Frames of one view tell little that the first
+did not. What does tell more is a new view: a turned head shows depth
 that a frontal one cannot.
 
 So the evidence is kept per view, a bin of yaw and pitch: each bin holds the

@@ -113,8 +113,8 @@ def build_atlas(model: FaceModel, scale: float = 1.0) -> Atlas:
     packed[in_left] = _into_tile(corners_uv[in_left], EYE_LEFT_TILE)
     packed[in_right] = _into_tile(corners_uv[in_right], EYE_RIGHT_TILE)
     # Corners at the same place (to 1e-7) share an atlas coordinate. Keyed by one integer a corner,
-    # in the order np.unique gives rows: the atlas takes 20 ms where np.unique over rows made it 85,
-    # at each start-up. (packed.round(7) is steps / 1e7.)
+    # in the order np.unique gives rows: sorting integers is several times faster than np.unique over
+    # rows, and the atlas is built at each start-up. (packed.round(7) is steps / 1e7.)
     steps = np.rint(packed * 1e7).astype(np.int64)
     v_steps = steps[:, 1] - steps[:, 1].min()
     _, first, inverse = np.unique(steps[:, 0] * (v_steps.max() + 1) + v_steps, return_index=True, return_inverse=True)

@@ -20,9 +20,8 @@ from stream_cari.model.face_model import FaceModel
 
 #: Share of the model's triangles that are drawn. ICT's face has about 20,000 in view, a few pixels
 #: each at 640 × 480; a fifth as many look the same there (the dense mesh keeps every vertex for
-#: the shape and the normals are smooth). On liveportrait_d3, whose face fills the frame, frames
-#: differ from the full mesh's by 41.4 dB PSNR (43.6 at 0.3) and a render takes 8.9 ms (10.7 at
-#: 0.3, 20.8 with every triangle): the software rasteriser's cost is mostly per triangle.
+#: the shape and the normals are smooth), even where the face fills the frame, and the software
+#: rasteriser's cost is mostly per triangle.
 DRAWN_SHARE = 0.2
 #: Parts mostly hidden behind the lids and lips, coloured from the frame where they show.
 HIDDEN_PARTS = ("mouth_socket", "eyeball_left", "eyeball_right")

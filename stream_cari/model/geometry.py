@@ -32,8 +32,8 @@ def mesh_edges(triangles: np.ndarray, vertex_count: int) -> tuple[np.ndarray, np
     """
     corners = np.asarray(triangles, np.int64)
     following = np.roll(corners, -1, axis=1)
-    # One integer per edge: sorting integers takes the ICT model's 32,716 triangles 3.9 ms, where
-    # np.unique over rows took 74 (twice at each start-up).
+    # One integer per edge: sorting integers is many times faster than np.unique over rows, and the
+    # edges are found twice at each start-up.
     keys, counts = np.unique(np.minimum(corners, following) * vertex_count + np.maximum(corners, following),
                              return_counts=True)
     return np.column_stack(np.divmod(keys, vertex_count)), counts
