@@ -131,7 +131,9 @@ class ModeDesigns:
     Parameters
     ----------
     model : SparseModel
+        Its modes, blendshapes and blendshape names.
     config : FitConfig
+        ``expression_sparsity``, the λ of the blendshapes it does not exempt.
 
     Attributes
     ----------
