@@ -347,7 +347,9 @@ def test_an_error_in_the_stream_reaches_the_caller(pipeline, frames):
     from stream_cari.types import Frame
 
     broken = Frame(np.zeros((4, 4), np.uint8), 0, 0.0)  # not a colour image
+    # From the first frame on (a pipeline left at a later time refuses frames[0] before the broken one).
     # Nothing checks a frame's channels before the landmark network, which refuses it.
+    pipeline.reset()
     with pytest.raises(cv2.error, match="input channels should be multiple of 3 but got 1"):
         list(pipeline.process_stream(iter([frames[0], broken, frames[1]])))
     pipeline.reset()
