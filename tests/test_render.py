@@ -7,7 +7,7 @@ import pytest
 from stream_cari.config import RenderConfig
 from stream_cari.errors import RenderError
 from stream_cari.types import Pose
-from stream_cari.render.renderer import model_to_clip
+from stream_cari.render.projection import model_to_clip
 from stream_cari.render.shaders import describe_compile_error, load_program, shader_source, with_defines
 
 
@@ -222,7 +222,7 @@ def test_unexaggerated_overlay_gives_back_the_input(renderer, face_model):
 
 
 def test_a_wider_face_moves_its_surroundings_smoothly_and_nothing_past_them(renderer, face_model):
-    from stream_cari.render.renderer import drawn_box
+    from stream_cari.render.projection import drawn_box
     from stream_cari.warp.surround import surround_box
 
     # A smooth picture, so that a move shows as a change but a seam as a jump.
