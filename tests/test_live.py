@@ -50,16 +50,21 @@ def test_a_stop_ends_the_wait_for_a_camera_that_delivers_nothing():
     assert slot.take(stop, timeout_s=0.01) is None and slot.ended is None
 
 
-def _started_job(arguments: list[str], folder: Path, written: bool) -> subprocess.Popen:
-    """``stream-cari ARGUMENTS`` in a process of its own, once its output's temporary file is in ``folder``;
-    with ``written``, once something is written into it (a frame went through the pipeline into the
-    encoder), however long this machine takes for that."""
+def _started_job(arguments: list[str], folder: Path) -> subprocess.Popen:
+    """``stream-cari ARGUMENTS`` in a process of its own, once something is written into its output's
+    temporary file in ``folder`` (a frame went through the pipeline into the encoder), however long this
+    machine takes for that."""
     job = subprocess.Popen([sys.executable, "-m", "stream_cari", *arguments], stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True)
 
     def ready() -> bool:
-        temporary = [path for path in folder.glob(".*") if path.is_file()]
-        return bool(temporary) and (not written or any(path.stat().st_size > 0 for path in temporary))
+        sizes = []
+        for path in folder.glob(".*"):
+            try:
+                sizes.append(path.stat().st_size if path.is_file() else 0)
+            except FileNotFoundError:  # published or removed meanwhile
+                pass
+        return any(sizes)
 
     deadline = time.monotonic() + 120
     while not ready() and job.poll() is None and time.monotonic() < deadline:
@@ -71,7 +76,7 @@ def _started_job(arguments: list[str], folder: Path, written: bool) -> subproces
 def test_a_live_run_stopped_by_a_signal_keeps_its_recording(tmp_path, astronaut_clip, face_model_available, signum):
     record, report = tmp_path / "call.mp4", tmp_path / "call.json"
     job = _started_job(["live", "--input", str(astronaut_clip), "--realtime", "--loop", "-o", str(record),
-                        "--report", str(report)], tmp_path, written=True)
+                        "--report", str(report)], tmp_path)
     job.send_signal(signum)
     out, err = job.communicate(timeout=60)
     assert job.returncode == 0, err
@@ -82,8 +87,9 @@ def test_a_live_run_stopped_by_a_signal_keeps_its_recording(tmp_path, astronaut_
 
 
 def test_a_file_job_ended_by_sigterm_leaves_nothing(tmp_path, astronaut_clip, face_model_available):
-    # Signalled as its output opens, before its 150 frames: the job is still running (it exits 0 once done).
-    job = _started_job(["process", str(astronaut_clip), "-o", str(tmp_path / "out.mp4")], tmp_path, written=False)
+    # Signalled once its first frames are written, long before its 150: the job is still running (it
+    # exits 0 once done).
+    job = _started_job(["process", str(astronaut_clip), "-o", str(tmp_path / "out.mp4")], tmp_path)
     job.send_signal(signal.SIGTERM)
     _, err = job.communicate(timeout=60)
     assert job.returncode == 130 and "interrupted" in err, err
