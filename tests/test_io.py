@@ -109,7 +109,7 @@ def test_the_encoder_gets_the_cores_the_pipeline_leaves(tmp_path, monkeypatch, c
 
 
 def test_each_frame_is_encoded_and_in_the_file_when_its_write_ends(tmp_path):
-    # No frame held back by the encoder: what the bench's decode_to_encoded times is the frame encoded.
+    # No frame held back by the encoder: what the bench's arrival_to_written times is the frame encoded.
     with VideoFileSink(tmp_path / "out.mp4", (64, 48), 10.0) as sink:
         sink._container = DiskFillingUp(sink._container, packets_that_fit=100)
         for written, frame in enumerate(synthetic_frames(5, (64, 48)), start=1):
@@ -239,6 +239,29 @@ def test_the_sound_can_end_with_the_last_frame(tmp_path, audio_kind):
     aac_packet_s = 1024 / 16000
     assert spans[False] > 2.0 - aac_packet_s
     assert 1.0 - aac_packet_s < spans[True] <= 1.0 + 2 * aac_packet_s
+
+
+def test_an_interrupt_while_a_sink_opens_leaves_no_temporary_file(tmp_path, monkeypatch):
+    # Ctrl-C or SIGTERM can land after the temporary file is made and before anyone holds the sink.
+    import threading
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as patch:
+        patch.setattr(av, "open", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            open_sink(tmp_path / "out.mp4", (64, 48), 25.0)
+    with monkeypatch.context() as patch:
+        patch.setattr(json, "dumps", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            JsonListFile(tmp_path / "out.json", {"input": "x"}, "frames")
+    sink = open_sink(tmp_path / "kept.mp4", (64, 48), 25.0)
+    with monkeypatch.context() as patch:
+        patch.setattr(threading.Thread, "start", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            BackgroundSink(sink)
+    assert list(tmp_path.iterdir()) == [], "the wrapped sink was dropped with the writer that never started"
 
 
 def test_background_sink_abort_and_writer_errors_leave_nothing(tmp_path):

@@ -49,16 +49,21 @@ class BackgroundSink(PublishedOnExit):
     """
 
     def __init__(self, sink: FrameSink) -> None:
-        self.sink = sink
-        self.path = sink.path
-        self.write_ms = Timings()
-        self.latency_ms = Timings()
-        self._queue: queue.Queue[tuple[np.ndarray, float | None, float | None] | None] = queue.Queue(
-            maxsize=BACKGROUND_QUEUE_FRAMES)
-        self._error: BaseException | None = None
-        self._closed = False
-        self._thread = threading.Thread(target=self._run, name="stream-cari-writer", daemon=True)
-        self._thread.start()
+        try:
+            self.sink = sink
+            self.path = sink.path
+            self.write_ms = Timings()
+            self.latency_ms = Timings()
+            self._queue: queue.Queue[tuple[np.ndarray, float | None, float | None] | None] = queue.Queue(
+                maxsize=BACKGROUND_QUEUE_FRAMES)
+            self._error: BaseException | None = None
+            self._closed = False
+            self._thread = threading.Thread(target=self._run, name="stream-cari-writer", daemon=True)
+            self._thread.start()
+        except BaseException:
+            # Not started (interrupted, or no thread to be had): the sink it owns is dropped.
+            sink.abort()
+            raise
 
     @property
     def size(self) -> tuple[int, int]:

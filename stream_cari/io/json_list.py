@@ -40,6 +40,10 @@ class JsonListFile(AtomicOutput):
         except OSError as exc:
             self._discard()
             raise OutputError(f"output {self.path}: could not be written ({exc})") from exc
+        except BaseException:
+            # Interrupted (Ctrl-C, SIGTERM) as the file opens: the temporary file goes too.
+            self._discard()
+            raise
 
     def write(self, item: dict) -> None:
         """Append one JSON-ready item to the list."""

@@ -90,24 +90,24 @@ class VideoFileSink(FileSink):
         if fps <= 0:
             raise OutputError(f"output {path}: frame rate must be > 0, got {fps}")
         super().__init__(path, size, Path(path).suffix)
-        self.fps = fps
-        self.audio_from = audio_from
-        self.sound_ends_with_picture = sound_ends_with_picture
-        self._pad = (self.size[0] % 2, self.size[1] % 2)
-        # Every frame is converted into this one buffer, then copied into the planes of one frame
-        # handed to the encoder each time: x264 copies the picture before encode() returns, so no
-        # frame's planes (460 KB at 640×480, mapped afresh by each new frame) are allocated per frame.
-        width, height = self.size[0] + self._pad[0], self.size[1] + self._pad[1]
-        self._yuv = np.empty((height * 3 // 2, width), np.uint8)
-        # I420 as OpenCV writes it: the Y rows, then U and V at half the size each, one after the other.
-        chroma = self._yuv[height:].reshape(2, height // 2, width // 2)
-        self._yuv_planes = (self._yuv[:height], chroma[0], chroma[1])
-        self._frame = av.VideoFrame(width, height, VIDEO_PIXEL_FORMAT)
-        self._first_timestamp_s: float | None = None
-        self._next_pts = 0
-        self._audio_source = self._audio_in = self._audio_out = None
-        self._audio_declared = False
         try:
+            self.fps = fps
+            self.audio_from = audio_from
+            self.sound_ends_with_picture = sound_ends_with_picture
+            self._pad = (self.size[0] % 2, self.size[1] % 2)
+            # Every frame is converted into this one buffer, then copied into the planes of one frame
+            # handed to the encoder each time: x264 copies the picture before encode() returns, so no
+            # frame's planes (460 KB at 640×480, mapped afresh by each new frame) are allocated per frame.
+            width, height = self.size[0] + self._pad[0], self.size[1] + self._pad[1]
+            self._yuv = np.empty((height * 3 // 2, width), np.uint8)
+            # I420 as OpenCV writes it: the Y rows, then U and V at half the size each, one after the other.
+            chroma = self._yuv[height:].reshape(2, height // 2, width // 2)
+            self._yuv_planes = (self._yuv[:height], chroma[0], chroma[1])
+            self._frame = av.VideoFrame(width, height, VIDEO_PIXEL_FORMAT)
+            self._first_timestamp_s: float | None = None
+            self._next_pts = 0
+            self._audio_source = self._audio_in = self._audio_out = None
+            self._audio_declared = False
             self._container = av.open(str(self.temp_path), mode="w", format=self._format())
             rate = Fraction(fps).limit_denominator(1001)
             self._video = self._container.add_stream(VIDEO_CODEC, rate=rate)
@@ -119,6 +119,10 @@ class VideoFileSink(FileSink):
         except (av.FFmpegError, OSError) as exc:
             self._discard()
             raise OutputError(f"output {path}: cannot start the video encoder ({exc})") from exc
+        except BaseException:
+            # Interrupted (Ctrl-C, SIGTERM) while the encoder starts: the temporary file goes too.
+            self._discard()
+            raise
 
     def _format(self) -> str:
         return {".mp4": "mp4", ".mov": "mov", ".mkv": "matroska"}[self.path.suffix.lower()]
