@@ -32,8 +32,8 @@ def turned_upright(size: tuple[int, int], source_size: tuple[int, int]) -> tuple
 
     A landscape size becomes portrait for a portrait source (taller than
     wide) and the other way round; a square one, or any size for a square
-    source, stays as it is. A 1080×1920 portrait clip squeezed into 640×480 had
-    a face found on 3 of its 125 frames, and on all of them at 480×640.
+    source, stays as it is: a portrait clip squeezed into a landscape size
+    distorts faces past tracking.
     """
     width, height = size
     source_width, source_height = source_size

@@ -142,8 +142,8 @@ class Pipeline:
         """Do now what the first frame of ``frame_size`` (width, height) would otherwise wait for.
 
         The renderer's shaders are compiled and its frame-sized textures made
-        (see :meth:`RenderStage.warm_up`); what is tracked stays as it was.
-        A camera's first frame comes back about 20 ms sooner.
+        (see :meth:`RenderStage.warm_up`); what is tracked stays as it was,
+        and a camera's first frame does not wait for them.
         """
         self._gl.submit(self._render.warm_up, frame_size).result()
 

@@ -138,7 +138,7 @@ class RenderStage:
         """Bake and draw the mean head once over a blank picture of ``frame_size`` (width, height).
 
         llvmpipe compiles a shader for each state it is drawn in at the first
-        such draw (16 ms for the bake's and the render's on this machine), and
+        such draw (for the bake and the render, tens of milliseconds), and
         the frame-sized textures are made at the first frame of a size: both
         happen here instead of on the first frame. Nothing of it is kept: the
         person's texture and the bake schedule are not touched.

@@ -93,8 +93,8 @@ class OneEuroFilter:
 #: A fixed divisor per track: dividing by each frame's own scale would mix the scale's jitter in.
 FACE_SIZE_CM = 15.0
 #: The pose vector's speed is a mean over 12 components of which a turn moves only a few, so its β
-#: is the landmarks' times this: on the embedded clips it keeps the roll within 1.6° of the known
-#: motion while a still head's pose moves by 0.07 px a frame (0.04 at 1×, with 1.9° of lag).
+#: is the landmarks' times this, so that it follows a turn with little lag while a still head's
+#: pose stays still.
 POSE_BETA_FACTOR = 3.0
 
 

@@ -53,7 +53,7 @@ JPEG_QUALITY = 80
 MJPEG_BOUNDARY = "stream-cari-frame"
 #: How long an MJPEG client waits for a new frame before checking whether the server is closing.
 FRAME_WAIT_S = 0.5
-#: How often the server checks whether it is to close (Python's default, 0.5 s, held up every live run's end).
+#: How often the server checks whether it is to close (Python's default, 0.5 s, would hold up every live run's end).
 SHUTDOWN_POLL_S = 0.05
 #: Largest settings request body accepted.
 MAX_BODY_BYTES = 64 * 1024

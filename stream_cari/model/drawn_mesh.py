@@ -25,8 +25,8 @@ from stream_cari.model.face_model import FaceModel
 DRAWN_SHARE = 0.2
 #: Parts mostly hidden behind the lids and lips, coloured from the frame where they show.
 HIDDEN_PARTS = ("mouth_socket", "eyeball_left", "eyeball_right")
-#: Share of the hidden parts' triangles that are drawn. At the skin's share they were a third of the
-#: drawn triangles for a twentieth of the picture (each eye's front had as many triangles as a
+#: Share of the hidden parts' triangles that are drawn. At the skin's share they would be a third of
+#: the drawn triangles for a twentieth of the picture (each eye's front has as many triangles as a
 #: cheek), and llvmpipe pays per triangle even where the depth test hides it.
 HIDDEN_SHARE = 0.08
 

@@ -2,7 +2,7 @@
 
 * :meth:`AtlasPasses.bake` — the fitted mesh's depth from the frame's
   camera, then each atlas texel sampling the frame where it is visible: what
-  :class:`~stream_cari.warp.texture.FaceTexture` keeps of the frame.
+  :class:`~stream_cari.texture.face_texture.FaceTexture` keeps of the frame.
 * :meth:`AtlasPasses.mask` — a per-vertex flag rasterised into the atlas.
 
 Both draw into one atlas-sized framebuffer, which outlives the frame-sized ones.

@@ -21,7 +21,7 @@ import numpy as np
 #: The surround reaches this far beyond the face's box on each side, as a share of the box's size.
 SURROUND_MARGIN = 0.5
 #: Cells of the grid along each side: a vertex every 20–40 pixels for a face at 640×480, where the
-#: field is smooth; llvmpipe pays for each triangle (24 cells took 2.0 ms a frame to draw, 12 1.3).
+#: field is smooth; llvmpipe pays for each triangle, so a finer grid costs drawing time for nothing.
 GRID_CELLS = 12
 #: Every how many of the grid's border vertices holds the spline at zero: 24 anchors for 12 cells.
 RING_STEP = 2
@@ -70,8 +70,8 @@ def grid_border(cells: int = GRID_CELLS) -> np.ndarray:
 def _kernel(points: np.ndarray, anchors: np.ndarray) -> np.ndarray:
     """U(r) = r² log r = ½ r² log r² between each point and each anchor, U(0) = 0; (m, 2), (n, 2) → (m, n).
 
-    From the squared distances as one matrix product: the norm of every difference (m × n × 2) took
-    3.4 ms for 529 × 192 pairs, this 0.3.
+    From the squared distances as one matrix product, an order of magnitude faster than the norm of
+    every difference (an m × n × 2 array).
     """
     squared = (points * points).sum(axis=1)[:, None] + (anchors * anchors).sum(axis=1)[None] - 2.0 * points @ anchors.T
     squared = np.maximum(squared, 0.0)

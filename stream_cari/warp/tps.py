@@ -130,8 +130,8 @@ class ThinPlateSpline:
             raise ValueError("no dense points were given to ThinPlateSpline(points=...)")
         coordinates = np.ascontiguousarray(self._check_targets(targets).T)
         warped = np.empty((3, self._dense_map.shape[1]))
-        # Three matrix–vector products (BLAS dgemv) take 0.13 ms for 4,000 points where one (3 × n)·(n × m)
-        # product takes 0.22: OpenBLAS's gemm first copies the whole n × m map into its packed layout.
+        # Three matrix–vector products (BLAS dgemv) rather than one (3 × n)·(n × m) product: OpenBLAS's
+        # gemm first copies the whole n × m map into its packed layout, which costs more than it saves.
         for axis in range(3):
             np.dot(coordinates[axis], self._dense_map, out=warped[axis])
         return warped.T
