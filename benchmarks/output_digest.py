@@ -1,14 +1,16 @@
 """SHA-256 of what the commands write on the shared clips: a restructuring must leave them unchanged.
 
-    python -m benchmarks.output_digest [--frames N] [--clips NAME ...] [--json OUT.json]
+    python -m benchmarks.output_digest [--tree CHECKOUT] [--frames N] [--clips NAME ...] [--json OUT.json]
 
 Each shared clip goes through ``process`` (overlay, then avatar with the
 cartoon style and a turntable), ``landmarks --json --draw`` and ``fit --json
 --mesh``, and one annotated photo through ``photo -o --json --mesh``, each a
-``python -m stream_cari`` of its own, run with this interpreter and
-environment (so ``PYTHONPATH=OLD_TREE`` digests an older checkout). Reports
-are left out: they hold timings. Compare two runs' JSON for the step's
-"bit for bit".
+``python -m stream_cari`` of its own, run with this interpreter from a
+scratch folder, so the package it imports is the installed one, or the one
+in ``--tree`` (an older checkout: ``git worktree add /tmp/old REV``; set
+``STREAM_CARI_ASSETS`` when the face model is not beside it).
+Reports are left out: they hold timings. Compare two runs' JSON for a
+restructuring's "bit for bit".
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -46,20 +49,27 @@ def _digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest() if path.exists() else "missing"
 
 
-def _run(arguments: list[str], input_path: Path, out: Path, frames: int | None, outputs: list[str]) -> dict:
+def _run(arguments: list[str], input_path: Path, out: Path, frames: int | None, outputs: list[str],
+         tree: Path | None) -> dict:
     command = [sys.executable, "-m", "stream_cari",
                *[part.format(input=input_path, out=out) for part in arguments]]
     if frames is not None:
         command += ["--max-frames", str(frames)]
-    finished = subprocess.run(command, capture_output=True, text=True)
+    environment = dict(os.environ)
+    if tree is not None:
+        environment["PYTHONPATH"] = str(tree.resolve())
+    # From the output's folder: ``-m`` puts the working folder first on the path, and a checkout's
+    # own package there would win over ``tree``.
+    finished = subprocess.run(command, capture_output=True, text=True, cwd=out, env=environment)
     if finished.returncode != 0:
         return {"error": finished.stderr.strip().splitlines()[-1:] or [f"exit {finished.returncode}"]}
     return {name: _digest(out / name) for name in outputs}
 
 
-def digests(frames: int, names: list[str] | None = None) -> dict:
-    """Every output's SHA-256 by clip and command (the clips named, or all and a photo); an empty
-    dict without the shared data."""
+def digests(frames: int, names: list[str] | None = None, tree: Path | None = None) -> dict:
+    """Every output's SHA-256 by clip and command (the clips named, or all and a photo), made by the
+    package in ``tree`` (default: the one this interpreter imports); an empty dict without the shared
+    data."""
     shared = shared_dir()
     clips = sorted((shared / "recordings").glob("*.mp4"))
     photos = sorted((shared / "faces").glob("*.png"))[:1]
@@ -72,23 +82,26 @@ def digests(frames: int, names: list[str] | None = None) -> dict:
             for name, arguments, outputs in CLIP_COMMANDS:
                 out = Path(scratch) / clip.stem / name
                 out.mkdir(parents=True)
-                result[f"{clip.stem}/{name}"] = _run(arguments, clip, out, frames, outputs)
+                result[f"{clip.stem}/{name}"] = _run(arguments, clip, out, frames, outputs, tree)
                 print(clip.stem, name, result[f"{clip.stem}/{name}"], file=sys.stderr)
         for photo in photos:
             out = Path(scratch) / photo.stem
             out.mkdir()
-            result[f"{photo.stem}/photo"] = _run(PHOTO_COMMAND, photo, out, None, PHOTO_OUTPUTS)
+            result[f"{photo.stem}/photo"] = _run(PHOTO_COMMAND, photo, out, None, PHOTO_OUTPUTS, tree)
     return result
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.output_digest", description=__doc__.split("\n")[0])
+    parser.add_argument("--tree", type=Path, help="a checkout whose package makes the outputs (default: this one)")
     parser.add_argument("--frames", type=int_in(1, 100_000), default=DEFAULT_FRAMES, help="frames of each clip")
     parser.add_argument("--clips", nargs="+", metavar="NAME",
                         help="only these clips (file names without .mp4) and photos (without .png)")
     parser.add_argument("--json", type=Path, help="also write the digests here")
     args = parser.parse_args(argv)
-    result = digests(args.frames, args.clips)
+    if args.tree is not None and not (args.tree / "stream_cari" / "__init__.py").is_file():
+        parser.error(f"--tree {args.tree}: no stream_cari package in it")
+    result = digests(args.frames, args.clips, args.tree)
     if not result:
         print(f"no shared clips under {shared_dir()}: nothing to digest", file=sys.stderr)
         return 1

@@ -318,7 +318,7 @@ def _run_bench(args: argparse.Namespace) -> int:
           f"{first['waited_ms']:.1f} ms of it waited for")
     for name, figures in result["stages"].items():
         print(f"  {name:<11} median {figures['median_ms']:6.2f} ms   p95 {figures['p95_ms']:6.2f} ms")
-    for label, key in (("decode to output", "arrival_to_output"), ("decode to encoded", "arrival_to_written")):
+    for label, key in (("decoding to output", "arrival_to_output"), ("decoding to written", "arrival_to_written")):
         latency = result[key]
         if latency:
             print(f"  {label}: median {latency['median_ms']:.1f} ms ({latency['median_frames']:.2f} frames), "

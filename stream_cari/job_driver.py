@@ -14,11 +14,13 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from itertools import islice
 from pathlib import Path
+from typing import TypeVar
 
 from stream_cari.config import TrackingConfig
 from stream_cari.errors import InputError
 from stream_cari.io.atomic import Output, Publication, write_file_atomic
 from stream_cari.io.background_sink import BackgroundSink
+from stream_cari.io.protocols import FrameSource
 from stream_cari.io.sinks import check_sink_suffix, is_folder_output, open_sink
 from stream_cari.io.sources import input_files
 from stream_cari.loop import FrameTally, Latency, Outputs, Stream, run_frames
@@ -27,6 +29,8 @@ from stream_cari.types import Frame
 from stream_cari.vision.tracking import STILL_SETTLE_PASSES
 
 Progress = Callable[[int, int, float], None]
+#: What :func:`build` makes.
+T = TypeVar("T")
 
 
 @dataclass(kw_only=True)
@@ -82,7 +86,8 @@ def check_frame_count(name: str, count: int | None) -> None:
         raise ValueError(f"{name} must be >= 1 (or None for every frame), got {count}")
 
 
-def _timed_frames(source, report: JobReport, outputs: Outputs, stop: threading.Event | None) -> Iterator[Frame]:
+def _timed_frames(source: FrameSource, report: JobReport, outputs: Outputs,
+                  stop: threading.Event | None) -> Iterator[Frame]:
     """The frames of ``source`` until ``stop`` is set, their decode times into ``report``, each's
     arrival into ``outputs``."""
     frames = iter(source)
@@ -101,7 +106,7 @@ def _timed_frames(source, report: JobReport, outputs: Outputs, stop: threading.E
         yield frame
 
 
-def drive(source, report: JobReport, stream: Stream, video_path: Path | None, max_frames: int | None,
+def drive(source: FrameSource, report: JobReport, stream: Stream, video_path: Path | None, max_frames: int | None,
           progress: Progress | None, outputs: Publication, stop: threading.Event | None = None,
           replace_folder: bool = False) -> None:
     """Every frame of ``source`` through ``stream``; its images to ``video_path`` with the audio kept.
@@ -164,7 +169,7 @@ MISSING_END_S = 1.0
 MISSING_END_SHARE = 0.1
 
 
-def _warn_of_a_missing_end(report: JobReport, source, delivered: Outputs) -> None:
+def _warn_of_a_missing_end(report: JobReport, source: FrameSource, delivered: Outputs) -> None:
     """Warn when the frames stopped well before the end the container gives (damage that the
     demuxer could not get past, in a file with no frame count to compare with)."""
     duration = source.duration_s
@@ -176,7 +181,7 @@ def _warn_of_a_missing_end(report: JobReport, source, delivered: Outputs) -> Non
                                f"about {round((duration - until) * source.fps)} frames past them could not be read")
 
 
-def for_source(config: TrackingConfig, source) -> TrackingConfig:
+def for_source(config: TrackingConfig, source: FrameSource) -> TrackingConfig:
     """``config`` with the thorough detection a still image can afford (every face, small ones too) and
     its single crop refinement (:data:`~stream_cari.vision.tracking.STILL_SETTLE_PASSES`)."""
     if not source.is_still:
@@ -185,7 +190,7 @@ def for_source(config: TrackingConfig, source) -> TrackingConfig:
                    tracker=replace(config.tracker, settle_passes=STILL_SETTLE_PASSES))
 
 
-def build(source, make: Callable):
+def build(source: FrameSource, make: Callable[[], T]) -> T:
     """``make()``, closing ``source`` if it fails (a missing model, no OpenGL): the job never started."""
     try:
         return make()
@@ -194,12 +199,12 @@ def build(source, make: Callable):
         raise
 
 
-def warm_up(pipeline: Pipeline, source) -> None:
+def warm_up(pipeline: Pipeline, source: FrameSource) -> None:
     """Compile the renderer's shaders at the source's size before its first frame (a still's one frame
     would wait as long either way)."""
     if not source.is_still:
         pipeline.warm_up(source.size)
 
 
-def report_for(source) -> JobReport:
+def report_for(source: FrameSource) -> JobReport:
     return JobReport(input=str(source.path), frames_in_header=source.frames_in_header)

@@ -28,6 +28,7 @@ from stream_cari.io.atomic import Publication, check_paths
 from stream_cari.io.background_sink import BackgroundSink
 from stream_cari.io.capture import RETRY_DELAY_S, CaptureThread, FrameSlot
 from stream_cari.io.preview import PreviewServer
+from stream_cari.io.protocols import FrameSource
 from stream_cari.io.sinks import open_sink
 from stream_cari.io.sources import open_source
 from stream_cari.io.virtualcam import VirtualCameraSink
@@ -149,7 +150,6 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
     slot = FrameSlot()
     capture = CaptureThread(source, slot, realtime, reopen, loop=loop, retries=retries,
                             retry_delay_s=retry_delay_s, every_frame=camera is None and not realtime)
-    started = time.perf_counter()
     with Publication() as outputs:
         # Closed in the reverse order: the capture is stopped first (frames captured while the outputs
         # close would be counted as dropped), then the outputs, the pipeline and the panel, and the
@@ -161,6 +161,8 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
             if server is not None:
                 report.preview_url = server.url
                 announce(f"control panel: {server.url}")
+            # The run's time starts once its parts are built, as a file job's does.
+            started = time.perf_counter()
             # Before the camera starts: its first frame would otherwise wait for the shaders to compile.
             pipeline.warm_up(source.size)
             webcam = None
@@ -194,6 +196,8 @@ def run_live(input_path: str | Path | None = None, camera: int | None = None, *,
                     log.exception("a frame failed; going on with the next")
                     frames.failed += 1
             report.frame_errors = frames.taken - report.frames_processed
+            # Before the recording is finished: frames captured meanwhile would be counted as dropped.
+            _stop_capture(capture, report, started)
             report.stage_ms["encode"].extend(fan_out.finish_recording())
         report.frames_captured, report.frames_dropped = slot.captured, slot.dropped
         report.reopened = capture.reopened
@@ -260,12 +264,14 @@ class LiveFrames:
 
 
 def _stop_capture(capture: CaptureThread, report: LiveReport, started: float) -> None:
-    """The run's time ends here, and the capture with it."""
+    """The run's time ends here, and the capture with it (once: a later call changes nothing)."""
+    if capture.stopping.is_set():
+        return
     report.wall_s = time.perf_counter() - started
     capture.stopping.set()
 
 
-def _end_capture(capture: CaptureThread, source) -> None:
+def _end_capture(capture: CaptureThread, source: FrameSource) -> None:
     """Wait for a started capture thread to end (it closes its sources); close the source of one never
     started."""
     if capture.ident is not None:

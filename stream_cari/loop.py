@@ -26,7 +26,7 @@ from typing import Protocol
 
 import numpy as np
 
-from stream_cari.io.background_sink import BackgroundSink
+from stream_cari.io.protocols import TimedFrameSink
 from stream_cari.pipeline import STAGES, Pipeline
 from stream_cari.timings import Timings
 from stream_cari.types import Frame, RenderedFrame
@@ -110,7 +110,7 @@ class Outputs:
     ----------
     latency : Latency
         Where the frames' latencies are counted (a run's report).
-    recording : BackgroundSink, optional
+    recording : TimedFrameSink, optional
         The file the frames are written to, each at its timestamp (a
         variable-rate video keeps in step with its sound; a live run's
         dropped frames leave gaps, so it plays in real time).
@@ -120,7 +120,7 @@ class Outputs:
         Called with each frame's latency in ms once every output has it.
     """
 
-    def __init__(self, latency: Latency, recording: BackgroundSink | None = None, screens: Sequence[Screen] = (),
+    def __init__(self, latency: Latency, recording: TimedFrameSink | None = None, screens: Sequence[Screen] = (),
                  on_output: Callable[[float], None] | None = None) -> None:
         self.latency = latency
         self.recording = recording

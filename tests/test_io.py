@@ -157,6 +157,21 @@ def test_a_json_list_abandoned_midway_leaves_nothing(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_publication_drops_every_output_though_one_cannot_be_dropped(tmp_path):
+    from stream_cari.io.atomic import AtomicOutput, Publication
+
+    class Stuck(AtomicOutput):
+        def _abort_writer(self) -> None:
+            raise OSError("the writer would not close")
+
+    with pytest.raises(OSError, match="would not close"):
+        with Publication() as outputs:
+            outputs.add(Stuck(tmp_path / "first.bin"))
+            outputs.add(JsonListFile(tmp_path / "second.json", {}, "frames"))
+            raise RuntimeError("the job failed")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_background_sink_writes_every_frame_in_order(tmp_path):
     frames = synthetic_frames(3 * BACKGROUND_QUEUE_FRAMES, (64, 48))
     out = tmp_path / "background.mp4"

@@ -428,12 +428,23 @@ class Publication(PublishedOnExit):
                 output.publish()
                 published += 1
         except BaseException:
-            for output in outputs[published:]:
-                output.abort()
+            _abort_all(outputs[published:])
             raise
 
     def abort(self) -> None:
         """Drop every output not yet published."""
         outputs, self._outputs = self._outputs, []
-        for output in outputs:
+        _abort_all(outputs)
+
+
+def _abort_all(outputs: list[AtomicOutput]) -> None:
+    """Drop each of ``outputs``, each even when dropping another fails (the first such failure is raised
+    once all were tried): one that cannot be dropped must not leave the others behind."""
+    failure: BaseException | None = None
+    for output in outputs:
+        try:
             output.abort()
+        except BaseException as exc:
+            failure = failure or exc
+    if failure is not None:
+        raise failure

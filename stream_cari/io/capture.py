@@ -12,9 +12,11 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 
 from stream_cari.errors import InputError, StreamCariError
 from stream_cari.io.clock import RestartingClock
+from stream_cari.io.protocols import FrameSource
 from stream_cari.types import Frame
 
 log = logging.getLogger(__name__)
@@ -116,7 +118,8 @@ class CaptureThread(threading.Thread):
         processed, rather than decoding frames only to drop them.
     """
 
-    def __init__(self, source, slot: FrameSlot, realtime: bool, reopen=None, loop: bool = False,
+    def __init__(self, source: FrameSource, slot: FrameSlot, realtime: bool,
+                 reopen: Callable[[], FrameSource] | None = None, loop: bool = False,
                  retries: int = 0, retry_delay_s: float = RETRY_DELAY_S, every_frame: bool = False) -> None:
         super().__init__(name="stream-cari-capture", daemon=True)
         if (loop or retries) and reopen is None:
@@ -157,7 +160,7 @@ class CaptureThread(threading.Thread):
         finally:
             self.slot.end(reason)
 
-    def _from_the_start(self, source):
+    def _from_the_start(self, source: FrameSource) -> FrameSource:
         """``source`` over again for the next pass of ``loop``: a video rewound, anything else (or a
         video that cannot seek, raw H.264) opened again.
 
@@ -190,7 +193,7 @@ class CaptureThread(threading.Thread):
             return source, retries_used, ""
         return None, retries_used, f"{lost}; gave up after {self.retries} retries" if self.retries else lost
 
-    def _deliver(self, source) -> tuple[int, str | None]:
+    def _deliver(self, source: FrameSource) -> tuple[int, str | None]:
         """Put every frame of ``source`` in the slot: (frames delivered, why the input was lost or None)."""
         delivered = 0
         try:

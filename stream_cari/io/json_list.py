@@ -59,5 +59,9 @@ class JsonListFile(AtomicOutput):
 
     def _discard(self) -> None:
         if self._file is not None:
-            self._file.close()
+            try:
+                self._file.close()
+            except OSError:
+                # Closing flushes the buffer, which a full disk refuses again: the file goes anyway.
+                pass
         super()._discard()
