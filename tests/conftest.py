@@ -40,3 +40,12 @@ def tracker():
 @pytest.fixture(scope="session")
 def astronaut_clip() -> Path:
     return RECORDINGS / "astronaut.mp4"
+
+
+@pytest.fixture(scope="module")
+def frames(astronaut_clip):
+    """The embedded astronaut clip's first 16 frames."""
+    from stream_cari.io.sources import open_source
+
+    with open_source(astronaut_clip) as source:
+        return [frame for _, frame in zip(range(16), source)]
