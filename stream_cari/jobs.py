@@ -99,8 +99,6 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
     def handle(frame: Frame) -> np.ndarray | None:
         timings = FrameTimings()
         result = stage(frame, timings)
-        report.detections += int(result.detected)
-        report.frames_with_face += int(bool(result))
         if fit_stage is not None:
             fit = fit_stage(result.face, timestamp_s=frame.timestamp_s, timings=timings)
             faces = [face_json(result.face) | fit_json(fit, fit_stage.sparse_model.expression_names)
@@ -109,8 +107,7 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
         if video_path is not None:
             with timings.stage("draw"):
                 drawn = draw_landmarks(frame.image, result.face)
-        for name, value in timings.ms.items():
-            report.stage_ms[name].add(value)
+        report.count(bool(result), result.detected, timings.ms)
         return drawn if video_path is not None else None
 
     def stream(frames: Iterator[Frame], deliver: Deliver) -> Iterator[None]:

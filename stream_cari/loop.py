@@ -85,12 +85,12 @@ class FrameTally:
     detections: int = 0
     stage_ms: dict[str, Timings] = field(default_factory=lambda: defaultdict(Timings))
 
-    def count(self, rendered: RenderedFrame) -> None:
-        """Count one processed frame."""
+    def count(self, has_face: bool, detected: bool, stage_ms: dict[str, float]) -> None:
+        """Count one processed frame: whether it had a face, whether the detector ran, its stages' ms."""
         self.frames_processed += 1
-        self.frames_with_face += int(rendered.has_face)
-        self.detections += int(rendered.detected)
-        for name, value in rendered.stage_ms.items():
+        self.frames_with_face += int(has_face)
+        self.detections += int(detected)
+        for name, value in stage_ms.items():
             self.stage_ms[name].add(value)
 
     def stages_summary(self) -> dict[str, dict[str, float]]:
@@ -175,7 +175,7 @@ def caricature_stream(pipeline: Pipeline, tally: FrameTally, next_ready: Callabl
             deliver(rendered.index, rendered.timestamp_s, rendered.image)
 
         for rendered in pipeline.process_stream(frames, next_ready=next_ready, on_drawn=drawn):
-            tally.count(rendered)
+            tally.count(rendered.has_face, rendered.detected, rendered.stage_ms)
             yield
 
     return stream
