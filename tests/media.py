@@ -133,6 +133,22 @@ def read_back(path: Path) -> dict:
                 "audio": [s.codec_context.name for s in container.streams.audio]}
 
 
+def top_level_atoms(path: Path) -> list[str]:
+    """The kinds of an MP4/MOV file's top-level boxes, in file order (``ftyp``, ``moov``, ``mdat``, …)."""
+    kinds = []
+    with open(path, "rb") as boxes:
+        while header := boxes.read(8):
+            size, kind = int.from_bytes(header[:4], "big"), header[4:].decode("ascii")
+            header_size = 8
+            if size == 1:  # a 64-bit size follows the kind
+                size, header_size = int.from_bytes(boxes.read(8), "big"), 16
+            kinds.append(kind)
+            if size == 0:  # the box runs to the end of the file
+                break
+            boxes.seek(size - header_size, 1)
+    return kinds
+
+
 def frame_times_s(path: Path) -> list[float]:
     """When each frame of a video file is shown, in seconds, by decoding it."""
     with av.open(str(path)) as container:

@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from media import DiskFillingUp, frame_times_s, read_back, synthetic_frames, write_wav
+from media import DiskFillingUp, frame_times_s, read_back, synthetic_frames, top_level_atoms, write_wav
 from stream_cari.errors import OutputError
 from stream_cari.io.atomic import frame_folder_frames
 from stream_cari.io.background_sink import BACKGROUND_QUEUE_FRAMES, BackgroundSink
@@ -36,6 +36,18 @@ def test_video_written_and_read_back_keeps_count_size_and_audio(tmp_path):
     times = [f.timestamp_s for f in decoded]
     assert times == sorted(times) and times[1] == pytest.approx(1 / 25)
     assert abs(int(decoded[10].image[40, 60, 1]) - (10 * 37) % 256) <= 3
+
+
+@pytest.mark.parametrize("suffix", [".mp4", ".mov"])
+def test_mp4_and_mov_have_their_index_before_the_frames_for_the_web(tmp_path, suffix):
+    out = tmp_path / f"out{suffix}"
+    with VideoFileSink(out, (64, 48), 25.0, audio_from=write_wav(tmp_path / "tone.wav", 1.0)) as sink:
+        for frame in synthetic_frames(30, (64, 48)):
+            sink.write(frame)
+    atoms = top_level_atoms(out)
+    assert atoms[0] == "ftyp" and "moov" in atoms and "mdat" in atoms, atoms
+    assert atoms.index("moov") < atoms.index("mdat"), atoms
+    assert read_back(out)["frames"] == 30
 
 
 def test_audio_stream_is_copied_without_reencoding(tmp_path):

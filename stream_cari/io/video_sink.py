@@ -108,7 +108,8 @@ class VideoFileSink(FileSink):
             self._next_pts = 0
             self._audio_source = self._audio_in = self._audio_out = None
             self._audio_declared = False
-            self._container = av.open(str(self.temp_path), mode="w", format=self._format())
+            self._container = av.open(str(self.temp_path), mode="w", format=self._format(),
+                                      options=self._muxer_options())
             rate = Fraction(fps).limit_denominator(1001)
             self._video = self._container.add_stream(VIDEO_CODEC, rate=rate)
             self._video.width, self._video.height = width, height
@@ -126,6 +127,12 @@ class VideoFileSink(FileSink):
 
     def _format(self) -> str:
         return {".mp4": "mp4", ".mov": "mov", ".mkv": "matroska"}[self.path.suffix.lower()]
+
+    def _muxer_options(self) -> dict[str, str]:
+        """MP4 and MOV with their index (``moov``) before the frames: a browser or a streaming server can
+        start playing before the whole file has come (the muxer moves it there when the file is closed).
+        A player reads Matroska's clusters in order without waiting for its index at the end."""
+        return {"movflags": "+faststart"} if self._format() in ("mp4", "mov") else {}
 
     def write(self, image: np.ndarray, timestamp_s: float | None = None) -> None:
         """Append one BGR uint8 frame of the sink's size, shown at ``timestamp_s`` (seconds, the input's clock).
