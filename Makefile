@@ -12,10 +12,10 @@ $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) bash scripts/setup.sh
 	touch $@
 
-# The tests also need the headless browser for the live panel's end-to-end test, and the
-# benchmarks' independent judge (dlib) for the round-trip tests.
+# The tests also need the headless browser for the live panel's end-to-end test, the
+# benchmarks' independent judge (dlib) for the round-trip tests, and Ray for batch's Ray tests.
 $(TEST_STAMP): pyproject.toml scripts/setup.sh
-	VENV=$(VENV) bash scripts/setup.sh --browser --judge
+	VENV=$(VENV) bash scripts/setup.sh --browser --judge --ray
 	touch $(STAMP) $@
 
 setup: $(STAMP)

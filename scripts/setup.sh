@@ -6,6 +6,7 @@
 # live panel's end-to-end test; if they cannot be installed, that test skips.
 # With --judge (make test, make bench), also the bench extra: dlib, the
 # independent judge of pictures that the round-trip tests and benchmarks use.
+# With --ray (make test), also the ray extra, so that batch's Ray tests run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -14,8 +15,9 @@ EXTRAS="test"
 for argument in "$@"; do
   case "$argument" in
     --browser) WITH_BROWSER=1 ;;
-    --judge) EXTRAS="test,bench" ;;
-    *) echo "setup: unknown option $argument (known: --browser, --judge)" >&2; exit 2 ;;
+    --judge) EXTRAS="$EXTRAS,bench" ;;
+    --ray) EXTRAS="$EXTRAS,ray" ;;
+    *) echo "setup: unknown option $argument (known: --browser, --judge, --ray)" >&2; exit 2 ;;
   esac
 done
 

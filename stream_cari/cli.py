@@ -2,7 +2,7 @@
 
 The only module that prints to the terminal or exits the process. Errors that
 stream-cari raises on purpose become one line on stderr and exit status 2
-(argument errors too); an interrupted run exits 130 (SIGTERM interrupts as
+(argument errors too), and a ``batch`` that ran with a clip failing exits 1; an interrupted run exits 130 (SIGTERM interrupts as
 Ctrl-C does), except ``live`` and a camera's job, which the first of either
 ends cleanly, their output kept.
 """
@@ -20,21 +20,26 @@ from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 from stream_cari import __version__, arguments, assets
+from stream_cari.batch import BatchOptions, BatchProgress, ClipResult, find_clips, manifest_path, run_batch
+from stream_cari.batch_engines import LocalPool, RayCluster
 from stream_cari.bench import run_bench
 from stream_cari.config import (AVATAR_CAMERAS, DENSE_SOURCES, DETECTOR_KINDS, FIT_LANDMARKS, IDENTITY_METHODS,
                                 RENDER_MODES, FitConfig)
 from stream_cari.errors import StreamCariError
 from stream_cari.io.image_sources import quiet_opencv_log
-from stream_cari.job_driver import JobReport
+from stream_cari.io.atomic import writable_parent
+from stream_cari.job_driver import JobReport, write_json_atomic
 from stream_cari.jobs import run_fit, run_landmarks, run_photo, run_process
 from stream_cari.limits import (MAX_CAMERA_INDEX, MAX_FACE_INDEX, MAX_RETRIES, MAX_TURNTABLE_DEG,
-                                MAX_VIRTUAL_CAMERA_FPS)
+                                MAX_VIRTUAL_CAMERA_FPS, MAX_WORKERS)
 from stream_cari.live import VirtualCamera, run_live
 from stream_cari.model.sparse import ORGANS
 from stream_cari.pipeline import PipelineConfig
 from stream_cari.warp.caricature import NORMS, STYLES, THRESHOLD_RULES, CaricatureParams
 
 EXIT_ERROR = 2
+#: ``batch``: it ran, and at least one clip failed (each is listed, with its error).
+EXIT_CLIPS_FAILED = 1
 EXIT_INTERRUPTED = 130
 #: As a shell reports a program ended by SIGPIPE: its reader (``| head``) left before the output ended.
 EXIT_READER_LEFT = 128 + signal.SIGPIPE
@@ -138,6 +143,25 @@ def build_parser() -> argparse.ArgumentParser:
     _add_fit_arguments(process)
     _add_caricature_arguments(process)
 
+    batch = commands.add_parser("batch", help="many videos and pictures into their caricatures, here or on a Ray "
+                                              "cluster; a rerun skips what is up to date")
+    batch.add_argument("inputs", type=Path, help="a folder (searched recursively) or a text file listing paths")
+    batch.add_argument("-o", "--output", type=arguments.output_path, required=True, metavar="OUT_DIR",
+                       help="output folder: each input's caricature at its relative path, videos as .mp4; "
+                            "not inside the input folder")
+    batch.add_argument("--workers", type=arguments.int_in(1, MAX_WORKERS), metavar="N",
+                       help="clips at a time (default: one per core, or the Ray cluster's CPUs)")
+    batch.add_argument("--ray", nargs="?", const="", metavar="ADDRESS",
+                       help="run each clip as a Ray task, on a local Ray cluster or the one at ADDRESS "
+                            "(HOST:PORT, ray://HOST:PORT, auto); pip install 'stream-cari[ray]'")
+    batch.add_argument("--report", type=arguments.output_path, metavar="REPORT.json",
+                       help="per clip: frames in, out, with a face, fps, wall time, status; totals; the engine")
+    _add_detection_arguments(batch)
+    batch.add_argument("--no-smooth", action="store_true", help="turn the One Euro landmark filter off")
+    batch.add_argument("--max-frames", type=arguments.frame_count, metavar="N", help="each clip's first N frames")
+    _add_fit_arguments(batch)
+    _add_caricature_arguments(batch)
+
     photo = commands.add_parser("photo", help="fit and caricature one photo; write the fit, picture and mesh")
     photo.add_argument("image", type=Path, help="an image file")
     photo.add_argument("--json", type=arguments.output_path, metavar="OUT.json",
@@ -235,6 +259,76 @@ def _finish(report: JobReport) -> int:
     print(f"{report.input}: {report.frames_in} frames in, {report.frames_out} out, "
           f"{report.frames_with_face} with a face, {summary['fps']:.1f} fps")
     return 0
+
+
+class BatchDisplay:
+    """A batch's progress bar on stderr when it is a terminal, and a line for each clip that ends
+    (``-v``; failures always)."""
+
+    def __init__(self, bar: bool, verbose: bool) -> None:
+        self.bar, self.verbose = bar, verbose
+        self._drawn = False
+
+    def progress(self, state: BatchProgress) -> None:
+        if not self.bar:
+            return
+        filled = "#" * int(30 * state.clips_ended / state.clips_total)
+        left = state.seconds_left
+        left_text = f"{left:6.0f} s left" if left is not None else "       ..."
+        sys.stderr.write(f"\r[{filled:<30}] {state.clips_ended}/{state.clips_total} clips  {state.fps:6.1f} fps  "
+                         f"{left_text}")
+        sys.stderr.flush()
+        self._drawn = True
+
+    def result(self, result: ClipResult) -> None:
+        if not self.verbose and result.status != "failed":
+            return
+        self._end_bar()
+        if result.status == "failed":
+            print(f"failed: {result.clip.name}: {result.error}", file=sys.stderr)
+        elif result.status == "skipped":
+            print(f"skipped: {result.clip.name}: up to date", file=sys.stderr)
+        elif result.status == "done":
+            report = result.report
+            print(f"done: {result.clip.name}: {report['frames_in']} frames, {report['frames_with_face']} with a face, "
+                  f"{report['fps']:.1f} fps, {result.wall_s:.1f} s", file=sys.stderr)
+        for warning in (result.report or {}).get("warnings", []):
+            print(f"warning: {result.clip.name}: {warning}", file=sys.stderr)
+
+    def _end_bar(self) -> None:
+        if self._drawn:
+            sys.stderr.write("\n")
+            self._drawn = False
+
+    def finish(self) -> None:
+        self._end_bar()
+
+
+def _run_batch(args: argparse.Namespace) -> int:
+    clips = find_clips(args.inputs, args.output)
+    options = BatchOptions(config=arguments.pipeline_config(args), max_frames=args.max_frames)
+    if args.report is not None:
+        taken = {path for clip in clips for path in (clip.input, clip.output, manifest_path(clip.output))}
+        if args.report.resolve() in taken:
+            raise StreamCariError(f"--report {args.report}: is one of the batch's inputs or outputs")
+        if not args.report.resolve().parent.is_relative_to(Path(args.output).resolve()):
+            writable_parent(args.report)
+    engine = RayCluster(args.ray or None, args.workers) if args.ray is not None else LocalPool(args.workers)
+    display = BatchDisplay(sys.stderr.isatty(), args.verbose)
+    with engine:
+        Path(args.output).mkdir(parents=True, exist_ok=True)
+        try:
+            report = run_batch(clips, options, engine, display.progress, display.result)
+        finally:
+            display.finish()
+    summary = report.summary()
+    if args.report is not None:
+        write_json_atomic(args.report, summary)
+    totals = summary["totals"]
+    print(f"batch: {totals['clips']} clips: {totals['done']} done, {totals['skipped']} skipped (up to date), "
+          f"{totals['failed']} failed; {totals['frames_in']} frames, {totals['fps']:.1f} fps on {report.workers} "
+          f"{report.engine} worker{'s' if report.workers != 1 else ''}, {report.wall_s:.1f} s")
+    return EXIT_CLIPS_FAILED if report.failed else 0
 
 
 def _run_photo(args: argparse.Namespace) -> int:
@@ -343,6 +437,8 @@ def _run(args: argparse.Namespace) -> int:
         return 0
     if args.command == "photo":
         return _run_photo(args)
+    if args.command == "batch":
+        return _run_batch(args)
     if args.command == "bench":
         return _run_bench(args)
     if args.command == "live":

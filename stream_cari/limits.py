@@ -28,3 +28,5 @@ MAX_FACE_INDEX = 999
 MAX_RETRIES = 100_000
 #: The virtual camera's frame rate.
 MAX_VIRTUAL_CAMERA_FPS = 240.0
+#: ``batch --workers N``: clips at a time (a machine's cores, or a cluster's).
+MAX_WORKERS = 4096

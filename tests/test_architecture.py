@@ -35,7 +35,8 @@ FLOORS = {
     "io": {"io"},
     "render": {"render"},
     # Where the stages are put together and driven.
-    "wiring": {"stages", "pipeline", "render_stage", "loop", "job_driver", "jobs", "records", "live", "bench"},
+    "wiring": {"stages", "pipeline", "render_stage", "loop", "job_driver", "jobs", "records", "live", "bench", "batch",
+               "batch_engines"},
     # The console entry and its argument types.
     "entry": {"cli", "arguments", "__main__"},
 }

@@ -27,6 +27,7 @@ from __future__ import annotations
 import errno
 import json
 import os
+import re
 import shutil
 import stat
 import tempfile
@@ -99,6 +100,38 @@ def temp_prefix(name: str) -> str:
     """A temporary name's start beside ``name``: cut, so that with the random part and a suffix it is no
     longer than a file system allows (255 bytes) even when ``name`` is."""
     return f".{name.encode()[:TEMP_NAME_BYTES].decode(errors='ignore')}."
+
+
+#: The random part :func:`tempfile.mkstemp` puts after a temporary name's prefix.
+_RANDOM_PART = re.compile(r"[a-z0-9_]{8}")
+
+
+def remove_temporaries(path: Path) -> list[Path]:
+    """Remove the temporary files a killed writer of ``path`` left beside it (one that ends normally or
+    is interrupted removes its own; a process killed outright cannot).
+
+    Only files named as :class:`AtomicOutput` names them for ``path`` are
+    touched. Call it where no other process writes ``path`` at the same time.
+
+    Returns
+    -------
+    list of Path
+        What was removed.
+    """
+    path = final_target(Path(path))
+    prefix = temp_prefix(path.name)
+    removed = []
+    try:
+        candidates = list(path.parent.iterdir())
+    except OSError:
+        return removed
+    for candidate in candidates:
+        name = candidate.name
+        if (name.startswith(prefix) and _RANDOM_PART.match(name, len(prefix))
+                and candidate.is_file() and not candidate.is_symlink()):
+            candidate.unlink(missing_ok=True)
+            removed.append(candidate)
+    return removed
 
 
 def final_target(path: Path) -> Path:

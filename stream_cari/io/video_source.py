@@ -31,6 +31,21 @@ log = logging.getLogger(__name__)
 UPRIGHT_ROTATIONS = {1: cv2.ROTATE_90_COUNTERCLOCKWISE, 2: cv2.ROTATE_180, 3: cv2.ROTATE_90_CLOCKWISE}
 
 
+#: What a folder given to ``batch`` holds as videos (any file PyAV reads can be given by name).
+VIDEO_INPUT_SUFFIXES = {".mp4", ".mov", ".mkv", ".avi", ".webm", ".m4v", ".mpg", ".mpeg", ".ts", ".wmv", ".flv",
+                        ".3gp"}
+
+
+def media_duration_s(path: Path) -> float:
+    """How long a video file says it lasts, in seconds; 0 where it does not say or cannot be read (opening
+    it as a source then says why)."""
+    try:
+        with av.open(str(path)) as container:
+            return container.duration / av.time_base if container.duration else 0.0
+    except (av.FFmpegError, OSError, UnicodeDecodeError):
+        return 0.0
+
+
 def _scaling_interpolation(from_size: tuple[int, int], to_size: tuple[int, int]) -> str:
     """FFmpeg's interpolation for scaling a picture of ``from_size`` to ``to_size`` (width, height).
 

@@ -1,0 +1,352 @@
+"""Where a batch's clips run: a pool of local processes, or the tasks of a Ray cluster.
+
+Both run :func:`stream_cari.batch.run_clip` on one clip per worker and hand
+back a :class:`~stream_cari.batch.ClipResult` as each clip ends; a clip whose
+worker dies or raises fails alone. Neither has a scheduler of its own: the
+local pool is :mod:`concurrent.futures` threads each starting one
+:mod:`multiprocessing` process, Ray places its tasks by their declared
+resources.
+
+A worker runs a clip's job as ``stream-cari process`` does, with the same
+threads (one for BLAS and OpenCV, none of llvmpipe's, x264's as
+:func:`~stream_cari.io.video_sink.encoder_threads` gives them), so its output
+is the same file; a pool of as many workers as cores keeps the cores busy
+where one job alone leaves them idle at times (waiting on the encoder, the
+decoder, its start).
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import signal
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from types import ModuleType
+
+from stream_cari.batch import BatchClip, BatchOptions, ClipResult, FrameCounts, manifest_path, run_clip
+from stream_cari.errors import InputError, StreamCariError
+from stream_cari.io.atomic import remove_temporaries
+from stream_cari.job_driver import Progress
+
+log = logging.getLogger(__name__)
+
+#: How often the running clips' frame counts are read (and, on Ray, sent), in seconds.
+POLL_S = 0.5
+#: How long a Ray address may take to answer before it is refused (``ray.init`` itself waits minutes).
+RAY_CONNECT_TIMEOUT_S = 5.0
+#: How long clips cancelled by an interrupt get to drop their outputs before the cluster is left.
+RAY_CANCEL_WAIT_S = 10.0
+#: A clip's outcome as a worker sends it back: status, the job's report, the error.
+Outcome = tuple[str, dict | None, str | None]
+
+
+def usable_cores() -> int:
+    """The cores this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def _outcome(clip: BatchClip, options: BatchOptions, progress: Progress) -> Outcome:
+    """Run one clip; whatever goes wrong in it is its own failure, not the batch's."""
+    try:
+        return "done", run_clip(clip, options, progress), None
+    except StreamCariError as exc:
+        return "failed", None, str(exc)
+    except KeyboardInterrupt:
+        return "interrupted", None, None
+    except Exception as exc:  # a bug met by one input fails that clip, and the batch goes on
+        log.exception("%s failed", clip.name)
+        return "failed", None, f"{type(exc).__name__}: {exc}"
+
+
+def _remove_leftovers(clip: BatchClip) -> None:
+    """What a worker killed outright left under temporary names beside ``clip``'s output."""
+    for path in (clip.output, manifest_path(clip.output)):
+        for removed in remove_temporaries(path):
+            log.info("removed %s, left by a worker that died", removed)
+
+
+def _died(exit_code: int | None) -> str:
+    if exit_code is not None and exit_code < 0:
+        try:
+            return f"its worker was killed by {signal.Signals(-exit_code).name}"
+        except ValueError:
+            pass
+    return f"its worker ended without a result (exit status {exit_code})"
+
+
+def _interrupt_once(signum, frame) -> None:
+    """A worker's SIGINT or SIGTERM: interrupt the clip once; a second signal would interrupt the
+    dropping of its output."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
+def _local_worker(clip: BatchClip, options: BatchOptions, counts, results) -> None:
+    """A local worker process: one clip, its frame counts into the shared ``counts`` (done, expected),
+    its outcome back through the pipe ``results``."""
+    signal.signal(signal.SIGINT, _interrupt_once)
+    signal.signal(signal.SIGTERM, _interrupt_once)
+
+    def progress(done: int, expected: int, elapsed_s: float) -> None:
+        counts[0], counts[1] = done, expected
+
+    results.send(_outcome(clip, options, progress))
+    results.close()
+
+
+class LocalPool:
+    """``workers`` clips at a time on this machine, each in a process of its own.
+
+    A process a clip, started fresh (spawned, not forked: the parent may
+    hold threads and an OpenGL context): a worker that crashes or is killed
+    takes nothing but its clip with it, and what it left under temporary
+    names is removed.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Clips at a time (default: one per core).
+    """
+
+    name = "local"
+    address = None
+
+    def __init__(self, workers: int | None = None) -> None:
+        if workers is not None and workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        self.workers = workers or usable_cores()
+
+    def __enter__(self) -> LocalPool:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        return None
+
+    def run(self, clips: list[BatchClip], options: BatchOptions,
+            on_frames: Callable[[FrameCounts], None]) -> Iterator[ClipResult]:
+        """Each clip's result as it ends, in the order they end (see :class:`~stream_cari.batch.Engine`)."""
+        context = multiprocessing.get_context("spawn")
+        stopping = threading.Event()
+        running: dict[int, tuple[multiprocessing.process.BaseProcess, object]] = {}
+        threads = ThreadPoolExecutor(self.workers, thread_name_prefix="stream-cari-batch")
+        pending = {threads.submit(self._one_clip, context, clip, options, running, stopping) for clip in clips}
+        try:
+            while pending:
+                ended, pending = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
+                on_frames({index: (counts[0], counts[1]) for index, (_, counts) in list(running.items())})
+                for future in ended:
+                    yield future.result()
+        finally:
+            # Interrupted, or the caller stopped reading: no clip starts, the running ones are told to stop
+            # (SIGTERM, which a worker takes as Ctrl-C: its outputs are dropped).
+            stopping.set()
+            for process, _ in list(running.values()):
+                process.terminate()
+            threads.shutdown(wait=True, cancel_futures=True)
+
+    def _one_clip(self, context, clip: BatchClip, options: BatchOptions, running: dict,
+                  stopping: threading.Event) -> ClipResult:
+        if stopping.is_set():
+            return ClipResult(clip, "interrupted")
+        started = time.perf_counter()
+        counts = context.Array("q", 2, lock=False)
+        receiving, sending = context.Pipe(duplex=False)
+        process = context.Process(target=_local_worker, args=(clip, options, counts, sending),
+                                  name=f"stream-cari batch: {clip.name}")
+        process.start()
+        sending.close()
+        running[clip.index] = (process, counts)
+        try:
+            if stopping.is_set():  # stopped while this one started
+                process.terminate()
+            try:
+                status, report, error = receiving.recv()
+            except EOFError:  # it died without a word
+                status, report, error = "failed", None, None
+            process.join()
+        finally:
+            running.pop(clip.index, None)
+            receiving.close()
+        if status == "failed" and error is None:
+            error = _died(process.exitcode)
+            _remove_leftovers(clip)
+        return ClipResult(clip, status, report, error, time.perf_counter() - started)
+
+
+def ray_module() -> ModuleType:
+    """Ray, an optional extra; its absence is an :class:`InputError` saying how to install it."""
+    try:
+        import ray
+    except ImportError:
+        raise InputError("--ray needs Ray, an optional extra: pip install 'stream-cari[ray]'") from None
+    return ray
+
+
+def check_ray_address(address: str) -> None:
+    """Refuse, within seconds, an address where nothing answers (``ray.init`` would wait minutes).
+
+    ``address`` is ``HOST:PORT`` (the head's GCS), ``ray://HOST:PORT`` (a Ray
+    client server) or ``auto`` (the cluster this machine runs, as Ray finds it).
+
+    Raises
+    ------
+    InputError
+        Not such an address, or nothing accepts a connection there.
+    """
+    if address == "auto":
+        return
+    host, colon, port = address.removeprefix("ray://").rpartition(":")
+    if not colon or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise InputError(f"--ray {address}: expected HOST:PORT, ray://HOST:PORT or auto")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=RAY_CONNECT_TIMEOUT_S):
+            pass
+    except OSError as exc:
+        raise InputError(f"--ray {address}: no Ray cluster answers there ({exc.strerror or exc})") from None
+
+
+class ProgressBoard:
+    """A Ray actor holding each running clip's frame counts, as its task sends them."""
+
+    def __init__(self) -> None:
+        self.counts: FrameCounts = {}
+
+    def update(self, index: int, done: int, expected: int) -> None:
+        self.counts[index] = (done, expected)
+
+    def ended(self, index: int) -> None:
+        self.counts.pop(index, None)
+
+    def snapshot(self) -> FrameCounts:
+        return dict(self.counts)
+
+
+def _ray_clip(clip: BatchClip, options: BatchOptions, board) -> tuple[str, dict | None, str | None, float]:
+    """One clip as a Ray task: its frame counts to the ``board`` actor every :data:`POLL_S` at most."""
+    started = time.perf_counter()
+    last_sent = [0.0]
+
+    def progress(done: int, expected: int, elapsed_s: float) -> None:
+        now = time.monotonic()
+        if now - last_sent[0] >= POLL_S:
+            last_sent[0] = now
+            board.update.remote(clip.index, done, expected)
+
+    outcome = _outcome(clip, options, progress)
+    board.ended.remote(clip.index)
+    return (*outcome, time.perf_counter() - started)
+
+
+def _gpu_share(nodes: list[dict]) -> float:
+    """The GPU share a clip's task declares: every CPU slot of the emptiest GPU node gets an equal share
+    of its GPUs, so rendering can use them; 0 unless every node that has CPUs has a GPU too (a task
+    declaring one could not run on the others)."""
+    shares = []
+    for node in nodes:
+        resources = node.get("Resources", {})
+        if node.get("Alive") and resources.get("CPU", 0) > 0:
+            shares.append(resources.get("GPU", 0.0) / resources["CPU"])
+    return min(shares) if shares and min(shares) > 0 else 0.0
+
+
+class RayCluster:
+    """Each clip a Ray task of one CPU (and a GPU share where every node has GPUs): a local cluster
+    started for the batch, or an existing one joined at ``address``.
+
+    The inputs and the output folder must be at the same paths on every node
+    (one machine, or a shared file system). A task whose worker or node is
+    lost fails its clip (never retried within the batch: a rerun redoes it).
+
+    Parameters
+    ----------
+    address : str, optional
+        An existing cluster (see :func:`check_ray_address`); None starts one
+        here, of ``workers`` CPUs.
+    workers : int, optional
+        Clips at a time (default: the cluster's CPUs).
+    """
+
+    name = "ray"
+
+    def __init__(self, address: str | None = None, workers: int | None = None) -> None:
+        if workers is not None and workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        self.address = address
+        self._asked_workers = workers
+        self.workers = workers or 0
+        self.gpu_share = 0.0
+        self._ray: ModuleType | None = None
+
+    def __enter__(self) -> RayCluster:
+        ray = ray_module()
+        if self.address is not None:
+            check_ray_address(self.address)
+        where = self.address or "(a local cluster)"
+        try:
+            if self.address is None:
+                ray.init(num_cpus=self._asked_workers or usable_cores(), include_dashboard=False,
+                         log_to_driver=False, logging_level=logging.WARNING)
+            else:
+                ray.init(address=self.address, log_to_driver=False, logging_level=logging.WARNING)
+        except Exception as exc:  # Ray raises ConnectionError, RuntimeError or ValueError, case by case
+            message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise InputError(f"--ray {where}: cannot start or join a Ray cluster ({message})") from None
+        self._ray = ray
+        cpus = int(ray.cluster_resources().get("CPU", 0))
+        self.workers = min(self._asked_workers, cpus) if self._asked_workers else cpus
+        self.gpu_share = _gpu_share(ray.nodes())
+        if self.workers < 1:
+            ray.shutdown()
+            raise InputError(f"--ray {where}: the cluster has no CPU to run a clip on")
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        if self._ray is not None:
+            self._ray.shutdown()
+            self._ray = None
+
+    def run(self, clips: list[BatchClip], options: BatchOptions,
+            on_frames: Callable[[FrameCounts], None]) -> Iterator[ClipResult]:
+        """Each clip's result as it ends; at most :attr:`workers` tasks are given to Ray at a time."""
+        ray = self._ray
+        if ray is None:
+            raise RuntimeError("RayCluster.run needs the cluster entered first (with RayCluster(...) as engine)")
+        board = ray.remote(ProgressBoard).options(num_cpus=0).remote()
+        task = ray.remote(_ray_clip).options(num_cpus=1, num_gpus=self.gpu_share, max_retries=0)
+        waiting = list(clips)
+        in_flight: dict = {}
+        try:
+            while waiting or in_flight:
+                while waiting and len(in_flight) < self.workers:
+                    clip = waiting.pop(0)
+                    in_flight[task.remote(clip, options, board)] = clip
+                ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=POLL_S)
+                on_frames(ray.get(board.snapshot.remote()))
+                for ref in ready:
+                    yield self._result(ray, ref, in_flight.pop(ref))
+        finally:
+            # Interrupted, or the caller stopped reading: each running task gets a KeyboardInterrupt and
+            # drops its outputs, as a local worker does.
+            for ref in in_flight:
+                ray.cancel(ref)
+            if in_flight:
+                ray.wait(list(in_flight), num_returns=len(in_flight), timeout=RAY_CANCEL_WAIT_S)
+            for clip in in_flight.values():
+                _remove_leftovers(clip)
+
+    @staticmethod
+    def _result(ray: ModuleType, ref, clip: BatchClip) -> ClipResult:
+        try:
+            status, report, error, wall_s = ray.get(ref)
+        except ray.exceptions.RayError as exc:  # its worker or node was lost, or it could not be run
+            _remove_leftovers(clip)
+            text = str(exc).strip()
+            reason = text.splitlines()[0] if text else ""
+            return ClipResult(clip, "failed", error=f"its Ray task was lost ({type(exc).__name__}: {reason})")
+        return ClipResult(clip, status, report, error, wall_s)
