@@ -122,7 +122,7 @@ def _found_paths(folder: Path) -> list[Path]:
     if not found:
         raise InputError(f"batch input {folder}: no videos or pictures found in it or its subfolders "
                          f"({', '.join(sorted(media))})")
-    return found
+    return sorted(found)
 
 
 def output_name(relative: Path) -> Path:

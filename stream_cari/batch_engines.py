@@ -64,10 +64,14 @@ def _outcome(clip: BatchClip, options: BatchOptions, progress: Progress) -> Outc
 
 
 def _remove_leftovers(clip: BatchClip) -> None:
-    """What a worker killed outright left under temporary names beside ``clip``'s output."""
-    for path in (clip.output, manifest_path(clip.output)):
+    """What a worker killed outright left beside ``clip``'s output: files under temporary names, and the
+    manifest of an output it did not get to write."""
+    manifest = manifest_path(clip.output)
+    for path in (clip.output, manifest):
         for removed in remove_temporaries(path):
             log.info("removed %s, left by a worker that died", removed)
+    if not clip.output.exists():
+        manifest.unlink(missing_ok=True)
 
 
 def _died(exit_code: int | None) -> str:

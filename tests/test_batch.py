@@ -1,0 +1,336 @@
+"""``stream-cari batch``: many clips through ``process`` on a local pool or a real local Ray cluster;
+resumable, each failure its clip's alone, bad inputs refused before anything is written."""
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from media import write_h264
+from stream_cari.batch import MANIFEST_SUFFIX, find_clips, manifest_path
+from stream_cari.batch_engines import _gpu_share
+from stream_cari.cli import main
+from stream_cari.errors import InputError, OutputError
+from stream_cari.io.atomic import AtomicOutput, remove_temporaries
+from stream_cari.jobs import run_process
+
+#: Generous: a clip's worker starts a fresh interpreter and loads the networks and the face model.
+JOB_DEADLINE_S = 300
+
+
+@pytest.fixture
+def clips(tmp_path, frames):
+    """An input folder of three short clips with faces (8, 12 and 16 frames, one in a subfolder) and a
+    broken one."""
+    folder = tmp_path / "in"
+    (folder / "more").mkdir(parents=True)
+    images = [frame.image for frame in frames]
+    write_h264(folder / "eight.mp4", images[:8])
+    write_h264(folder / "more" / "twelve.mov", images[:12])
+    write_h264(folder / "sixteen.mkv", images)
+    (folder / "broken.mp4").write_bytes(b"not a video at all")
+    return folder
+
+
+def temporaries(folder: Path) -> list[Path]:
+    return [path for path in folder.rglob(".*") if path.is_file()]
+
+
+def read_report(path: Path) -> dict:
+    report = json.loads(path.read_text())
+    report["by_name"] = {Path(clip["input"]).name: clip for clip in report["clips"]}
+    return report
+
+
+def test_a_folder_keeps_its_layout_and_each_output_has_its_format(tmp_path):
+    folder = tmp_path / "in"
+    (folder / "a" / "b").mkdir(parents=True)
+    (folder / ".hidden").mkdir()
+    for name in ("a/b/talk.webm", "a/face.jpg", "scan.tif", "notes.txt", ".hidden/x.mp4", "a/.tmp.mp4"):
+        (folder / name).write_bytes(b"x")
+    clips = find_clips(folder, tmp_path / "out")
+    assert [clip.name for clip in clips] == ["a/b/talk.webm", "a/face.jpg", "scan.tif"]
+    assert [clip.output.relative_to(tmp_path / "out").as_posix() for clip in clips] == [
+        "a/b/talk.mp4", "a/face.jpg", "scan.png"]
+    assert all(clip.input.is_absolute() and clip.output.is_absolute() for clip in clips)
+
+
+def test_a_list_names_files_from_its_own_folder_and_keeps_their_common_layout(tmp_path):
+    for name in ("data/x/one.mp4", "data/y/two.mp4"):
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_bytes(b"x")
+    listing = tmp_path / "lists" / "clips.txt"
+    listing.parent.mkdir()
+    listing.write_text("# the course\n\n../data/x/one.mp4\n" + str(tmp_path / "data/y/two.mp4") + "\n")
+    clips = find_clips(listing, tmp_path / "out")
+    assert [clip.output for clip in clips] == [tmp_path / "out/x/one.mp4", tmp_path / "out/y/two.mp4"]
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda d: d / "missing", "no such folder or list file"),
+    (lambda d: (d / "empty").mkdir() or d / "empty", "no videos or pictures found"),
+    (lambda d: (d / "list.txt").write_text("# nothing yet\n\n") and d / "list.txt", "the list names no file"),
+    (lambda d: (d / "list.txt").write_text("gone.mp4\n") and d / "list.txt", "line 1: gone.mp4 is not a file"),
+    (lambda d: (d / "list.bin").write_bytes(b"\xff\xfe\x00") and d / "list.bin", "not UTF-8 text"),
+])
+def test_an_input_that_names_no_clip_is_refused(tmp_path, make, message):
+    with pytest.raises(InputError, match=message):
+        find_clips(make(tmp_path), tmp_path / "out")
+
+
+def test_two_inputs_that_would_share_an_output_are_refused(tmp_path):
+    (tmp_path / "in").mkdir()
+    for name in ("talk.mov", "talk.avi"):
+        (tmp_path / "in" / name).write_bytes(b"x")
+    with pytest.raises(InputError, match="would both be written to"):
+        find_clips(tmp_path / "in", tmp_path / "out")
+
+
+def test_an_output_folder_that_is_a_file_is_refused(tmp_path, clips):
+    (tmp_path / "taken").write_text("mine")
+    with pytest.raises(OutputError, match="is a file"):
+        find_clips(clips, tmp_path / "taken")
+
+
+def closed_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+@pytest.mark.parametrize("arguments, message", [
+    (lambda d: ["batch", str(d / "missing"), "-o", str(d / "out")], "no such folder or list file"),
+    (lambda d: ["batch", str((d / "list.txt").write_text("\n") and d / "list.txt"), "-o", str(d / "out")],
+     "the list names no file"),
+    (lambda d: ["batch", str(d / "in"), "-o", str(d / "in" / "out")], "is inside the input folder"),
+    (lambda d: ["batch", str(d / "in"), "-o", str(d / "in")], "is inside the input folder"),
+    (lambda d: ["batch", str(d / "in"), "-o", str(d / "out"), "--workers", "0"], "--workers: must be in 1-"),
+    (lambda d: ["batch", str(d / "in"), "-o", str(d / "out"), "--ray", f"127.0.0.1:{closed_port()}"],
+     "no Ray cluster answers there"),
+    (lambda d: ["batch", str(d / "in"), "-o", str(d / "out"), "--ray", "nowhere"], "expected HOST:PORT"),
+])
+def test_bad_batch_arguments_are_one_line_exit_2_and_nothing_written(tmp_path, capsys, arguments, message):
+    argv = arguments(tmp_path)
+    if "--ray" in argv:
+        pytest.importorskip("ray", reason="the address is checked once Ray is there (pip install 'stream-cari[ray]')")
+    (tmp_path / "in").mkdir(exist_ok=True)
+    (tmp_path / "in" / "clip.mp4").write_bytes(b"x")
+    before = sorted(tmp_path.rglob("*"))
+    started = time.monotonic()
+    try:
+        code = main(argv)
+    except SystemExit as refused:  # argparse's own refusal of a value
+        code = refused.code
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert sorted(tmp_path.rglob("*")) == before
+    assert time.monotonic() - started < 30
+
+
+def test_without_ray_installed_ray_is_asked_for_by_name(tmp_path, capsys, monkeypatch, clips):
+    monkeypatch.setitem(sys.modules, "ray", None)
+    assert main(["batch", str(clips), "-o", str(tmp_path / "out"), "--ray"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["stream-cari: error: --ray needs Ray, an optional extra: pip install 'stream-cari[ray]'"]
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_batch_matches_process_resumes_and_redoes_only_what_changed(tmp_path, capsys, clips, face_model_available):
+    out, report_path = tmp_path / "out", tmp_path / "report.json"
+    arguments = ["-v", "batch", str(clips), "-o", str(out), "--report", str(report_path), "--workers", "2"]
+    assert main(arguments) == 1
+    report = read_report(report_path)
+    assert report["engine"] == "local" and report["workers"] == 2
+    statuses = {name: clip["status"] for name, clip in report["by_name"].items()}
+    assert statuses == {"eight.mp4": "done", "twelve.mov": "done", "sixteen.mkv": "done", "broken.mp4": "failed"}
+    assert "not a readable video" in report["by_name"]["broken.mp4"]["error"]
+    assert [report["by_name"][name]["frames_in"] for name in ("eight.mp4", "twelve.mov", "sixteen.mkv")] == [8, 12, 16]
+    assert report["totals"] | {"fps": 0, "wall_s": 0} == {
+        "clips": 4, "done": 3, "skipped": 0, "failed": 1, "interrupted": 0, "frames_in": 36, "frames_out": 36,
+        "frames_with_face": 36, "fps": 0, "wall_s": 0}
+    err = capsys.readouterr().err
+    assert "failed: broken.mp4: input" in err and "done: more/twelve.mov: 12 frames" in err
+    written = sorted(path.relative_to(out).as_posix() for path in out.rglob("*") if path.is_file())
+    assert written == sorted(f"{name}{suffix}" for name in ("eight.mp4", "more/twelve.mp4", "sixteen.mp4")
+                             for suffix in ("", MANIFEST_SUFFIX))
+    # The same file as `process` writes.
+    alone = tmp_path / "alone.mp4"
+    run_process(clips / "more" / "twelve.mov", output_path=alone)
+    assert (out / "more" / "twelve.mp4").read_bytes() == alone.read_bytes()
+
+    assert main(arguments) == 1
+    statuses = {name: clip["status"] for name, clip in read_report(report_path)["by_name"].items()}
+    assert statuses == {"eight.mp4": "skipped", "twelve.mov": "skipped", "sixteen.mkv": "skipped",
+                        "broken.mp4": "failed"}
+
+    # A changed input, other options, an output cut short: each redone; the rest stay skipped.
+    os.utime(clips / "eight.mp4", ns=(time.time_ns(), time.time_ns()))
+    with open(out / "sixteen.mp4", "r+b") as cut:
+        cut.truncate(1000)
+    (clips / "broken.mp4").unlink()
+    assert main(arguments) == 0
+    statuses = {name: clip["status"] for name, clip in read_report(report_path)["by_name"].items()}
+    assert statuses == {"eight.mp4": "done", "twelve.mov": "skipped", "sixteen.mkv": "done"}
+    assert main([*arguments, "--strength", "2"]) == 0
+    assert {clip["status"] for clip in read_report(report_path)["clips"]} == {"done"}
+    assert temporaries(out) == []
+
+
+def test_a_file_no_batch_made_is_never_replaced(tmp_path, clips, face_model_available):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "eight.mp4").write_text("the user's own")
+    (clips / "broken.mp4").unlink()
+    assert main(["batch", str(clips), "-o", str(out), "--report", str(tmp_path / "report.json")]) == 1
+    report = read_report(tmp_path / "report.json")
+    assert report["by_name"]["eight.mp4"]["status"] == "failed"
+    assert "no batch made it" in report["by_name"]["eight.mp4"]["error"]
+    assert (out / "eight.mp4").read_text() == "the user's own"
+    assert not manifest_path(out / "eight.mp4").exists()
+    assert report["by_name"]["sixteen.mkv"]["status"] == "done"
+
+
+def test_the_longest_clip_starts_first(tmp_path, capsys, clips, face_model_available):
+    (clips / "broken.mp4").unlink()
+    assert main(["-v", "batch", str(clips), "-o", str(tmp_path / "out"), "--workers", "1"]) == 0
+    done = [line.split(":")[1].strip() for line in capsys.readouterr().err.splitlines() if line.startswith("done:")]
+    assert done == ["sixteen.mkv", "more/twelve.mov", "eight.mp4"]
+
+
+def started_batch(arguments: list[str]) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "stream_cari", *arguments], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def wait_for(condition, job: subprocess.Popen) -> None:
+    deadline = time.monotonic() + JOB_DEADLINE_S
+    while not condition():
+        assert job.poll() is None, job.communicate()
+        assert time.monotonic() < deadline, "the batch did not get there in time"
+        time.sleep(0.05)
+
+
+def complete(output: Path) -> bool:
+    try:
+        return json.loads(manifest_path(output).read_text())["complete"]
+    except (OSError, ValueError):
+        return False
+
+
+def long_clip_beside(clips: Path, astronaut_clip: Path) -> Path:
+    """The embedded clip (150 frames, with sound) added to ``clips``, without the broken one."""
+    (clips / "broken.mp4").unlink()
+    shutil.copy(astronaut_clip, clips / "long.mp4")
+    return clips / "long.mp4"
+
+
+def writing(out: Path, name: str) -> bool:
+    """Whether the output ``name``'s temporary file has frames in it."""
+    return any(path.stat().st_size > 0 for path in out.glob(f".{name}.*") if path.is_file())
+
+
+def test_an_interrupted_batch_leaves_only_complete_files_and_a_rerun_finishes_it(
+        tmp_path, clips, astronaut_clip, face_model_available):
+    long_clip_beside(clips, astronaut_clip)
+    out = tmp_path / "out"
+    job = started_batch(["batch", str(clips), "-o", str(out), "--workers", "2"])
+    # The long clip starts first, on one worker, while the others go through on the second.
+    wait_for(lambda: complete(out / "sixteen.mp4") and writing(out, "long.mp4"), job)
+    job.send_signal(signal.SIGINT)
+    _, err = job.communicate(timeout=JOB_DEADLINE_S)
+    assert job.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "stream-cari: interrupted"
+    assert temporaries(out) == []
+    assert not (out / "long.mp4").exists() and not manifest_path(out / "long.mp4").exists()
+    assert all(complete(path) for path in out.rglob("*.mp4"))
+
+    report_path = tmp_path / "report.json"
+    assert main(["batch", str(clips), "-o", str(out), "--report", str(report_path)]) == 0
+    statuses = {name: clip["status"] for name, clip in read_report(report_path)["by_name"].items()}
+    assert statuses["long.mp4"] == "done" and statuses["sixteen.mkv"] == "skipped"
+    assert read_report(report_path)["by_name"]["long.mp4"]["frames_in"] == 150
+
+
+def _writer_of(folder: Path, name: str) -> int:
+    """The process that has the temporary file of the output ``name`` in ``folder`` open."""
+    for entry in Path("/proc").iterdir():
+        try:
+            targets = [os.readlink(fd) for fd in (entry / "fd").iterdir()]
+        except (OSError, ValueError):
+            continue
+        if any(Path(target).parent == folder and Path(target).name.startswith(f".{name}.") for target in targets):
+            return int(entry.name)
+    raise AssertionError(f"no process writes {name} in {folder}")
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="finds the worker through /proc (Linux)")
+def test_a_killed_worker_fails_its_clip_alone_and_leaves_nothing_half_written(
+        tmp_path, clips, astronaut_clip, face_model_available):
+    long_clip_beside(clips, astronaut_clip)
+    out, report_path = tmp_path / "out", tmp_path / "report.json"
+    job = started_batch(["batch", str(clips), "-o", str(out), "--workers", "2", "--report", str(report_path)])
+    wait_for(lambda: complete(out / "sixteen.mp4") and writing(out, "long.mp4"), job)
+    os.kill(_writer_of(out, "long.mp4"), signal.SIGKILL)
+    _, err = job.communicate(timeout=JOB_DEADLINE_S)
+    assert job.returncode == 1, err
+    long = read_report(report_path)["by_name"]["long.mp4"]
+    assert long["status"] == "failed" and "killed by SIGKILL" in long["error"]
+    assert "failed: long.mp4: its worker was killed by SIGKILL" in err
+    assert temporaries(out) == [] and not (out / "long.mp4").exists()
+    assert not manifest_path(out / "long.mp4").exists()
+
+    assert main(["batch", str(clips), "-o", str(out), "--report", str(report_path)]) == 0
+    statuses = {clip["status"] for name, clip in read_report(report_path)["by_name"].items() if name != "long.mp4"}
+    assert statuses == {"skipped"} and read_report(report_path)["by_name"]["long.mp4"]["status"] == "done"
+
+
+def test_a_real_local_ray_cluster_gives_the_local_pools_files(tmp_path, clips, face_model_available):
+    pytest.importorskip("ray", reason="Ray is an optional extra (pip install 'stream-cari[ray]'; make test has it)")
+    local, on_ray = tmp_path / "local", tmp_path / "ray"
+    report_path = tmp_path / "report.json"
+    assert main(["batch", str(clips), "-o", str(local), "--max-frames", "10"]) == 1
+    # --workers 2 starts the cluster as ray.init(num_cpus=2).
+    arguments = ["batch", str(clips), "-o", str(on_ray), "--ray", "--workers", "2", "--max-frames", "10",
+                 "--report", str(report_path)]
+    assert main(arguments) == 1
+    report = read_report(report_path)
+    assert report["engine"] == "ray" and report["workers"] == 2
+    assert {name: clip["status"] for name, clip in report["by_name"].items()} == {
+        "eight.mp4": "done", "twelve.mov": "done", "sixteen.mkv": "done", "broken.mp4": "failed"}
+    assert "not a readable video" in report["by_name"]["broken.mp4"]["error"]
+    assert report["by_name"]["sixteen.mkv"]["frames_in"] == 10
+    for name in ("eight.mp4", "more/twelve.mp4", "sixteen.mp4"):
+        assert (on_ray / name).read_bytes() == (local / name).read_bytes(), name
+    # Up to date whichever engine made it.
+    assert main([*arguments[:4], "--workers", "2", "--max-frames", "10", "--report", str(report_path)]) == 1
+    assert {clip["status"] for clip in read_report(report_path)["clips"]} == {"skipped", "failed"}
+    assert temporaries(on_ray) == []
+
+
+def test_a_clip_asks_for_a_gpu_share_only_where_every_node_has_one():
+    gpu_node = {"Alive": True, "Resources": {"CPU": 16.0, "GPU": 2.0}}
+    small_gpu_node = {"Alive": True, "Resources": {"CPU": 8.0, "GPU": 0.5}}
+    cpu_node = {"Alive": True, "Resources": {"CPU": 32.0}}
+    gone = {"Alive": False, "Resources": {"CPU": 64.0}}
+    assert _gpu_share([gpu_node, small_gpu_node, gone]) == pytest.approx(0.5 / 8)
+    assert _gpu_share([gpu_node, cpu_node]) == 0.0
+    assert _gpu_share([cpu_node]) == 0.0
+
+
+def test_what_a_killed_writer_left_is_removed_and_nothing_else(tmp_path):
+    target = tmp_path / "clip.mp4"
+    left = AtomicOutput(target, ".mp4")
+    left.temp_path.write_bytes(b"half a video")
+    others = [tmp_path / name for name in ("clip.mp4", ".clip.mp4.notes", "clip.mp4.stream-cari.json", ".other.mp4.x")]
+    for path in others:
+        path.write_text("keep")
+    assert remove_temporaries(target) == [left.temp_path]
+    assert sorted(tmp_path.iterdir()) == sorted(others)
