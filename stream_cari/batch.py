@@ -100,7 +100,7 @@ def _listed_paths(list_file: Path) -> list[Path]:
         text = line.strip()
         if not text or text.startswith("#"):
             continue
-        path = (list_file.parent / text).resolve()
+        path = Path(os.path.abspath(list_file.parent / text))
         if not path.is_file():
             what = "a folder (list its files)" if path.is_dir() else "not a file"
             raise InputError(f"batch input {list_file}, line {number}: {text} is {what}")
@@ -160,23 +160,24 @@ def find_clips(inputs: str | Path, out_dir: str | Path) -> list[BatchClip]:
     OutputError
         ``out_dir`` is a file.
     """
-    inputs, out_dir = Path(inputs), Path(out_dir).resolve()
+    # Absolute but not resolved: a linked file keeps its place in the folder's layout.
+    inputs, out_dir = Path(inputs), Path(os.path.abspath(out_dir))
     if not inputs.exists():
         raise InputError(f"batch input {inputs}: no such folder or list file")
     if out_dir.exists() and not out_dir.is_dir():
         raise OutputError(f"batch output {out_dir}: is a file, not a folder")
     if inputs.is_dir():
-        root = inputs.resolve()
-        if _is_inside(out_dir, root):
+        root = Path(os.path.abspath(inputs))
+        if _is_inside(out_dir.resolve(), root.resolve()):
             raise InputError(f"batch output {out_dir}: is inside the input folder {root}; a batch would take its "
                              f"outputs for inputs: choose an output folder outside it")
-        paths = [path.resolve() for path in _found_paths(inputs)]
+        paths = _found_paths(root)
     else:
         paths = _listed_paths(inputs)
         root = Path(os.path.commonpath([path.parent for path in paths]))
     clips, written_by = [], {}
     for index, path in enumerate(paths):
-        relative = path.relative_to(root) if _is_inside(path, root) else Path(path.name)
+        relative = path.relative_to(root)
         output = out_dir / output_name(relative)
         if output in written_by:
             raise InputError(f"batch input {inputs}: {written_by[output]} and {relative} would both be written to "
