@@ -7,19 +7,21 @@ local pool is :mod:`concurrent.futures` threads each starting one
 :mod:`multiprocessing` process, Ray places its tasks by their declared
 resources.
 
-A worker runs a clip's job as ``stream-cari process`` does, with the same
-threads (one for BLAS and OpenCV, none of llvmpipe's, x264's as
-:func:`~stream_cari.io.video_sink.encoder_threads` gives them), so its output
-is the same file; a pool of as many workers as cores keeps the cores busy
-where one job alone leaves them idle at times (waiting on the encoder, the
-decoder, its start).
+A worker runs a clip's job as ``stream-cari process`` does (one thread for
+BLAS and OpenCV, none of llvmpipe's), on its share of the cores
+(:func:`~stream_cari.threads.share_cores`: a local worker gets the cores over
+the workers, a Ray task the one CPU it declares), by which the encoder and
+the decoder size their threads, so that many workers do not oversubscribe
+the machine. Where that share gives x264 as many threads as ``process``
+(one on up to three cores a worker) the output is the same file. A pool of as
+many workers as cores keeps the cores busy where one job alone leaves them
+idle at times (waiting on the encoder, the decoder, its start).
 """
 
 from __future__ import annotations
 
 import logging
 import multiprocessing
-import os
 import signal
 import socket
 import threading
@@ -32,6 +34,7 @@ from stream_cari.batch import BatchClip, BatchOptions, ClipResult, FrameCounts, 
 from stream_cari.errors import InputError, StreamCariError
 from stream_cari.io.atomic import remove_temporaries
 from stream_cari.job_driver import Progress
+from stream_cari.threads import share_cores, usable_cores
 
 log = logging.getLogger(__name__)
 
@@ -43,11 +46,6 @@ RAY_CONNECT_TIMEOUT_S = 5.0
 RAY_CANCEL_WAIT_S = 10.0
 #: A clip's outcome as a worker sends it back: status, the job's report, the error.
 Outcome = tuple[str, dict | None, str | None]
-
-
-def usable_cores() -> int:
-    """The cores this process may run on."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def _outcome(clip: BatchClip, options: BatchOptions, progress: Progress) -> Outcome:
@@ -91,11 +89,12 @@ def _interrupt_once(signum, frame) -> None:
     raise KeyboardInterrupt
 
 
-def _local_worker(clip: BatchClip, options: BatchOptions, counts, results) -> None:
-    """A local worker process: one clip, its frame counts into the shared ``counts`` (done, expected),
-    its outcome back through the pipe ``results``."""
+def _local_worker(clip: BatchClip, options: BatchOptions, cores: int, counts, results) -> None:
+    """A local worker process: one clip on its share of ``cores``, its frame counts into the shared
+    ``counts`` (done, expected), its outcome back through the pipe ``results``."""
     signal.signal(signal.SIGINT, _interrupt_once)
     signal.signal(signal.SIGTERM, _interrupt_once)
+    share_cores(cores)
 
     def progress(done: int, expected: int, elapsed_s: float) -> None:
         counts[0], counts[1] = done, expected
@@ -125,6 +124,8 @@ class LocalPool:
         if workers is not None and workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
         self.workers = workers or usable_cores()
+        #: Each worker's share of the cores, by which its encoder and decoder size their threads.
+        self.cores_each = max(1, usable_cores() // self.workers)
 
     def __enter__(self) -> LocalPool:
         return self
@@ -161,7 +162,7 @@ class LocalPool:
         started = time.perf_counter()
         counts = context.Array("q", 2, lock=False)
         receiving, sending = context.Pipe(duplex=False)
-        process = context.Process(target=_local_worker, args=(clip, options, counts, sending),
+        process = context.Process(target=_local_worker, args=(clip, options, self.cores_each, counts, sending),
                                   name=f"stream-cari batch: {clip.name}")
         process.start()
         sending.close()
@@ -234,6 +235,8 @@ class ProgressBoard:
 def _ray_clip(clip: BatchClip, options: BatchOptions, board) -> tuple[str, dict | None, str | None, float]:
     """One clip as a Ray task: its frame counts to the ``board`` actor every :data:`POLL_S` at most."""
     started = time.perf_counter()
+    # The one CPU the task declared, by which its encoder and decoder size their threads.
+    share_cores(1)
     last_sent = [0.0]
 
     def progress(done: int, expected: int, elapsed_s: float) -> None:

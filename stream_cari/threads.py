@@ -1,4 +1,5 @@
-"""Scheduling priority of the threads that work beside a frame rather than on it.
+"""Scheduling priority of the threads that work beside a frame rather than on it, and the cores a job
+may size its threads by.
 
 On two cores every thread competes with tracking and rendering. Four kinds
 of work need not run the moment they are ready: the refresh of the texture's
@@ -14,6 +15,11 @@ The video encoder runs at the frames' priority: a frame is written only once
 it is encoded, so an encoder lowered behind the next frame's work holds each
 frame back longer; as one thread of x264's fastest preset it keeps up at
 either priority.
+
+A job that shares the machine with others (one of a batch's workers) is
+given its share of the cores (:func:`share_cores`); the encoder and the
+decoder then start as many threads as that share allows rather than one a
+core each (:func:`usable_cores`).
 """
 
 from __future__ import annotations
@@ -24,6 +30,10 @@ import sys
 import threading
 
 log = logging.getLogger(__name__)
+
+#: Cores this process's work may keep busy when it is one of several jobs sharing a machine (a batch's
+#: worker): None while it has every core it may run on (see :func:`share_cores`).
+_core_share: int | None = None
 
 #: How much lower (in nice steps, at most 19 in all) background threads run than the thread that
 #: starts them: 10 gave the figures above; 5 gave about half the gain, 19 no more.
@@ -58,3 +68,23 @@ def lower_current_thread_priority(increment: int = BACKGROUND_NICE_INCREMENT) ->
         return False
     return True
 
+
+def share_cores(count: int | None) -> None:
+    """Let this process's work use ``count`` cores, its share of a machine it shares with other jobs
+    (None: every core it may run on). The threads it starts from then on size themselves by
+    :func:`usable_cores`: the video encoder's and the decoder's."""
+    global _core_share
+    if count is not None and count < 1:
+        raise ValueError(f"count must be >= 1 (or None for every core), got {count}")
+    _core_share = count
+
+
+def core_share() -> int | None:
+    """What :func:`share_cores` set, None if nothing."""
+    return _core_share
+
+
+def usable_cores() -> int:
+    """The cores this process's work may use: those it may run on, or its share of them."""
+    available = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return min(available, _core_share) if _core_share is not None else available

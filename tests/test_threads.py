@@ -1,4 +1,4 @@
-"""Background threads run below the frame's threads (Linux: nice is per thread)."""
+"""Background threads run below the frame's threads (Linux: nice is per thread); a job's share of the cores."""
 
 import os
 import sys
@@ -12,7 +12,8 @@ from media import synthetic_frames, write_h264
 from stream_cari.io.background_sink import BackgroundSink
 from stream_cari.io.video_sink import VideoFileSink
 from stream_cari.io.video_source import VideoFileSource
-from stream_cari.threads import BACKGROUND_NICE_INCREMENT, MAX_NICE, lower_current_thread_priority
+from stream_cari.threads import (BACKGROUND_NICE_INCREMENT, MAX_NICE, core_share, lower_current_thread_priority,
+                                 share_cores, usable_cores)
 
 linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread nice values are Linux's")
 
@@ -103,3 +104,24 @@ def test_background_sink_encodes_at_the_callers_priority(tmp_path):
             background.write(np.zeros((32, 32, 3), np.uint8))
     assert sink.encoded_at_nice == [caller] * 3
     assert (tmp_path / "encoded.mp4").stat().st_size > 0
+
+
+def test_a_share_of_the_cores_sizes_the_encoder_and_decoder_threads(tmp_path, monkeypatch):
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(16)), raising=False)
+    clip = write_h264(tmp_path / "in.mp4", synthetic_frames(3, (32, 32)))
+    assert core_share() is None and usable_cores() == 16
+    with VideoFileSource(clip) as alone:
+        assert alone._stream.codec_context.thread_count == 0  # FFmpeg's own choice
+    try:
+        share_cores(4)
+        assert usable_cores() == 4
+        with VideoFileSource(clip) as shared:
+            assert shared._stream.codec_context.thread_count == 4
+        with VideoFileSink(tmp_path / "out.mp4", (32, 32), 10.0) as sink:
+            sink.write(synthetic_frames(1, (32, 32))[0])
+            assert sink._video.codec_context.thread_count == 2
+        with pytest.raises(ValueError, match="count must be >= 1"):
+            share_cores(0)
+    finally:
+        share_cores(None)
+    assert usable_cores() == 16

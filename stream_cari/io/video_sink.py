@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 from fractions import Fraction
 from pathlib import Path
 
@@ -21,6 +20,7 @@ import numpy as np
 from stream_cari.errors import OutputError
 from stream_cari.io.clock import RestartingClock
 from stream_cari.io.sink_base import FileSink, check_frame
+from stream_cari.threads import usable_cores
 
 log = logging.getLogger(__name__)
 
@@ -53,9 +53,9 @@ _COPYABLE_AUDIO_IDS = frozenset(av.codec.Codec(name, "r").id for name in COPYABL
 
 
 def encoder_threads() -> int:
-    """How many threads x264 gets: the cores this process may run on, less :data:`PIPELINE_CORES`; 1 at least."""
-    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    return max(1, usable - PIPELINE_CORES)
+    """How many threads x264 gets: the cores this process may use (:func:`~stream_cari.threads.usable_cores`),
+    less :data:`PIPELINE_CORES`; 1 at least."""
+    return max(1, usable_cores() - PIPELINE_CORES)
 
 
 class VideoFileSink(FileSink):

@@ -21,7 +21,7 @@ import numpy as np
 from stream_cari.errors import InputError
 from stream_cari.io.clock import RestartingClock
 from stream_cari.io.source_base import DEFAULT_IMAGE_FPS, SourceBase, check_frame_size, checked_size
-from stream_cari.threads import lower_current_thread_priority
+from stream_cari.threads import core_share, lower_current_thread_priority, usable_cores
 from stream_cari.types import Frame
 
 log = logging.getLogger(__name__)
@@ -117,6 +117,8 @@ class VideoFileSource(SourceBase):
         # As FFmpeg picks: not a cover picture stored as a stream of its own ahead of the video.
         self._stream = self._container.streams.best("video")
         self._stream.thread_type = "AUTO"
+        if core_share() is not None:  # one of several jobs on the machine: FFmpeg's own choice is a thread a core
+            self._stream.codec_context.thread_count = usable_cores()
         rate = self._stream.average_rate or self._stream.guessed_rate
         self.fps = float(rate) if rate else DEFAULT_IMAGE_FPS
         codec = self._stream.codec_context
