@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from stream_cari.errors import InputError
@@ -221,6 +222,12 @@ class FitConfig:
         reconstruction from the fitted coefficients (default: the better one
         in ``benchmarks/fit_synthetic.py``), ``"tps"`` the GFM warped to the
         fitted sparse face (the paper's).
+    held_identity : tuple of float, optional
+        The person's identity (ICT's coefficients, standard deviations),
+        known beforehand: every frame fits pose and expression to it, and no
+        evidence moves it. ``batch`` fits a long clip's identity once over the
+        whole clip and holds it in each of the segments it processes at once,
+        so that every segment shows the same face. None (default): fitted.
     """
 
     landmarks: str = "mesh"
@@ -240,8 +247,11 @@ class FitConfig:
     identity_interval: int = 1
     paper_samples: int = 200
     dense_source: str = "model"
+    held_identity: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
+        if self.held_identity is not None and not all(math.isfinite(value) for value in self.held_identity):
+            raise InputError("fit held_identity must hold finite numbers")
         if self.landmarks not in FIT_LANDMARKS:
             raise InputError(f"landmarks must be one of {FIT_LANDMARKS}, got {self.landmarks!r}")
         if self.identity_method not in IDENTITY_METHODS:

@@ -186,6 +186,25 @@ def test_identity_evidence_accumulates_and_resets(sparse_model, layout):
     assert fitter.track.frames_accumulated == 0 and not np.any(fitter.track.identity_estimate)
 
 
+def test_a_held_identity_stays_through_a_video_while_pose_and_expression_follow(sparse_model, layout):
+    identity, expression, pose = synthetic(sparse_model, seed=3)
+    other = np.random.default_rng(4).standard_normal(sparse_model.identity_count)
+    held = tuple(float(value) for value in other)
+    fitter = MorphableFitter(sparse_model, layout(held_identity=held))
+    for yaw in (0.0, 10.0, 20.0, 30.0):
+        turned = replace(pose, rotation=rotation_from_euler(yaw, -10.0, 5.0))
+        fit = fitter.fit(fitter.project_landmarks(turned, identity, expression))
+        assert fit and np.array_equal(fit.identity, other)
+        assert abs(float(fit.pose.rotation[0, 2]) - float(turned.rotation[0, 2])) < 0.05
+    assert fitter.track.frames_accumulated == 0
+    jaw = sparse_model.expression_names.index("jawOpen")
+    assert fit.expression[jaw] > 0.2
+    fitter.reset()
+    assert np.array_equal(fitter.fit(fitter.project_landmarks(pose, identity, expression)).identity, other)
+    with pytest.raises(ValueError, match="held_identity must have the model's"):
+        MorphableFitter(sparse_model, layout(held_identity=(0.0, 1.0)))
+
+
 def test_identity_evidence_from_the_whole_face_equals_the_direct_normal_equations(sparse_model):
     # (The 60-point layout: the evidence is the same code for either layout's rows.)
     # The evidence is built from the residual of the face with its identity and corrected by Aα; the
@@ -371,6 +390,7 @@ def test_talking_blinking_and_smiling_still_come_through(sparse_model, name, wei
     ({"mesh_sigma_cm": 0.0}, "mesh_sigma_cm"), ({"expression_sparsity": -1.0}, "expression_sparsity"),
     ({"expression_sparsity": float("inf")}, "expression_sparsity"), ({"view_bin_deg": 0.0}, "view_bin_deg"),
     ({"frames_per_view": float("nan")}, "frames_per_view"), ({"landmark_sigma_cm": float("inf")}, "landmark_sigma_cm"),
+    ({"held_identity": (0.0, float("nan"))}, "held_identity"),
 ])
 def test_fit_config_names_a_bad_value(changes, named):
     from stream_cari.errors import InputError

@@ -194,6 +194,12 @@ class MorphableFitter:
             self._fixed_rows = model.sparse_rows
             self._point_weights = np.ones(SPARSE_POINT_COUNT)
         self.track = TrackState(model.identity_count, model.expression_count, config)
+        self._held_identity: np.ndarray | None = None
+        if config.held_identity is not None:
+            self._held_identity = np.asarray(config.held_identity, np.float64)
+            if self._held_identity.shape != (model.identity_count,):
+                raise ValueError(f"config.held_identity must have the model's {model.identity_count} coefficients, "
+                                 f"got {self._held_identity.size}")
         self.method: MapIdentity | PaperIdentity
         if config.identity_method == "paper":
             self.method = PaperIdentity(model, config, designs)
@@ -294,7 +300,7 @@ class MorphableFitter:
         if np.count_nonzero(valid) < MIN_LANDMARKS:
             return FitResult(pose=None, reason=f"only {np.count_nonzero(valid)} usable landmarks "
                                                f"(need {MIN_LANDMARKS})")
-        model, config, track = self.model, self.config, self.track
+        model, config, track, held = self.model, self.config, self.track, self._held_identity
         targets = np.where(valid[:, None], points, 0.0)
         weights = np.where(valid, self._point_weights, 0.0)
         try:
@@ -302,7 +308,9 @@ class MorphableFitter:
             if start is not None:
                 pose, rows, identity, expression, shape, weights = start
             else:
-                if track.frames_accumulated:
+                if held is not None:
+                    identity, expression = held, np.zeros(model.expression_count)
+                elif track.frames_accumulated:
                     identity, expression = track.identity_estimate, track.last_expression
                 else:
                     identity, expression = np.zeros(model.identity_count), np.zeros(model.expression_count)
@@ -313,10 +321,11 @@ class MorphableFitter:
                     pose = estimate_pose(targets, shape[rows], weights)
                     weights = self._robust_weights(valid, image_distances(pose, shape[rows], targets))
             # A warm video frame fits pose and expression to the settled identity; the identity follows the
-            # evidence accumulated below.
-            solve_identity = start is None
+            # evidence accumulated below. A held identity is never solved for, nor moved by evidence.
+            solve_identity = start is None and held is None
+            settled = track.frames_accumulated or (held is not None and start is not None)
             evidence = None
-            for _ in range(config.video_iterations if track.frames_accumulated else config.iterations):
+            for _ in range(config.video_iterations if settled else config.iterations):
                 rows = self.landmark_rows(pose, shape)
                 result = self.method.step(FitRound(targets, weights, pose, rows, shape[rows], identity, expression,
                                                    solve_identity))
@@ -324,7 +333,7 @@ class MorphableFitter:
                 shape = self.shape(identity, expression)
                 residual = image_residual(pose, shape[rows], targets)
                 weights = self._robust_weights(valid, pose.scale * np.hypot(residual[:rows.size], residual[rows.size:]))
-            if accumulate and not solve_identity and track.evidence_due(config.identity_interval):
+            if accumulate and not solve_identity and held is None and track.evidence_due(config.identity_interval):
                 evidence = self.method.identity_evidence(residual, weights, pose, rows, identity)
         except (ValueError, np.linalg.LinAlgError) as exc:
             return FitResult(pose=None, reason=f"the fit failed: {exc}")
