@@ -58,6 +58,112 @@ def encoder_threads() -> int:
     return max(1, usable_cores() - PIPELINE_CORES)
 
 
+def muxer_options(container_format: str) -> dict[str, str]:
+    """MP4 and MOV with their index (``moov``) before the frames: a browser or a streaming server can
+    start playing before the whole file has come (the muxer moves it there when the file is closed).
+    A player reads Matroska's clusters in order without waiting for its index at the end."""
+    return {"movflags": "+faststart"} if container_format in ("mp4", "mov") else {}
+
+
+class SoundTrack:
+    """The first audio stream of a media file, copied into an output being muxed.
+
+    Copied as it is where the output's container can carry its codec
+    (:data:`COPYABLE_AUDIO`), else re-encoded to AAC. Muxed after the video:
+    MP4, MKV and MOV do not need interleaving.
+
+    Parameters
+    ----------
+    container : av.container.OutputContainer
+        The output, before its first packet.
+    audio_from : Path, optional
+        The media file whose sound is copied (None, or one without sound:
+        nothing is).
+    output_path : Path
+        The output's name, for messages.
+    """
+
+    def __init__(self, container, audio_from: Path | None, output_path: Path) -> None:
+        self._container = container
+        self.audio_from = audio_from
+        self._output_path = output_path
+        self._source = self._in = self._out = None
+        self._declared = False
+
+    def declare(self) -> None:
+        """Declare the output's audio stream, once: FFmpeg needs every stream before the first packet."""
+        if self._declared:
+            return
+        self._declared = True
+        if self.audio_from is None:
+            return
+        try:
+            self._source = av.open(str(self.audio_from))
+        except (av.FFmpegError, OSError) as exc:
+            raise OutputError(f"output {self._output_path}: cannot read the sound of {self.audio_from} "
+                              f"({exc})") from exc
+        if not self._source.streams.audio:
+            self._source.close()
+            self._source = None
+            return
+        # The one a player plays, as FFmpeg picks it.
+        self._in = self._source.streams.best("audio")
+        if self._in.codec_context.codec.id in _COPYABLE_AUDIO_IDS:
+            self._out = self._container.add_stream_from_template(self._in)
+        else:
+            self._out = self._container.add_stream("aac", rate=self._in.codec_context.sample_rate)
+
+    def copy(self, origin_s: float, end_s: float) -> None:
+        """Mux the sound shown from ``origin_s`` (the input's clock: the output's time 0) up to ``end_s``
+        (seconds after the origin; ``math.inf`` for all of it).
+
+        Each sound stays with its picture when ``origin_s`` is the first
+        frame's input time. Sound from before it gets negative times: MP4 and
+        MOV skip it by an edit list, Matroska starts both streams that much
+        later.
+        """
+        if self._out is None:
+            return
+        if self._in.codec_context.codec.id in _COPYABLE_AUDIO_IDS:
+            # On the clock the video's frames were given (the source carries it across restarts).
+            clock, time_base, last_dts = RestartingClock(), self._in.time_base, None
+            for packet in self._source.demux(self._in):
+                if packet.dts is None:
+                    continue
+                step_s = float((packet.duration or 0) * time_base)
+                dts = round((clock(float(packet.dts * time_base), step_s) - origin_s) / time_base)
+                if dts * time_base >= end_s:
+                    break
+                if last_dts is not None and dts <= last_dts:
+                    continue  # a repeated packet: the container takes no step back
+                if packet.pts is not None:
+                    packet.pts += dts - packet.dts
+                packet.dts, last_dts = dts, dts
+                packet.stream = self._out
+                self._container.mux(packet)
+            return
+        rate = self._in.codec_context.sample_rate
+        resampler = av.AudioResampler(format="fltp", layout=self._in.codec_context.layout, rate=rate)
+        # In samples from the first frame, counted on from the input's first sound.
+        next_pts: int | None = None
+        for frame in self._source.decode(self._in):
+            if next_pts is None:
+                next_pts = round(((float(frame.time) if frame.time is not None else 0.0) - origin_s) * rate)
+            if next_pts / rate >= end_s:
+                break
+            for converted in resampler.resample(frame):
+                converted.pts, converted.time_base = next_pts, Fraction(1, rate)
+                next_pts += converted.samples
+                for packet in self._out.encode(converted):
+                    self._container.mux(packet)
+        for packet in self._out.encode(None):
+            self._container.mux(packet)
+
+    def close(self) -> None:
+        if self._source is not None:
+            self._source.close()
+
+
 class VideoFileSink(FileSink):
     """H.264 video through PyAV, each frame at its input's time, audio copied through.
 
@@ -106,10 +212,9 @@ class VideoFileSink(FileSink):
             self._frame = av.VideoFrame(width, height, VIDEO_PIXEL_FORMAT)
             self._first_timestamp_s: float | None = None
             self._next_pts = 0
-            self._audio_source = self._audio_in = self._audio_out = None
-            self._audio_declared = False
             self._container = av.open(str(self.temp_path), mode="w", format=self._format(),
-                                      options=self._muxer_options())
+                                      options=muxer_options(self._format()))
+            self._sound = SoundTrack(self._container, audio_from, self.path)
             rate = Fraction(fps).limit_denominator(1001)
             self._video = self._container.add_stream(VIDEO_CODEC, rate=rate)
             self._video.width, self._video.height = width, height
@@ -127,12 +232,6 @@ class VideoFileSink(FileSink):
 
     def _format(self) -> str:
         return {".mp4": "mp4", ".mov": "mov", ".mkv": "matroska"}[self.path.suffix.lower()]
-
-    def _muxer_options(self) -> dict[str, str]:
-        """MP4 and MOV with their index (``moov``) before the frames: a browser or a streaming server can
-        start playing before the whole file has come (the muxer moves it there when the file is closed).
-        A player reads Matroska's clusters in order without waiting for its index at the end."""
-        return {"movflags": "+faststart"} if self._format() in ("mp4", "mov") else {}
 
     def write(self, image: np.ndarray, timestamp_s: float | None = None) -> None:
         """Append one BGR uint8 frame of the sink's size, shown at ``timestamp_s`` (seconds, the input's clock).
@@ -175,84 +274,18 @@ class VideoFileSink(FileSink):
         return frame
 
     def _declare_audio_stream(self) -> None:
-        """Declare the output's audio stream, once: FFmpeg needs every stream before the first packet.
-
-        Done at the first frame, not on opening: opening the input again for
-        its sound takes a while (FFmpeg probes its streams), which a
-        :class:`~stream_cari.io.background_sink.BackgroundSink` spends on its
-        own thread, beside the first frame's tracking, instead of before it.
-        """
-        if self._audio_declared:
-            return
-        self._audio_declared = True
-        if self.audio_from is None:
-            return
-        try:
-            self._audio_source = av.open(str(self.audio_from))
-        except (av.FFmpegError, OSError) as exc:
-            raise OutputError(f"output {self.path}: cannot read the sound of {self.audio_from} ({exc})") from exc
-        if not self._audio_source.streams.audio:
-            self._audio_source.close()
-            self._audio_source = None
-            return
-        # The one a player plays, as FFmpeg picks it.
-        self._audio_in = self._audio_source.streams.best("audio")
-        if self._audio_in.codec_context.codec.id in _COPYABLE_AUDIO_IDS:
-            self._audio_out = self._container.add_stream_from_template(self._audio_in)
-        else:
-            self._audio_out = self._container.add_stream("aac", rate=self._audio_in.codec_context.sample_rate)
+        """Declare the output's audio stream at the first frame, not on opening: opening the input again
+        for its sound takes a while (FFmpeg probes its streams), which a
+        :class:`~stream_cari.io.background_sink.BackgroundSink` spends on its own thread, beside the
+        first frame's tracking, instead of before it."""
+        self._sound.declare()
 
     def _copy_audio(self) -> None:
-        """Mux the audio after the video: MP4, MKV and MOV do not need interleaving.
-
-        The video's first frame is shown at 0, whatever its input time was:
-        the sound is moved by as much, so each sound stays with its picture.
-        Sound from before the first frame gets negative times: MP4 and MOV
-        skip it by an edit list, Matroska starts both streams that much later.
-        """
-        if self._audio_out is None:
-            return
+        """The sound from the first frame's time on, to the last frame's end where it ends with the picture."""
         origin_s = self._first_timestamp_s or 0.0
         # Seconds after the first frame where the sound stops: the last frame's end.
         end_s = (self._next_pts - 1) * VIDEO_TIME_BASE + 1.0 / self.fps if self.sound_ends_with_picture else math.inf
-        if self._audio_in.codec_context.codec.id in _COPYABLE_AUDIO_IDS:
-            # On the clock the video's frames were given (the source carries it across restarts).
-            clock, time_base, last_dts = RestartingClock(), self._audio_in.time_base, None
-            for packet in self._audio_source.demux(self._audio_in):
-                if packet.dts is None:
-                    continue
-                step_s = float((packet.duration or 0) * time_base)
-                dts = round((clock(float(packet.dts * time_base), step_s) - origin_s) / time_base)
-                if dts * time_base >= end_s:
-                    break
-                if last_dts is not None and dts <= last_dts:
-                    continue  # a repeated packet: the container takes no step back
-                if packet.pts is not None:
-                    packet.pts += dts - packet.dts
-                packet.dts, last_dts = dts, dts
-                packet.stream = self._audio_out
-                self._container.mux(packet)
-            return
-        rate = self._audio_in.codec_context.sample_rate
-        resampler = av.AudioResampler(format="fltp", layout=self._audio_in.codec_context.layout, rate=rate)
-        # In samples from the first frame, counted on from the input's first sound.
-        next_pts: int | None = None
-        for frame in self._audio_source.decode(self._audio_in):
-            if next_pts is None:
-                next_pts = round(((float(frame.time) if frame.time is not None else 0.0) - origin_s) * rate)
-            if next_pts / rate >= end_s:
-                break
-            for converted in resampler.resample(frame):
-                converted.pts, converted.time_base = next_pts, Fraction(1, rate)
-                next_pts += converted.samples
-                for packet in self._audio_out.encode(converted):
-                    self._container.mux(packet)
-        for packet in self._audio_out.encode(None):
-            self._container.mux(packet)
-
-    def _close_audio_source(self) -> None:
-        if self._audio_source is not None:
-            self._audio_source.close()
+        self._sound.copy(origin_s, end_s)
 
     def _finish(self) -> None:
         self._declare_audio_stream()
@@ -264,11 +297,11 @@ class VideoFileSink(FileSink):
             self._container.close()
             raise OSError(str(exc)) from exc
         finally:
-            self._close_audio_source()
+            self._sound.close()
         self._container.close()
 
     def _abort_writer(self) -> None:
-        self._close_audio_source()
+        self._sound.close()
         try:
             self._container.close()
         except (av.FFmpegError, OSError) as exc:
