@@ -1,20 +1,21 @@
-"""Many clips through ``process`` at once: what ``stream-cari batch`` plans, runs and reports.
+"""Many clips through ``process`` at once: a batch's clips, their manifests, and what a worker runs.
 
 :func:`find_clips` turns a folder (searched recursively) or a text list of
 paths into :class:`BatchClip` records, each with its output under the output
-folder in the input's own relative layout. :func:`run_clip` is one clip's
+folder in the input's own relative layout. :func:`run_task` is one task's
 work, in whatever process an engine (:mod:`stream_cari.batch_engines`) gives
-it: the same job as ``stream-cari process`` with a manifest beside its output
-that records what the output was made from (:func:`manifest_for`), so that a
-rerun skips what is up to date (:func:`up_to_date`) and redoes the rest.
-:func:`run_batch` drives an engine over the clips and gathers the report.
+it: a whole clip (:func:`run_clip`, the same job as ``stream-cari process``)
+with a manifest beside its output that records what the output was made from
+(:func:`manifest_for`), so that a rerun skips what is up to date
+(:func:`up_to_date`) and redoes the rest; or one segment of a long clip
+(:mod:`stream_cari.batch_segments`). :mod:`stream_cari.batch_runner` drives
+an engine over the tasks and gathers the report.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -25,7 +26,7 @@ from stream_cari.errors import InputError, OutputError
 from stream_cari.io.atomic import remove_temporaries
 from stream_cari.io.image_sinks import IMAGE_SUFFIXES as WRITABLE_IMAGE_SUFFIXES
 from stream_cari.io.image_sources import IMAGE_SUFFIXES
-from stream_cari.io.video_source import VIDEO_INPUT_SUFFIXES, media_duration_s
+from stream_cari.io.video_source import VIDEO_INPUT_SUFFIXES, media_span_s
 from stream_cari.job_driver import Progress, check_frame_count, write_json_atomic
 from stream_cari.jobs import run_process
 from stream_cari.pipeline import PipelineConfig
@@ -183,7 +184,7 @@ def find_clips(inputs: str | Path, out_dir: str | Path) -> list[BatchClip]:
             raise InputError(f"batch input {inputs}: {written_by[output]} and {relative} would both be written to "
                              f"{output}; rename one")
         written_by[output] = relative
-        duration = media_duration_s(path) if path.suffix.lower() not in IMAGE_SUFFIXES else 0.0
+        duration = media_span_s(path)[1] if path.suffix.lower() not in IMAGE_SUFFIXES else 0.0
         clips.append(BatchClip(index, path, output, str(relative), duration))
     return clips
 
@@ -229,14 +230,43 @@ def up_to_date(clip: BatchClip, options: BatchOptions) -> bool:
         return False
 
 
-def run_clip(clip: BatchClip, options: BatchOptions, progress: Progress | None = None) -> dict:
-    """Process one clip as ``stream-cari process`` would; the manifest beside its output says what it is.
+def claim_output(clip: BatchClip, options: BatchOptions) -> None:
+    """Make ``clip``'s output this batch's to write: its folder made, what a killed earlier run left
+    under temporary names removed, its manifest saying "being made".
 
-    The manifest says "being made" before the job starts and "complete" once
-    the output is in place, so an output left by a run killed in between is
-    known as a batch's and redone. A file under the output's name that no
-    batch made is never replaced. What a killed earlier run left under
-    temporary names is removed first.
+    The manifest says so before the job starts and "complete" once the
+    output is in place (:func:`complete_output`), so an output left by a
+    run killed in between is known as a batch's and redone.
+
+    Raises
+    ------
+    OutputError
+        A file under the output's name that no batch made: it is never replaced.
+    """
+    clip.output.parent.mkdir(parents=True, exist_ok=True)
+    manifest = manifest_path(clip.output)
+    for path in (clip.output, manifest):
+        remove_temporaries(path)
+    if clip.output.exists() and _read_manifest(clip.output) is None:
+        raise OutputError(f"output {clip.output}: exists and no batch made it (there is no {manifest.name} beside "
+                          f"it); move it away or choose another output folder: it is never replaced")
+    write_json_atomic(manifest, manifest_for(clip, options, complete=False))
+
+
+def complete_output(clip: BatchClip, options: BatchOptions) -> None:
+    """Record ``clip``'s output, now in place, as complete."""
+    write_json_atomic(manifest_path(clip.output), manifest_for(clip, options, complete=True))
+
+
+def give_up_output(clip: BatchClip) -> None:
+    """A clip that failed: its manifest goes where no output of it is left to own."""
+    if not clip.output.exists():
+        manifest_path(clip.output).unlink(missing_ok=True)
+
+
+def run_clip(clip: BatchClip, options: BatchOptions, progress: Progress | None = None) -> dict:
+    """Process one clip as ``stream-cari process`` would; the manifest beside its output says what it is
+    (:func:`claim_output`).
 
     Returns
     -------
@@ -248,23 +278,95 @@ def run_clip(clip: BatchClip, options: BatchOptions, progress: Progress | None =
     InputError, OutputError, RenderError
         As ``process`` raises them; the output is not replaced.
     """
-    clip.output.parent.mkdir(parents=True, exist_ok=True)
-    manifest = manifest_path(clip.output)
-    for path in (clip.output, manifest):
-        remove_temporaries(path)
-    if clip.output.exists() and _read_manifest(clip.output) is None:
-        raise OutputError(f"output {clip.output}: exists and no batch made it (there is no {manifest.name} beside "
-                          f"it); move it away or choose another output folder: it is never replaced")
-    write_json_atomic(manifest, manifest_for(clip, options, complete=False))
+    claim_output(clip, options)
     try:
         report = run_process(clip.input, output_path=clip.output, config=options.config,
                              max_frames=options.max_frames, progress=progress)
     except BaseException:
-        if not clip.output.exists():  # nothing of this clip's is left to own
-            manifest.unlink(missing_ok=True)
+        give_up_output(clip)
         raise
-    write_json_atomic(manifest, manifest_for(clip, options, complete=True))
+    complete_output(clip, options)
     return report.summary()
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One of the parts a long clip is processed in at once (:mod:`stream_cari.batch_segments`).
+
+    Attributes
+    ----------
+    number, count : int
+        Which part, of how many (from 0).
+    start_s, end_s : float
+        The frames it takes, by their times on the input's clock (``end_s``
+        not included; ``math.inf`` for the last).
+    part : Path
+        Its video, hidden beside the clip's output until they are joined.
+    """
+
+    number: int
+    count: int
+    start_s: float
+    end_s: float
+    part: Path
+
+
+@dataclass(frozen=True)
+class BatchTask:
+    """What one worker runs: a whole clip, or one segment of one (``options`` then hold the clip's
+    identity, fitted once for all its segments). ``index`` is unique in the batch."""
+
+    index: int
+    clip: BatchClip
+    options: BatchOptions
+    segment: Segment | None = None
+
+    @property
+    def video_s(self) -> float:
+        """Its share of the work, in seconds of video (a picture counts as a frame's worth)."""
+        if self.segment is None:
+            return max(self.clip.duration_s, 1 / 30)
+        start = self.clip.duration_s * self.segment.number / self.segment.count
+        return max(self.clip.duration_s * (self.segment.number + 1) / self.segment.count - start, 1 / 30)
+
+    def leftovers(self) -> list[Path]:
+        """The files whose temporaries a worker killed outright may leave."""
+        if self.segment is not None:
+            return [self.segment.part]
+        return [self.clip.output, manifest_path(self.clip.output)]
+
+
+def run_task(task: BatchTask, progress: Progress | None = None) -> dict:
+    """What a worker runs: the clip (:func:`run_clip`), or its segment into the segment's part (no
+    sound, no manifest: the batch joins the parts and records the output). Returns the job's report."""
+    if task.segment is None:
+        return run_clip(task.clip, task.options, progress)
+    segment = task.segment
+    remove_temporaries(segment.part)
+    report = run_process(task.clip.input, output_path=segment.part, config=task.options.config,
+                         progress=progress, segment_s=(segment.start_s, segment.end_s))
+    return report.summary()
+
+
+def remove_leftovers(task: BatchTask) -> list[Path]:
+    """What a worker killed outright left for ``task``: files under temporary names, and the manifest of
+    an output it did not get to write. Returns what was removed."""
+    removed = [path for leftover in task.leftovers() for path in remove_temporaries(leftover)]
+    if task.segment is None:
+        give_up_output(task.clip)
+    return removed
+
+
+@dataclass
+class TaskResult:
+    """How one task ended: ``status`` one of :data:`STATUSES`; ``report`` the job's summary when it ran
+    to its end; ``error`` the reason it failed."""
+
+    task: BatchTask
+    status: str
+    report: dict | None = None
+    error: str | None = None
+    wall_s: float = 0.0
 
 
 @dataclass
@@ -283,156 +385,23 @@ class ClipResult:
         return {"input": str(self.clip.input), "output": str(self.clip.output), "status": self.status,
                 "error": self.error, "frames_in": report.get("frames_in", 0), "frames_out": report.get("frames_out", 0),
                 "frames_with_face": report.get("frames_with_face", 0), "fps": report.get("fps", 0.0),
-                "warnings": report.get("warnings", []), "wall_s": self.wall_s}
+                "warnings": report.get("warnings", []), "segments": report.get("segments", 1), "wall_s": self.wall_s}
 
 
-#: Per running clip (by index): frames done and frames expected (0 when not known yet).
+#: Per running task (by index): frames done and frames expected (0 when not known yet).
 FrameCounts = dict[int, tuple[int, int]]
 
 
 class Engine(Protocol):
-    """Runs clips somewhere: :class:`~stream_cari.batch_engines.LocalPool` or
+    """Runs tasks somewhere: :class:`~stream_cari.batch_engines.LocalPool` or
     :class:`~stream_cari.batch_engines.RayCluster`."""
 
     name: str
     workers: int
     address: str | None
 
-    def run(self, clips: list[BatchClip], options: BatchOptions,
-            on_frames: Callable[[FrameCounts], None]) -> Iterator[ClipResult]:
-        """Each clip's result as it ends; ``on_frames`` is called now and then with the running clips'
-        frame counts. Closing the iterator early stops the clips still running."""
+    def run(self, tasks: list[BatchTask], on_frames: Callable[[FrameCounts], None]) -> Iterator[TaskResult]:
+        """Each task's result as it ends, started in the order given; ``on_frames`` is called now and then
+        with the running tasks' frame counts. Closing the iterator early stops the tasks still running."""
 
 
-@dataclass
-class BatchReport:
-    """The whole batch: each clip's result in the input's order, the engine, the time it took."""
-
-    engine: str
-    workers: int
-    address: str | None = None
-    results: list[ClipResult] = field(default_factory=list)
-    wall_s: float = 0.0
-
-    @property
-    def failed(self) -> list[ClipResult]:
-        return [result for result in self.results if result.status == "failed"]
-
-    def summary(self) -> dict:
-        """JSON-ready: per clip, the totals, the engine and its workers."""
-        clips = [result.as_json() for result in sorted(self.results, key=lambda result: result.clip.index)]
-        frames_in = sum(clip["frames_in"] for clip in clips)
-        totals = {"clips": len(clips), **{status: sum(clip["status"] == status for clip in clips) for status in STATUSES},
-                  "frames_in": frames_in, "frames_out": sum(clip["frames_out"] for clip in clips),
-                  "frames_with_face": sum(clip["frames_with_face"] for clip in clips),
-                  "fps": frames_in / self.wall_s if self.wall_s > 0 else 0.0, "wall_s": self.wall_s}
-        return {"engine": self.engine, "workers": self.workers, "address": self.address, "clips": clips,
-                "totals": totals}
-
-
-@dataclass
-class BatchProgress:
-    """What the batch has done so far, for a progress display.
-
-    ``video_s_done`` counts the seconds of video processed (running clips
-    in proportion to their frames), ``video_s_total`` those of every clip
-    to run: their ratio to the time taken gives the time left.
-    """
-
-    clips_total: int
-    clips_ended: int = 0
-    frames_done: int = 0
-    video_s_done: float = 0.0
-    video_s_total: float = 0.0
-    elapsed_s: float = 0.0
-
-    @property
-    def fps(self) -> float:
-        """Frames a second, summed over the workers."""
-        return self.frames_done / self.elapsed_s if self.elapsed_s > 0 else 0.0
-
-    @property
-    def seconds_left(self) -> float | None:
-        if self.video_s_done <= 0 or self.elapsed_s <= 0:
-            return None
-        return max(0.0, self.video_s_total - self.video_s_done) * self.elapsed_s / self.video_s_done
-
-
-def run_batch(clips: list[BatchClip], options: BatchOptions, engine: Engine,
-              on_progress: Callable[[BatchProgress], None] | None = None,
-              on_result: Callable[[ClipResult], None] | None = None) -> BatchReport:
-    """Every clip of ``clips`` through ``engine``, skipping those whose output is up to date.
-
-    A clip that fails (its input, a worker that dies) fails alone: the rest
-    go on and the report lists it with its error. The longest clips start
-    first, so that no worker is left waiting on one long clip at the end.
-
-    Parameters
-    ----------
-    clips : list of BatchClip
-        From :func:`find_clips`.
-    options : BatchOptions
-    engine : Engine
-    on_progress : callable, optional
-        Called with a :class:`BatchProgress` as frames are done.
-    on_result : callable, optional
-        Called with each clip's :class:`ClipResult` as it ends (skipped ones
-        first).
-
-    Returns
-    -------
-    BatchReport
-        Interrupted (Ctrl-C), it is not returned: the clips still running
-        drop their outputs and :class:`KeyboardInterrupt` goes on.
-    """
-    started = time.perf_counter()
-    report = BatchReport(engine=engine.name, workers=engine.workers, address=engine.address)
-    to_run = []
-    for clip in clips:
-        if up_to_date(clip, options):
-            report.results.append(ClipResult(clip, "skipped"))
-            if on_result is not None:
-                on_result(report.results[-1])
-        else:
-            to_run.append(clip)
-    progress = BatchProgress(clips_total=len(clips), clips_ended=len(report.results),
-                             video_s_total=sum(_video_s(clip) for clip in to_run))
-    ended_frames = ended_video_s = 0.0
-    by_index = {clip.index: clip for clip in to_run}
-    # The running clips' frame counts as the engine last gave them.
-    running: FrameCounts = {}
-
-    def show(counts: FrameCounts | None = None) -> None:
-        if counts is not None:
-            running.clear()
-            running.update(counts)
-        if on_progress is None:
-            return
-        progress.elapsed_s = time.perf_counter() - started
-        progress.frames_done = int(ended_frames) + sum(done for done, _ in running.values())
-        progress.video_s_done = ended_video_s + sum(
-            _video_s(by_index[index]) * min(1.0, done / expected)
-            for index, (done, expected) in running.items() if expected)
-        on_progress(progress)
-
-    longest_first = sorted(to_run, key=lambda clip: -clip.duration_s)
-    results = engine.run(longest_first, options, show)
-    try:
-        for result in results:
-            report.results.append(result)
-            running.pop(result.clip.index, None)
-            ended_frames += (result.report or {}).get("frames_in", 0)
-            ended_video_s += _video_s(result.clip)
-            progress.clips_ended += 1
-            if on_result is not None:
-                on_result(result)
-            show()
-    finally:
-        results.close()
-    report.wall_s = time.perf_counter() - started
-    return report
-
-
-def _video_s(clip: BatchClip) -> float:
-    """A clip's share of the work, in seconds of video: a picture counts as a frame's worth."""
-    return max(clip.duration_s, 1 / 30)

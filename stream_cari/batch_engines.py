@@ -1,11 +1,11 @@
 """Where a batch's clips run: a pool of local processes, or the tasks of a Ray cluster.
 
-Both run :func:`stream_cari.batch.run_clip` on one clip per worker and hand
-back a :class:`~stream_cari.batch.ClipResult` as each clip ends; a clip whose
-worker dies or raises fails alone. Neither has a scheduler of its own: the
-local pool is :mod:`concurrent.futures` threads each starting one
-:mod:`multiprocessing` process, Ray places its tasks by their declared
-resources.
+Both run :func:`stream_cari.batch.run_task` (a clip, or a segment of one) a
+task per worker and hand back a :class:`~stream_cari.batch.TaskResult` as
+each ends; a task whose worker dies or raises fails its clip alone. Neither
+has a scheduler of its own: the local pool is :mod:`concurrent.futures`
+threads each starting one :mod:`multiprocessing` process, Ray places its
+tasks by their declared resources.
 
 A worker runs a clip's job as ``stream-cari process`` does (one thread for
 BLAS and OpenCV, none of llvmpipe's), on its share of the cores
@@ -30,9 +30,8 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from types import ModuleType
 
-from stream_cari.batch import BatchClip, BatchOptions, ClipResult, FrameCounts, manifest_path, run_clip
+from stream_cari.batch import BatchTask, FrameCounts, TaskResult, remove_leftovers, run_task
 from stream_cari.errors import InputError, StreamCariError
-from stream_cari.io.atomic import remove_temporaries
 from stream_cari.job_driver import Progress
 from stream_cari.threads import share_cores, usable_cores
 
@@ -48,28 +47,22 @@ RAY_CANCEL_WAIT_S = 10.0
 Outcome = tuple[str, dict | None, str | None]
 
 
-def _outcome(clip: BatchClip, options: BatchOptions, progress: Progress) -> Outcome:
-    """Run one clip; whatever goes wrong in it is its own failure, not the batch's."""
+def _outcome(task: BatchTask, progress: Progress) -> Outcome:
+    """Run one task; whatever goes wrong in it is its clip's failure, not the batch's."""
     try:
-        return "done", run_clip(clip, options, progress), None
+        return "done", run_task(task, progress), None
     except StreamCariError as exc:
         return "failed", None, str(exc)
     except KeyboardInterrupt:
         return "interrupted", None, None
     except Exception as exc:  # a bug met by one input fails that clip, and the batch goes on
-        log.exception("%s failed", clip.name)
+        log.exception("%s failed", task.clip.name)
         return "failed", None, f"{type(exc).__name__}: {exc}"
 
 
-def _remove_leftovers(clip: BatchClip) -> None:
-    """What a worker killed outright left beside ``clip``'s output: files under temporary names, and the
-    manifest of an output it did not get to write."""
-    manifest = manifest_path(clip.output)
-    for path in (clip.output, manifest):
-        for removed in remove_temporaries(path):
-            log.info("removed %s, left by a worker that died", removed)
-    if not clip.output.exists():
-        manifest.unlink(missing_ok=True)
+def _remove_leftovers(task: BatchTask) -> None:
+    for removed in remove_leftovers(task):
+        log.info("removed %s, left by a worker that died", removed)
 
 
 def _died(exit_code: int | None) -> str:
@@ -89,9 +82,9 @@ def _interrupt_once(signum, frame) -> None:
     raise KeyboardInterrupt
 
 
-def _local_worker(clip: BatchClip, options: BatchOptions, cores: int, counts, results) -> None:
-    """A local worker process: one clip on its share of ``cores``, its frame counts into the shared
-    ``counts`` (done, expected), its outcome back through the pipe ``results``."""
+def _local_worker(task: BatchTask, cores: int, counts, results) -> None:
+    """A local worker process: one task on ``cores`` cores, its frame counts into the shared ``counts``
+    (done, expected), its outcome back through the pipe ``results``."""
     signal.signal(signal.SIGINT, _interrupt_once)
     signal.signal(signal.SIGTERM, _interrupt_once)
     share_cores(cores)
@@ -99,7 +92,7 @@ def _local_worker(clip: BatchClip, options: BatchOptions, cores: int, counts, re
     def progress(done: int, expected: int, elapsed_s: float) -> None:
         counts[0], counts[1] = done, expected
 
-    results.send(_outcome(clip, options, progress))
+    results.send(_outcome(task, progress))
     results.close()
 
 
@@ -133,14 +126,13 @@ class LocalPool:
     def __exit__(self, *exc_info) -> None:
         return None
 
-    def run(self, clips: list[BatchClip], options: BatchOptions,
-            on_frames: Callable[[FrameCounts], None]) -> Iterator[ClipResult]:
-        """Each clip's result as it ends, in the order they end (see :class:`~stream_cari.batch.Engine`)."""
+    def run(self, tasks: list[BatchTask], on_frames: Callable[[FrameCounts], None]) -> Iterator[TaskResult]:
+        """Each task's result as it ends (see :class:`~stream_cari.batch.Engine`)."""
         context = multiprocessing.get_context("spawn")
         stopping = threading.Event()
         running: dict[int, tuple[multiprocessing.process.BaseProcess, object]] = {}
         threads = ThreadPoolExecutor(self.workers, thread_name_prefix="stream-cari-batch")
-        pending = {threads.submit(self._one_clip, context, clip, options, running, stopping) for clip in clips}
+        pending = {threads.submit(self._one_task, context, task, running, stopping) for task in tasks}
         try:
             while pending:
                 ended, pending = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
@@ -155,18 +147,17 @@ class LocalPool:
                 process.terminate()
             threads.shutdown(wait=True, cancel_futures=True)
 
-    def _one_clip(self, context, clip: BatchClip, options: BatchOptions, running: dict,
-                  stopping: threading.Event) -> ClipResult:
+    def _one_task(self, context, task: BatchTask, running: dict, stopping: threading.Event) -> TaskResult:
         if stopping.is_set():
-            return ClipResult(clip, "interrupted")
+            return TaskResult(task, "interrupted")
         started = time.perf_counter()
         counts = context.Array("q", 2, lock=False)
         receiving, sending = context.Pipe(duplex=False)
-        process = context.Process(target=_local_worker, args=(clip, options, self.cores_each, counts, sending),
-                                  name=f"stream-cari batch: {clip.name}")
+        process = context.Process(target=_local_worker, args=(task, self.cores_each, counts, sending),
+                                  name=f"stream-cari batch: {task.clip.name}")
         process.start()
         sending.close()
-        running[clip.index] = (process, counts)
+        running[task.index] = (process, counts)
         try:
             if stopping.is_set():  # stopped while this one started
                 process.terminate()
@@ -176,12 +167,12 @@ class LocalPool:
                 status, report, error = "failed", None, None
             process.join()
         finally:
-            running.pop(clip.index, None)
+            running.pop(task.index, None)
             receiving.close()
         if status == "failed" and error is None:
             error = _died(process.exitcode)
-            _remove_leftovers(clip)
-        return ClipResult(clip, status, report, error, time.perf_counter() - started)
+            _remove_leftovers(task)
+        return TaskResult(task, status, report, error, time.perf_counter() - started)
 
 
 def ray_module() -> ModuleType:
@@ -232,8 +223,8 @@ class ProgressBoard:
         return dict(self.counts)
 
 
-def _ray_clip(clip: BatchClip, options: BatchOptions, board) -> tuple[str, dict | None, str | None, float]:
-    """One clip as a Ray task: its frame counts to the ``board`` actor every :data:`POLL_S` at most."""
+def _ray_task(task: BatchTask, board) -> tuple[str, dict | None, str | None, float]:
+    """One task as a Ray task: its frame counts to the ``board`` actor every :data:`POLL_S` at most."""
     started = time.perf_counter()
     # The one CPU the task declared, by which its encoder and decoder size their threads.
     share_cores(1)
@@ -243,10 +234,10 @@ def _ray_clip(clip: BatchClip, options: BatchOptions, board) -> tuple[str, dict 
         now = time.monotonic()
         if now - last_sent[0] >= POLL_S:
             last_sent[0] = now
-            board.update.remote(clip.index, done, expected)
+            board.update.remote(task.index, done, expected)
 
-    outcome = _outcome(clip, options, progress)
-    board.ended.remote(clip.index)
+    outcome = _outcome(task, progress)
+    board.ended.remote(task.index)
     return (*outcome, time.perf_counter() - started)
 
 
@@ -318,21 +309,20 @@ class RayCluster:
             self._ray.shutdown()
             self._ray = None
 
-    def run(self, clips: list[BatchClip], options: BatchOptions,
-            on_frames: Callable[[FrameCounts], None]) -> Iterator[ClipResult]:
-        """Each clip's result as it ends; at most :attr:`workers` tasks are given to Ray at a time."""
+    def run(self, tasks: list[BatchTask], on_frames: Callable[[FrameCounts], None]) -> Iterator[TaskResult]:
+        """Each task's result as it ends; at most :attr:`workers` are given to Ray at a time."""
         ray = self._ray
         if ray is None:
             raise RuntimeError("RayCluster.run needs the cluster entered first (with RayCluster(...) as engine)")
         board = ray.remote(ProgressBoard).options(num_cpus=0).remote()
-        task = ray.remote(_ray_clip).options(num_cpus=1, num_gpus=self.gpu_share, max_retries=0)
-        waiting = list(clips)
+        remote = ray.remote(_ray_task).options(num_cpus=1, num_gpus=self.gpu_share, max_retries=0)
+        waiting = list(tasks)
         in_flight: dict = {}
         try:
             while waiting or in_flight:
                 while waiting and len(in_flight) < self.workers:
-                    clip = waiting.pop(0)
-                    in_flight[task.remote(clip, options, board)] = clip
+                    task = waiting.pop(0)
+                    in_flight[remote.remote(task, board)] = task
                 ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=POLL_S)
                 on_frames(ray.get(board.snapshot.remote()))
                 for ref in ready:
@@ -344,16 +334,16 @@ class RayCluster:
                 ray.cancel(ref)
             if in_flight:
                 ray.wait(list(in_flight), num_returns=len(in_flight), timeout=RAY_CANCEL_WAIT_S)
-            for clip in in_flight.values():
-                _remove_leftovers(clip)
+            for task in in_flight.values():
+                _remove_leftovers(task)
 
     @staticmethod
-    def _result(ray: ModuleType, ref, clip: BatchClip) -> ClipResult:
+    def _result(ray: ModuleType, ref, task: BatchTask) -> TaskResult:
         try:
             status, report, error, wall_s = ray.get(ref)
         except ray.exceptions.RayError as exc:  # its worker or node was lost, or it could not be run
-            _remove_leftovers(clip)
+            _remove_leftovers(task)
             text = str(exc).strip()
             reason = text.splitlines()[0] if text else ""
-            return ClipResult(clip, "failed", error=f"its Ray task was lost ({type(exc).__name__}: {reason})")
-        return ClipResult(clip, status, report, error, wall_s)
+            return TaskResult(task, "failed", error=f"its Ray task was lost ({type(exc).__name__}: {reason})")
+        return TaskResult(task, status, report, error, wall_s)

@@ -20,8 +20,9 @@ from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 from stream_cari import __version__, arguments, assets
-from stream_cari.batch import BatchOptions, BatchProgress, ClipResult, find_clips, manifest_path, run_batch
+from stream_cari.batch import BatchOptions, ClipResult, find_clips, manifest_path
 from stream_cari.batch_engines import LocalPool, RayCluster
+from stream_cari.batch_runner import BatchProgress, run_batch
 from stream_cari.bench import run_bench
 from stream_cari.config import (AVATAR_CAMERAS, DENSE_SOURCES, DETECTOR_KINDS, FIT_LANDMARKS, IDENTITY_METHODS,
                                 RENDER_MODES, FitConfig)
@@ -290,8 +291,10 @@ class BatchDisplay:
             print(f"skipped: {result.clip.name}: up to date", file=sys.stderr)
         elif result.status == "done":
             report = result.report
+            segments = report.get("segments", 1)
+            in_segments = f" in {segments} segments at once" if segments > 1 else ""
             print(f"done: {result.clip.name}: {report['frames_in']} frames, {report['frames_with_face']} with a face, "
-                  f"{report['fps']:.1f} fps, {result.wall_s:.1f} s", file=sys.stderr)
+                  f"{report['fps']:.1f} fps, {result.wall_s:.1f} s{in_segments}", file=sys.stderr)
         for warning in (result.report or {}).get("warnings", []):
             print(f"warning: {result.clip.name}: {warning}", file=sys.stderr)
 

@@ -46,6 +46,8 @@ class JobReport(FrameTally):
     warnings: list[str] = field(default_factory=list)
     latency: Latency = field(default_factory=Latency)
     wall_s: float = 0.0
+    #: The first frame's time on the input's clock (where a segment of a clip starts in it).
+    first_timestamp_s: float | None = None
 
     def summary(self) -> dict:
         """JSON-ready figures: counts, per-stage median and p95 ms (in pipeline order), latency, fps."""
@@ -53,7 +55,8 @@ class JobReport(FrameTally):
                 "frames_with_face": self.frames_with_face, "detections": self.detections,
                 "frames_in_header": self.frames_in_header, "frames_skipped": self.frames_skipped,
                 "warnings": self.warnings, "stages": self.stages_summary(), **self.latency.summary(),
-                "wall_s": self.wall_s, "fps": self.frames_in / self.wall_s if self.wall_s > 0 else 0.0}
+                "first_timestamp_s": self.first_timestamp_s, "wall_s": self.wall_s,
+                "fps": self.frames_in / self.wall_s if self.wall_s > 0 else 0.0}
 
 
 def write_json_atomic(path: Path, data: dict) -> None:
@@ -143,6 +146,7 @@ def drive(source: FrameSource, report: JobReport, stream: Stream, video_path: Pa
         if report.frames_in == 0:
             raise InputError(f"input {source.path}: no frame could be decoded")
         report.frames_out = fan_out.frames_written
+        report.first_timestamp_s = fan_out.first_timestamp_s
         report.stage_ms["encode"].extend(fan_out.finish_recording())
     report.frames_skipped = source.frames_skipped
     if report.frames_skipped:
@@ -182,10 +186,13 @@ def _warn_of_a_missing_end(report: JobReport, source: FrameSource, delivered: Ou
 
 
 def for_source(config: TrackingConfig, source: FrameSource) -> TrackingConfig:
+    """``config`` for a still image (:func:`for_stills`) when ``source`` is one, else ``config``."""
+    return for_stills(config) if source.is_still else config
+
+
+def for_stills(config: TrackingConfig) -> TrackingConfig:
     """``config`` with the thorough detection a still image can afford (every face, small ones too) and
     its single crop refinement (:data:`~stream_cari.vision.tracking.STILL_SETTLE_PASSES`)."""
-    if not source.is_still:
-        return config
     return replace(config, detector=replace(config.detector, thorough=True),
                    tracker=replace(config.tracker, settle_passes=STILL_SETTLE_PASSES))
 

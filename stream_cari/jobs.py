@@ -24,6 +24,7 @@ from stream_cari.io.json_list import JsonListFile
 from stream_cari.io.mesh import check_mesh_path, mesh_outputs, write_mesh
 from stream_cari.io.sinks import open_sink
 from stream_cari.io.sources import open_source
+from stream_cari.io.video_source import VideoFileSource
 from stream_cari.job_driver import (JobReport, Progress, build, check_frame_count, drive, for_source, job_inputs,
                                     output_of, report_for, warm_up)
 from stream_cari.loop import Deliver, caricature_stream
@@ -125,7 +126,8 @@ def run_landmarks(input_path: str | Path | None = None, camera: int | None = Non
 def run_process(input_path: str | Path | None = None, camera: int | None = None, *, output_path: Path,
                 config: PipelineConfig = PipelineConfig(), max_frames: int | None = None,
                 progress: Progress | None = None, stop: threading.Event | None = None,
-                report_path: Path | None = None, replace_folder: bool = False) -> JobReport:
+                report_path: Path | None = None, replace_folder: bool = False,
+                segment_s: tuple[float, float] | None = None) -> JobReport:
     """Turn every frame of an input into its caricature; write the video (audio kept) or image.
 
     Frames without a face pass through unchanged (overlay) or repeat the last
@@ -142,6 +144,10 @@ def run_process(input_path: str | Path | None = None, camera: int | None = None,
         As for :func:`run_landmarks`.
     report_path : Path, optional
         The report's JSON (:meth:`JobReport.summary`), published with the output.
+    segment_s : (float, float), optional
+        Only the frames a video shows from the first time up to the second
+        (seconds, the input's clock), without sound: a segment of a long
+        clip (:meth:`~stream_cari.io.video_source.VideoFileSource.segment`).
 
     Returns
     -------
@@ -157,6 +163,11 @@ def run_process(input_path: str | Path | None = None, camera: int | None = None,
                 [output_of("-o", output_path, frames=True), output_of("--report", report_path)],
                 replace_folder=replace_folder)
     source = open_source(input_path, camera)
+    if segment_s is not None:
+        if not isinstance(source, VideoFileSource):
+            source.close()
+            raise InputError(f"input {source.path}: only a video file has segments")
+        build(source, lambda: source.segment(*segment_s))
     report = report_for(source)
     tracking = for_source(config.tracking, source)
     pipeline = build(source, lambda: Pipeline(replace(config, tracking=tracking)))

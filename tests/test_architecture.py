@@ -36,7 +36,7 @@ FLOORS = {
     "render": {"render"},
     # Where the stages are put together and driven.
     "wiring": {"stages", "pipeline", "render_stage", "loop", "job_driver", "jobs", "records", "live", "bench", "batch",
-               "batch_engines"},
+               "batch_segments", "batch_runner", "batch_engines"},
     # The console entry and its argument types.
     "entry": {"cli", "arguments", "__main__"},
 }

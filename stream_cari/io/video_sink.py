@@ -58,6 +58,11 @@ def encoder_threads() -> int:
     return max(1, usable_cores() - PIPELINE_CORES)
 
 
+def container_format(path: Path) -> str:
+    """FFmpeg's muxer for a video output's suffix (one of :data:`VIDEO_SUFFIXES`)."""
+    return {".mp4": "mp4", ".mov": "mov", ".mkv": "matroska"}[Path(path).suffix.lower()]
+
+
 def muxer_options(container_format: str) -> dict[str, str]:
     """MP4 and MOV with their index (``moov``) before the frames: a browser or a streaming server can
     start playing before the whole file has come (the muxer moves it there when the file is closed).
@@ -231,7 +236,7 @@ class VideoFileSink(FileSink):
             raise
 
     def _format(self) -> str:
-        return {".mp4": "mp4", ".mov": "mov", ".mkv": "matroska"}[self.path.suffix.lower()]
+        return container_format(self.path)
 
     def write(self, image: np.ndarray, timestamp_s: float | None = None) -> None:
         """Append one BGR uint8 frame of the sink's size, shown at ``timestamp_s`` (seconds, the input's clock).

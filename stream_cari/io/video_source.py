@@ -9,6 +9,7 @@ longer be read the frames end with the reason kept (``decode_error``).
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -36,14 +37,15 @@ VIDEO_INPUT_SUFFIXES = {".mp4", ".mov", ".mkv", ".avi", ".webm", ".m4v", ".mpg",
                         ".3gp"}
 
 
-def media_duration_s(path: Path) -> float:
-    """How long a video file says it lasts, in seconds; 0 where it does not say or cannot be read (opening
-    it as a source then says why)."""
+def media_span_s(path: Path) -> tuple[float, float]:
+    """Where a video file says its time starts and how long it lasts, in seconds; (0, 0) where it does not
+    say or cannot be read (opening it as a source then says why)."""
     try:
         with av.open(str(path)) as container:
-            return container.duration / av.time_base if container.duration else 0.0
+            start_s = container.start_time / av.time_base if container.start_time is not None else 0.0
+            return start_s, container.duration / av.time_base if container.duration else 0.0
     except (av.FFmpegError, OSError, UnicodeDecodeError):
-        return 0.0
+        return 0.0, 0.0
 
 
 def _scaling_interpolation(from_size: tuple[int, int], to_size: tuple[int, int]) -> str:
@@ -140,6 +142,8 @@ class VideoFileSource(SourceBase):
         self.frames_decoded = 0
         self.frames_skipped = 0
         self.decode_error: str | None = None
+        # Where the frames end, on the input's clock (a segment's end; the file's own end otherwise).
+        self._end_s = math.inf
         self._frames = self._decoded_frames()
         # Counts rewind() calls: an iteration started before one ends there.
         self._passes = 0
@@ -295,6 +299,8 @@ class VideoFileSource(SourceBase):
         this_pass = self._passes
         while frame is not None:
             stamp = float(frame.time) if frame.time is not None else self.frames_decoded / self.fps
+            if stamp >= self._end_s:
+                return
             timestamp = clock(stamp, 1.0 / self.fps)
             # Containers may carry reordered or repeated stamps: keep them monotonic.
             timestamp = max(timestamp, previous)
@@ -344,7 +350,47 @@ class VideoFileSource(SourceBase):
         self._frames = self._decoded_frames()
         self.frames_decoded = 0
         self.decode_error = None
+        self._end_s = math.inf
         self._first = self._next_frame()
+
+    def segment(self, start_s: float, end_s: float) -> VideoFileSource:
+        """This source, with only the frames shown from ``start_s`` up to (not including) ``end_s``, on
+        the input's clock (the timestamps its frames carry), and no sound: one of the segments of a
+        long clip processed at once (``stream-cari batch``), whose sound is copied once into their join.
+
+        Unless the first frame is at ``start_s`` or later, it seeks to the
+        keyframe before ``start_s`` and decodes from there; indices count from
+        the segment's first frame. Call it before iterating. The container's frame
+        count and length no longer describe what it gives: they read as
+        unknown.
+
+        Raises
+        ------
+        InputError
+            Naming the file, where it cannot seek (raw H.264), or the times
+            do not make a segment.
+        """
+        if not (math.isfinite(start_s) and start_s < end_s):
+            raise InputError(f"input {self.path}: a segment must start at a time and end after it, "
+                             f"got {start_s} to {end_s} s")
+        self._await_first_frame()
+        self.frames_in_header, self.duration_s, self.audio_path = 0, None, None
+        self._end_s = end_s
+        if self._first is not None and (self._first.time is None or self._first.time >= start_s):
+            return self  # it starts at the first frame: nothing to seek
+        self._passes += 1
+        self._frames.close()
+        try:
+            self._container.seek(int(start_s / self._stream.time_base), stream=self._stream)
+        except av.FFmpegError as exc:
+            raise InputError(f"input {self.path}: cannot seek to {start_s:.3f} s ({exc})") from exc
+        self._frames = self._decoded_frames()
+        self.frames_decoded = 0
+        self.decode_error = None
+        self._first = self._next_frame()
+        while self._first is not None and self._first.time is not None and self._first.time < start_s:
+            self._first = self._next_frame()
+        return self
 
     def close(self) -> None:
         if self._first_decoding is not None:
