@@ -1,7 +1,9 @@
 """``stream-cari batch``: many clips through ``process`` on a local pool or a real local Ray cluster;
-resumable, each failure its clip's alone, bad inputs refused before anything is written."""
+resumable, each failure its clip's alone, bad inputs refused before anything is written, a long clip
+processed as segments at once and joined into a file that plays as one."""
 
 import json
+import math
 import os
 import shutil
 import signal
@@ -11,14 +13,21 @@ import sys
 import time
 from pathlib import Path
 
+import av
+import numpy as np
 import pytest
 
-from media import write_h264
-from stream_cari.batch import MANIFEST_SUFFIX, find_clips, manifest_path
+from media import frame_times_s, read_back, top_level_atoms, write_h264
+from stream_cari import batch_segments
+from stream_cari.batch import MANIFEST_SUFFIX, BatchClip, BatchOptions, find_clips, manifest_path
 from stream_cari.batch_engines import _gpu_share
+from stream_cari.batch_segments import segment_count
 from stream_cari.cli import main
 from stream_cari.errors import InputError, OutputError
 from stream_cari.io.atomic import AtomicOutput, remove_temporaries
+from stream_cari.io.video_join import JoinedVideo
+from stream_cari.io.video_sink import VideoFileSink
+from stream_cari.io.video_source import VideoFileSource
 from stream_cari.jobs import run_process
 
 #: Generous: a clip's worker starts a fresh interpreter and loads the networks and the face model.
@@ -334,3 +343,89 @@ def test_what_a_killed_writer_left_is_removed_and_nothing_else(tmp_path):
         path.write_text("keep")
     assert remove_temporaries(target) == [left.temp_path]
     assert sorted(tmp_path.iterdir()) == sorted(others)
+
+
+def test_a_video_segment_takes_the_frames_shown_in_its_times(tmp_path, frames):
+    clip = write_h264(tmp_path / "clip.mp4", [frame.image for frame in frames])  # 16 frames, one keyframe
+    with VideoFileSource(clip) as whole:
+        everything = [frame.timestamp_s for frame in whole]
+    bounds = [0.0, 0.2, 0.35, math.inf]
+    pieces = []
+    for start_s, end_s in zip(bounds, bounds[1:]):
+        with VideoFileSource(clip).segment(start_s, end_s) as source:
+            assert (source.frames_in_header, source.duration_s, source.audio_path) == (0, None, None)
+            pieces.append([frame.timestamp_s for frame in source])
+    assert [len(piece) for piece in pieces] == [6, 5, 5]
+    assert sum(pieces, []) == everything
+    with pytest.raises(InputError, match="a segment must start at a time and end after it"):
+        VideoFileSource(clip).segment(0.5, 0.5)
+
+
+def test_joined_segments_play_as_the_whole_clip_with_its_sound(tmp_path, astronaut_clip):
+    with VideoFileSource(astronaut_clip) as source:
+        size, fps = source.size, source.fps
+        with VideoFileSink(tmp_path / "whole.mp4", size, fps, audio_from=astronaut_clip) as whole:
+            for frame in source:
+                whole.write(frame.image, frame.timestamp_s)
+    parts, firsts = [], []
+    for number, (start_s, end_s) in enumerate(((0.0, 1.5), (1.5, 3.2), (3.2, math.inf))):
+        with VideoFileSource(astronaut_clip).segment(start_s, end_s) as source:
+            with VideoFileSink(tmp_path / f"part{number}.mp4", size, fps) as part:
+                for index, frame in enumerate(source):
+                    firsts.append(frame.timestamp_s) if index == 0 else None
+                    part.write(frame.image, frame.timestamp_s)
+        parts.append(tmp_path / f"part{number}.mp4")
+    joined = tmp_path / "joined.mp4"
+    with JoinedVideo(joined, parts, [first - firsts[0] for first in firsts], audio_from=astronaut_clip,
+                     origin_s=firsts[0]) as output:
+        pass
+    assert output.frames_written == 150
+    assert read_back(joined) == read_back(tmp_path / "whole.mp4") == {"frames": 150, "size": size, "audio": ["aac"]}
+    assert frame_times_s(joined) == pytest.approx(frame_times_s(tmp_path / "whole.mp4"), abs=1e-4)
+    assert sound_packets(joined) == sound_packets(tmp_path / "whole.mp4")
+    atoms = top_level_atoms(joined)
+    assert atoms.index("moov") < atoms.index("mdat")
+    with av.open(str(joined)) as a, av.open(str(tmp_path / "whole.mp4")) as b:
+        for mine, theirs in zip(a.decode(video=0), b.decode(video=0)):
+            difference = mine.to_ndarray(format="bgr24").astype(float) - theirs.to_ndarray(format="bgr24")
+            assert 10 * math.log10(255 ** 2 / max(np.mean(difference ** 2), 1e-9)) > 40
+    assert [path.name for path in tmp_path.glob(".*")] == []
+
+
+def sound_packets(path: Path) -> list[tuple[int, int]]:
+    """(pts, size) of each packet of a file's sound."""
+    with av.open(str(path)) as container:
+        return [(packet.pts, packet.size) for packet in container.demux(audio=0) if packet.size]
+
+
+@pytest.mark.parametrize("duration_s, share_s, max_frames, parts", [
+    (30.0, 60.0, None, 1),      # within a worker's share: whole
+    (39.0, 10.0, None, 1),      # too short for two segments of MIN_SEGMENT_S
+    (3600.0, 1750.0, None, 5),  # an hour among a batch of 70 minutes on two workers: parts of 875 s at most
+    (3600.0, 60.0, None, 120),  # parts of half a share
+    (3600.0, 20.0, None, 180),  # none shorter than MIN_SEGMENT_S
+    (3600.0, 60.0, 100, 1),     # each clip's first frames only: whole
+])
+def test_a_clip_is_cut_only_where_it_is_longer_than_a_workers_share(duration_s, share_s, max_frames, parts):
+    clip = BatchClip(0, Path("/in/talk.mp4"), Path("/out/talk.mp4"), "talk.mp4", duration_s)
+    assert segment_count(clip, share_s, BatchOptions(max_frames=max_frames)) == parts
+
+
+def test_a_long_clip_is_processed_as_segments_at_once_and_plays_as_one(
+        tmp_path, capsys, monkeypatch, clips, astronaut_clip, face_model_available):
+    monkeypatch.setattr(batch_segments, "MIN_SEGMENT_S", 1.0)
+    long_clip_beside(clips, astronaut_clip)
+    out, report_path = tmp_path / "out", tmp_path / "report.json"
+    arguments = ["-v", "batch", str(clips), "-o", str(out), "--workers", "2", "--report", str(report_path)]
+    assert main(arguments) == 0
+    long = read_report(report_path)["by_name"]["long.mp4"]
+    assert long["status"] == "done" and long["segments"] >= 2 and long["frames_in"] == long["frames_out"] == 150
+    assert f"in {long['segments']} segments at once" in capsys.readouterr().err
+    alone = tmp_path / "alone.mp4"
+    run_process(astronaut_clip, output_path=alone)
+    assert read_back(out / "long.mp4") == read_back(alone)
+    assert frame_times_s(out / "long.mp4") == pytest.approx(frame_times_s(alone), abs=1e-4)
+    assert sound_packets(out / "long.mp4") == sound_packets(alone)
+    assert temporaries(out) == [] and complete(out / "long.mp4")
+    assert main(arguments) == 0
+    assert {clip["status"] for clip in read_report(report_path)["clips"]} == {"skipped"}
