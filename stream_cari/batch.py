@@ -68,18 +68,20 @@ class BatchClip:
 
 @dataclass(frozen=True)
 class BatchOptions:
-    """What every clip of a batch is processed with: ``process``'s options."""
+    """What every clip of a batch is processed with: ``process``'s options, and ``whole_clips`` to process
+    a long clip whole rather than as segments at once (its output then the very file ``process`` writes)."""
 
     config: PipelineConfig = field(default_factory=PipelineConfig)
     max_frames: int | None = None
+    whole_clips: bool = False
 
     def __post_init__(self) -> None:
         check_frame_count("max_frames", self.max_frames)
 
     def as_json(self) -> dict:
         """The options as the manifest records them (JSON types only, keys sorted)."""
-        return json.loads(json.dumps({"config": asdict(self.config), "max_frames": self.max_frames},
-                                     sort_keys=True, default=str))
+        return json.loads(json.dumps({"config": asdict(self.config), "max_frames": self.max_frames,
+                                      "whole_clips": self.whole_clips}, sort_keys=True, default=str))
 
 
 def _is_inside(path: Path, folder: Path) -> bool:

@@ -35,8 +35,9 @@ from stream_cari.pipeline import PipelineConfig
 from stream_cari.stages import FitStage, LandmarkStage
 
 #: The shortest segment, in seconds of video: each costs a worker's start (its interpreter, the
-#: networks and the face model: about 2 s here, README "Benchmarks") and starts its tracking afresh.
-MIN_SEGMENT_S = 20.0
+#: networks and the face model: about 2 s here, README "Benchmarks") and starts its tracking afresh,
+#: and the clip's identity is fitted first (about 2.5 s): a minute keeps that within a few per cent.
+MIN_SEGMENT_S = 60.0
 #: Frames, spread over the whole clip, whose fits give the identity its segments hold.
 IDENTITY_SAMPLES = 12
 
@@ -44,8 +45,9 @@ IDENTITY_SAMPLES = 12
 def segment_count(clip: BatchClip, share_s: float, options: BatchOptions) -> int:
     """How many segments ``clip`` is processed in (1: whole) when each worker's share of the batch is
     ``share_s`` seconds of video: a video longer than that share, in parts of half of it, none shorter
-    than :data:`MIN_SEGMENT_S`. A batch limited to each clip's first frames cuts none."""
-    if (options.max_frames is not None or clip.input.suffix.lower() in IMAGE_SUFFIXES
+    than :data:`MIN_SEGMENT_S`. A batch limited to each clip's first frames, or told to keep clips
+    whole, cuts none."""
+    if (options.whole_clips or options.max_frames is not None or clip.input.suffix.lower() in IMAGE_SUFFIXES
             or clip.duration_s <= share_s or clip.duration_s < 2 * MIN_SEGMENT_S):
         return 1
     return max(2, min(int(clip.duration_s // MIN_SEGMENT_S), math.ceil(clip.duration_s / (share_s / 2))))

@@ -157,6 +157,9 @@ def build_parser() -> argparse.ArgumentParser:
                             "(HOST:PORT, ray://HOST:PORT, auto); pip install 'stream-cari[ray]'")
     batch.add_argument("--report", type=arguments.output_path, metavar="REPORT.json",
                        help="per clip: frames in, out, with a face, fps, wall time, status; totals; the engine")
+    batch.add_argument("--whole-clips", action="store_true",
+                       help="process a long clip whole, never as segments at once (slower at the end of a batch; "
+                            "its output is then the very file process writes)")
     _add_detection_arguments(batch)
     batch.add_argument("--no-smooth", action="store_true", help="turn the One Euro landmark filter off")
     batch.add_argument("--max-frames", type=arguments.frame_count, metavar="N", help="each clip's first N frames")
@@ -309,7 +312,8 @@ class BatchDisplay:
 
 def _run_batch(args: argparse.Namespace) -> int:
     clips = find_clips(args.inputs, args.output)
-    options = BatchOptions(config=arguments.pipeline_config(args), max_frames=args.max_frames)
+    options = BatchOptions(config=arguments.pipeline_config(args), max_frames=args.max_frames,
+                           whole_clips=args.whole_clips)
     if args.report is not None:
         taken = {path for clip in clips for path in (clip.input, clip.output, manifest_path(clip.output))}
         if args.report.resolve() in taken:

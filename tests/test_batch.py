@@ -398,17 +398,18 @@ def sound_packets(path: Path) -> list[tuple[int, int]]:
         return [(packet.pts, packet.size) for packet in container.demux(audio=0) if packet.size]
 
 
-@pytest.mark.parametrize("duration_s, share_s, max_frames, parts", [
-    (30.0, 60.0, None, 1),      # within a worker's share: whole
-    (39.0, 10.0, None, 1),      # too short for two segments of MIN_SEGMENT_S
-    (3600.0, 1750.0, None, 5),  # an hour among a batch of 70 minutes on two workers: parts of 875 s at most
-    (3600.0, 60.0, None, 120),  # parts of half a share
-    (3600.0, 20.0, None, 180),  # none shorter than MIN_SEGMENT_S
-    (3600.0, 60.0, 100, 1),     # each clip's first frames only: whole
+@pytest.mark.parametrize("duration_s, share_s, options, parts", [
+    (60.0, 100.0, BatchOptions(), 1),                    # within a worker's share: whole
+    (119.0, 10.0, BatchOptions(), 1),                    # too short for two segments of MIN_SEGMENT_S
+    (3600.0, 1750.0, BatchOptions(), 5),                 # an hour among 70 minutes on two workers: parts of 875 s
+    (3600.0, 200.0, BatchOptions(), 36),                 # parts of half a share
+    (3600.0, 60.0, BatchOptions(), 60),                  # none shorter than MIN_SEGMENT_S
+    (3600.0, 60.0, BatchOptions(max_frames=100), 1),     # each clip's first frames only: whole
+    (3600.0, 60.0, BatchOptions(whole_clips=True), 1),   # told so: whole
 ])
-def test_a_clip_is_cut_only_where_it_is_longer_than_a_workers_share(duration_s, share_s, max_frames, parts):
+def test_a_clip_is_cut_only_where_it_is_longer_than_a_workers_share(duration_s, share_s, options, parts):
     clip = BatchClip(0, Path("/in/talk.mp4"), Path("/out/talk.mp4"), "talk.mp4", duration_s)
-    assert segment_count(clip, share_s, BatchOptions(max_frames=max_frames)) == parts
+    assert segment_count(clip, share_s, options) == parts
 
 
 def test_a_long_clip_is_processed_as_segments_at_once_and_plays_as_one(
@@ -429,3 +430,8 @@ def test_a_long_clip_is_processed_as_segments_at_once_and_plays_as_one(
     assert temporaries(out) == [] and complete(out / "long.mp4")
     assert main(arguments) == 0
     assert {clip["status"] for clip in read_report(report_path)["clips"]} == {"skipped"}
+    # Told to keep clips whole, a batch redoes them (other options): the long one is then process's very file.
+    assert main([*arguments, "--whole-clips"]) == 0
+    long = read_report(report_path)["by_name"]["long.mp4"]
+    assert long["status"] == "done" and long["segments"] == 1
+    assert (out / "long.mp4").read_bytes() == alone.read_bytes()
