@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -23,7 +24,7 @@ from typing import Protocol
 
 from stream_cari import __version__
 from stream_cari.errors import InputError, OutputError
-from stream_cari.io.atomic import remove_temporaries
+from stream_cari.io.atomic import Output, check_paths, remove_temporaries
 from stream_cari.io.image_sinks import IMAGE_SUFFIXES as WRITABLE_IMAGE_SUFFIXES
 from stream_cari.io.image_sources import IMAGE_SUFFIXES
 from stream_cari.io.video_source import VIDEO_INPUT_SUFFIXES, media_span_s
@@ -92,25 +93,39 @@ def _listed_paths(list_file: Path) -> list[Path]:
     """The paths a text list names, one a line (blank lines and ``#`` comments skipped), relative ones
     from the list's own folder."""
     try:
-        lines = list_file.read_text(encoding="utf-8").splitlines()
+        # A byte-order mark, as some editors write one, is no part of the first path.
+        lines = list_file.read_text(encoding="utf-8-sig").splitlines()
     except UnicodeDecodeError:
         raise InputError(f"batch input {list_file}: neither a folder nor a text list of paths (not UTF-8 text)") \
             from None
     except OSError as exc:
         raise InputError(f"batch input {list_file}: cannot be read ({exc.strerror or exc})") from None
-    paths = []
+    paths, lines_of = [], {}
     for number, line in enumerate(lines, 1):
         text = line.strip()
         if not text or text.startswith("#"):
             continue
         path = Path(os.path.abspath(list_file.parent / text))
         if not path.is_file():
-            what = "a folder (list its files)" if path.is_dir() else "not a file"
-            raise InputError(f"batch input {list_file}, line {number}: {text} is {what}")
+            what = ("does not exist" if not os.path.lexists(path) else "is a folder (list its files)" if path.is_dir()
+                    else "is not a plain file")
+            raise InputError(f"batch input {list_file}, line {number}: {text} {what}")
+        if path.resolve() in lines_of:
+            raise InputError(f"batch input {list_file}: lines {lines_of[path.resolve()]} and {number} name the same "
+                             f"file, {text}")
+        lines_of[path.resolve()] = number
         paths.append(path)
     if not paths:
         raise InputError(f"batch input {list_file}: the list names no file")
     return paths
+
+
+def _is_special(path: Path) -> bool:
+    """A pipe, socket or device (a link to one too): not a file a job can read twice."""
+    try:
+        return not stat.S_ISREG(os.stat(path).st_mode)
+    except OSError:  # a link to nothing, a file gone: its job says what is wrong
+        return False
 
 
 def _found_paths(folder: Path) -> list[Path]:
@@ -120,8 +135,10 @@ def _found_paths(folder: Path) -> list[Path]:
     found = []
     for root, folders, files in os.walk(folder):
         folders[:] = sorted(name for name in folders if not name.startswith("."))
+        # Plain files only: reading a named pipe would wait for a writer.
         found.extend(Path(root) / name for name in sorted(files)
-                     if not name.startswith(".") and Path(name).suffix.lower() in media)
+                     if not name.startswith(".") and Path(name).suffix.lower() in media
+                     and not _is_special(Path(root) / name))
     if not found:
         raise InputError(f"batch input {folder}: no videos or pictures found in it or its subfolders "
                          f"({', '.join(sorted(media))})")
@@ -178,6 +195,10 @@ def find_clips(inputs: str | Path, out_dir: str | Path) -> list[BatchClip]:
     else:
         paths = _listed_paths(inputs)
         root = Path(os.path.commonpath([path.parent for path in paths]))
+        for path in paths:
+            if _is_inside(path.resolve(), out_dir.resolve()):
+                raise InputError(f"batch input {inputs}: lists {path}, which is inside the output folder {out_dir}; "
+                                 f"a batch would write over its inputs: choose an output folder outside theirs")
     clips, written_by = [], {}
     for index, path in enumerate(paths):
         relative = path.relative_to(root)
@@ -189,6 +210,26 @@ def find_clips(inputs: str | Path, out_dir: str | Path) -> list[BatchClip]:
         duration = media_span_s(path)[1] if path.suffix.lower() not in IMAGE_SUFFIXES else 0.0
         clips.append(BatchClip(index, path, output, str(relative), duration))
     return clips
+
+
+def check_report_path(report: Path, clips: list[BatchClip], inputs: Path, out_dir: Path) -> None:
+    """Refuse, before any clip runs, a ``--report`` that would replace an input (the list, a clip, by a
+    link too), an output or its manifest, or that cannot be written (a missing folder, a folder at its
+    name). Its folder may be the output folder the batch is to make.
+
+    Raises
+    ------
+    OutputError
+        One line naming ``--report`` and what is wrong.
+    """
+    report, out_dir = Path(os.path.abspath(report)), Path(os.path.abspath(out_dir))
+    written = {path for clip in clips for path in (clip.output, manifest_path(clip.output))}
+    if report in written or report.resolve() in {path.resolve() for path in written}:
+        raise OutputError(f"output {report} (--report): is one of the batch's outputs or their manifests")
+    if report.parent == out_dir and not out_dir.exists():
+        return  # made with the outputs; nothing in it yet to collide with
+    listed = [("list", inputs)] if inputs.is_file() else []
+    check_paths([*listed, *(("input", clip.input) for clip in clips)], [Output("--report", report)])
 
 
 def manifest_path(output: Path) -> Path:
@@ -232,9 +273,9 @@ def up_to_date(clip: BatchClip, options: BatchOptions) -> bool:
         return False
 
 
-def claim_output(clip: BatchClip, options: BatchOptions) -> None:
+def claim_output(clip: BatchClip, options: BatchOptions) -> dict:
     """Make ``clip``'s output this batch's to write: its folder made, what a killed earlier run left
-    under temporary names removed, its manifest saying "being made".
+    under temporary names removed, its manifest saying "being made" (returned).
 
     The manifest says so before the job starts and "complete" once the
     output is in place (:func:`complete_output`), so an output left by a
@@ -244,6 +285,8 @@ def claim_output(clip: BatchClip, options: BatchOptions) -> None:
     ------
     OutputError
         A file under the output's name that no batch made: it is never replaced.
+    InputError
+        The input cannot be read any more.
     """
     clip.output.parent.mkdir(parents=True, exist_ok=True)
     manifest = manifest_path(clip.output)
@@ -252,12 +295,20 @@ def claim_output(clip: BatchClip, options: BatchOptions) -> None:
     if clip.output.exists() and _read_manifest(clip.output) is None:
         raise OutputError(f"output {clip.output}: exists and no batch made it (there is no {manifest.name} beside "
                           f"it); move it away or choose another output folder: it is never replaced")
-    write_json_atomic(manifest, manifest_for(clip, options, complete=False))
+    try:
+        pending = manifest_for(clip, options, complete=False)
+    except OSError as exc:  # the input (or the background picture) went since the batch was planned
+        raise InputError(f"input {clip.input}: cannot be read ({exc.strerror or exc})") from None
+    write_json_atomic(manifest, pending)
+    return pending
 
 
-def complete_output(clip: BatchClip, options: BatchOptions) -> None:
-    """Record ``clip``'s output, now in place, as complete."""
-    write_json_atomic(manifest_path(clip.output), manifest_for(clip, options, complete=True))
+def complete_output(clip: BatchClip, pending: dict) -> None:
+    """Record ``clip``'s output, now in place, as complete: ``pending``, the manifest
+    :func:`claim_output` wrote, with the output's own size and time. The input is recorded as it was
+    before the job: one changed meanwhile is redone by the next run."""
+    write_json_atomic(manifest_path(clip.output), pending | {"complete": True,
+                                                             "output_file": _file_stamp(clip.output)})
 
 
 def give_up_output(clip: BatchClip) -> None:
@@ -280,14 +331,14 @@ def run_clip(clip: BatchClip, options: BatchOptions, progress: Progress | None =
     InputError, OutputError, RenderError
         As ``process`` raises them; the output is not replaced.
     """
-    claim_output(clip, options)
+    pending = claim_output(clip, options)
     try:
         report = run_process(clip.input, output_path=clip.output, config=options.config,
                              max_frames=options.max_frames, progress=progress)
     except BaseException:
         give_up_output(clip)
         raise
-    complete_output(clip, options)
+    complete_output(clip, pending)
     return report.summary()
 
 

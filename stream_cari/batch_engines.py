@@ -20,10 +20,13 @@ idle at times (waiting on the encoder, the decoder, its start).
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import multiprocessing
+import os
 import signal
 import socket
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -75,24 +78,54 @@ def _died(exit_code: int | None) -> str:
 
 
 def _interrupt_once(signum, frame) -> None:
-    """A worker's SIGINT or SIGTERM: interrupt the clip once; a second signal would interrupt the
-    dropping of its output."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    """A worker's SIGINT or SIGTERM: interrupt the clip once; a second signal (Ctrl-C reaches the
+    workers, and the batch then stops them too) would interrupt the dropping of its output. It is
+    taken and let go rather than ignored: one already pending as the handler changes is still handled."""
+    signal.signal(signal.SIGINT, _already_interrupted)
+    signal.signal(signal.SIGTERM, _already_interrupted)
     raise KeyboardInterrupt
+
+
+def _already_interrupted(signum, frame) -> None:
+    """A signal after the one that interrupted the worker: it is stopping already."""
+
+
+#: Linux's prctl option that sends the calling process a signal when its parent dies.
+_PR_SET_PDEATHSIG = 1
+
+
+def _stop_with_the_batch() -> None:
+    """Have this worker get SIGTERM (and so drop its output) should the batch die outright: otherwise it
+    would go on writing, and a rerun started meanwhile would work beside it (Linux only)."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError) as exc:  # a C library without prctl: the worker runs as it is
+        log.debug("could not tie the worker to the batch: %s", exc)
+    batch = multiprocessing.parent_process()
+    if batch is not None and os.getppid() != batch.pid:  # the batch died before the tie was made
+        raise KeyboardInterrupt
 
 
 def _local_worker(task: BatchTask, cores: int, counts, results) -> None:
     """A local worker process: one task on ``cores`` cores, its frame counts into the shared ``counts``
     (done, expected), its outcome back through the pipe ``results``."""
-    signal.signal(signal.SIGINT, _interrupt_once)
+    # A batch that ignores Ctrl-C (started in the background, under nohup) has workers that ignore it too.
+    if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+        signal.signal(signal.SIGINT, _interrupt_once)
     signal.signal(signal.SIGTERM, _interrupt_once)
+    _stop_with_the_batch()
     share_cores(cores)
 
     def progress(done: int, expected: int, elapsed_s: float) -> None:
         counts[0], counts[1] = done, expected
 
-    results.send(_outcome(task, progress))
+    outcome = _outcome(task, progress)
+    try:
+        results.send(outcome)
+    except OSError:  # the batch died (the worker was stopped with it): there is no one to tell
+        return
     results.close()
 
 
@@ -136,9 +169,10 @@ class LocalPool:
         try:
             while pending:
                 ended, pending = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
-                on_frames({index: (counts[0], counts[1]) for index, (_, counts) in list(running.items())})
+                # The ended ones first: their frames count as done before the running ones are shown.
                 for future in ended:
                     yield future.result()
+                on_frames({index: (counts[0], counts[1]) for index, (_, counts) in list(running.items())})
         finally:
             # Interrupted, or the caller stopped reading: no clip starts, the running ones are told to stop
             # (SIGTERM, which a worker takes as Ctrl-C: its outputs are dropped).
@@ -172,6 +206,8 @@ class LocalPool:
         if status == "failed" and error is None:
             error = _died(process.exitcode)
             _remove_leftovers(task)
+        if status == "interrupted" and not stopping.is_set():
+            status, error = "failed", "its worker was stopped by a signal (SIGINT or SIGTERM) before the clip ended"
         return TaskResult(task, status, report, error, time.perf_counter() - started)
 
 
@@ -346,4 +382,6 @@ class RayCluster:
             text = str(exc).strip()
             reason = text.splitlines()[0] if text else ""
             return TaskResult(task, "failed", error=f"its Ray task was lost ({type(exc).__name__}: {reason})")
+        if status == "interrupted":  # not cancelled by the batch, which yields nothing once it cancels
+            status, error = "failed", "its Ray task was interrupted before the clip ended"
         return TaskResult(task, status, report, error, wall_s)

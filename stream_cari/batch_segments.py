@@ -38,6 +38,11 @@ from stream_cari.stages import FitStage, LandmarkStage
 #: networks and the face model: about 2 s here, README "Benchmarks") and starts its tracking afresh,
 #: and the clip's identity is fitted first (about 2.5 s): a minute keeps that within a few per cent.
 MIN_SEGMENT_S = 60.0
+#: The fewest workers a batch cuts clips for. One clip's job keeps about 1.6 cores busy (two at once
+#: give 1.25 times one's frames a second, README "Benchmarks"): with two workers, a long clip left
+#: alone at the end leaves little of the machine idle, less than its segments' starts and their
+#: identity fit cost (``benchmarks/batch_long_clip.py``).
+MIN_WORKERS_TO_CUT = 3
 #: Frames, spread over the whole clip, whose fits give the identity its segments hold.
 IDENTITY_SAMPLES = 12
 
@@ -105,7 +110,8 @@ class SplitClip:
     """A clip processed as segments: their results gathered, then joined into the clip's output."""
 
     clip: BatchClip
-    options: BatchOptions
+    #: The manifest written when the clip was claimed (:func:`~stream_cari.batch.claim_output`).
+    pending: dict
     segments: list[Segment]
     results: dict[int, TaskResult] = field(default_factory=dict)
     started: float = field(default_factory=time.perf_counter)
@@ -131,7 +137,7 @@ class SplitClip:
             except StreamCariError as exc:
                 give_up_output(self.clip)
                 return ClipResult(self.clip, "failed", error=str(exc), wall_s=self._wall_s())
-            complete_output(self.clip, self.options)
+            complete_output(self.clip, self.pending)
             return ClipResult(self.clip, "done", self._merged([result.report for result in ordered]),
                               wall_s=self._wall_s())
         finally:
@@ -184,7 +190,7 @@ def plan_tasks(clips: list[BatchClip], options: BatchOptions,
     numbers = count()
     tasks, splits, refused = [], {}, []
     for clip in clips:
-        parts = segment_count(clip, share_s, options) if workers > 1 else 1
+        parts = segment_count(clip, share_s, options) if workers >= MIN_WORKERS_TO_CUT else 1
         try:
             identity = clip_identity(clip.input, options.config) if parts > 1 else None
         except StreamCariError:  # a clip that cannot be sought in is processed whole (and says what is wrong)
@@ -193,7 +199,7 @@ def plan_tasks(clips: list[BatchClip], options: BatchOptions,
             tasks.append(BatchTask(next(numbers), clip, options))
             continue
         try:
-            claim_output(clip, options)
+            pending = claim_output(clip, options)
         except StreamCariError as exc:
             refused.append(ClipResult(clip, "failed", error=str(exc)))
             continue
@@ -204,6 +210,6 @@ def plan_tasks(clips: list[BatchClip], options: BatchOptions,
                     for number in range(parts)]
         config = replace(options.config, fit=replace(options.config.fit, held_identity=identity))
         held = BatchOptions(config=config)
-        splits[clip.index] = SplitClip(clip, options, segments)
+        splits[clip.index] = SplitClip(clip, pending, segments)
         tasks.extend(BatchTask(next(numbers), clip, held, segment) for segment in segments)
     return sorted(tasks, key=lambda task: -task.video_s), splits, refused

@@ -20,7 +20,7 @@ from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 from stream_cari import __version__, arguments, assets
-from stream_cari.batch import BatchOptions, ClipResult, find_clips, manifest_path
+from stream_cari.batch import BatchOptions, ClipResult, check_report_path, find_clips
 from stream_cari.batch_engines import LocalPool, RayCluster
 from stream_cari.batch_runner import BatchProgress, run_batch
 from stream_cari.bench import run_bench
@@ -28,7 +28,6 @@ from stream_cari.config import (AVATAR_CAMERAS, DENSE_SOURCES, DETECTOR_KINDS, F
                                 RENDER_MODES, FitConfig)
 from stream_cari.errors import StreamCariError
 from stream_cari.io.image_sources import quiet_opencv_log
-from stream_cari.io.atomic import writable_parent
 from stream_cari.job_driver import JobReport, write_json_atomic
 from stream_cari.jobs import run_fit, run_landmarks, run_photo, run_process
 from stream_cari.limits import (MAX_CAMERA_INDEX, MAX_FACE_INDEX, MAX_RETRIES, MAX_TURNTABLE_DEG,
@@ -315,11 +314,7 @@ def _run_batch(args: argparse.Namespace) -> int:
     options = BatchOptions(config=arguments.pipeline_config(args), max_frames=args.max_frames,
                            whole_clips=args.whole_clips)
     if args.report is not None:
-        taken = {path for clip in clips for path in (clip.input, clip.output, manifest_path(clip.output))}
-        if args.report.resolve() in taken:
-            raise StreamCariError(f"--report {args.report}: is one of the batch's inputs or outputs")
-        if not args.report.resolve().parent.is_relative_to(Path(args.output).resolve()):
-            writable_parent(args.report)
+        check_report_path(args.report, clips, args.inputs, args.output)
     engine = RayCluster(args.ray or None, args.workers) if args.ray is not None else LocalPool(args.workers)
     display = BatchDisplay(sys.stderr.isatty(), args.verbose)
     with engine:
@@ -332,7 +327,7 @@ def _run_batch(args: argparse.Namespace) -> int:
     if args.report is not None:
         write_json_atomic(args.report, summary)
     totals = summary["totals"]
-    print(f"batch: {totals['clips']} clips: {totals['done']} done, {totals['skipped']} skipped (up to date), "
+    print(f"batch: {totals['clips']} clip{'s' if totals['clips'] != 1 else ''}: {totals['done']} done, {totals['skipped']} skipped (up to date), "
           f"{totals['failed']} failed; {totals['frames_in']} frames, {totals['fps']:.1f} fps on {report.workers} "
           f"{report.engine} worker{'s' if report.workers != 1 else ''}, {report.wall_s:.1f} s")
     return EXIT_CLIPS_FAILED if report.failed else 0

@@ -19,9 +19,10 @@ import pytest
 
 from media import frame_times_s, read_back, top_level_atoms, write_h264
 from stream_cari import batch_segments
-from stream_cari.batch import MANIFEST_SUFFIX, BatchClip, BatchOptions, find_clips, manifest_path
+from stream_cari.batch import (MANIFEST_SUFFIX, BatchClip, BatchOptions, claim_output, complete_output, find_clips,
+                               manifest_path, up_to_date)
 from stream_cari.batch_engines import _gpu_share
-from stream_cari.batch_segments import segment_count
+from stream_cari.batch_segments import plan_tasks, segment_count
 from stream_cari.cli import main
 from stream_cari.errors import InputError, OutputError
 from stream_cari.io.atomic import AtomicOutput, remove_temporaries
@@ -84,14 +85,39 @@ def test_a_list_names_files_from_its_own_folder_and_keeps_their_common_layout(tm
 
 @pytest.mark.parametrize("make, message", [
     (lambda d: d / "missing", "no such folder or list file"),
+    (lambda d: (d / "list.txt").write_text("gone.mp4\n") and d / "list.txt", "line 1: gone.mp4 does not exist"),
+    (lambda d: (d / "a.mp4").write_bytes(b"x") and (d / "list.txt").write_text("a.mp4\n# again\n./a.mp4\n")
+     and d / "list.txt", "lines 1 and 3 name the same file"),
     (lambda d: (d / "empty").mkdir() or d / "empty", "no videos or pictures found"),
     (lambda d: (d / "list.txt").write_text("# nothing yet\n\n") and d / "list.txt", "the list names no file"),
-    (lambda d: (d / "list.txt").write_text("gone.mp4\n") and d / "list.txt", "line 1: gone.mp4 is not a file"),
     (lambda d: (d / "list.bin").write_bytes(b"\xff\xfe\x00") and d / "list.bin", "not UTF-8 text"),
 ])
 def test_an_input_that_names_no_clip_is_refused(tmp_path, make, message):
     with pytest.raises(InputError, match=message):
         find_clips(make(tmp_path), tmp_path / "out")
+
+
+def test_a_list_may_start_with_a_byte_order_mark_and_a_pipe_in_a_folder_is_no_input(tmp_path):
+    (tmp_path / "in").mkdir()
+    (tmp_path / "in" / "talk.mp4").write_bytes(b"x")
+    os.mkfifo(tmp_path / "in" / "pipe.mp4")
+    assert [clip.name for clip in find_clips(tmp_path / "in", tmp_path / "out")] == ["talk.mp4"]
+    (tmp_path / "list.txt").write_text("\ufeffin/talk.mp4\n", encoding="utf-8")
+    assert [clip.name for clip in find_clips(tmp_path / "list.txt", tmp_path / "out")] == ["talk.mp4"]
+
+
+def test_the_manifest_keeps_the_input_as_it_was_when_the_clip_began(tmp_path):
+    (tmp_path / "in").mkdir()
+    (tmp_path / "in" / "talk.mp4").write_bytes(b"x")
+    clip, options = find_clips(tmp_path / "in", tmp_path / "out")[0], BatchOptions()
+    pending = claim_output(clip, options)
+    clip.output.write_bytes(b"made from the first version")
+    (tmp_path / "in" / "talk.mp4").write_bytes(b"a second version, copied in while the clip ran")
+    complete_output(clip, pending)
+    assert not up_to_date(clip, options)
+    (tmp_path / "in" / "talk.mp4").unlink()
+    with pytest.raises(InputError, match="talk.mp4: cannot be read"):
+        claim_output(clip, options)
 
 
 def test_two_inputs_that_would_share_an_output_are_refused(tmp_path):
@@ -114,6 +140,20 @@ def closed_port() -> int:
         return probe.getsockname()[1]
 
 
+def listing(folder: Path) -> Path:
+    """A list naming ``folder``/in/clip.mp4."""
+    (folder / "list.txt").write_text("in/clip.mp4\n")
+    return folder / "list.txt"
+
+
+def linked_input(folder: Path) -> Path:
+    """A link, outside the input folder, to ``folder``/in/clip.mp4."""
+    link = folder / "link.mp4"
+    if not link.is_symlink():
+        link.symlink_to(folder / "in" / "clip.mp4")
+    return link
+
+
 @pytest.mark.parametrize("arguments, message", [
     (lambda d: ["batch", str(d / "missing"), "-o", str(d / "out")], "no such folder or list file"),
     (lambda d: ["batch", str((d / "list.txt").write_text("\n") and d / "list.txt"), "-o", str(d / "out")],
@@ -124,14 +164,25 @@ def closed_port() -> int:
     (lambda d: ["batch", str(d / "in"), "-o", str(d / "out"), "--ray", f"127.0.0.1:{closed_port()}"],
      "no Ray cluster answers there"),
     (lambda d: ["batch", str(d / "in"), "-o", str(d / "out"), "--ray", "nowhere"], "expected HOST:PORT"),
+    (lambda d: ["batch", str(listing(d)), "-o", str(d / "out"), "--report", str(listing(d))], "is the list input itself"),
+    (lambda d: ["batch", str(d / "in"), "-o", str(d / "out"), "--report", str(d / "in" / "clip.mp4")],
+     "is the input itself"),
+    (lambda d: ["batch", str(d / "in"), "-o", str(d / "out"), "--report", str(linked_input(d))], "is the input itself"),
+    (lambda d: ["batch", str(d / "in"), "-o", str(d / "out"), "--report", str(d / "nowhere" / "r.json")],
+     "does not exist"),
+    (lambda d: ["batch", str(d / "in"), "-o", str(d / "out"), "--report", str(d / "in")],
+     "is a folder, not a file it could replace"),
+    (lambda d: ["batch", str(d / "in"), "-o", str(d / "out"), "--report", str(d / "out" / "clip.mp4")],
+     "is one of the batch's outputs"),
+    (lambda d: ["batch", str(listing(d)), "-o", str(d / "in")], "which is inside the output folder"),
 ])
 def test_bad_batch_arguments_are_one_line_exit_2_and_nothing_written(tmp_path, capsys, arguments, message):
+    (tmp_path / "in").mkdir(exist_ok=True)
+    (tmp_path / "in" / "clip.mp4").write_bytes(b"x")
     argv = arguments(tmp_path)
     if "--ray" in argv:
         pytest.importorskip("ray", reason="the address is checked once Ray is there (pip install 'stream-cari[ray]')")
-    (tmp_path / "in").mkdir(exist_ok=True)
-    (tmp_path / "in" / "clip.mp4").write_bytes(b"x")
-    before = sorted(tmp_path.rglob("*"))
+    before = {path: path.read_bytes() for path in tmp_path.rglob("*") if path.is_file()}
     started = time.monotonic()
     try:
         code = main(argv)
@@ -140,7 +191,8 @@ def test_bad_batch_arguments_are_one_line_exit_2_and_nothing_written(tmp_path, c
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
-    assert sorted(tmp_path.rglob("*")) == before
+    assert {path: path.read_bytes() for path in tmp_path.rglob("*") if path.is_file()} == before
+    assert not (tmp_path / "out").exists()
     assert time.monotonic() - started < 30
 
 
@@ -281,18 +333,20 @@ def _writer_of(folder: Path, name: str) -> int:
 
 
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="finds the worker through /proc (Linux)")
+@pytest.mark.parametrize("signum, why", [(signal.SIGKILL, "its worker was killed by SIGKILL"),
+                                         (signal.SIGTERM, "its worker was stopped by a signal")])
 def test_a_killed_worker_fails_its_clip_alone_and_leaves_nothing_half_written(
-        tmp_path, clips, astronaut_clip, face_model_available):
+        tmp_path, clips, astronaut_clip, face_model_available, signum, why):
     long_clip_beside(clips, astronaut_clip)
     out, report_path = tmp_path / "out", tmp_path / "report.json"
     job = started_batch(["batch", str(clips), "-o", str(out), "--workers", "2", "--report", str(report_path)])
     wait_for(lambda: complete(out / "sixteen.mp4") and writing(out, "long.mp4"), job)
-    os.kill(_writer_of(out, "long.mp4"), signal.SIGKILL)
+    os.kill(_writer_of(out, "long.mp4"), signum)
     _, err = job.communicate(timeout=JOB_DEADLINE_S)
     assert job.returncode == 1, err
     long = read_report(report_path)["by_name"]["long.mp4"]
-    assert long["status"] == "failed" and "killed by SIGKILL" in long["error"]
-    assert "failed: long.mp4: its worker was killed by SIGKILL" in err
+    assert long["status"] == "failed" and why in long["error"]
+    assert f"failed: long.mp4: {why}" in err and "Traceback" not in err
     assert temporaries(out) == [] and not (out / "long.mp4").exists()
     assert not manifest_path(out / "long.mp4").exists()
 
@@ -336,12 +390,14 @@ def test_a_clip_asks_for_a_gpu_share_only_where_every_node_has_one():
 
 def test_what_a_killed_writer_left_is_removed_and_nothing_else(tmp_path):
     target = tmp_path / "clip.mp4"
-    left = AtomicOutput(target, ".mp4")
-    left.temp_path.write_bytes(b"half a video")
-    others = [tmp_path / name for name in ("clip.mp4", ".clip.mp4.notes", "clip.mp4.stream-cari.json", ".other.mp4.x")]
+    left = [AtomicOutput(target, ".mp4"), AtomicOutput(target)]  # a video's, a report's (".part")
+    for output in left:
+        output.temp_path.write_bytes(b"half written")
+    others = [tmp_path / name for name in ("clip.mp4", ".clip.mp4.notes", "clip.mp4.stream-cari.json", ".other.mp4.x",
+                                           ".clip.mp4.original", ".clip.mp4.abcdefgh.mp4.bak", ".clip.mp4.abcdefgh")]
     for path in others:
         path.write_text("keep")
-    assert remove_temporaries(target) == [left.temp_path]
+    assert sorted(remove_temporaries(target)) == sorted(output.temp_path for output in left)
     assert sorted(tmp_path.iterdir()) == sorted(others)
 
 
@@ -412,12 +468,22 @@ def test_a_clip_is_cut_only_where_it_is_longer_than_a_workers_share(duration_s, 
     assert segment_count(clip, share_s, options) == parts
 
 
+def test_two_workers_cut_no_clip():
+    # One job keeps about 1.6 cores busy: a long clip alone at the end leaves little of two idle.
+    long = BatchClip(0, Path("/in/long.mp4"), Path("/out/long.mp4"), "long.mp4", 3600.0)
+    short = BatchClip(1, Path("/in/short.mp4"), Path("/out/short.mp4"), "short.mp4", 60.0)
+    tasks, splits, refused = plan_tasks([short, long], BatchOptions(), workers=2)
+    assert [task.clip.name for task in tasks] == ["long.mp4", "short.mp4"]
+    assert all(task.segment is None for task in tasks) and splits == {} and refused == []
+
+
 def test_a_long_clip_is_processed_as_segments_at_once_and_plays_as_one(
         tmp_path, capsys, monkeypatch, clips, astronaut_clip, face_model_available):
     monkeypatch.setattr(batch_segments, "MIN_SEGMENT_S", 1.0)
     long_clip_beside(clips, astronaut_clip)
     out, report_path = tmp_path / "out", tmp_path / "report.json"
-    arguments = ["-v", "batch", str(clips), "-o", str(out), "--workers", "2", "--report", str(report_path)]
+    # With three workers the long clip alone at the end would leave two idle.
+    arguments = ["-v", "batch", str(clips), "-o", str(out), "--workers", "3", "--report", str(report_path)]
     assert main(arguments) == 0
     long = read_report(report_path)["by_name"]["long.mp4"]
     assert long["status"] == "done" and long["segments"] >= 2 and long["frames_in"] == long["frames_out"] == 150

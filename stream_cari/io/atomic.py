@@ -102,16 +102,18 @@ def temp_prefix(name: str) -> str:
     return f".{name.encode()[:TEMP_NAME_BYTES].decode(errors='ignore')}."
 
 
-#: The random part :func:`tempfile.mkstemp` puts after a temporary name's prefix.
-_RANDOM_PART = re.compile(r"[a-z0-9_]{8}")
+#: The random part :func:`tempfile.mkstemp` puts between a temporary name's prefix and its suffix.
+_RANDOM_PART = "[a-z0-9_]{8}"
 
 
 def remove_temporaries(path: Path) -> list[Path]:
     """Remove the temporary files a killed writer of ``path`` left beside it (one that ends normally or
     is interrupted removes its own; a process killed outright cannot).
 
-    Only files named as :class:`AtomicOutput` names them for ``path`` are
-    touched. Call it where no other process writes ``path`` at the same time.
+    Only files named exactly as :class:`AtomicOutput` names them for
+    ``path`` (its prefix, the random part, then ``.part`` or ``path``'s own
+    suffix) are touched. Call it where no other process writes ``path`` at
+    the same time.
 
     Returns
     -------
@@ -119,16 +121,15 @@ def remove_temporaries(path: Path) -> list[Path]:
         What was removed.
     """
     path = final_target(Path(path))
-    prefix = temp_prefix(path.name)
+    suffixes = "|".join(re.escape(suffix) for suffix in {".part", path.suffix} if suffix)
+    temporary = re.compile(f"{re.escape(temp_prefix(path.name))}{_RANDOM_PART}(?:{suffixes})")
     removed = []
     try:
         candidates = list(path.parent.iterdir())
     except OSError:
         return removed
     for candidate in candidates:
-        name = candidate.name
-        if (name.startswith(prefix) and _RANDOM_PART.match(name, len(prefix))
-                and candidate.is_file() and not candidate.is_symlink()):
+        if temporary.fullmatch(candidate.name) and candidate.is_file() and not candidate.is_symlink():
             candidate.unlink(missing_ok=True)
             removed.append(candidate)
     return removed
