@@ -1,6 +1,6 @@
 """One clip much longer than the others: ``batch`` with it cut into segments against ``batch --whole-clips``.
 
-    python -m benchmarks.batch_long_clip [--copies N] [--rounds R] [--json OUT.json]
+    python -m benchmarks.batch_long_clip [--copies N] [--rounds R] [--workers N] [--json OUT.json]
 
 The long clip is a shared clip joined to itself ``--copies`` times without
 re-encoding (:class:`~stream_cari.io.video_join.JoinedVideo`; no sound), made
@@ -57,6 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--copies", type=int_in(2, 100), default=4, help="the long clip's copies of its source (4)")
     parser.add_argument("--rounds", type=int_in(1, 20), default=1, help="alternating rounds (default 1)")
+    parser.add_argument("--workers", type=int_in(1, 4096), default=3,
+                        help="batch's --workers (default 3: two workers cut no clip)")
     parser.add_argument("--json", type=Path, metavar="OUT.json", help="write the figures")
     args = parser.parse_args(argv)
     recordings = shared_dir() / "recordings"
@@ -76,11 +78,12 @@ def main(argv: list[str] | None = None) -> int:
             result = {}
             for arm in arms:
                 out = scratch / f"{arm}{number}"
-                result[arm] = _batch(folder, out, *(["--whole-clips"] if arm == "whole" else []))
+                result[arm] = _batch(folder, out, "--workers", str(args.workers),
+                                     *(["--whole-clips"] if arm == "whole" else []))
                 print(f"round {number + 1} {arm}: {result[arm]['wall_s']:.1f} s "
                       f"(the long clip in {result[arm]['long_segments']})", file=sys.stderr, flush=True)
             rounds.append(result)
-    figures = {"long_clip_s": long_s, "short_clips": list(SHORT_CLIPS), "rounds": rounds,
+    figures = {"long_clip_s": long_s, "short_clips": list(SHORT_CLIPS), "workers": args.workers, "rounds": rounds,
                "segments_over_whole": [r["segments"]["wall_s"] / r["whole"]["wall_s"] for r in rounds]}
     if args.json:
         write_file_atomic(args.json, json.dumps(figures, indent=1).encode())
