@@ -57,8 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--copies", type=int_in(2, 100), default=4, help="the long clip's copies of its source (4)")
     parser.add_argument("--rounds", type=int_in(1, 20), default=1, help="alternating rounds (default 1)")
-    parser.add_argument("--workers", type=int_in(1, 4096), default=3,
-                        help="batch's --workers (default 3: two workers cut no clip)")
+    parser.add_argument("--workers", type=int_in(2, 4096), help="batch's --workers (default: one per core)")
     parser.add_argument("--json", type=Path, metavar="OUT.json", help="write the figures")
     args = parser.parse_args(argv)
     recordings = shared_dir() / "recordings"
@@ -78,8 +77,8 @@ def main(argv: list[str] | None = None) -> int:
             result = {}
             for arm in arms:
                 out = scratch / f"{arm}{number}"
-                result[arm] = _batch(folder, out, "--workers", str(args.workers),
-                                     *(["--whole-clips"] if arm == "whole" else []))
+                workers = ["--workers", str(args.workers)] if args.workers else []
+                result[arm] = _batch(folder, out, *workers, *(["--whole-clips"] if arm == "whole" else []))
                 print(f"round {number + 1} {arm}: {result[arm]['wall_s']:.1f} s "
                       f"(the long clip in {result[arm]['long_segments']})", file=sys.stderr, flush=True)
             rounds.append(result)

@@ -38,11 +38,6 @@ from stream_cari.stages import FitStage, LandmarkStage
 #: networks and the face model: about 2 s here, README "Benchmarks") and starts its tracking afresh,
 #: and the clip's identity is fitted first (about 2.5 s): a minute keeps that within a few per cent.
 MIN_SEGMENT_S = 60.0
-#: The fewest workers a batch cuts clips for. One clip's job keeps about 1.6 cores busy (two at once
-#: give 1.25 times one's frames a second, README "Benchmarks"): with two workers, a long clip left
-#: alone at the end leaves little of the machine idle, less than its segments' starts and their
-#: identity fit cost (``benchmarks/batch_long_clip.py``).
-MIN_WORKERS_TO_CUT = 3
 #: Frames, spread over the whole clip, whose fits give the identity its segments hold.
 IDENTITY_SAMPLES = 12
 
@@ -190,7 +185,7 @@ def plan_tasks(clips: list[BatchClip], options: BatchOptions,
     numbers = count()
     tasks, splits, refused = [], {}, []
     for clip in clips:
-        parts = segment_count(clip, share_s, options) if workers >= MIN_WORKERS_TO_CUT else 1
+        parts = segment_count(clip, share_s, options) if workers > 1 else 1
         try:
             identity = clip_identity(clip.input, options.config) if parts > 1 else None
         except StreamCariError:  # a clip that cannot be sought in is processed whole (and says what is wrong)

@@ -468,11 +468,10 @@ def test_a_clip_is_cut_only_where_it_is_longer_than_a_workers_share(duration_s, 
     assert segment_count(clip, share_s, options) == parts
 
 
-def test_two_workers_cut_no_clip():
-    # One job keeps about 1.6 cores busy: a long clip alone at the end leaves little of two idle.
+def test_one_worker_cuts_no_clip():
     long = BatchClip(0, Path("/in/long.mp4"), Path("/out/long.mp4"), "long.mp4", 3600.0)
     short = BatchClip(1, Path("/in/short.mp4"), Path("/out/short.mp4"), "short.mp4", 60.0)
-    tasks, splits, refused = plan_tasks([short, long], BatchOptions(), workers=2)
+    tasks, splits, refused = plan_tasks([short, long], BatchOptions(), workers=1)
     assert [task.clip.name for task in tasks] == ["long.mp4", "short.mp4"]
     assert all(task.segment is None for task in tasks) and splits == {} and refused == []
 
@@ -482,8 +481,7 @@ def test_a_long_clip_is_processed_as_segments_at_once_and_plays_as_one(
     monkeypatch.setattr(batch_segments, "MIN_SEGMENT_S", 1.0)
     long_clip_beside(clips, astronaut_clip)
     out, report_path = tmp_path / "out", tmp_path / "report.json"
-    # With three workers the long clip alone at the end would leave two idle.
-    arguments = ["-v", "batch", str(clips), "-o", str(out), "--workers", "3", "--report", str(report_path)]
+    arguments = ["-v", "batch", str(clips), "-o", str(out), "--workers", "2", "--report", str(report_path)]
     assert main(arguments) == 0
     long = read_report(report_path)["by_name"]["long.mp4"]
     assert long["status"] == "done" and long["segments"] >= 2 and long["frames_in"] == long["frames_out"] == 150
