@@ -20,7 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchmarks.common import shared_dir
+from benchmarks.common import linked_clips, shared_dir
 from stream_cari.arguments import int_in
 from stream_cari.io.atomic import write_file_atomic
 from stream_cari.io.video_join import JoinedVideo
@@ -67,11 +67,8 @@ def main(argv: list[str] | None = None) -> int:
     rounds = []
     with tempfile.TemporaryDirectory(prefix="batch-long-") as scratch_name:
         scratch = Path(scratch_name)
-        folder = scratch / "clips"
-        folder.mkdir()
+        folder = linked_clips(scratch, [recordings / name for name in SHORT_CLIPS])
         long_s = _long_clip(recordings / LONG_SOURCE, args.copies, folder / "long.mp4")
-        for name in SHORT_CLIPS:
-            (folder / name).symlink_to(recordings / name)
         for number in range(args.rounds):
             arms = ["segments", "whole"] if number % 2 == 0 else ["whole", "segments"]
             result = {}

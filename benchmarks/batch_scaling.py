@@ -30,7 +30,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchmarks.common import shared_dir
+from benchmarks.common import linked_clips, shared_dir
 from stream_cari.arguments import int_in
 from stream_cari.io.atomic import write_file_atomic
 
@@ -114,10 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     rounds = []
     with tempfile.TemporaryDirectory(prefix="batch-scaling-") as scratch_name:
         scratch = Path(scratch_name)
-        folder = scratch / "clips"
-        folder.mkdir()
-        for clip in clips:
-            (folder / clip.name).symlink_to(clip)
+        folder = linked_clips(scratch, clips)
         for number in range(args.rounds):
             arms = ["sequential", "batch"] if number % 2 == 0 else ["batch", "sequential"]
             if args.ray:

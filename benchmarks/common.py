@@ -36,6 +36,15 @@ def shared_dir() -> Path:
     return Path(os.environ.get(SHARED_ENV, REPO_ROOT.parent / "shared"))
 
 
+def linked_clips(scratch: Path, clips: list[Path]) -> Path:
+    """A folder ``clips`` under ``scratch`` holding a link to each of ``clips``: a batch's input folder."""
+    folder = scratch / "clips"
+    folder.mkdir()
+    for clip in clips:
+        (folder / clip.name).symlink_to(clip)
+    return folder
+
+
 def read_pts(path: Path, one_based: bool) -> np.ndarray:
     """Points of an iBUG ``.pts`` file, shape (N, 2), float64, 0-based pixel coordinates."""
     body = path.read_text().split("{", 1)[1].split("}", 1)[0]
