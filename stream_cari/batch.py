@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import stat
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
@@ -273,9 +274,30 @@ def up_to_date(clip: BatchClip, options: BatchOptions) -> bool:
         return False
 
 
+def part_path(output: Path, number: int) -> Path:
+    """Where segment ``number``'s video of ``output`` waits, hidden beside it, until the segments are
+    joined (:mod:`stream_cari.batch_segments`)."""
+    return output.with_name(f".{output.name}.segment-{number:04d}{output.suffix}")
+
+
+def remove_parts(output: Path) -> None:
+    """Every segment's video of ``output`` (by :func:`part_path`'s names exactly), and what their writers
+    left under temporary names, from this run or an earlier one that was killed."""
+    part = re.escape(f".{output.name}.segment-") + r"(\d{4})" + re.escape(output.suffix)
+    named = re.compile(rf"{part}|\.{part}\..*")
+    try:
+        names = [entry.name for entry in output.parent.iterdir()]
+    except OSError:
+        return
+    for number in {int(next(group for group in match.groups() if group)) for match in map(named.fullmatch, names)
+                   if match}:
+        remove_temporaries(part_path(output, number))
+        part_path(output, number).unlink(missing_ok=True)
+
+
 def claim_output(clip: BatchClip, options: BatchOptions) -> dict:
     """Make ``clip``'s output this batch's to write: its folder made, what a killed earlier run left
-    under temporary names removed, its manifest saying "being made" (returned).
+    under temporary names or as segments removed, its manifest saying "being made" (returned).
 
     The manifest says so before the job starts and "complete" once the
     output is in place (:func:`complete_output`), so an output left by a
@@ -292,6 +314,7 @@ def claim_output(clip: BatchClip, options: BatchOptions) -> dict:
     manifest = manifest_path(clip.output)
     for path in (clip.output, manifest):
         remove_temporaries(path)
+    remove_parts(clip.output)
     if clip.output.exists() and _read_manifest(clip.output) is None:
         raise OutputError(f"output {clip.output}: exists and no batch made it (there is no {manifest.name} beside "
                           f"it); move it away or choose another output folder: it is never replaced")

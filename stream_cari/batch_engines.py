@@ -20,13 +20,11 @@ idle at times (waiting on the encoder, the decoder, its start).
 
 from __future__ import annotations
 
-import ctypes
 import logging
 import multiprocessing
 import os
 import signal
 import socket
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -36,7 +34,7 @@ from types import ModuleType
 from stream_cari.batch import BatchTask, FrameCounts, TaskResult, remove_leftovers, run_task
 from stream_cari.errors import InputError, StreamCariError
 from stream_cari.job_driver import Progress
-from stream_cari.threads import share_cores, usable_cores
+from stream_cari.threads import share_cores, signal_when_parent_dies, usable_cores
 
 log = logging.getLogger(__name__)
 
@@ -90,19 +88,10 @@ def _already_interrupted(signum, frame) -> None:
     """A signal after the one that interrupted the worker: it is stopping already."""
 
 
-#: Linux's prctl option that sends the calling process a signal when its parent dies.
-_PR_SET_PDEATHSIG = 1
-
-
 def _stop_with_the_batch() -> None:
     """Have this worker get SIGTERM (and so drop its output) should the batch die outright: otherwise it
     would go on writing, and a rerun started meanwhile would work beside it (Linux only)."""
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
-    except (OSError, AttributeError) as exc:  # a C library without prctl: the worker runs as it is
-        log.debug("could not tie the worker to the batch: %s", exc)
+    signal_when_parent_dies(signal.SIGTERM)
     batch = multiprocessing.parent_process()
     if batch is not None and os.getppid() != batch.pid:  # the batch died before the tie was made
         raise KeyboardInterrupt

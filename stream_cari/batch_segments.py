@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from itertools import count
 from pathlib import Path
@@ -23,10 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from stream_cari.batch import (BatchClip, BatchOptions, BatchTask, ClipResult, Segment, TaskResult, claim_output,
-                               complete_output, give_up_output)
+                               complete_output, give_up_output, part_path, remove_parts)
 from stream_cari.config import SmoothingConfig
 from stream_cari.errors import StreamCariError
-from stream_cari.io.atomic import remove_temporaries
 from stream_cari.io.image_sources import IMAGE_SUFFIXES
 from stream_cari.io.video_join import JoinedVideo
 from stream_cari.io.video_source import VideoFileSource, media_span_s
@@ -88,18 +88,6 @@ def clip_identity(path: Path, config: PipelineConfig, samples: int = IDENTITY_SA
     return tuple(float(value) for value in np.mean(identities, axis=0)) if identities else None
 
 
-def part_path(output: Path, number: int) -> Path:
-    """Where segment ``number``'s video waits, hidden beside ``output``, until the segments are joined."""
-    return output.with_name(f".{output.name}.segment-{number:04d}{output.suffix}")
-
-
-def _remove_parts(output: Path) -> None:
-    """Every segment's video of ``output``, and what their writers left, from this run or an earlier one."""
-    for part in output.parent.glob(f".{output.name}.segment-*{output.suffix}"):
-        remove_temporaries(part)
-        part.unlink(missing_ok=True)
-
-
 @dataclass
 class SplitClip:
     """A clip processed as segments: their results gathered, then joined into the clip's output."""
@@ -117,7 +105,6 @@ class SplitClip:
         self.results[result.task.segment.number] = result
         if len(self.results) < len(self.segments):
             return None
-        self.ended = True
         ordered = [self.results[number] for number in range(len(self.segments))]
         unfinished = [result for result in ordered if result.status != "done"]
         try:
@@ -129,20 +116,24 @@ class SplitClip:
                 return ClipResult(self.clip, "failed" if error else first.status, error=error, wall_s=self._wall_s())
             try:
                 self._join([result.report for result in ordered])
-            except StreamCariError as exc:
+            except Exception as exc:  # a join that fails fails its clip alone, as a worker's error does
                 give_up_output(self.clip)
-                return ClipResult(self.clip, "failed", error=str(exc), wall_s=self._wall_s())
+                message = str(exc) if isinstance(exc, StreamCariError) else f"joining its segments: {exc}"
+                return ClipResult(self.clip, "failed", error=message, wall_s=self._wall_s())
             complete_output(self.clip, self.pending)
+            self.ended = True
             return ClipResult(self.clip, "done", self._merged([result.report for result in ordered]),
                               wall_s=self._wall_s())
         finally:
-            _remove_parts(self.clip.output)
+            if self.ended or unfinished:
+                self.ended = True
+                remove_parts(self.clip.output)
 
     def abandon(self) -> None:
         """The batch stopped before every segment ended (Ctrl-C): drop what its segments wrote."""
         if not self.ended:
             self.ended = True
-            _remove_parts(self.clip.output)
+            remove_parts(self.clip.output)
             give_up_output(self.clip)
 
     def _join(self, reports: list[dict]) -> None:
@@ -184,27 +175,46 @@ def plan_tasks(clips: list[BatchClip], options: BatchOptions,
     share_s = total_s / workers
     numbers = count()
     tasks, splits, refused = [], {}, []
-    for clip in clips:
-        parts = segment_count(clip, share_s, options) if workers > 1 else 1
-        try:
-            identity = clip_identity(clip.input, options.config) if parts > 1 else None
-        except StreamCariError:  # a clip that cannot be sought in is processed whole (and says what is wrong)
-            identity = None
-        if identity is None:
-            tasks.append(BatchTask(next(numbers), clip, options))
-            continue
-        try:
-            pending = claim_output(clip, options)
-        except StreamCariError as exc:
-            refused.append(ClipResult(clip, "failed", error=str(exc)))
-            continue
-        _remove_parts(clip.output)
-        start_s, duration_s = media_span_s(clip.input)
-        bounds = [start_s + duration_s * number / parts for number in range(parts)] + [math.inf]
-        segments = [Segment(number, parts, bounds[number], bounds[number + 1], part_path(clip.output, number))
-                    for number in range(parts)]
-        config = replace(options.config, fit=replace(options.config.fit, held_identity=identity))
-        held = BatchOptions(config=config)
-        splits[clip.index] = SplitClip(clip, pending, segments)
-        tasks.extend(BatchTask(next(numbers), clip, held, segment) for segment in segments)
+    try:
+        for clip in clips:
+            parts = segment_count(clip, share_s, options) if workers > 1 else 1
+            cut = _cut(clip, options, parts, numbers) if parts > 1 else None
+            if isinstance(cut, ClipResult):
+                refused.append(cut)
+            elif cut is None:
+                tasks.append(BatchTask(next(numbers), clip, options))
+            else:
+                splits[clip.index], segment_tasks = cut
+                tasks.extend(segment_tasks)
+    except BaseException:  # interrupted while fitting a clip's identity: the clips claimed so far go
+        for split in splits.values():
+            split.abandon()
+        raise
     return sorted(tasks, key=lambda task: -task.video_s), splits, refused
+
+
+def _cut(clip: BatchClip, options: BatchOptions, parts: int,
+         numbers: Iterator[int]) -> tuple[SplitClip, list[BatchTask]] | ClipResult | None:
+    """``clip`` claimed and cut into ``parts`` segments, their tasks numbered from ``numbers``; a failed
+    result where its output cannot be claimed; None where it is processed whole (no sampled frame shows
+    a face, or it cannot be sought in: its job says what is wrong)."""
+    try:
+        pending = claim_output(clip, options)
+    except StreamCariError as exc:
+        return ClipResult(clip, "failed", error=str(exc))
+    try:
+        identity = clip_identity(clip.input, options.config)
+    except StreamCariError:
+        identity = None
+    except BaseException:
+        give_up_output(clip)
+        raise
+    if identity is None:
+        return None
+    start_s, duration_s = media_span_s(clip.input)
+    bounds = [start_s + duration_s * number / parts for number in range(parts)] + [math.inf]
+    segments = [Segment(number, parts, bounds[number], bounds[number + 1], part_path(clip.output, number))
+                for number in range(parts)]
+    config = replace(options.config, fit=replace(options.config.fit, held_identity=identity))
+    held = BatchOptions(config=config)
+    return SplitClip(clip, pending, segments), [BatchTask(next(numbers), clip, held, segment) for segment in segments]

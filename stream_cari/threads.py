@@ -24,6 +24,7 @@ core each (:func:`usable_cores`).
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import os
 import sys
@@ -88,3 +89,25 @@ def usable_cores() -> int:
     """The cores this process's work may use: those it may run on, or its share of them."""
     available = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     return min(available, _core_share) if _core_share is not None else available
+
+
+#: Linux's prctl option that sends the calling process a signal when its parent dies.
+_PR_SET_PDEATHSIG = 1
+
+
+def signal_when_parent_dies(signum: int) -> bool:
+    """Have the kernel send this process ``signum`` when its parent dies (Linux's ``prctl``): a batch's
+    worker stops with the batch. Elsewhere, or without ``prctl`` in the C library, nothing changes.
+
+    Returns
+    -------
+    bool
+        Whether the signal was set up.
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signum)) == 0
+    except (OSError, AttributeError) as exc:
+        log.debug("could not have the parent's death signalled: %s", exc)
+        return False

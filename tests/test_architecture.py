@@ -197,7 +197,9 @@ def test_layering(path):
     if "moderngl" in imported:
         assert relative.parts[0] == "render", f"{relative} imports moderngl"
     if "ctypes" in imported:
-        assert relative.parts[0] == "render" or relative == Path("heap.py"), f"{relative} calls C directly"
+        # The GL calls, malloc_trim, and prctl (a batch's worker stops with the batch).
+        assert relative.parts[0] == "render" or relative in (Path("heap.py"), Path("threads.py")), \
+            f"{relative} calls C directly"
     if "av" in imported:
         assert relative.parts[0] == "io", f"{relative} imports av"
 

@@ -17,10 +17,10 @@ import av
 import numpy as np
 import pytest
 
-from media import frame_times_s, read_back, top_level_atoms, write_h264
+from media import frame_times_s, read_back, synthetic_frames, top_level_atoms, write_h264, write_wav
 from stream_cari import batch_segments
 from stream_cari.batch import (MANIFEST_SUFFIX, BatchClip, BatchOptions, claim_output, complete_output, find_clips,
-                               manifest_path, up_to_date)
+                               manifest_path, part_path, remove_parts, up_to_date)
 from stream_cari.batch_engines import _gpu_share
 from stream_cari.batch_segments import plan_tasks, segment_count
 from stream_cari.cli import main
@@ -28,7 +28,7 @@ from stream_cari.errors import InputError, OutputError
 from stream_cari.io.atomic import AtomicOutput, remove_temporaries
 from stream_cari.io.video_join import JoinedVideo
 from stream_cari.io.video_sink import VideoFileSink
-from stream_cari.io.video_source import VideoFileSource
+from stream_cari.io.video_source import VideoFileSource, media_span_s
 from stream_cari.jobs import run_process
 
 #: Generous: a clip's worker starts a fresh interpreter and loads the networks and the face model.
@@ -499,3 +499,28 @@ def test_a_long_clip_is_processed_as_segments_at_once_and_plays_as_one(
     long = read_report(report_path)["by_name"]["long.mp4"]
     assert long["status"] == "done" and long["segments"] == 1
     assert (out / "long.mp4").read_bytes() == alone.read_bytes()
+
+
+def test_a_clips_segments_are_found_by_their_exact_names(tmp_path):
+    output = tmp_path / "a[1].mp4"
+    parts = [part_path(output, number) for number in range(3)]
+    for part in parts:
+        part.write_bytes(b"a segment")
+    half = AtomicOutput(part_path(output, 3), ".mp4")  # a segment's writer killed midway
+    half.temp_path.write_bytes(b"half a segment")
+    others = [tmp_path / name for name in (".a1.mp4.segment-0000.mp4", ".a[1].mp4.segment-notes.mp4", "a[1].mp4")]
+    for path in others:
+        path.write_text("keep")
+    remove_parts(output)
+    assert sorted(tmp_path.iterdir()) == sorted(others)
+
+
+def test_a_clips_span_is_its_pictures_though_its_sound_lasts_longer(tmp_path):
+    clip = tmp_path / "talk.mp4"
+    with VideoFileSink(clip, (32, 32), 10.0, audio_from=write_wav(tmp_path / "tone.wav", 5.0)) as sink:
+        for image in synthetic_frames(20, (32, 32)):
+            sink.write(image)
+    with av.open(str(clip)) as container:
+        assert container.duration / av.time_base > 4.5
+    start_s, duration_s = media_span_s(clip)
+    assert start_s == pytest.approx(0.0, abs=0.05) and duration_s == pytest.approx(2.0, abs=0.15)

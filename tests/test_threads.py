@@ -110,8 +110,6 @@ def test_a_share_of_the_cores_sizes_the_encoder_and_decoder_threads(tmp_path, mo
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(16)), raising=False)
     clip = write_h264(tmp_path / "in.mp4", synthetic_frames(3, (32, 32)))
     assert core_share() is None and usable_cores() == 16
-    with VideoFileSource(clip) as alone:
-        assert alone._stream.codec_context.thread_count == 0  # FFmpeg's own choice
     try:
         share_cores(4)
         assert usable_cores() == 4

@@ -38,10 +38,17 @@ VIDEO_INPUT_SUFFIXES = {".mp4", ".mov", ".mkv", ".avi", ".webm", ".m4v", ".mpg",
 
 
 def media_span_s(path: Path) -> tuple[float, float]:
-    """Where a video file says its time starts and how long it lasts, in seconds; (0, 0) where it does not
-    say or cannot be read (opening it as a source then says why)."""
+    """Where a video file's picture starts and how long it lasts, in seconds, as its video stream says
+    (the container's span where the stream does not: it may hold sound that outlasts the picture);
+    (0, 0) where it does not say or cannot be read (opening it as a source then says why)."""
     try:
         with av.open(str(path)) as container:
+            if not container.streams.video:
+                return 0.0, 0.0
+            stream = container.streams.best("video")
+            if stream.duration and stream.time_base:
+                start = stream.start_time if stream.start_time is not None else 0
+                return float(start * stream.time_base), float(stream.duration * stream.time_base)
             start_s = container.start_time / av.time_base if container.start_time is not None else 0.0
             return start_s, container.duration / av.time_base if container.duration else 0.0
     except (av.FFmpegError, OSError, UnicodeDecodeError):
