@@ -25,7 +25,7 @@ from typing import Protocol
 
 from stream_cari import __version__
 from stream_cari.errors import InputError, OutputError
-from stream_cari.io.atomic import Output, check_paths, remove_temporaries
+from stream_cari.io.atomic import Output, check_paths, lies_inside, remove_temporaries
 from stream_cari.io.image_sinks import IMAGE_SUFFIXES as WRITABLE_IMAGE_SUFFIXES
 from stream_cari.io.image_sources import IMAGE_SUFFIXES
 from stream_cari.io.video_source import VIDEO_INPUT_SUFFIXES, media_span_s
@@ -56,9 +56,11 @@ class BatchClip:
         machine (sharing the file system) finds them.
     name : str
         The input's path under the batch's input folder, for messages.
-    duration_s : float
-        How long the file says it lasts (0 for a picture or where unknown):
-        the longest clips start first.
+    duration_s, start_s : float
+        How long its picture lasts and where its time starts, as the file
+        says (:func:`~stream_cari.io.video_source.media_span_s`; 0 for a
+        picture or where unknown): the longest clips start first, and a long
+        one's segments are cut by them.
     """
 
     index: int
@@ -66,6 +68,12 @@ class BatchClip:
     output: Path
     name: str
     duration_s: float = 0.0
+    start_s: float = 0.0
+
+    @property
+    def video_s(self) -> float:
+        """Its share of a batch's work, in seconds of video (a picture counts as a frame's worth)."""
+        return max(self.duration_s, 1 / 30)
 
 
 @dataclass(frozen=True)
@@ -84,10 +92,6 @@ class BatchOptions:
         """The options as the manifest records them (JSON types only, keys sorted)."""
         return json.loads(json.dumps({"config": asdict(self.config), "max_frames": self.max_frames,
                                       "whole_clips": self.whole_clips}, sort_keys=True, default=str))
-
-
-def _is_inside(path: Path, folder: Path) -> bool:
-    return path == folder or folder in path.parents
 
 
 def _listed_paths(list_file: Path) -> list[Path]:
@@ -189,7 +193,7 @@ def find_clips(inputs: str | Path, out_dir: str | Path) -> list[BatchClip]:
         raise OutputError(f"batch output {out_dir}: is a file, not a folder")
     if inputs.is_dir():
         root = Path(os.path.abspath(inputs))
-        if _is_inside(out_dir.resolve(), root.resolve()):
+        if lies_inside(out_dir, root):
             raise InputError(f"batch output {out_dir}: is inside the input folder {root}; a batch would take its "
                              f"outputs for inputs: choose an output folder outside it")
         paths = _found_paths(root)
@@ -197,7 +201,7 @@ def find_clips(inputs: str | Path, out_dir: str | Path) -> list[BatchClip]:
         paths = _listed_paths(inputs)
         root = Path(os.path.commonpath([path.parent for path in paths]))
         for path in paths:
-            if _is_inside(path.resolve(), out_dir.resolve()):
+            if lies_inside(path, out_dir):
                 raise InputError(f"batch input {inputs}: lists {path}, which is inside the output folder {out_dir}; "
                                  f"a batch would write over its inputs: choose an output folder outside theirs")
     clips, written_by = [], {}
@@ -208,8 +212,8 @@ def find_clips(inputs: str | Path, out_dir: str | Path) -> list[BatchClip]:
             raise InputError(f"batch input {inputs}: {written_by[output]} and {relative} would both be written to "
                              f"{output}; rename one")
         written_by[output] = relative
-        duration = media_span_s(path)[1] if path.suffix.lower() not in IMAGE_SUFFIXES else 0.0
-        clips.append(BatchClip(index, path, output, str(relative), duration))
+        start_s, duration_s = media_span_s(path) if path.suffix.lower() not in IMAGE_SUFFIXES else (0.0, 0.0)
+        clips.append(BatchClip(index, path, output, str(relative), duration_s, start_s))
     return clips
 
 
@@ -251,9 +255,12 @@ def manifest_for(clip: BatchClip, options: BatchOptions, complete: bool) -> dict
               "input_file": _file_stamp(clip.input),
               "background_file": _file_stamp(Path(background)) if background else None,
               "options": options.as_json(), "complete": complete}
-    if complete:
-        record["output_file"] = _file_stamp(clip.output)
-    return record
+    return _completed(record, clip) if complete else record
+
+
+def _completed(record: dict, clip: BatchClip) -> dict:
+    """``record`` saying that ``clip``'s output, now in place, is complete, with its size and time."""
+    return record | {"complete": True, "output_file": _file_stamp(clip.output)}
 
 
 def _read_manifest(output: Path) -> dict | None:
@@ -330,8 +337,7 @@ def complete_output(clip: BatchClip, pending: dict) -> None:
     """Record ``clip``'s output, now in place, as complete: ``pending``, the manifest
     :func:`claim_output` wrote, with the output's own size and time. The input is recorded as it was
     before the job: one changed meanwhile is redone by the next run."""
-    write_json_atomic(manifest_path(clip.output), pending | {"complete": True,
-                                                             "output_file": _file_stamp(clip.output)})
+    write_json_atomic(manifest_path(clip.output), _completed(pending, clip))
 
 
 def give_up_output(clip: BatchClip) -> None:
@@ -399,11 +405,8 @@ class BatchTask:
 
     @property
     def video_s(self) -> float:
-        """Its share of the work, in seconds of video (a picture counts as a frame's worth)."""
-        if self.segment is None:
-            return max(self.clip.duration_s, 1 / 30)
-        start = self.clip.duration_s * self.segment.number / self.segment.count
-        return max(self.clip.duration_s * (self.segment.number + 1) / self.segment.count - start, 1 / 30)
+        """Its share of the work, in seconds of video (:attr:`BatchClip.video_s`, a segment's part of it)."""
+        return self.clip.video_s / (1 if self.segment is None else self.segment.count)
 
     def leftovers(self) -> list[Path]:
         """The files whose temporaries a worker killed outright may leave."""

@@ -19,7 +19,6 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from itertools import count
-from pathlib import Path
 
 import numpy as np
 
@@ -29,7 +28,7 @@ from stream_cari.config import SmoothingConfig
 from stream_cari.errors import StreamCariError
 from stream_cari.io.image_sources import IMAGE_SUFFIXES
 from stream_cari.io.video_join import JoinedVideo
-from stream_cari.io.video_source import VideoFileSource, media_span_s
+from stream_cari.io.video_source import VideoFileSource
 from stream_cari.job_driver import for_stills
 from stream_cari.pipeline import PipelineConfig
 from stream_cari.stages import FitStage, LandmarkStage
@@ -53,9 +52,11 @@ def segment_count(clip: BatchClip, share_s: float, options: BatchOptions) -> int
     return max(2, min(int(clip.duration_s // MIN_SEGMENT_S), math.ceil(clip.duration_s / (share_s / 2))))
 
 
-def clip_identity(path: Path, config: PipelineConfig, samples: int = IDENTITY_SAMPLES) -> tuple[float, ...] | None:
+def clip_identity(clip: BatchClip, config: PipelineConfig,
+                  samples: int = IDENTITY_SAMPLES) -> tuple[float, ...] | None:
     """The person's identity over a whole clip: the mean of the fits of ``samples`` frames spread evenly
-    over it, each fitted alone as ``photo`` fits a picture.
+    over its span (:attr:`BatchClip.start_s`, :attr:`BatchClip.duration_s`), each fitted alone as
+    ``photo`` fits a picture.
 
     Returns
     -------
@@ -68,13 +69,12 @@ def clip_identity(path: Path, config: PipelineConfig, samples: int = IDENTITY_SA
     InputError
         The clip cannot be read or sought in.
     """
-    start_s, duration_s = media_span_s(path)
     landmarks = LandmarkStage(for_stills(config.tracking))
     fit = FitStage(config.fit, smoothing=SmoothingConfig(enabled=False))
     identities = []
-    with VideoFileSource(path) as source:
+    with VideoFileSource(clip.input) as source:
         for number in range(samples):
-            source.segment(start_s + duration_s * (number + 0.5) / samples, math.inf)
+            source.segment(clip.start_s + clip.duration_s * (number + 0.5) / samples, math.inf)
             frame = next(iter(source), None)
             if frame is None:
                 continue
@@ -171,7 +171,7 @@ def plan_tasks(clips: list[BatchClip], options: BatchOptions,
         Clips to cut that failed before any segment ran (an output no batch
         made stands under their name).
     """
-    total_s = sum(max(clip.duration_s, 1 / 30) for clip in clips)
+    total_s = sum(clip.video_s for clip in clips)
     share_s = total_s / workers
     numbers = count()
     tasks, splits, refused = [], {}, []
@@ -203,7 +203,7 @@ def _cut(clip: BatchClip, options: BatchOptions, parts: int,
     except StreamCariError as exc:
         return ClipResult(clip, "failed", error=str(exc))
     try:
-        identity = clip_identity(clip.input, options.config)
+        identity = clip_identity(clip, options.config)
     except StreamCariError:
         identity = None
     except BaseException:
@@ -211,8 +211,7 @@ def _cut(clip: BatchClip, options: BatchOptions, parts: int,
         raise
     if identity is None:
         return None
-    start_s, duration_s = media_span_s(clip.input)
-    bounds = [start_s + duration_s * number / parts for number in range(parts)] + [math.inf]
+    bounds = [clip.start_s + clip.duration_s * number / parts for number in range(parts)] + [math.inf]
     segments = [Segment(number, parts, bounds[number], bounds[number + 1], part_path(clip.output, number))
                 for number in range(parts)]
     config = replace(options.config, fit=replace(options.config.fit, held_identity=identity))

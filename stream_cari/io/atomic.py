@@ -167,7 +167,7 @@ def _location(output: Output) -> tuple:
     return parent_status.st_dev, parent_status.st_ino, final_target(output.path).name
 
 
-def _inside(path: Path, folder: Path) -> bool:
+def lies_inside(path: Path, folder: Path) -> bool:
     """Whether ``path`` (links resolved) lies inside ``folder`` (links resolved)."""
     return Path(os.path.realpath(path)).is_relative_to(Path(os.path.realpath(folder)))
 
@@ -261,7 +261,7 @@ def check_paths(inputs: list[tuple[str, Path | None]], outputs: list[Output | No
                 which = "the input" if role == "input" else f"the {role} input"
                 raise OutputError(f"output {output.path} ({output.role}): is {which} itself, which it would "
                                   f"replace; write to another name")
-            if output.folder and output_identity is not None and _inside(path, output.path):
+            if output.folder and output_identity is not None and lies_inside(path, output.path):
                 which = "input" if role == "input" else f"{role} input"
                 raise OutputError(f"output {output.path} ({output.role}): is a folder that holds the {which} "
                                   f"{path}; frames go into a new folder: give a name that does not exist")
@@ -275,7 +275,7 @@ def check_paths(inputs: list[tuple[str, Path | None]], outputs: list[Output | No
                 raise OutputError(f"output {output.path} ({output.role}): is also the {earlier.role} output "
                                   f"{earlier.path}; give each its own name")
             for outer, inner in ((earlier, output), (output, earlier)):
-                if outer.folder and _inside(inner.path, outer.path):
+                if outer.folder and lies_inside(inner.path, outer.path):
                     raise OutputError(f"output {inner.path} ({inner.role}): lies inside the {outer.role} folder "
                                       f"{outer.path}; give it a place of its own")
         located.append((output, location))

@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
@@ -347,17 +347,28 @@ class VideoFileSource(SourceBase):
             opened again instead.
         """
         self._await_first_frame()
+        self._end_s = math.inf
+        # Back to the keyframe at the start; PyAV flushes the decoder, so no frame of the end remains.
+        self._decode_again(lambda: self._container.seek(0), "back to the start")
+
+    def _decode_again(self, seek: Callable[[], None], where: str) -> None:
+        """End the iteration under way and decode anew from where ``seek`` moves the container (``where``
+        says it in the error), indices from 0 again.
+
+        Raises
+        ------
+        InputError
+            Naming the file, where it cannot seek (raw H.264).
+        """
         self._passes += 1
         self._frames.close()
         try:
-            # Back to the keyframe at the start; PyAV flushes the decoder, so no frame of the end remains.
-            self._container.seek(0)
+            seek()
         except av.FFmpegError as exc:
-            raise InputError(f"input {self.path}: cannot seek back to the start ({exc})") from exc
+            raise InputError(f"input {self.path}: cannot seek {where} ({exc})") from exc
         self._frames = self._decoded_frames()
         self.frames_decoded = 0
         self.decode_error = None
-        self._end_s = math.inf
         self._first = self._next_frame()
 
     def segment(self, start_s: float, end_s: float) -> VideoFileSource:
@@ -385,16 +396,8 @@ class VideoFileSource(SourceBase):
         self._end_s = end_s
         if self._first is not None and (self._first.time is None or self._first.time >= start_s):
             return self  # it starts at the first frame: nothing to seek
-        self._passes += 1
-        self._frames.close()
-        try:
-            self._container.seek(int(start_s / self._stream.time_base), stream=self._stream)
-        except av.FFmpegError as exc:
-            raise InputError(f"input {self.path}: cannot seek to {start_s:.3f} s ({exc})") from exc
-        self._frames = self._decoded_frames()
-        self.frames_decoded = 0
-        self.decode_error = None
-        self._first = self._next_frame()
+        self._decode_again(lambda: self._container.seek(int(start_s / self._stream.time_base), stream=self._stream),
+                           f"to {start_s:.3f} s")
         while self._first is not None and self._first.time is not None and self._first.time < start_s:
             self._first = self._next_frame()
         return self
