@@ -4,9 +4,9 @@ A clip much longer than a worker's share of the batch would keep one worker
 busy while the others wait at the end. :func:`plan_tasks` cuts such a clip
 into segments of about half a worker's share (:data:`MIN_SEGMENT_S` at
 least), fits the person's identity once over the whole clip
-(:func:`clip_identity`) and gives every segment that identity to hold
-(:attr:`~stream_cari.config.FitConfig.held_identity`), so that each shows
-the same face. Once every segment of it is done, :class:`SplitClip` joins
+(:func:`clip_identity`) and gives every segment that identity and its
+landmark detail to hold (:attr:`~stream_cari.config.FitConfig.held_identity`,
+``held_detail``), so that each shows the same face. Once every segment of it is done, :class:`SplitClip` joins
 their videos without re-encoding, the input's sound copied in once
 (:class:`~stream_cari.io.video_join.JoinedVideo`), and records the output as
 complete. Each segment starts its tracking and its kept texture afresh.
@@ -24,7 +24,7 @@ import numpy as np
 
 from stream_cari.batch import (BatchClip, BatchOptions, BatchTask, ClipResult, Segment, TaskResult, claim_output,
                                complete_output, give_up_output, part_path, remove_parts)
-from stream_cari.config import SmoothingConfig
+from stream_cari.config import FitConfig, SmoothingConfig
 from stream_cari.errors import StreamCariError
 from stream_cari.io.image_sources import IMAGE_SUFFIXES
 from stream_cari.io.video_join import JoinedVideo
@@ -53,15 +53,16 @@ def segment_count(clip: BatchClip, share_s: float, options: BatchOptions) -> int
 
 
 def clip_identity(clip: BatchClip, config: PipelineConfig,
-                  samples: int = IDENTITY_SAMPLES) -> tuple[float, ...] | None:
-    """The person's identity over a whole clip: the mean of the fits of ``samples`` frames spread evenly
-    over its span (:attr:`BatchClip.start_s`, :attr:`BatchClip.duration_s`), each fitted alone as
-    ``photo`` fits a picture.
+                  samples: int = IDENTITY_SAMPLES) -> FitConfig | None:
+    """The person's identity and landmark detail over a whole clip: the mean of the fits of ``samples``
+    frames spread evenly over its span (:attr:`BatchClip.start_s`, :attr:`BatchClip.duration_s`), each
+    fitted alone as ``photo`` fits a picture.
 
     Returns
     -------
-    tuple of float or None
-        ICT's identity coefficients (standard deviations); None when no
+    FitConfig or None
+        ``config.fit`` holding them (``held_identity``: ICT's coefficients,
+        standard deviations; ``held_detail``: 60 × 3, model cm); None when no
         sampled frame shows a face.
 
     Raises
@@ -71,7 +72,7 @@ def clip_identity(clip: BatchClip, config: PipelineConfig,
     """
     landmarks = LandmarkStage(for_stills(config.tracking))
     fit = FitStage(config.fit, smoothing=SmoothingConfig(enabled=False))
-    identities = []
+    identities, details = [], []
     with VideoFileSource(clip.input) as source:
         for number in range(samples):
             source.segment(clip.start_s + clip.duration_s * (number + 0.5) / samples, math.inf)
@@ -85,7 +86,11 @@ def clip_identity(clip: BatchClip, config: PipelineConfig,
             result = fit(face, accumulate=False) if face is not None else None
             if result:
                 identities.append(result.identity)
-    return tuple(float(value) for value in np.mean(identities, axis=0)) if identities else None
+                details.append(result.detail60)
+    if not identities:
+        return None
+    return replace(config.fit, held_identity=tuple(float(value) for value in np.mean(identities, axis=0)),
+                   held_detail=tuple(tuple(float(value) for value in row) for row in np.mean(details, axis=0)))
 
 
 @dataclass
@@ -203,17 +208,16 @@ def _cut(clip: BatchClip, options: BatchOptions, parts: int,
     except StreamCariError as exc:
         return ClipResult(clip, "failed", error=str(exc))
     try:
-        identity = clip_identity(clip, options.config)
+        held_fit = clip_identity(clip, options.config)
     except StreamCariError:
-        identity = None
+        held_fit = None
     except BaseException:
         give_up_output(clip)
         raise
-    if identity is None:
+    if held_fit is None:
         return None
     bounds = [clip.start_s + clip.duration_s * number / parts for number in range(parts)] + [math.inf]
     segments = [Segment(number, parts, bounds[number], bounds[number + 1], part_path(clip.output, number))
                 for number in range(parts)]
-    config = replace(options.config, fit=replace(options.config.fit, held_identity=identity))
-    held = BatchOptions(config=config)
+    held = BatchOptions(config=replace(options.config, fit=held_fit))
     return SplitClip(clip, pending, segments), [BatchTask(next(numbers), clip, held, segment) for segment in segments]

@@ -228,6 +228,10 @@ class FitConfig:
         evidence moves it. ``batch`` fits a long clip's identity once over the
         whole clip and holds it in each of the segments it processes at once,
         so that every segment shows the same face. None (default): fitted.
+    held_detail : tuple of tuple of float, optional
+        The person's landmark detail at the 60 sparse points (60 rows of x,
+        y, z, model cm; :mod:`stream_cari.fitting.detail`), known beforehand
+        and held as ``held_identity`` is. None (default): gathered over the video.
     """
 
     landmarks: str = "mesh"
@@ -248,10 +252,13 @@ class FitConfig:
     paper_samples: int = 200
     dense_source: str = "model"
     held_identity: tuple[float, ...] | None = None
+    held_detail: tuple[tuple[float, float, float], ...] | None = None
 
     def __post_init__(self) -> None:
         if self.held_identity is not None and not all(math.isfinite(value) for value in self.held_identity):
             raise InputError("fit held_identity must hold finite numbers")
+        if self.held_detail is not None and not all(math.isfinite(value) for row in self.held_detail for value in row):
+            raise InputError("fit held_detail must hold finite numbers")
         if self.landmarks not in FIT_LANDMARKS:
             raise InputError(f"landmarks must be one of {FIT_LANDMARKS}, got {self.landmarks!r}")
         if self.identity_method not in IDENTITY_METHODS:

@@ -258,7 +258,9 @@ def run_fit(input_path: str | Path | None = None, camera: int | None = None, *, 
         ``neutral_ibug68_3d_cm`` (68 × 3: mean plus identity modes at ICT's
         landmark vertices, model space), ``ibug68_3d_cm`` (the same with the
         last fitted frame's expression), ``expression`` (that frame's weights
-        by name), ``frames_in``, ``frames_used`` (frames with a fit),
+        by name), ``sparse60_detail_cm`` (60 × 3: the person's landmark
+        detail at the sparse points, what the identity modes do not reach,
+        model space), ``frames_in``, ``frames_used`` (frames with a fit),
         ``reprojection_px`` (that frame's mean landmark error).
     mesh_path : Path, optional
         ``.obj`` or ``.glb``: the neutral head (no expression) with the
@@ -314,6 +316,7 @@ def run_fit(input_path: str | Path | None = None, camera: int | None = None, *, 
         record = {"input": str(source.path), "identity": rounded(last_fit.identity, 5),
                   "neutral_ibug68_3d_cm": rounded(neutral, 5), "ibug68_3d_cm": rounded(last_fit.ibug68, 5),
                   "expression": {name: round(float(w), 5) for name, w in zip(names, last_fit.expression)},
+                  "sparse60_detail_cm": rounded(last_fit.detail60, 5),
                   "frames_in": report.frames_in, "frames_used": report.frames_with_face,
                   "reprojection_px": round(last_fit.reprojection_px, 4)}
         if mesh_path is not None:

@@ -46,6 +46,7 @@ def photo_json(source_path: Path, size: tuple[int, int], face: TrackedFace, fit:
             "landmarks_ibug68_px": rounded(face.ibug68, 3),
             "pose": fit.pose.as_json(), "identity": rounded(fit.identity, 5),
             "expression": {name: round(float(w), 5) for name, w in zip(expression_names, fit.expression)},
-            "sparse60_3d_cm": rounded(fit.sparse60, 5), "ibug68_3d_cm": rounded(fit.ibug68, 5),
+            "sparse60_3d_cm": rounded(fit.sparse60, 5), "sparse60_detail_cm": rounded(fit.detail60, 5),
+            "ibug68_3d_cm": rounded(fit.ibug68, 5),
             "neutral_ibug68_3d_cm": rounded(neutral_ibug68, 5),
             "reprojection_px": round(fit.reprojection_px, 4), "dense_source": dense_source}

@@ -18,7 +18,8 @@ def test_a_clip_gives_its_identity_landmarks_and_a_textured_neutral_head(tmp_pat
     assert main(["fit", str(astronaut_clip), "--json", str(out), "--mesh", str(mesh), "--max-frames", "30"]) == 0
     record = json.loads(out.read_text())
     assert set(record) == {"input", "identity", "neutral_ibug68_3d_cm", "ibug68_3d_cm", "expression", "frames_in",
-                           "frames_used", "reprojection_px"}
+                           "frames_used", "reprojection_px", "sparse60_detail_cm"}
+    assert np.isfinite(record["sparse60_detail_cm"]).all() and np.shape(record["sparse60_detail_cm"]) == (60, 3)
     assert len(record["identity"]) == 100 and record["frames_in"] == 30 and 0 < record["frames_used"] <= 30
     neutral, expressive = np.array(record["neutral_ibug68_3d_cm"]), np.array(record["ibug68_3d_cm"])
     assert neutral.shape == expressive.shape == (68, 3)

@@ -35,7 +35,7 @@ def test_photo_json_layout(fitted):
     assert len(data["pose"]["translation"]) == 2 and data["pose"]["scale"] > 0
     assert len(data["identity"]) == 100 and max(abs(v) for v in data["identity"]) <= 4.0
     assert len(data["expression"]) == 53 and "jawOpen" in data["expression"]
-    assert np.array(data["sparse60_3d_cm"]).shape == (60, 3)
+    assert np.array(data["sparse60_3d_cm"]).shape == (60, 3) and np.array(data["sparse60_detail_cm"]).shape == (60, 3)
     assert np.array(data["ibug68_3d_cm"]).shape == (68, 3)
     # The projected fit lands on the landmarks: a few pixels on a 640×480 frame.
     assert 0 < data["reprojection_px"] < 4.0

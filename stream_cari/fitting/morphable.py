@@ -76,6 +76,7 @@ import numpy as np
 from stream_cari.config import FitConfig
 from stream_cari.fitting.camera import estimate_pose, refine_scale_translation
 from stream_cari.fitting.design import FitRound, ModeDesigns, image_residual
+from stream_cari.fitting.detail import LandmarkDetail
 from stream_cari.fitting.map_identity import MapIdentity
 from stream_cari.fitting.paper_identity import PaperIdentity
 from stream_cari.fitting.track import LastFrame, TrackState
@@ -112,6 +113,11 @@ class FitResult:
         The fitted sparse face S_p at the 60 fixed sparse vertices, model space, cm.
     ibug68 : ndarray, shape (68, 3), float64
         The fitted model at ICT's 68 landmark vertices, model space, cm.
+    detail60 : ndarray, shape (60, 3), float64
+        The person's landmark detail at the 60 sparse points, model space, cm:
+        what the landmarks show and the fitted face does not
+        (:mod:`stream_cari.fitting.detail`), the track's running mean over a
+        video, the frame's own for a photo. The paper's S_p is ``sparse60 + detail60``.
     matched_rows : ndarray, shape (U,), int64
         Model rows matched to the U landmarks used (``MorphableFitter.used_points``; with
         ``landmarks="sparse60"`` all 60, the contour on the silhouette).
@@ -128,6 +134,7 @@ class FitResult:
     expression: np.ndarray = field(default_factory=lambda: np.zeros(0))
     sparse60: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     ibug68: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    detail60: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     matched_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     reprojection_px: float = float("nan")
     weights: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -193,6 +200,8 @@ class MorphableFitter:
             self._used_points = np.arange(SPARSE_POINT_COUNT)
             self._fixed_rows = model.sparse_rows
             self._point_weights = np.ones(SPARSE_POINT_COUNT)
+        self._detail = LandmarkDetail(model.mean[self._fixed_rows], model.mean[model.sparse_rows],
+                                      same_points=config.landmarks == "sparse60")
         self.track = TrackState(model.identity_count, model.expression_count, config)
         self._held_identity: np.ndarray | None = None
         if config.held_identity is not None:
@@ -200,6 +209,12 @@ class MorphableFitter:
             if self._held_identity.shape != (model.identity_count,):
                 raise ValueError(f"config.held_identity must have the model's {model.identity_count} coefficients, "
                                  f"got {self._held_identity.size}")
+        self._held_detail: np.ndarray | None = None
+        if config.held_detail is not None:
+            self._held_detail = np.asarray(config.held_detail, np.float64)
+            if self._held_detail.shape != (SPARSE_POINT_COUNT, 3):
+                raise ValueError(f"config.held_detail must have shape ({SPARSE_POINT_COUNT}, 3), "
+                                 f"got {self._held_detail.shape}")
         self.method: MapIdentity | PaperIdentity
         if config.identity_method == "paper":
             self.method = PaperIdentity(model, config, designs)
@@ -347,9 +362,16 @@ class MorphableFitter:
             else:
                 track.skip_evidence()
             track.last_frame = LastFrame(pose, rows, identity)
-        error = image_distances(pose, shape[rows], targets)[valid]
+        residual = image_residual(pose, shape[rows], targets)
+        detail = self._detail.frame_detail(pose, residual, weights / self._point_weights)
+        if self._held_detail is not None:
+            detail = self._held_detail
+        elif accumulate:
+            track.detail.add(detail)
+            detail = track.detail.mean
+        error = pose.scale * np.hypot(residual[:rows.size], residual[rows.size:])[valid]
         return FitResult(pose=pose, identity=identity, expression=expression,
-                         sparse60=shape[model.sparse_rows], ibug68=shape[model.landmark_rows],
+                         sparse60=shape[model.sparse_rows], ibug68=shape[model.landmark_rows], detail60=detail,
                          matched_rows=rows, reprojection_px=float(error.sum()) / error.size, weights=weights)
 
     def _warm_start(self, targets, valid):

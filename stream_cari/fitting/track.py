@@ -16,8 +16,10 @@ import numpy as np
 
 from stream_cari.config import FitConfig
 from stream_cari.fitting.design import IdentityEvidence
+from stream_cari.fitting.detail import DetailMean
 from stream_cari.fitting.evidence import ViewEvidence
 from stream_cari.fitting.qp import add_to_diagonal, cholesky, cholesky_solve, clip
+from stream_cari.model.sparse import SPARSE_POINT_COUNT
 from stream_cari.types import Pose
 
 
@@ -52,6 +54,8 @@ class TrackState:
     ----------
     evidence : ViewEvidence
         The identity's normal equations gathered by view.
+    detail : DetailMean
+        The running mean of the frames' landmark detail (:mod:`stream_cari.fitting.detail`).
     frames_accumulated : int
         Frames whose identity evidence was added.
     frames_since_evidence : int
@@ -68,11 +72,13 @@ class TrackState:
         self._identity_limit = config.identity_limit
         self.evidence = ViewEvidence(identity_count, config.view_bin_deg, config.frames_per_view,
                                      config.max_evidence_frames)
+        self.detail = DetailMean(SPARSE_POINT_COUNT)
         self.reset()
 
     def reset(self) -> None:
-        """Forget the person: evidence, counts and where the next frame starts."""
+        """Forget the person: evidence, detail, counts and where the next frame starts."""
         self.evidence.reset()
+        self.detail.reset()
         self.frames_accumulated = 0
         self.frames_since_evidence = 0
         self.last_expression = np.zeros(self._expression_count)
