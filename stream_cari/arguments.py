@@ -124,7 +124,8 @@ def pipeline_config(args: argparse.Namespace) -> PipelineConfig:
     organ_weights = CaricatureParams().organ_weights | dict(args.organ)
     caricature = CaricatureParams.from_style(args.style, strength=args.strength, threshold=args.threshold,
                                              organ_weights=organ_weights,
-                                             identity_only=not args.exaggerate_expression, norm=args.norm)
+                                             identity_only=not args.exaggerate_expression, norm=args.norm,
+                                             landmark_detail=not args.no_landmark_detail)
     if args.local_weight is not None:
         caricature = replace(caricature, local_weight=args.local_weight)
     colour, image = args.background if args.background else (RenderConfig().background_bgr, None)

@@ -106,6 +106,9 @@ def _add_caricature_arguments(parser: argparse.ArgumentParser) -> None:
                             "ones, as the paper's equations are printed")
     group.add_argument("--exaggerate-expression", action="store_true",
                        help="exaggerate the expressive face, not just the neutral one")
+    group.add_argument("--no-landmark-detail", action="store_true",
+                       help="exaggerate the fitted identity alone, not the detail the landmarks show beyond "
+                            "the face model's modes")
     render = parser.add_argument_group("rendering")
     render.add_argument("--mode", choices=RENDER_MODES, default="overlay",
                         help="overlay: over the frame at the person's pose (default); avatar: the head alone")

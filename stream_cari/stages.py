@@ -173,8 +173,9 @@ class CaricatureStage:
         #: ICT's mean sparse face, (60, 3) float64 cm.
         self.mean_sparse = self._sparse_shape.mean
         population = PopulationNorm.load(identity_count=sparse_model.identity_count)
-        #: S_a of eq. 13 under each norm (``CaricatureParams.norm``), (60, 3) cm.
-        self.norm_sparse = {"ict": self.mean_sparse, "population": self._sparse_shape.neutral(population.identity)}
+        #: S_a of eq. 13 under each norm (``CaricatureParams.norm``) and its landmark detail, each (60, 3) cm.
+        self.norm_sparse = {"ict": (self.mean_sparse, np.zeros_like(self.mean_sparse)),
+                            "population": (self._sparse_shape.neutral(population.identity), population.detail)}
         self._full_builder: DenseFaceBuilder | None = None
 
     def __call__(self, fit: FitResult, timings: FrameTimings | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -200,7 +201,8 @@ class CaricatureStage:
     def departure(self, fit: FitResult) -> tuple[np.ndarray, np.ndarray]:
         """S_a and S_p of eq. 13 for ``fit`` under the current params (:func:`departure_faces`); each
         (60, 3), float64, model cm."""
-        return departure_faces(self.params, self.norm_sparse, fit.sparse60, self._sparse_shape.neutral(fit.identity))
+        return departure_faces(self.params, self.norm_sparse, fit.sparse60, self._sparse_shape.neutral(fit.identity),
+                               fit.detail60)
 
     def _meshes(self, builder: DenseFaceBuilder, fit: FitResult,
                 timings: FrameTimings) -> tuple[np.ndarray, np.ndarray]:

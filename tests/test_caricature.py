@@ -1,13 +1,15 @@
 """Exaggeration of the sparse face (eq. 13–16) on hand-made point sets."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from stream_cari.model.sparse import ORGANS
 from stream_cari.errors import PackageDataError
 from stream_cari.model.population import PopulationNorm
-from stream_cari.warp.caricature import (STRENGTH_GAIN, CaricatureParams, caricature_sparse, departure_faces,
-                                         exaggerate_difference)
+from stream_cari.warp.caricature import (DETAIL_GAIN, STRENGTH_GAIN, CaricatureParams, caricature_sparse,
+                                         departure_faces, exaggerate_difference)
 
 
 def faces(seed=0):
@@ -91,6 +93,8 @@ def test_the_packaged_population_norm_is_a_mean_of_real_people():
     assert norm.people >= 20
     # A mean of many fitted people sits well inside the prior (a single face drawn from it has norm ≈ 10).
     assert 1.0 < np.linalg.norm(norm.identity) < 10.0
+    # The landmarks' convention against ICT's surface, shared by all: millimetres, not centimetres.
+    assert norm.detail.shape == (60, 3) and 0.02 < np.sqrt((norm.detail ** 2).sum(axis=1).mean()) < 0.5
 
 
 @pytest.mark.parametrize("text, words", [
@@ -100,7 +104,13 @@ def test_the_packaged_population_norm_is_a_mean_of_real_people():
     ('{"people": 5, "identity": [NaN' + ', 0.0' * 99 + ']}', "finite numbers"),
     ('{"people": 5, "identity": [1e300' + ', 0.0' * 99 + ']}', "within"),
     ('{"people": 1, "identity": [0.0' + ', 0.0' * 99 + ']}', "at least 2"),
-    ('{"people": 2.9, "identity": [0.0' + ', 0.0' * 99 + ']}', "integer")])
+    ('{"people": 2.9, "identity": [0.0' + ', 0.0' * 99 + ']}', "integer"),
+    ('{"people": 5, "identity": [0.0' + ', 0.0' * 99 + ']}', "detail_cm must be 60 rows of 3 numbers"),
+    ('{"people": 5, "identity": [0.0' + ', 0.0' * 99 + '], "detail_cm": [[0, 0]]}', "detail_cm must be 60 rows"),
+    ('{"people": 5, "identity": [0.0' + ', 0.0' * 99 + '], "detail_cm": [[0, 0, 0]' + ', [0, 0, 9]' * 59 + ']}',
+     "within"),
+    ('{"people": 5, "identity": [0.0' + ', 0.0' * 99 + '], "detail_cm": [[0, 0, NaN]' + ', [0, 0, 0]' * 59 + ']}',
+     "finite")])
 def test_a_damaged_population_norm_is_refused_with_a_reason(text, words):
     with pytest.raises(PackageDataError, match=f"population_identity.json: .*{words}"):
         PopulationNorm.load(text)
@@ -133,25 +143,30 @@ def test_exaggerating_against_the_people_s_mean_gives_each_person_their_own_step
 
 def departure_inputs(seed=4):
     rng = np.random.default_rng(seed)
-    norms = {"ict": rng.normal(0.0, 5.0, (60, 3)), "population": rng.normal(0.0, 5.0, (60, 3))}
-    neutral = norms["ict"] + rng.normal(0.0, 0.4, (60, 3))
-    return norms, neutral + rng.normal(0.0, 0.1, (60, 3)), neutral
+    norms = {"ict": (rng.normal(0.0, 5.0, (60, 3)), np.zeros((60, 3))),
+             "population": (rng.normal(0.0, 5.0, (60, 3)), rng.normal(0.0, 0.1, (60, 3)))}
+    neutral = norms["ict"][0] + rng.normal(0.0, 0.4, (60, 3))
+    return norms, neutral + rng.normal(0.0, 0.1, (60, 3)), neutral, rng.normal(0.0, 0.1, (60, 3))
 
 
 @pytest.mark.parametrize("norm", ["population", "ict"])
 def test_departure_is_from_the_chosen_norm_to_the_neutral_face_or_the_fitted_one(norm):
-    norms, fitted, neutral = departure_inputs()
-    mean, person = departure_faces(CaricatureParams(norm=norm), norms, fitted, neutral)
-    assert mean is norms[norm] and person is neutral
-    mean, person = departure_faces(CaricatureParams(norm=norm, identity_only=False), norms, fitted, neutral)
-    assert mean is norms[norm] and person is fitted
+    norms, fitted, neutral, detail = departure_inputs()
+    face, face_detail = norms[norm]
+    for identity_only, base in ((True, neutral), (False, fitted)):
+        params = CaricatureParams(norm=norm, identity_only=identity_only)
+        mean, person = departure_faces(params, norms, fitted, neutral, detail)
+        np.testing.assert_array_equal(mean, face + DETAIL_GAIN * face_detail)
+        np.testing.assert_array_equal(person, base + DETAIL_GAIN * detail)
+        mean, person = departure_faces(replace(params, landmark_detail=False), norms, fitted, neutral, detail)
+        assert mean is face and person is base
 
 
 def test_departure_names_a_missing_norm_and_a_bad_face():
-    norms, fitted, neutral = departure_inputs()
+    norms, fitted, neutral, detail = departure_inputs()
     with pytest.raises(ValueError, match="norms must hold the face of norm 'population'"):
-        departure_faces(CaricatureParams(), {"ict": norms["ict"]}, fitted, neutral)
+        departure_faces(CaricatureParams(), {"ict": norms["ict"]}, fitted, neutral, detail)
     with pytest.raises(ValueError, match=r"neutral must have shape \(60, 3\)"):
-        departure_faces(CaricatureParams(), norms, fitted, neutral[:59])
+        departure_faces(CaricatureParams(), norms, fitted, neutral[:59], detail)
     with pytest.raises(ValueError, match=r"fitted must have shape \(60, 3\)"):
-        departure_faces(CaricatureParams(identity_only=False), norms, fitted[:, :2], neutral)
+        departure_faces(CaricatureParams(identity_only=False), norms, fitted[:, :2], neutral, detail)

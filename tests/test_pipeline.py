@@ -10,7 +10,7 @@ import pytest
 from stream_cari.config import RenderConfig
 from stream_cari.model.population import PopulationNorm
 from stream_cari.model.sparse import sparse_vertex_ids
-from stream_cari.warp.caricature import CaricatureParams, caricature_sparse
+from stream_cari.warp.caricature import DETAIL_GAIN, CaricatureParams, caricature_sparse
 from stream_cari.warp.dense import DenseFaceBuilder
 
 
@@ -29,7 +29,9 @@ def test_caricature_sparse_points_equal_s_c(pipeline, frames):
     rendered = pipeline.process(frames[0])
     assert rendered.has_face
     fit = pipeline.last_fit
-    expected = caricature_sparse(pipeline.caricature.norm_sparse["population"], fit.sparse60, params)
+    norm, person = pipeline.caricature.departure(fit)
+    np.testing.assert_allclose(person, fit.sparse60 + DETAIL_GAIN * fit.detail60)
+    expected = fit.sparse60 + caricature_sparse(norm, person, params) - person
     ids = sparse_vertex_ids(pipeline.fit.face_model)
     np.testing.assert_allclose(pipeline.last_caricature[ids], expected, atol=1e-4)
     # Frames build the drawn vertices only: those rows of the full mesh, exactly.
@@ -46,7 +48,9 @@ def test_identity_only_keeps_the_expression(pipeline, frames):
     pipeline.process(frames[0])
     fit, stage = pipeline.last_fit, pipeline.caricature
     neutral = stage.mean_sparse + np.tensordot(fit.identity, pipeline.fit.sparse_model.identity[:, :60], axes=1)
-    exaggerated = caricature_sparse(stage.norm_sparse["population"], neutral, stage.params)
+    norm, detail = stage.norm_sparse["population"]
+    person = neutral + DETAIL_GAIN * fit.detail60
+    exaggerated = caricature_sparse(norm + DETAIL_GAIN * detail, person, stage.params) - person + neutral
     ids = sparse_vertex_ids(pipeline.fit.face_model)
     # S_c of the neutral face plus this frame's expression offset, S_p − S_p(neutral).
     np.testing.assert_allclose(pipeline.last_caricature[ids], exaggerated + fit.sparse60 - neutral, atol=1e-4)
@@ -58,8 +62,9 @@ def test_a_face_at_the_norm_is_left_as_it_is(pipeline, frames, norm):
     pipeline.reset()
     pipeline.process(frames[0])
     stage = pipeline.caricature
-    population = PopulationNorm.load().identity
-    at_norm = replace(pipeline.last_fit, identity=population if norm == "population" else np.zeros(100))
+    population = PopulationNorm.load()
+    at_norm = replace(pipeline.last_fit, identity=population.identity if norm == "population" else np.zeros(100),
+                      detail60=population.detail if norm == "population" else np.zeros((60, 3)))
     stage.params = CaricatureParams(strength=2.0, norm=norm)
     try:
         fitted, caricature = stage.full_meshes(at_norm)

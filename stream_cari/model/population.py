@@ -21,10 +21,13 @@ from importlib import resources
 import numpy as np
 
 from stream_cari.errors import PackageDataError
+from stream_cari.model.sparse import SPARSE_POINT_COUNT
 
 POPULATION_RESOURCE = "population_identity.json"
 #: A mean of people lies well inside the N(0, 1) prior: a coefficient past this is a damaged file.
 MAX_MEAN_COEFFICIENT = 10.0
+#: The landmarks' convention against ICT's surface is millimetres: a mean detail past this (cm) is a damaged file.
+MAX_MEAN_DETAIL_CM = 2.0
 
 
 @dataclass(frozen=True)
@@ -37,10 +40,15 @@ class PopulationNorm:
         Mean identity coefficients, ICT standard deviations.
     people : int
         How many people it is the mean of.
+    detail : ndarray, shape (60, 3), float64
+        Their mean landmark detail at the sparse points, model cm
+        (:mod:`stream_cari.fitting.detail`): the part of every fit's residual
+        that is the landmarks' convention against ICT's surface, not a person.
     """
 
     identity: np.ndarray
     people: int
+    detail: np.ndarray
 
     @staticmethod
     def load(text: str | None = None, identity_count: int = 100) -> "PopulationNorm":
@@ -50,7 +58,8 @@ class PopulationNorm:
         ----------
         text : str, optional
             The content of a norm file (JSON: ``identity``, a list of
-            ``identity_count`` numbers, and ``people``, an integer ≥ 2);
+            ``identity_count`` numbers, ``detail_cm``, 60 rows of 3 numbers,
+            and ``people``, an integer ≥ 2);
             default: the packaged ``stream_cari/data/population_identity.json``.
         identity_count : int
             The face model's number of identity modes.
@@ -63,7 +72,8 @@ class PopulationNorm:
         ------
         PackageDataError
             The file is not JSON, or its coefficients are not ``identity_count``
-            finite numbers within the prior's range, or ``people`` is not an
+            finite numbers within the prior's range, or its detail not 60 × 3
+            finite numbers within ``MAX_MEAN_DETAIL_CM``, or ``people`` is not an
             integer of at least 2.
         """
         text = text if text is not None else (
@@ -85,4 +95,17 @@ class PopulationNorm:
         if not isinstance(people, int) or isinstance(people, bool) or people < 2:
             raise PackageDataError(f"{POPULATION_RESOURCE}: people must be an integer of at least 2 (a mean of real "
                                    f"people), got {people!r}")
-        return PopulationNorm(identity, people)
+        return PopulationNorm(identity, people, _detail(record.get("detail_cm")))
+
+
+def _detail(rows: object) -> np.ndarray:
+    """A norm file's ``detail_cm`` as a (60, 3) array, or PackageDataError saying what is wrong."""
+    if (not isinstance(rows, list) or len(rows) != SPARSE_POINT_COUNT
+            or not all(isinstance(row, list) and len(row) == 3 for row in rows)
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for row in rows for v in row)):
+        raise PackageDataError(f"{POPULATION_RESOURCE}: detail_cm must be {SPARSE_POINT_COUNT} rows of 3 numbers")
+    detail = np.asarray(rows, np.float64)
+    if not np.isfinite(detail).all() or np.abs(detail).max() > MAX_MEAN_DETAIL_CM:
+        raise PackageDataError(f"{POPULATION_RESOURCE}: detail_cm must be finite numbers within "
+                               f"±{MAX_MEAN_DETAIL_CM:g} cm")
+    return detail

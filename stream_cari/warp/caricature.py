@@ -1,7 +1,10 @@
 """Exaggeration of the sparse face: the paper's section 3 (eq. 13–16, figure 6).
 
 With S_a the mean sparse face (the GFM's 60 sparse vertices) and S_p the
-person's fitted sparse face, both (60, 3) in model cm:
+person's sparse face, both (60, 3) in model cm. The paper's S_p goes
+through the landmarks; ours is the fitted face plus the person's landmark
+detail, what the landmarks show and the identity modes do not reach
+(:mod:`stream_cari.fitting.detail`), and S_a has the norm's:
 
 * **Global structure** (eq. 13–15). D = S_p − S_a; per axis, a threshold T of
   20 % of the largest |D| on that axis; coordinates whose difference passes
@@ -45,12 +48,19 @@ _ORGAN_OF_POINT = np.repeat(np.arange(len(ORGANS)), _ORGAN_SIZES)
 #: Presets of the local weight w (eq. 16).
 STYLES = {"global": 0.0, "local": 1.0, "balanced": 0.5}
 #: b − 1 per unit of strength. A fit's identity is a shrunk estimate of the person's: the prior pulls
-#: it towards the mean, and on the shared talking-head clips the fitted difference from the population's
-#: mean face, as dlib sees it projected onto the frame, is about a quarter of the person's own
-#: difference from the mean shape of real faces (``benchmarks/caricature_direction.py``). At b = 2
-#: the face moves by a quarter of that difference, too little to see. Strength 1 moves it by about
-#: three quarters (b = 4), the caricature of a 2D Brennan warp of 1.5–2×.
+#: it towards the mean, and on the shared talking-head clips the fitted identity's difference from the
+#: population's mean face, as dlib sees it projected onto the frame, is about a quarter of the
+#: person's own difference from the mean shape of real faces (``benchmarks/caricature_direction.py``).
+#: At b = 2 the face moves too little to see. Strength 1 (b = 4), with the landmark detail, is judged
+#: as a 2D Brennan warp of about 1.5× is.
 STRENGTH_GAIN = 3.0
+#: How much the landmark detail (:mod:`stream_cari.fitting.detail`) counts in S_p − S_a against the
+#: identity's difference. The detail is what the fit left over: the identity and expression took
+#: what they could of each trait, and a frame's residual is spread over a centimetre and averaged over
+#: the track, so it too understates the trait. On the shared clips twice the detail exaggerates along
+#: the person's own deviation more closely than the detail as it is (judged cos 0.39 against 0.36,
+#: ``benchmarks/caricature_direction.py``); three times starts to distort.
+DETAIL_GAIN = 2.0
 #: The average face S_a the exaggeration departs from: the mean of real people's fits (Brennan's
 #: norm, :mod:`stream_cari.model.population`) or ICT's own mean face (the paper's GFM).
 NORMS = ("population", "ict")
@@ -84,6 +94,11 @@ class CaricatureParams:
     norm : {"population", "ict"}
         Which average face is S_a: the mean of real people's fits (default),
         or ICT's mean face, whose difference from real people every fit shares.
+    landmark_detail : bool
+        Exaggerate the person's landmark detail too, what the landmarks show
+        and the identity modes do not reach (:mod:`stream_cari.fitting.detail`;
+        default), as the paper's S_p goes through the landmarks; False
+        exaggerates the fitted identity alone.
     """
 
     strength: float = 1.0
@@ -92,6 +107,7 @@ class CaricatureParams:
     organ_weights: dict[str, float] = field(default_factory=default_organ_weights)
     identity_only: bool = True
     norm: str = "population"
+    landmark_detail: bool = True
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.strength <= MAX_STRENGTH:
@@ -164,37 +180,48 @@ def _passes(difference: np.ndarray, limit: np.ndarray, threshold: str) -> np.nda
     return np.abs(difference) > limit if threshold == "symmetric" else difference > limit
 
 
-def departure_faces(params: CaricatureParams, norms: Mapping[str, np.ndarray], fitted: np.ndarray,
-                    neutral: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def departure_faces(params: CaricatureParams, norms: Mapping[str, tuple[np.ndarray, np.ndarray]],
+                    fitted: np.ndarray, neutral: np.ndarray, detail: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """S_a and S_p of eq. 13: the average face the exaggeration departs from, and the face it exaggerates.
 
     With ``params.identity_only`` S_p is the person's neutral face, so that
     the caller, adding the exaggeration's displacement S_c − S_p to the
     fitted face, carries the expression over unchanged (a smile stays the
     person's smile); otherwise S_p is the fitted face, expression and all.
+    With ``params.landmark_detail`` S_p has the person's landmark detail
+    too, what the landmarks show and the identity modes do not reach (the
+    paper's S_p goes through the landmarks), and S_a the norm's, each
+    weighted by ``DETAIL_GAIN``.
 
     Parameters
     ----------
     params : CaricatureParams
-        ``norm`` picks S_a, ``identity_only`` S_p.
-    norms : mapping of str to ndarray, shape (60, 3)
-        S_a under each name of ``NORMS``, model cm.
+        ``norm`` picks S_a, ``identity_only`` and ``landmark_detail`` S_p.
+    norms : mapping of str to (ndarray, ndarray), each shape (60, 3)
+        Under each name of ``NORMS``: the average face and its landmark
+        detail (zero for ICT's mean), model cm.
     fitted : ndarray, shape (60, 3)
         The fitted sparse face (``FitResult.sparse60``), model cm.
     neutral : ndarray, shape (60, 3)
         The same person without expression, mean + B α, model cm.
+    detail : ndarray, shape (60, 3)
+        The person's landmark detail (``FitResult.detail60``), model cm.
 
     Returns
     -------
     norm, person : ndarray, shape (60, 3)
-        S_a and S_p, the arrays given (not copies).
+        S_a and S_p.
     """
-    for name, points in (("fitted", fitted), ("neutral", neutral)):
+    for name, points in (("fitted", fitted), ("neutral", neutral), ("detail", detail)):
         if np.shape(points) != (SPARSE_POINT_COUNT, 3):
             raise ValueError(f"{name} must have shape ({SPARSE_POINT_COUNT}, 3), got {np.shape(points)}")
     if params.norm not in norms:
         raise ValueError(f"norms must hold the face of norm {params.norm!r}, got {sorted(norms)}")
-    return norms[params.norm], neutral if params.identity_only else fitted
+    norm, norm_detail = norms[params.norm]
+    person = neutral if params.identity_only else fitted
+    if not params.landmark_detail:
+        return norm, person
+    return norm + DETAIL_GAIN * norm_detail, person + DETAIL_GAIN * detail
 
 
 def caricature_sparse(mean: np.ndarray, person: np.ndarray, params: CaricatureParams) -> np.ndarray:
