@@ -257,8 +257,12 @@ class FitConfig:
     def __post_init__(self) -> None:
         if self.held_identity is not None and not all(math.isfinite(value) for value in self.held_identity):
             raise InputError("fit held_identity must hold finite numbers")
-        if self.held_detail is not None and not all(math.isfinite(value) for row in self.held_detail for value in row):
-            raise InputError("fit held_detail must hold finite numbers")
+        if self.held_detail is not None:
+            if len(self.held_detail) != 60 or not all(len(row) == 3 for row in self.held_detail):
+                raise InputError("fit held_detail must be 60 rows of x, y, z")
+            if not all(isinstance(value, (int, float)) and math.isfinite(value)
+                       for row in self.held_detail for value in row):
+                raise InputError("fit held_detail must hold finite numbers")
         if self.landmarks not in FIT_LANDMARKS:
             raise InputError(f"landmarks must be one of {FIT_LANDMARKS}, got {self.landmarks!r}")
         if self.identity_method not in IDENTITY_METHODS:

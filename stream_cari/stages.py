@@ -95,13 +95,28 @@ class FitStage:
         wait on a 100-column problem). False when the caller already holds
         the limit around whole frames, as :class:`Pipeline` does: setting it
         has a cost of its own, paid there once a frame.
+    raw_detail : bool
+        Keep each frame's landmark detail as the residual gives it, without
+        taking off the people's drift with the pose (to measure that drift:
+        ``benchmarks/fit_population_mean.py``).
+
+    Attributes
+    ----------
+    keeps_detail : bool
+        Whether fits carry the landmark detail. The population's detail and
+        its drift were measured with the default fit (the face-mesh points,
+        the MAP identity); the paper's 60 points or its eq. 6 err otherwise,
+        and have no norm to depart from, so their fits' ``detail60`` is zero.
     """
 
     def __init__(self, config: FitConfig = FitConfig(), face_model: FaceModel | None = None,
-                 smoothing: SmoothingConfig = SmoothingConfig(), limit_blas: bool = True) -> None:
+                 smoothing: SmoothingConfig = SmoothingConfig(), limit_blas: bool = True,
+                 raw_detail: bool = False) -> None:
         self.face_model = face_model or load_face_model()
         self.sparse_model = SparseModel.from_face_model(self.face_model)
-        self.fitter = MorphableFitter(self.sparse_model, config)
+        self.keeps_detail = config.landmarks == "mesh" and config.identity_method == "map"
+        drift = None if raw_detail else PopulationNorm.load(identity_count=self.sparse_model.identity_count).drift
+        self.fitter = MorphableFitter(self.sparse_model, config, detail_drift=drift)
         self.smoothing = smoothing
         self.smoother = PoseExpressionSmoother(smoothing)
         self._blas = ThreadpoolController() if limit_blas else None
@@ -128,6 +143,8 @@ class FitStage:
             with self._blas.limit(limits=1, user_api="blas") if self._blas else nullcontext():
                 points = face.mesh468 if self.fitter.config.landmarks == "mesh" else face.sparse60
                 fit = self.fitter.fit(points, accumulate=accumulate)
+                if fit and not self.keeps_detail:
+                    fit = replace(fit, detail60=np.zeros_like(fit.detail60))
                 if fit and self.smoothing.enabled:
                     fit = self._smoothed(fit, timestamp_s)
                 return fit
@@ -173,8 +190,11 @@ class CaricatureStage:
         #: ICT's mean sparse face, (60, 3) float64 cm.
         self.mean_sparse = self._sparse_shape.mean
         population = PopulationNorm.load(identity_count=sparse_model.identity_count)
-        #: S_a of eq. 13 under each norm (``CaricatureParams.norm``) and its landmark detail, each (60, 3) cm.
-        self.norm_sparse = {"ict": (self.mean_sparse, np.zeros_like(self.mean_sparse)),
+        #: S_a of eq. 13 under each norm (``CaricatureParams.norm``) and the landmark detail it has,
+        #: each (60, 3) cm.
+        # The people's mean detail is the landmarks' convention against ICT's surface, no one's trait:
+        # it is taken off against either mean face.
+        self.norm_sparse = {"ict": (self.mean_sparse, population.detail),
                             "population": (self._sparse_shape.neutral(population.identity), population.detail)}
         self._full_builder: DenseFaceBuilder | None = None
 

@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from stream_cari.config import FIT_LANDMARKS, FitConfig
-from stream_cari.fitting.detail import DETAIL_AVERAGING_FRAMES, DetailMean, LandmarkDetail
+from stream_cari.errors import InputError
+from stream_cari.fitting.detail import DETAIL_AVERAGING_FRAMES, DetailMean, LandmarkDetail, PoseDrift
 from stream_cari.fitting.design import image_residual
 from stream_cari.fitting.morphable import MorphableFitter
 from stream_cari.model.sparse import ORGANS, SPARSE_POINT_COUNT
-from stream_cari.types import FLIP_Y, Pose, rotation_from_euler
+from stream_cari.types import FLIP_Y, FaceBox, Pose, TrackedFace, rotation_from_euler
 from stream_cari.warp.caricature import (DETAIL_GAIN, STRENGTH_GAIN, CaricatureParams, caricature_sparse,
                                          departure_faces)
 
@@ -42,6 +43,37 @@ def test_a_camera_plane_displacement_comes_back_into_model_space_through_the_pos
     spread = detail.frame_detail(pose, residual, weights)
     np.testing.assert_allclose(spread[3], 0.0, atol=1e-9)
     np.testing.assert_allclose(spread[4], 0.5 * displacement[4], atol=1e-9)
+
+
+def test_the_people_s_drift_with_the_pose_is_taken_off_each_frame():
+    rng = np.random.default_rng(5)
+    drift = PoseDrift(rng.normal(0.0, 0.005, (SPARSE_POINT_COUNT, 3)), rng.normal(0.0, 0.005, (SPARSE_POINT_COUNT, 3)))
+    sparse = np.zeros((SPARSE_POINT_COUNT, 3))
+    pose = Pose(rotation_from_euler(20.0, -10.0, 0.0), np.zeros(2), 10.0)
+    residual = rng.normal(0.0, 0.1, 2 * SPARSE_POINT_COUNT)
+    weights = np.ones(SPARSE_POINT_COUNT)
+    kept = LandmarkDetail(sparse, sparse, same_points=True).frame_detail(pose, residual, weights)
+    drifted = LandmarkDetail(sparse, sparse, same_points=True, drift=drift).frame_detail(pose, residual, weights)
+    yaw, pitch, _ = pose.euler_degrees()
+    np.testing.assert_allclose(kept - drifted, yaw * drift.per_yaw_deg + pitch * drift.per_pitch_deg, atol=1e-12)
+
+
+def test_only_the_default_fit_carries_the_detail_the_norm_was_measured_with(sparse_model, face_model_available):
+    from stream_cari.stages import FitStage
+
+    assert FitStage().keeps_detail
+    for config in (FitConfig(landmarks="sparse60"), FitConfig(landmarks="sparse60", identity_method="paper")):
+        stage = FitStage(config)
+        assert not stage.keeps_detail
+        identity = np.zeros(sparse_model.identity_count)
+        pose = Pose(rotation_from_euler(0.0, 0.0, 0.0), np.array([320.0, 240.0]), 20.0)
+        points, _ = _landmarks_with_trait(stage.fitter, stage.sparse_model, pose, identity,
+                                          np.zeros(sparse_model.expression_count))
+        box = FaceBox(200.0, 120.0, 240.0, 240.0, 1.0, np.zeros((6, 2), np.float32))
+        face = TrackedFace(np.full((468, 3), np.nan, np.float32), np.full((68, 2), np.nan, np.float32),
+                           points.astype(np.float32), box, 1.0, 1)
+        fit = stage(face, accumulate=False)
+        assert fit and fit.detail60.shape == (SPARSE_POINT_COUNT, 3) and not fit.detail60.any()
 
 
 def test_the_paper_s_layout_gives_each_sparse_point_its_own_residual():
@@ -129,8 +161,8 @@ def test_a_video_gathers_the_detail_over_its_frames_and_a_held_one_stays(sparse_
     holding = MorphableFitter(sparse_model, FitConfig(held_detail=held))
     for _ in range(3):
         np.testing.assert_array_equal(holding.fit(crooked).detail60, np.asarray(held))
-    with pytest.raises(ValueError, match="held_detail must have shape"):
-        MorphableFitter(sparse_model, FitConfig(held_detail=((0.0, 0.0, 0.0),)))
+    with pytest.raises(InputError, match="held_detail must be 60 rows"):
+        FitConfig(held_detail=((0.0, 0.0, 0.0),))
 
 
 def test_the_detail_is_exaggerated_against_the_norm_s_own():

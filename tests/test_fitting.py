@@ -391,7 +391,8 @@ def test_talking_blinking_and_smiling_still_come_through(sparse_model, name, wei
     ({"expression_sparsity": float("inf")}, "expression_sparsity"), ({"view_bin_deg": 0.0}, "view_bin_deg"),
     ({"frames_per_view": float("nan")}, "frames_per_view"), ({"landmark_sigma_cm": float("inf")}, "landmark_sigma_cm"),
     ({"held_identity": (0.0, float("nan"))}, "held_identity"),
-    ({"held_detail": ((0.0, float("inf"), 0.0),)}, "held_detail"),
+    ({"held_detail": ((0.0, float("inf"), 0.0),) * 60}, "held_detail must hold finite"),
+    ({"held_detail": ((0.0, 0.0),) * 60}, "held_detail must be 60 rows"), ({"held_detail": ()}, "held_detail must be 60"),
 ])
 def test_fit_config_names_a_bad_value(changes, named):
     from stream_cari.errors import InputError

@@ -64,7 +64,7 @@ def test_a_face_at_the_norm_is_left_as_it_is(pipeline, frames, norm):
     stage = pipeline.caricature
     population = PopulationNorm.load()
     at_norm = replace(pipeline.last_fit, identity=population.identity if norm == "population" else np.zeros(100),
-                      detail60=population.detail if norm == "population" else np.zeros((60, 3)))
+                      detail60=population.detail)
     stage.params = CaricatureParams(strength=2.0, norm=norm)
     try:
         fitted, caricature = stage.full_meshes(at_norm)

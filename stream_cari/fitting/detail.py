@@ -11,6 +11,13 @@ part: each frame's residual, taken back into model space through the pose
 spread from the landmarks onto the 60 sparse points, so that the caricature's
 S_p is the fitted neutral face plus the person's detail.
 
+Part of a frame's residual depends on the view, not on the person: the
+network's points and the orthographic camera err differently as the head
+turns (on the shared clips the sideways detail of the nose and mouth follows
+the yaw, 0.3-0.6 mm per 10°), and a face held turned would be exaggerated
+into a lopsided one. :class:`PoseDrift`, the people's detail per degree of
+yaw and pitch, is taken off each frame's detail before it counts.
+
 Over a video the detail is a running mean over the track, so that talking and
 blinking, which the blendshapes fit but not to the last millimetre, and the
 landmarks' jitter average out: what stays is the person's.
@@ -21,6 +28,8 @@ Pure numpy.
 from __future__ import annotations
 
 import numpy as np
+
+from dataclasses import dataclass
 
 from stream_cari.types import FLIP_Y, Pose
 
@@ -37,6 +46,27 @@ FULL_SUPPORT = 1.0
 DETAIL_AVERAGING_FRAMES = 150
 
 
+@dataclass(frozen=True)
+class PoseDrift:
+    """How the landmark detail of every person moves with the head's pose: a fit's error, not a trait.
+
+    Attributes
+    ----------
+    per_yaw_deg, per_pitch_deg : ndarray, shape (60, 3), float64
+        The detail's change per degree of yaw and of pitch (:meth:`Pose.euler_degrees`),
+        model cm, estimated within people over the shared clips
+        (``benchmarks/fit_population_mean.py``).
+    """
+
+    per_yaw_deg: np.ndarray
+    per_pitch_deg: np.ndarray
+
+    def at(self, pose: Pose) -> np.ndarray:
+        """The drift at ``pose``; (60, 3) cm."""
+        yaw, pitch, _ = pose.euler_degrees()
+        return yaw * self.per_yaw_deg + pitch * self.per_pitch_deg
+
+
 class LandmarkDetail:
     """Spreads a frame's fit residual at the landmarks onto the 60 sparse points.
 
@@ -49,9 +79,13 @@ class LandmarkDetail:
     same_points : bool
         The landmarks are the 60 sparse points themselves (the paper's
         layout): each takes its own residual.
+    drift : PoseDrift, optional
+        Taken off each frame's detail; None keeps the detail as the residual gives it.
     """
 
-    def __init__(self, landmark_positions: np.ndarray, sparse_positions: np.ndarray, same_points: bool) -> None:
+    def __init__(self, landmark_positions: np.ndarray, sparse_positions: np.ndarray, same_points: bool,
+                 drift: PoseDrift | None = None) -> None:
+        self.drift = drift
         landmark_positions = np.asarray(landmark_positions, np.float64)
         sparse_positions = np.asarray(sparse_positions, np.float64)
         if same_points:
@@ -76,7 +110,8 @@ class LandmarkDetail:
         Returns
         -------
         ndarray, shape (60, 3), float64
-            The displacement of each sparse point, model space, cm.
+            The displacement of each sparse point, model space, cm, less the
+            pose's drift.
         """
         count = weights.size
         plane = np.stack([residual[:count], residual[count:]], axis=1)
@@ -85,7 +120,8 @@ class LandmarkDetail:
         displacement = plane @ (FLIP_Y @ pose.rotation)
         spread = self._spread * weights[None, :]
         support = spread.sum(axis=1, keepdims=True)
-        return (spread @ displacement) / np.maximum(support, FULL_SUPPORT)
+        detail = (spread @ displacement) / np.maximum(support, FULL_SUPPORT)
+        return detail if self.drift is None else detail - self.drift.at(pose)
 
 
 class DetailMean:
@@ -94,13 +130,17 @@ class DetailMean:
     def __init__(self, point_count: int) -> None:
         self._mean = np.zeros((point_count, 3))
         self.frames = 0
+        #: The last frame's own detail, (60, 3) cm.
+        self.last = np.zeros((point_count, 3))
 
     def reset(self) -> None:
         self._mean[:] = 0.0
+        self.last = np.zeros_like(self._mean)
         self.frames = 0
 
     def add(self, detail: np.ndarray) -> None:
         """Take one frame's detail, (60, 3) cm, into the mean."""
+        self.last = detail
         self.frames += 1
         self._mean += (detail - self._mean) / min(self.frames, DETAIL_AVERAGING_FRAMES)
 

@@ -76,7 +76,7 @@ import numpy as np
 from stream_cari.config import FitConfig
 from stream_cari.fitting.camera import estimate_pose, refine_scale_translation
 from stream_cari.fitting.design import FitRound, ModeDesigns, image_residual
-from stream_cari.fitting.detail import LandmarkDetail
+from stream_cari.fitting.detail import LandmarkDetail, PoseDrift
 from stream_cari.fitting.map_identity import MapIdentity
 from stream_cari.fitting.paper_identity import PaperIdentity
 from stream_cari.fitting.track import LastFrame, TrackState
@@ -117,7 +117,8 @@ class FitResult:
         The person's landmark detail at the 60 sparse points, model space, cm:
         what the landmarks show and the fitted face does not
         (:mod:`stream_cari.fitting.detail`), the track's running mean over a
-        video, the frame's own for a photo. The paper's S_p is ``sparse60 + detail60``.
+        video (the latest ``DETAIL_AVERAGING_FRAMES``), the frame's own for a photo;
+        less the people's drift with the pose where the fitter was given it.
     matched_rows : ndarray, shape (U,), int64
         Model rows matched to the U landmarks used (``MorphableFitter.used_points``; with
         ``landmarks="sparse60"`` all 60, the contour on the silhouette).
@@ -164,6 +165,9 @@ class MorphableFitter:
     ----------
     model : SparseModel
     config : FitConfig
+    detail_drift : PoseDrift, optional
+        The people's landmark detail per degree of pose, taken off each
+        frame's (:mod:`stream_cari.fitting.detail`); None keeps it.
 
     Attributes
     ----------
@@ -173,7 +177,8 @@ class MorphableFitter:
         The identity method of ``config.identity_method``, which solves each round.
     """
 
-    def __init__(self, model: SparseModel, config: FitConfig = FitConfig()) -> None:
+    def __init__(self, model: SparseModel, config: FitConfig = FitConfig(),
+                 detail_drift: PoseDrift | None = None) -> None:
         self.model = model
         self.config = config
         self._shape = LinearShape(model.mean, model.identity, model.expression, layout="modes_last")
@@ -201,7 +206,7 @@ class MorphableFitter:
             self._fixed_rows = model.sparse_rows
             self._point_weights = np.ones(SPARSE_POINT_COUNT)
         self._detail = LandmarkDetail(model.mean[self._fixed_rows], model.mean[model.sparse_rows],
-                                      same_points=config.landmarks == "sparse60")
+                                      same_points=config.landmarks == "sparse60", drift=detail_drift)
         self.track = TrackState(model.identity_count, model.expression_count, config)
         self._held_identity: np.ndarray | None = None
         if config.held_identity is not None:
@@ -209,12 +214,7 @@ class MorphableFitter:
             if self._held_identity.shape != (model.identity_count,):
                 raise ValueError(f"config.held_identity must have the model's {model.identity_count} coefficients, "
                                  f"got {self._held_identity.size}")
-        self._held_detail: np.ndarray | None = None
-        if config.held_detail is not None:
-            self._held_detail = np.asarray(config.held_detail, np.float64)
-            if self._held_detail.shape != (SPARSE_POINT_COUNT, 3):
-                raise ValueError(f"config.held_detail must have shape ({SPARSE_POINT_COUNT}, 3), "
-                                 f"got {self._held_detail.shape}")
+        self._held_detail = None if config.held_detail is None else np.asarray(config.held_detail, np.float64)
         self.method: MapIdentity | PaperIdentity
         if config.identity_method == "paper":
             self.method = PaperIdentity(model, config, designs)

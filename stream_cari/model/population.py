@@ -21,6 +21,7 @@ from importlib import resources
 import numpy as np
 
 from stream_cari.errors import PackageDataError
+from stream_cari.fitting.detail import PoseDrift
 from stream_cari.model.sparse import SPARSE_POINT_COUNT
 
 POPULATION_RESOURCE = "population_identity.json"
@@ -28,6 +29,8 @@ POPULATION_RESOURCE = "population_identity.json"
 MAX_MEAN_COEFFICIENT = 10.0
 #: The landmarks' convention against ICT's surface is millimetres: a mean detail past this (cm) is a damaged file.
 MAX_MEAN_DETAIL_CM = 2.0
+#: The detail's drift with the pose is a fraction of a millimetre a degree: past this (cm a degree), a damaged file.
+MAX_DRIFT_CM_PER_DEG = 0.05
 
 
 @dataclass(frozen=True)
@@ -44,11 +47,15 @@ class PopulationNorm:
         Their mean landmark detail at the sparse points, model cm
         (:mod:`stream_cari.fitting.detail`): the part of every fit's residual
         that is the landmarks' convention against ICT's surface, not a person.
+    drift : PoseDrift
+        How every person's detail moves with the head's pose (a fit's error,
+        taken off each frame's detail).
     """
 
     identity: np.ndarray
     people: int
     detail: np.ndarray
+    drift: PoseDrift
 
     @staticmethod
     def load(text: str | None = None, identity_count: int = 100) -> "PopulationNorm":
@@ -58,8 +65,9 @@ class PopulationNorm:
         ----------
         text : str, optional
             The content of a norm file (JSON: ``identity``, a list of
-            ``identity_count`` numbers, ``detail_cm``, 60 rows of 3 numbers,
-            and ``people``, an integer ≥ 2);
+            ``identity_count`` numbers, ``detail_cm``, ``detail_per_yaw_deg_cm``
+            and ``detail_per_pitch_deg_cm``, 60 rows of 3 numbers each, and
+            ``people``, an integer ≥ 2);
             default: the packaged ``stream_cari/data/population_identity.json``.
         identity_count : int
             The face model's number of identity modes.
@@ -72,9 +80,9 @@ class PopulationNorm:
         ------
         PackageDataError
             The file is not JSON, or its coefficients are not ``identity_count``
-            finite numbers within the prior's range, or its detail not 60 × 3
-            finite numbers within ``MAX_MEAN_DETAIL_CM``, or ``people`` is not an
-            integer of at least 2.
+            finite numbers within the prior's range, or its detail and drift not
+            60 × 3 finite numbers within ``MAX_MEAN_DETAIL_CM`` and
+            ``MAX_DRIFT_CM_PER_DEG``, or ``people`` is not an integer of at least 2.
         """
         text = text if text is not None else (
             resources.files("stream_cari.data").joinpath(POPULATION_RESOURCE).read_text())
@@ -95,17 +103,21 @@ class PopulationNorm:
         if not isinstance(people, int) or isinstance(people, bool) or people < 2:
             raise PackageDataError(f"{POPULATION_RESOURCE}: people must be an integer of at least 2 (a mean of real "
                                    f"people), got {people!r}")
-        return PopulationNorm(identity, people, _detail(record.get("detail_cm")))
+        detail = _points(record, "detail_cm", MAX_MEAN_DETAIL_CM)
+        drift = PoseDrift(_points(record, "detail_per_yaw_deg_cm", MAX_DRIFT_CM_PER_DEG),
+                          _points(record, "detail_per_pitch_deg_cm", MAX_DRIFT_CM_PER_DEG))
+        return PopulationNorm(identity, people, detail, drift)
 
 
-def _detail(rows: object) -> np.ndarray:
-    """A norm file's ``detail_cm`` as a (60, 3) array, or PackageDataError saying what is wrong."""
+def _points(record: dict, key: str, bound: float) -> np.ndarray:
+    """A norm file's 60 × 3 array under ``key``, each value within ±``bound``, or PackageDataError saying
+    what is wrong."""
+    rows = record.get(key)
     if (not isinstance(rows, list) or len(rows) != SPARSE_POINT_COUNT
             or not all(isinstance(row, list) and len(row) == 3 for row in rows)
             or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for row in rows for v in row)):
-        raise PackageDataError(f"{POPULATION_RESOURCE}: detail_cm must be {SPARSE_POINT_COUNT} rows of 3 numbers")
-    detail = np.asarray(rows, np.float64)
-    if not np.isfinite(detail).all() or np.abs(detail).max() > MAX_MEAN_DETAIL_CM:
-        raise PackageDataError(f"{POPULATION_RESOURCE}: detail_cm must be finite numbers within "
-                               f"±{MAX_MEAN_DETAIL_CM:g} cm")
-    return detail
+        raise PackageDataError(f"{POPULATION_RESOURCE}: {key} must be {SPARSE_POINT_COUNT} rows of 3 numbers")
+    points = np.asarray(rows, np.float64)
+    if not np.isfinite(points).all() or np.abs(points).max() > bound:
+        raise PackageDataError(f"{POPULATION_RESOURCE}: {key} must be finite numbers within ±{bound:g}")
+    return points

@@ -51,8 +51,8 @@ STYLES = {"global": 0.0, "local": 1.0, "balanced": 0.5}
 #: it towards the mean, and on the shared talking-head clips the fitted identity's difference from the
 #: population's mean face, as dlib sees it projected onto the frame, is about a quarter of the
 #: person's own difference from the mean shape of real faces (``benchmarks/caricature_direction.py``).
-#: At b = 2 the face moves too little to see. Strength 1 (b = 4), with the landmark detail, is judged
-#: as a 2D Brennan warp of about 1.5× is.
+#: At b = 2 the face moves too little to see. Strength 1 (b = 4), with the landmark detail, gives
+#: about the judged ratio of a 2D Brennan warp of 1.5×.
 STRENGTH_GAIN = 3.0
 #: How much the landmark detail (:mod:`stream_cari.fitting.detail`) counts in S_p − S_a against the
 #: identity's difference. The detail is what the fit left over: the identity and expression took
@@ -198,8 +198,8 @@ def departure_faces(params: CaricatureParams, norms: Mapping[str, tuple[np.ndarr
     params : CaricatureParams
         ``norm`` picks S_a, ``identity_only`` and ``landmark_detail`` S_p.
     norms : mapping of str to (ndarray, ndarray), each shape (60, 3)
-        Under each name of ``NORMS``: the average face and its landmark
-        detail (zero for ICT's mean), model cm.
+        Under each name of ``NORMS``: the average face and the landmark
+        detail it has (the people's mean detail, whichever the mean face), model cm.
     fitted : ndarray, shape (60, 3)
         The fitted sparse face (``FitResult.sparse60``), model cm.
     neutral : ndarray, shape (60, 3)
@@ -212,7 +212,8 @@ def departure_faces(params: CaricatureParams, norms: Mapping[str, tuple[np.ndarr
     norm, person : ndarray, shape (60, 3)
         S_a and S_p.
     """
-    for name, points in (("fitted", fitted), ("neutral", neutral), ("detail", detail)):
+    faces = (("fitted", fitted), ("neutral", neutral)) + ((("detail", detail),) if params.landmark_detail else ())
+    for name, points in faces:
         if np.shape(points) != (SPARSE_POINT_COUNT, 3):
             raise ValueError(f"{name} must have shape ({SPARSE_POINT_COUNT}, 3), got {np.shape(points)}")
     if params.norm not in norms:
