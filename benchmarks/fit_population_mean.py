@@ -9,14 +9,14 @@ person, so their fits are averaged first. The result is the project's own
 fit of these people, so the shared bias of its fits is in the norm. Rebuild
 it whenever the fit changes.
 
-The landmark detail's drift with the pose (:class:`~stream_cari.fitting.detail.PoseDrift`)
+The landmark detail's drift with the yaw (:class:`~stream_cari.fitting.detail.PoseDrift`)
 is fitted within people, over the clips' tracked frames and the photos of one
 person, each frame's detail as the residual gives it; each person's detail is
-then theirs less the drift at their poses, and the norm's the people's mean.
+then theirs less the drift at their yaws, and the norm's the people's mean.
 
 Writes ``stream_cari/data/population_identity.json``. The file holds no
 picture or point of the data: only the mean coefficients, the mean landmark
-detail at the 60 sparse points of the model and its drift with the pose
+detail at the 60 sparse points of the model and its drift with the yaw
 (model cm) and how many people they come from.
 
     python -m benchmarks.fit_population_mean
@@ -73,14 +73,14 @@ def shared_clips() -> list[Path]:
 
 @dataclass
 class Views:
-    """One person's frames: each frame's own landmark detail, (n, 60, 3) cm, and its yaw and pitch, (n, 2) degrees."""
+    """One person's frames: each frame's own landmark detail, (n, 60, 3) cm, and its yaw, (n,) degrees."""
 
     details: list = field(default_factory=list)
-    poses: list = field(default_factory=list)
+    yaws: list = field(default_factory=list)
 
     def add(self, detail: np.ndarray, pose) -> None:
         self.details.append(np.array(detail))
-        self.poses.append(pose.euler_degrees()[:2])
+        self.yaws.append(pose.euler_degrees()[0])
 
 
 def clip_views() -> dict[str, Views]:
@@ -116,21 +116,20 @@ def photo_people() -> tuple[dict[str, np.ndarray], dict[str, Views]]:
 
 
 def pose_drift(people: dict[str, Views]) -> PoseDrift:
-    """The detail's change per degree of yaw and pitch, within people: each person's frames about their
-    own mean, so that who turns more does not count as a drift."""
+    """The detail's change per degree of yaw, within people: each person's frames about their own mean,
+    so that who turns more does not count as a drift."""
     offsets, turns = [], []
     for views in people.values():
-        details, poses = np.stack(views.details), np.asarray(views.poses)
+        details, yaws = np.stack(views.details), np.asarray(views.yaws)
         offsets.append((details - details.mean(axis=0)).reshape(len(details), -1))
-        turns.append(poses - poses.mean(axis=0))
-    slopes = np.linalg.lstsq(np.concatenate(turns), np.concatenate(offsets), rcond=None)[0]
-    return PoseDrift(slopes[0].reshape(-1, 3), slopes[1].reshape(-1, 3))
+        turns.append(yaws - yaws.mean())
+    turns, offsets = np.concatenate(turns), np.concatenate(offsets)
+    return PoseDrift((turns @ offsets / (turns @ turns)).reshape(-1, 3))
 
 
 def person_detail(views: Views, drift: PoseDrift) -> np.ndarray:
-    """A person's detail: the mean of their frames' details less the drift at each frame's pose; (60, 3) cm."""
-    yaw, pitch = np.asarray(views.poses).mean(axis=0)
-    return np.mean(views.details, axis=0) - yaw * drift.per_yaw_deg - pitch * drift.per_pitch_deg
+    """A person's detail: the mean of their frames' details less the drift at each frame's yaw; (60, 3) cm."""
+    return np.mean(views.details, axis=0) - np.mean(views.yaws) * drift.per_yaw_deg
 
 
 def main() -> int:
@@ -152,8 +151,7 @@ def main() -> int:
     print(f"clips' mean {np.linalg.norm(clip_mean):.1f} σ, photos' mean {np.linalg.norm(photo_mean):.1f} σ, "
           f"{np.linalg.norm(clip_mean - photo_mean):.1f} σ apart, cosine "
           f"{clip_mean @ photo_mean / np.linalg.norm(clip_mean) / np.linalg.norm(photo_mean):.2f}")
-    print(f"detail drift: rms {np.sqrt((drift.per_yaw_deg ** 2).sum(axis=1).mean()) * 10:.3f} cm per 10° of yaw, "
-          f"{np.sqrt((drift.per_pitch_deg ** 2).sum(axis=1).mean()) * 10:.3f} cm per 10° of pitch")
+    print(f"detail drift: rms {np.sqrt((drift.per_yaw_deg ** 2).sum(axis=1).mean()) * 10:.3f} cm per 10° of yaw")
     print(f"landmark detail: the people's rms {np.sqrt((details ** 2).sum(axis=2).mean()):.3f} cm, their mean's "
           f"{np.sqrt((detail ** 2).sum(axis=1).mean()):.3f} cm")
     # Written beside the file and renamed over it, so that a failed run leaves the old norm whole.
@@ -168,7 +166,6 @@ def main() -> int:
         "identity": np.round(mean, 6).tolist(),
         "detail_cm": np.round(detail, 6).tolist(),
         "detail_per_yaw_deg_cm": np.round(drift.per_yaw_deg, 7).tolist(),
-        "detail_per_pitch_deg_cm": np.round(drift.per_pitch_deg, 7).tolist(),
     }))
     os.replace(partial, OUTPUT)
     print(f"wrote {OUTPUT}")

@@ -97,7 +97,7 @@ class FitStage:
         has a cost of its own, paid there once a frame.
     raw_detail : bool
         Keep each frame's landmark detail as the residual gives it, without
-        taking off the people's drift with the pose (to measure that drift:
+        taking off the people's drift with the yaw (to measure that drift:
         ``benchmarks/fit_population_mean.py``).
 
     Attributes

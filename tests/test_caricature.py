@@ -95,9 +95,8 @@ def test_the_packaged_population_norm_is_a_mean_of_real_people():
     assert 1.0 < np.linalg.norm(norm.identity) < 10.0
     # The landmarks' convention against ICT's surface, shared by all: millimetres, not centimetres.
     assert norm.detail.shape == (60, 3) and 0.02 < np.sqrt((norm.detail ** 2).sum(axis=1).mean()) < 0.5
-    # Its drift with the pose: fractions of a millimetre a degree, measured (not zero).
-    for drift in (norm.drift.per_yaw_deg, norm.drift.per_pitch_deg):
-        assert drift.shape == (60, 3) and 0.0 < np.abs(drift).max() < 0.05
+    # Its drift with the yaw: fractions of a millimetre a degree, measured (not zero).
+    assert norm.drift.per_yaw_deg.shape == (60, 3) and 0.0 < np.abs(norm.drift.per_yaw_deg).max() < 0.05
 
 
 @pytest.mark.parametrize("text, words", [
@@ -117,8 +116,8 @@ def test_the_packaged_population_norm_is_a_mean_of_real_people():
     ('{"people": 5, "identity": [0.0' + ', 0.0' * 99 + '], "detail_cm": [[0, 0, 0]' + ', [0, 0, 0]' * 59 + ']}',
      "detail_per_yaw_deg_cm must be 60 rows"),
     ('{"people": 5, "identity": [0.0' + ', 0.0' * 99 + '], "detail_cm": [[0, 0, 0]' + ', [0, 0, 0]' * 59
-     + '], "detail_per_yaw_deg_cm": [[0, 0, 0]' + ', [0, 0, 0]' * 59 + '], "detail_per_pitch_deg_cm": [[0, 0, 0.5]'
-     + ', [0, 0, 0]' * 59 + ']}', "detail_per_pitch_deg_cm must be finite numbers within")])
+     + '], "detail_per_yaw_deg_cm": [[0, 0, 0.5]' + ', [0, 0, 0]' * 59 + ']}',
+     "detail_per_yaw_deg_cm must be finite numbers within")])
 def test_a_damaged_population_norm_is_refused_with_a_reason(text, words):
     with pytest.raises(PackageDataError, match=f"population_identity.json: .*{words}"):
         PopulationNorm.load(text)

@@ -45,17 +45,16 @@ def test_a_camera_plane_displacement_comes_back_into_model_space_through_the_pos
     np.testing.assert_allclose(spread[4], 0.5 * displacement[4], atol=1e-9)
 
 
-def test_the_people_s_drift_with_the_pose_is_taken_off_each_frame():
+def test_the_people_s_drift_with_the_yaw_is_taken_off_each_frame():
     rng = np.random.default_rng(5)
-    drift = PoseDrift(rng.normal(0.0, 0.005, (SPARSE_POINT_COUNT, 3)), rng.normal(0.0, 0.005, (SPARSE_POINT_COUNT, 3)))
+    drift = PoseDrift(rng.normal(0.0, 0.005, (SPARSE_POINT_COUNT, 3)))
     sparse = np.zeros((SPARSE_POINT_COUNT, 3))
     pose = Pose(rotation_from_euler(20.0, -10.0, 0.0), np.zeros(2), 10.0)
     residual = rng.normal(0.0, 0.1, 2 * SPARSE_POINT_COUNT)
     weights = np.ones(SPARSE_POINT_COUNT)
     kept = LandmarkDetail(sparse, sparse, same_points=True).frame_detail(pose, residual, weights)
     drifted = LandmarkDetail(sparse, sparse, same_points=True, drift=drift).frame_detail(pose, residual, weights)
-    yaw, pitch, _ = pose.euler_degrees()
-    np.testing.assert_allclose(kept - drifted, yaw * drift.per_yaw_deg + pitch * drift.per_pitch_deg, atol=1e-12)
+    np.testing.assert_allclose(kept - drifted, 20.0 * drift.per_yaw_deg, atol=1e-12)
 
 
 def test_only_the_default_fit_carries_the_detail_the_norm_was_measured_with(sparse_model, face_model_available):

@@ -16,7 +16,11 @@ network's points and the orthographic camera err differently as the head
 turns (on the shared clips the sideways detail of the nose and mouth follows
 the yaw, 0.3-0.6 mm per 10°), and a face held turned would be exaggerated
 into a lopsided one. :class:`PoseDrift`, the people's detail per degree of
-yaw and pitch, is taken off each frame's detail before it counts.
+yaw, is taken off each frame's detail before it counts. Pitch is left alone:
+under an orthographic camera a face's pitch and its vertical proportions
+trade against each other, so a person's pitch is partly their face, and on
+the shared clips taking off a drift with the pitch as well brought the
+caricature no closer to the person's deviation (judged cos 0.29 against 0.31).
 
 Over a video the detail is a running mean over the track, so that talking and
 blinking, which the blendshapes fit but not to the last millimetre, and the
@@ -48,23 +52,21 @@ DETAIL_AVERAGING_FRAMES = 150
 
 @dataclass(frozen=True)
 class PoseDrift:
-    """How the landmark detail of every person moves with the head's pose: a fit's error, not a trait.
+    """How the landmark detail of every person moves as the head turns: a fit's error, not a trait.
 
     Attributes
     ----------
-    per_yaw_deg, per_pitch_deg : ndarray, shape (60, 3), float64
-        The detail's change per degree of yaw and of pitch (:meth:`Pose.euler_degrees`),
+    per_yaw_deg : ndarray, shape (60, 3), float64
+        The detail's change per degree of yaw (:meth:`Pose.euler_degrees`),
         model cm, estimated within people over the shared clips
         (``benchmarks/fit_population_mean.py``).
     """
 
     per_yaw_deg: np.ndarray
-    per_pitch_deg: np.ndarray
 
     def at(self, pose: Pose) -> np.ndarray:
         """The drift at ``pose``; (60, 3) cm."""
-        yaw, pitch, _ = pose.euler_degrees()
-        return yaw * self.per_yaw_deg + pitch * self.per_pitch_deg
+        return pose.euler_degrees()[0] * self.per_yaw_deg
 
 
 class LandmarkDetail:

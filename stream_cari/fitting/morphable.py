@@ -118,7 +118,7 @@ class FitResult:
         what the landmarks show and the fitted face does not
         (:mod:`stream_cari.fitting.detail`), the track's running mean over a
         video (the latest ``DETAIL_AVERAGING_FRAMES``), the frame's own for a photo;
-        less the people's drift with the pose where the fitter was given it.
+        less the people's drift with the yaw where the fitter was given it.
     matched_rows : ndarray, shape (U,), int64
         Model rows matched to the U landmarks used (``MorphableFitter.used_points``; with
         ``landmarks="sparse60"`` all 60, the contour on the silhouette).
@@ -166,7 +166,7 @@ class MorphableFitter:
     model : SparseModel
     config : FitConfig
     detail_drift : PoseDrift, optional
-        The people's landmark detail per degree of pose, taken off each
+        The people's landmark detail per degree of yaw, taken off each
         frame's (:mod:`stream_cari.fitting.detail`); None keeps it.
 
     Attributes

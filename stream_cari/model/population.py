@@ -48,7 +48,7 @@ class PopulationNorm:
         (:mod:`stream_cari.fitting.detail`): the part of every fit's residual
         that is the landmarks' convention against ICT's surface, not a person.
     drift : PoseDrift
-        How every person's detail moves with the head's pose (a fit's error,
+        How every person's detail moves as the head turns (a fit's error,
         taken off each frame's detail).
     """
 
@@ -65,9 +65,8 @@ class PopulationNorm:
         ----------
         text : str, optional
             The content of a norm file (JSON: ``identity``, a list of
-            ``identity_count`` numbers, ``detail_cm``, ``detail_per_yaw_deg_cm``
-            and ``detail_per_pitch_deg_cm``, 60 rows of 3 numbers each, and
-            ``people``, an integer ≥ 2);
+            ``identity_count`` numbers, ``detail_cm`` and ``detail_per_yaw_deg_cm``,
+            60 rows of 3 numbers each, and ``people``, an integer ≥ 2);
             default: the packaged ``stream_cari/data/population_identity.json``.
         identity_count : int
             The face model's number of identity modes.
@@ -104,8 +103,7 @@ class PopulationNorm:
             raise PackageDataError(f"{POPULATION_RESOURCE}: people must be an integer of at least 2 (a mean of real "
                                    f"people), got {people!r}")
         detail = _points(record, "detail_cm", MAX_MEAN_DETAIL_CM)
-        drift = PoseDrift(_points(record, "detail_per_yaw_deg_cm", MAX_DRIFT_CM_PER_DEG),
-                          _points(record, "detail_per_pitch_deg_cm", MAX_DRIFT_CM_PER_DEG))
+        drift = PoseDrift(_points(record, "detail_per_yaw_deg_cm", MAX_DRIFT_CM_PER_DEG))
         return PopulationNorm(identity, people, detail, drift)
 
 
