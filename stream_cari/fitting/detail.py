@@ -39,8 +39,9 @@ from stream_cari.types import FLIP_Y, Pose
 
 #: Width (cm, model space) of the Gaussian that spreads a landmark's residual onto the sparse points
 #: near it: each sparse point takes the landmarks within a centimetre or two, so that one landmark's
-#: error does not make a trait. On the shared clips 1 cm exaggerates along the person's own deviation
-#: more closely than 0.6 or 0.3 (``benchmarks/caricature_direction.py``: judged cos 0.36, 0.32, 0.25).
+#: error does not make a trait. On the shared clips 1 cm exaggerated along the person's own deviation
+#: more closely than 0.6 or 0.3 (``benchmarks/caricature_direction.py``, measured before the yaw's
+#: drift was taken off: judged cos 0.36, 0.32, 0.25).
 SPREAD_SIGMA_CM = 1.0
 #: Landmark weight a sparse point needs near it for its detail to count in full: with less, its detail
 #: shrinks towards 0 (a sparse point no landmark reaches has no detail).

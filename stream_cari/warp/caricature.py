@@ -57,9 +57,10 @@ STRENGTH_GAIN = 3.0
 #: How much the landmark detail (:mod:`stream_cari.fitting.detail`) counts in S_p − S_a against the
 #: identity's difference. The detail is what the fit left over: the identity and expression took
 #: what they could of each trait, and a frame's residual is spread over a centimetre and averaged over
-#: the track, so it too understates the trait. On the shared clips twice the detail exaggerates along
-#: the person's own deviation more closely than the detail as it is (judged cos 0.39 against 0.36,
-#: ``benchmarks/caricature_direction.py``); three times starts to distort.
+#: the track, so it too understates the trait. On the shared clips twice the detail exaggerated along
+#: the person's own deviation more closely than the detail as it is (``benchmarks/caricature_direction.py``,
+#: measured before the yaw's drift was taken off: judged cos 0.39 against 0.36); three times
+#: distorted more (identity 0.41).
 DETAIL_GAIN = 2.0
 #: The average face S_a the exaggeration departs from: the mean of real people's fits (Brennan's
 #: norm, :mod:`stream_cari.model.population`) or ICT's own mean face (the paper's GFM).
