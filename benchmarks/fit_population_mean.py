@@ -41,6 +41,7 @@ from stream_cari.io.sources import open_source
 from stream_cari.jobs import run_fit
 from stream_cari.model.population import POPULATION_RESOURCE
 from stream_cari.stages import FitStage, LandmarkStage
+from stream_cari.types import Pose
 from stream_cari.vision.tracking import FaceTracker
 
 OUTPUT = REPO_ROOT / "stream_cari" / "data" / POPULATION_RESOURCE
@@ -78,7 +79,7 @@ class Views:
     details: list = field(default_factory=list)
     yaws: list = field(default_factory=list)
 
-    def add(self, detail: np.ndarray, pose) -> None:
+    def add(self, detail: np.ndarray, pose: Pose) -> None:
         self.details.append(np.array(detail))
         self.yaws.append(pose.euler_degrees()[0])
 

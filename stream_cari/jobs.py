@@ -260,7 +260,8 @@ def run_fit(input_path: str | Path | None = None, camera: int | None = None, *, 
         last fitted frame's expression), ``expression`` (that frame's weights
         by name), ``sparse60_detail_cm`` (60 × 3: the person's landmark
         detail at the sparse points, what the identity modes do not reach:
-        the running mean over the track's latest frames, model space), ``frames_in``, ``frames_used`` (frames with a fit),
+        the running mean over the track's latest frames, model space),
+        ``frames_in``, ``frames_used`` (frames with a fit),
         ``reprojection_px`` (that frame's mean landmark error).
     mesh_path : Path, optional
         ``.obj`` or ``.glb``: the neutral head (no expression) with the

@@ -363,12 +363,13 @@ class MorphableFitter:
                 track.skip_evidence()
             track.last_frame = LastFrame(pose, rows, identity)
         residual = image_residual(pose, shape[rows], targets)
-        detail = self._detail.frame_detail(pose, residual, weights / self._point_weights)
         if self._held_detail is not None:
             detail = self._held_detail
-        elif accumulate:
-            track.detail.add(detail)
-            detail = track.detail.mean
+        else:
+            detail = self._detail.frame_detail(pose, residual, weights / self._point_weights)
+            if accumulate:
+                track.detail.add(detail)
+                detail = track.detail.mean
         error = pose.scale * np.hypot(residual[:rows.size], residual[rows.size:])[valid]
         return FitResult(pose=pose, identity=identity, expression=expression,
                          sparse60=shape[model.sparse_rows], ibug68=shape[model.landmark_rows], detail60=detail,
