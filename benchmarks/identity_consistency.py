@@ -16,7 +16,7 @@ accumulated afresh in each, and over the whole clip. It reports:
   a talking face moves its mouth; phantom weights on a still face show here too.
 
     python -m benchmarks.identity_consistency [CLIP ...] [--frames N] [--landmarks mesh|sparse60]
-        [--expression-sparsity X] [--mesh-sigma CM] [--frames-per-view N] [--view-bin DEG]
+        [--expression-sparsity X] [--mesh-sigma CM] [--depth-sigma CM] [--frames-per-view N] [--view-bin DEG]
         [--max-evidence-frames N]
 """
 
@@ -85,6 +85,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--landmarks", choices=FIT_LANDMARKS, default=FitConfig().landmarks)
     parser.add_argument("--expression-sparsity", type=float, default=FitConfig().expression_sparsity)
     parser.add_argument("--mesh-sigma", type=float, default=FitConfig().mesh_sigma_cm)
+    parser.add_argument("--depth-sigma", type=float, default=FitConfig().depth_sigma_cm,
+                        help="cm; 0 leaves the network's depth out")
     parser.add_argument("--frames-per-view", type=float, default=FitConfig().frames_per_view)
     parser.add_argument("--view-bin", type=float, default=FitConfig().view_bin_deg, help="degrees")
     parser.add_argument("--max-evidence-frames", type=float, default=FitConfig().max_evidence_frames)
@@ -93,9 +95,9 @@ def main(argv: list[str] | None = None) -> None:
     if not clips:
         parser.error(f"no clips given and none under {shared_dir() / 'recordings'}")
     config = FitConfig(landmarks=args.landmarks, expression_sparsity=args.expression_sparsity,
-                       mesh_sigma_cm=args.mesh_sigma, frames_per_view=args.frames_per_view,
+                       mesh_sigma_cm=args.mesh_sigma, depth_sigma_cm=args.depth_sigma, frames_per_view=args.frames_per_view,
                        view_bin_deg=args.view_bin, max_evidence_frames=args.max_evidence_frames)
-    settings = ("landmarks", "expression_sparsity", "mesh_sigma_cm", "frames_per_view", "view_bin_deg",
+    settings = ("landmarks", "expression_sparsity", "mesh_sigma_cm", "depth_sigma_cm", "frames_per_view", "view_bin_deg",
                 "max_evidence_frames")
     result = {"config": {name: getattr(config, name) for name in settings}, **consistency(clips, args.frames, config)}
     write_json("identity_consistency.json", result)

@@ -11,7 +11,7 @@ largest most often, with the clip's yaw range. The faces are the model's own
 by landmark error and pose, not by a face the model cannot fit.
 
     python -m benchmarks.phantom_expression [CLIP ...] [--frames N] [--landmarks mesh|sparse60]
-        [--expression-sparsity X]
+        [--expression-sparsity X] [--depth-sigma CM]
 """
 
 from __future__ import annotations
@@ -70,15 +70,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--frames", type=int, default=150, help="frames of each clip (default 150)")
     parser.add_argument("--landmarks", choices=FIT_LANDMARKS, default=FitConfig().landmarks)
     parser.add_argument("--expression-sparsity", type=float, default=FitConfig().expression_sparsity)
+    parser.add_argument("--depth-sigma", type=float, default=FitConfig().depth_sigma_cm,
+                        help="cm; 0 leaves the network's depth out")
     args = parser.parse_args(argv)
     clips = args.clips or [shared_dir() / "recordings" / f"{name}.mp4" for name in DEFAULT_CLIPS]
     clips = [clip for clip in clips if clip.is_file()]
     if not clips:
         parser.error(f"no clips given and none of {DEFAULT_CLIPS} under {shared_dir() / 'recordings'}")
-    config = FitConfig(landmarks=args.landmarks, expression_sparsity=args.expression_sparsity)
+    config = FitConfig(landmarks=args.landmarks, expression_sparsity=args.expression_sparsity,
+                       depth_sigma_cm=args.depth_sigma)
     per_clip = {clip.stem: phantom_expressions(clip, args.frames, config) for clip in clips}
     fitted = [row for row in per_clip.values() if row["frames_fitted"]]
-    result = {"config": {"landmarks": config.landmarks, "expression_sparsity": config.expression_sparsity},
+    result = {"config": {"landmarks": config.landmarks, "expression_sparsity": config.expression_sparsity,
+                         "depth_sigma_cm": config.depth_sigma_cm},
               "largest_median": float(np.median([row["largest_median"] for row in fitted])) if fitted else None,
               "largest_p90": float(np.median([row["largest_p90"] for row in fitted])) if fitted else None,
               "clips": per_clip}

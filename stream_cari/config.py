@@ -152,6 +152,17 @@ class FitConfig:
         Expected error of one face-mesh point (``landmarks="mesh"``), in model
         centimetres: 468 neighbouring points err together, so each counts for
         less than one of the 60.
+    depth_sigma_cm : float
+        Expected error of the face-mesh network's relative depth at one point
+        (``landmarks="mesh"``, ``identity_method="map"``), model centimetres,
+        once its scale and the offset every face shares are taken off
+        (:mod:`stream_cari.model.mesh_depth`); 0 leaves the depth out and fits
+        the image plane alone. A weak cue: the network's depth is smooth and
+        partly its own prior. 0.5 brings the two halves of one clip's
+        identity closer (``benchmarks/identity_consistency.py``: 2.3 σ
+        against 2.9 σ without the depth, different people 6.1 σ as before)
+        and lowers the phantom expressions' p90 on a turning head (0.37
+        against 0.41).
     expression_sparsity : float
         Weight of ``Σ expression`` (a Laplace prior: the weights are ≥ 0) against
         the landmark term, so that a face is explained by few blendshapes and a
@@ -236,6 +247,7 @@ class FitConfig:
 
     landmarks: str = "mesh"
     mesh_sigma_cm: float = 0.3
+    depth_sigma_cm: float = 0.5
     expression_sparsity: float = 10.0
     identity_method: str = "map"
     iterations: int = 2
@@ -275,7 +287,7 @@ class FitConfig:
                      "frames_per_view", "max_evidence_frames"):
             if not 0.0 < getattr(self, name) < float("inf"):
                 raise InputError(f"fit {name} must be finite and > 0, got {getattr(self, name)}")
-        for name in ("expression_prior", "expression_sparsity"):
+        for name in ("expression_prior", "expression_sparsity", "depth_sigma_cm"):
             if not 0.0 <= getattr(self, name) < float("inf"):
                 raise InputError(f"fit {name} must be finite and >= 0, got {getattr(self, name)}")
         if self.identity_interval < 1:

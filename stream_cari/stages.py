@@ -21,6 +21,7 @@ from stream_cari.fitting.smoothing import OneEuroFilter, PoseExpressionSmoother
 from stream_cari.model.face_model import FaceModel
 from stream_cari.model.layouts import IBUG_LEFT_EYE_OUTER, IBUG_RIGHT_EYE_OUTER
 from stream_cari.model.linear_shape import LinearShape
+from stream_cari.model.mesh_depth import MeshDepth
 from stream_cari.model.population import PopulationNorm
 from stream_cari.model.sparse import SparseModel
 from stream_cari.timings import FrameTimings
@@ -116,7 +117,8 @@ class FitStage:
         self.sparse_model = SparseModel.from_face_model(self.face_model)
         self.keeps_detail = config.landmarks == "mesh" and config.identity_method == "map"
         drift = None if raw_detail else PopulationNorm.load(identity_count=self.sparse_model.identity_count).drift
-        self.fitter = MorphableFitter(self.sparse_model, config, detail_drift=drift)
+        depth = MeshDepth.load() if config.depth_sigma_cm > 0.0 else None
+        self.fitter = MorphableFitter(self.sparse_model, config, detail_drift=drift, mesh_depth=depth)
         self.smoothing = smoothing
         self.smoother = PoseExpressionSmoother(smoothing)
         self._blas = ThreadpoolController() if limit_blas else None

@@ -38,6 +38,62 @@ def image_residual(pose: Pose, points: np.ndarray, targets: np.ndarray) -> np.nd
     return ((targets - pose.project(points)) / pose.scale).T.reshape(-1)
 
 
+def depth_residual(pose: Pose, points: np.ndarray, depths: np.ndarray, offset: np.ndarray,
+                   root_w: np.ndarray) -> np.ndarray:
+    """The network's depth minus the model's, in model cm, weighted, its mean taken off; (n,).
+
+    The network's depth has an offset of its own (where its crop centres the
+    head), free in every frame: its weighted mean is taken off the residual,
+    as off each column of :func:`depth_basis`, which eliminates it exactly.
+
+    Parameters
+    ----------
+    pose : Pose
+    points : ndarray, shape (n, 3)
+        The face at the landmarks' rows, model cm.
+    depths : ndarray, shape (n,)
+        The network's depth in the model's sense, image pixels
+        (:meth:`~stream_cari.model.mesh_depth.MeshDepth.model_depth_px`).
+    offset : ndarray, shape (n,)
+        How far the network's depth stands from ICT's surface at each point in
+        every face, model cm (:class:`~stream_cari.model.mesh_depth.MeshDepth`).
+    root_w : ndarray, shape (n,)
+        √ of each depth's weight, 1/cm (0: unused).
+    """
+    return depth_rows(depths / pose.scale - offset - points @ pose.rotation[2], root_w)
+
+
+def depth_basis(basis: np.ndarray, pose: Pose, root_w: np.ndarray) -> np.ndarray:
+    """Each mode's model depth per unit coefficient, weighted, its offset taken off as in :func:`depth_residual`.
+
+    Parameters
+    ----------
+    basis : ndarray, shape (3, n, K)
+        Modes at n model rows by axis (see :func:`projected_basis`).
+    pose : Pose
+    root_w : ndarray, shape (n,)
+
+    Returns
+    -------
+    ndarray, shape (n, K), cm
+    """
+    return depth_rows((pose.rotation[2] @ basis.reshape(3, -1)).reshape(basis.shape[1:]), root_w)
+
+
+def depth_rows(values: np.ndarray, root_w: np.ndarray) -> np.ndarray:
+    """Depth rows of a design or residual, (n,) or (n, K): less their mean weighted by root_w², times root_w.
+
+    Taking the weighted mean off every column and the residual solves for a
+    free offset and eliminates it.
+    """
+    weights = root_w * root_w
+    total = weights.sum()
+    if total <= 0.0:
+        return np.zeros_like(values)
+    centred = values - (weights @ values) / total
+    return (root_w[:, None] * centred) if centred.ndim == 2 else root_w * centred
+
+
 def projected_basis(basis: np.ndarray, pose: Pose) -> np.ndarray:
     """Each mode's image displacement per unit coefficient, in model cm.
 
@@ -94,6 +150,14 @@ class FitRound:
     expression : ndarray, shape (E,), float64
     solve_identity : bool
         False holds ``identity`` as it is (a warm video frame).
+    depths : ndarray, shape (U,), float64, optional
+        The face-mesh network's depth at each landmark in the model's sense,
+        image pixels (:meth:`~stream_cari.model.mesh_depth.MeshDepth.model_depth_px`);
+        None fits the image plane alone.
+    depth_offset : ndarray, shape (U,), float64, optional
+        The network's depth against ICT's surface at each landmark, model cm; given with ``depths``.
+    depth_weights : ndarray, shape (U,), float64, optional
+        √ of each depth's weight, 1/cm (0: unused); given with ``depths``.
     """
 
     targets: np.ndarray
@@ -104,6 +168,9 @@ class FitRound:
     identity: np.ndarray
     expression: np.ndarray
     solve_identity: bool = True
+    depths: np.ndarray | None = None
+    depth_offset: np.ndarray | None = None
+    depth_weights: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

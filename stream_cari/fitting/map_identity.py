@@ -19,8 +19,8 @@ import numpy as np
 
 from stream_cari.config import FitConfig
 from stream_cari.fitting.camera import rotation_from_vector
-from stream_cari.fitting.design import (FitRound, IdentityEvidence, ModeDesigns, RoundResult, image_residual,
-                                        projected_basis, root_weights)
+from stream_cari.fitting.design import (FitRound, IdentityEvidence, ModeDesigns, RoundResult, depth_basis,
+                                        depth_residual, depth_rows, image_residual, projected_basis, root_weights)
 from stream_cari.fitting.evidence import ViewEvidence
 from stream_cari.fitting.qp import add_to_diagonal, cholesky, cholesky_solve, clip, solve_box_qp, whiten
 from stream_cari.model.linear_shape import LinearShape
@@ -92,7 +92,8 @@ class MapIdentity:
             base = self._shape.neutral(identity)[rows]
         residual = root_w * image_residual(pose, base, targets)
         # Columns: pose increments (ω₀, ω₁, ω₂, δ, Δt/s), identity modes (when solved), expression
-        # blendshapes; rows x0, …, x_{n−1}, y0, …, y_{n−1}, image plane, y down.
+        # blendshapes; rows x0, …, x_{n−1}, y0, …, y_{n−1}, image plane, y down (then, with the network's
+        # depth, z0, …, z_{n−1}, model depth, its offset taken off).
         design = np.empty((2 * count, POSE_PARAMETERS + modes.shape[2]))
         pose_block = design[:, :POSE_PARAMETERS].reshape(2, count, POSE_PARAMETERS)
         vx, vy, vz = (current @ pose.rotation.T).T
@@ -101,8 +102,20 @@ class MapIdentity:
         pose_block[0, :, 3], pose_block[0, :, 4], pose_block[0, :, 5] = vx, 1.0, 0.0
         pose_block[1, :, 0], pose_block[1, :, 1], pose_block[1, :, 2] = vz, 0.0, -vx
         pose_block[1, :, 3], pose_block[1, :, 4], pose_block[1, :, 5] = -vy, 0.0, 1.0
-        design[:, POSE_PARAMETERS:] = projected_basis(modes.take(rows, axis=1), pose)
+        at_rows = modes.take(rows, axis=1)
+        design[:, POSE_PARAMETERS:] = projected_basis(at_rows, pose)
         design *= root_w[:, None]
+        if problem.depths is not None:
+            depth_w = problem.depth_weights
+            # The depth rows, (R X)_z: ω × v gives (v_y, −v_x, 0) for ω, v_z for δ, nothing for Δt.
+            depth_design = np.empty((count, design.shape[1]))
+            depth_pose = np.zeros((count, POSE_PARAMETERS))
+            depth_pose[:, 0], depth_pose[:, 1], depth_pose[:, 3] = vy, -vx, vz
+            depth_design[:, :POSE_PARAMETERS] = depth_rows(depth_pose, depth_w)
+            depth_design[:, POSE_PARAMETERS:] = depth_basis(at_rows, pose, depth_w)
+            design = np.vstack((design, depth_design))
+            residual = np.concatenate((residual, depth_residual(pose, base, problem.depths, problem.depth_offset,
+                                                                 depth_w)))
         gram = design.T @ design
         linear = design.T @ residual
         free = POSE_PARAMETERS + (identity.size if solve_identity else 0)
@@ -143,7 +156,8 @@ class MapIdentity:
         return RoundResult(new_pose, identity, expression, IdentityEvidence(identity_normal, explained))
 
     def identity_evidence(self, residual: np.ndarray, weights: np.ndarray, pose: Pose, rows: np.ndarray,
-                          identity: np.ndarray) -> IdentityEvidence:
+                          identity: np.ndarray, depth: np.ndarray | None = None,
+                          depth_weights: np.ndarray | None = None) -> IdentityEvidence:
         """This frame's identity normal equations with its pose and expression held: (AᵀWA/σ², AᵀWr/σ²).
 
         r is the residual to the face without its identity, mean + Cβ. It is found from the residual
@@ -158,9 +172,19 @@ class MapIdentity:
         pose : Pose
         rows : ndarray, shape (U,), int64
         identity : ndarray, shape (K,)
+        depth : ndarray, shape (U,), optional
+            :func:`~stream_cari.fitting.design.depth_residual` of the fitted face at ``rows``
+            (weighted by ``depth_weights``), where the fit takes the network's depth.
+        depth_weights : ndarray, shape (U,), optional
+            √ of each depth's weight, 1/cm; given with ``depth``.
         """
         # √(w/σ²), so that the products come out divided by σ².
         root_w = root_weights(weights) / self.config.landmark_sigma_cm
         design = self._designs.weighted(self._designs.identity, rows, pose, root_w)
         normal = design.T @ design
-        return IdentityEvidence(normal, design.T @ (root_w * residual) + normal @ identity)
+        rhs = design.T @ (root_w * residual)
+        if depth is not None:
+            depth_design = depth_basis(self._designs.identity.take(rows, axis=1), pose, depth_weights)
+            normal = normal + depth_design.T @ depth_design
+            rhs = rhs + depth_design.T @ depth
+        return IdentityEvidence(normal, rhs + normal @ identity)

@@ -1,4 +1,4 @@
-"""Fitting the sparse morphable model to 2D landmarks: pose, identity, expression.
+"""Fitting the sparse morphable model to landmarks: pose, identity, expression.
 
 The paper (section 2.1) writes a sparse face as a combination of N sample
 faces, S_new = S a (eq. 1), projects it orthographically (eq. 2), aligns scale
@@ -21,7 +21,11 @@ points as fixed points of the ICT surface (:mod:`stream_cari.model.correspondenc
 not the paper's 60 mapped from them: the mapping's jaw is 11–15 % of the eye
 distance off, and its cheek contour must slide to the silhouette as the head
 turns, which is where a turning head's phantom expressions came from. The
-paper's 60 with the sliding contour stay selectable (``landmarks="sparse60"``):
+network's relative depth of those points is a weak cue too (``depth_sigma_cm``;
+:mod:`stream_cari.model.mesh_depth` gives its scale and the offset against
+ICT's surface that every face shares, and the frame's own offset is free):
+a single view leaves a face's relief to the prior, the depth pins part of it.
+The paper's 60 with the sliding contour stay selectable (``landmarks="sparse60"``):
 each Gauss–Newton round then re-chooses the silhouette vertex of each cheek
 contour point for the current pose (contour fitting as in eos).
 
@@ -75,12 +79,13 @@ import numpy as np
 
 from stream_cari.config import FitConfig
 from stream_cari.fitting.camera import estimate_pose, refine_scale_translation
-from stream_cari.fitting.design import FitRound, ModeDesigns, image_residual
+from stream_cari.fitting.design import FitRound, ModeDesigns, depth_residual, image_residual
 from stream_cari.fitting.detail import LandmarkDetail, PoseDrift
 from stream_cari.fitting.map_identity import MapIdentity
 from stream_cari.fitting.paper_identity import PaperIdentity
 from stream_cari.fitting.track import LastFrame, TrackState
 from stream_cari.model.linear_shape import LinearShape
+from stream_cari.model.mesh_depth import MeshDepth
 from stream_cari.model.sparse import SLIDING_CONTOUR, SPARSE_POINT_COUNT, SparseModel
 from stream_cari.types import Pose
 
@@ -168,6 +173,10 @@ class MorphableFitter:
     detail_drift : PoseDrift, optional
         The people's landmark detail per degree of yaw, taken off each
         frame's (:mod:`stream_cari.fitting.detail`); None keeps it.
+    mesh_depth : MeshDepth, optional
+        How the face-mesh network's depth relates to the model's. With it,
+        a fit of the face-mesh points by the MAP identity takes their depth
+        too, at ``config.depth_sigma_cm`` (> 0); None fits the image plane alone.
 
     Attributes
     ----------
@@ -178,7 +187,7 @@ class MorphableFitter:
     """
 
     def __init__(self, model: SparseModel, config: FitConfig = FitConfig(),
-                 detail_drift: PoseDrift | None = None) -> None:
+                 detail_drift: PoseDrift | None = None, mesh_depth: MeshDepth | None = None) -> None:
         self.model = model
         self.config = config
         self._shape = LinearShape(model.mean, model.identity, model.expression, layout="modes_last")
@@ -205,6 +214,11 @@ class MorphableFitter:
             self._used_points = np.arange(SPARSE_POINT_COUNT)
             self._fixed_rows = model.sparse_rows
             self._point_weights = np.ones(SPARSE_POINT_COUNT)
+        # The network's depth, where the fit takes it, counts (mesh σ / depth σ)² of its point's weight.
+        self._mesh_depth = mesh_depth if (mesh_depth is not None and config.landmarks == "mesh"
+                                          and config.identity_method == "map" and config.depth_sigma_cm > 0.0) else None
+        self._depth_share = (config.mesh_sigma_cm / config.depth_sigma_cm) ** 2 if self._mesh_depth else 0.0
+        self._depth_offset = mesh_depth.offset_cm[self._used_points] if self._mesh_depth else None
         self._detail = LandmarkDetail(model.mean[self._fixed_rows], model.mean[model.sparse_rows],
                                       same_points=config.landmarks == "sparse60", drift=detail_drift)
         self.track = TrackState(model.identity_count, model.expression_count, config)
@@ -294,9 +308,10 @@ class MorphableFitter:
         Parameters
         ----------
         points : ndarray, shape (P, 2) or (P, 3)
-            Image pixels, y down (a third column, the mesh depth, is ignored):
-            the face-mesh network's 468 points (``landmarks="mesh"``) or the
-            sparse-60 layout (:attr:`point_count`); NaN rows are missing.
+            Image pixels, y down, and the face-mesh network's relative depth
+            (taken with a ``mesh_depth``, otherwise ignored): the network's
+            468 points (``landmarks="mesh"``) or the sparse-60 layout
+            (:attr:`point_count`); NaN rows are missing.
         accumulate : bool
             Add this frame's identity evidence to the running sum (video); a
             single photo fit leaves it out.
@@ -310,6 +325,9 @@ class MorphableFitter:
         if points.ndim != 2 or points.shape[0] != self.point_count or points.shape[1] not in (2, 3):
             raise ValueError(f"points must have shape ({self.point_count}, 2) or ({self.point_count}, 3), "
                              f"got {points.shape}")
+        depths = None
+        if self._mesh_depth is not None and points.shape[1] == 3:
+            depths = self._mesh_depth.model_depth_px(points[self._used_points, 2])
         points = points[self._used_points, :2]
         valid = np.isfinite(points).all(axis=1)
         if np.count_nonzero(valid) < MIN_LANDMARKS:
@@ -318,6 +336,9 @@ class MorphableFitter:
         model, config, track, held = self.model, self.config, self.track, self._held_identity
         targets = np.where(valid[:, None], points, 0.0)
         weights = np.where(valid, self._point_weights, 0.0)
+        if depths is not None:
+            depth_valid = valid & np.isfinite(depths)
+            depths = np.where(depth_valid, depths, 0.0)
         try:
             start = self._warm_start(targets, valid) if track.last_frame is not None else None
             if start is not None:
@@ -342,14 +363,20 @@ class MorphableFitter:
             evidence = None
             for _ in range(config.video_iterations if settled else config.iterations):
                 rows = self.landmark_rows(pose, shape)
+                depth_weights = None if depths is None else self._depth_weights(weights, depth_valid)
                 result = self.method.step(FitRound(targets, weights, pose, rows, shape[rows], identity, expression,
-                                                   solve_identity))
+                                                   solve_identity, depths, self._depth_offset, depth_weights))
                 pose, identity, expression, evidence = result.pose, result.identity, result.expression, result.evidence
                 shape = self.shape(identity, expression)
                 residual = image_residual(pose, shape[rows], targets)
                 weights = self._robust_weights(valid, pose.scale * np.hypot(residual[:rows.size], residual[rows.size:]))
             if accumulate and not solve_identity and held is None and track.evidence_due(config.identity_interval):
-                evidence = self.method.identity_evidence(residual, weights, pose, rows, identity)
+                depth = None
+                if depths is not None:
+                    depth_weights = self._depth_weights(weights, depth_valid)
+                    depth = depth_residual(pose, shape[rows], depths, self._depth_offset, depth_weights)
+                evidence = self.method.identity_evidence(residual, weights, pose, rows, identity, depth,
+                                                         depth_weights)
         except (ValueError, np.linalg.LinAlgError) as exc:
             return FitResult(pose=None, reason=f"the fit failed: {exc}")
         track.last_expression = expression
@@ -394,6 +421,10 @@ class MorphableFitter:
             return None
         weights = self._robust_weights(valid, error)
         return pose, rows, identity, expression, shape, weights
+
+    def _depth_weights(self, weights: np.ndarray, depth_valid: np.ndarray) -> np.ndarray:
+        """√ of each depth's weight, 1/cm: the point's own weight (its robust weight too) at σ = ``depth_sigma_cm``."""
+        return np.where(depth_valid, np.sqrt(weights * self._depth_share), 0.0) / self.config.landmark_sigma_cm
 
     def _robust_weights(self, valid, error) -> np.ndarray:
         """Huber weights from the reprojection errors (pixels, (n,)); 0 for missing landmarks."""
