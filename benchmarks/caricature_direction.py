@@ -34,8 +34,12 @@ as the model did and the judge followed (inner 51 points; the sparse face has
 * ``sparse``: the change from the fitted S_p to the exaggerated S_c (eq. 13–16);
 * ``dense``: the change from the fitted mesh to the caricature mesh after TPS,
   at ICT's 68 landmark vertices;
+* ``moved``: where the picture itself took what lay under the judge's input
+  points, followed by dense optical flow from the input frame to the output
+  (OpenCV's DIS) — the rendered frame's own change, read without the judge's
+  shape prior: how much of ``dense`` the picture carries;
 * ``rendered``: the judge's points on the output against those on the input
-  (the headline figures).
+  (the headline figures): how much of ``moved`` the judge reads.
 
 With more than one input, ``across`` compares people: the mean pairwise
 cosine of their mean steps (output − input) against that of their mean
@@ -54,6 +58,7 @@ import sys
 from itertools import combinations
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from benchmarks.common import annotated_faces, similarity_aligned, write_json
@@ -133,11 +138,33 @@ def direction(before: np.ndarray, after: np.ndarray, mean: np.ndarray) -> dict[s
             "step": step, "deviation": deviation}
 
 
+def picture_flow(before: np.ndarray, after: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Where the content of ``before`` at ``points`` lies in ``after``, by dense optical flow.
+
+    Parameters
+    ----------
+    before, after : ndarray, shape (H, W, 3), uint8
+        BGR frames of one size: the input and the output.
+    points : ndarray, shape (n, 2)
+        Pixels of ``before``, x right, y down.
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+        The same content's pixels in ``after`` (the flow bilinearly sampled at ``points``).
+    """
+    flow = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM).calc(
+        cv2.cvtColor(before, cv2.COLOR_BGR2GRAY), cv2.cvtColor(after, cv2.COLOR_BGR2GRAY), None)
+    map_x, map_y = points[:, 0].astype(np.float32)[None], points[:, 1].astype(np.float32)[None]
+    sampled = cv2.remap(flow, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[0]
+    return points + sampled
+
+
 def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, samples: int = 30,
             max_frames: int | None = None) -> dict:
     """The figures of one clip or photo (see the module docstring), with its mean step and deviation."""
     per_stage: dict[str, dict[str, list]] = {name: {"ratio": [], "cos": []}
-                                            for name in ("sparse", "dense", "rendered")}
+                                            for name in ("sparse", "dense", "moved", "rendered")}
     fit_error, identity, steps, deviations = [], [], [], []
     organ_ratio: dict[str, list[float]] = {organ: [] for organ in ORGANS}
     left_out = {"output_face_not_found": 0, "judge_saw_another_face": 0}
@@ -179,8 +206,10 @@ def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, 
             sparse = direction(seen.points[SPARSE_INNER], seen.points[SPARSE_INNER] + sparse_step[SPARSE_INNER],
                                mean[SPARSE_INNER])
             dense = direction(seen.points[INNER], seen.points[INNER] + dense_step[INNER], mean[INNER])
+            moved = direction(seen.points[INNER], picture_flow(frame.image, rendered.image, seen.points[INNER]),
+                              mean[INNER])
             judged = direction(seen.points[INNER], drawn.points[INNER], mean[INNER])
-            for name, figures in (("sparse", sparse), ("dense", dense), ("rendered", judged)):
+            for name, figures in (("sparse", sparse), ("dense", dense), ("moved", moved), ("rendered", judged)):
                 per_stage[name]["ratio"].append(figures["ratio"])
                 per_stage[name]["cos"].append(figures["cos"])
             for organ, points in ORGANS.items():

@@ -62,6 +62,19 @@ def test_the_direction_measures_of_a_brennan_warp():
     assert towards["ratio"] == pytest.approx(0.5, abs=0.05) and towards["cos"] < -0.95
 
 
+def test_the_picture_flow_follows_what_the_picture_moved():
+    import cv2
+
+    from benchmarks.caricature_direction import picture_flow
+
+    rng = np.random.default_rng(2)
+    texture = cv2.GaussianBlur(rng.integers(0, 256, (240, 320, 3), dtype=np.uint8), (0, 0), 2.0)
+    moved = np.roll(texture, (3, 6), axis=(0, 1))  # 3 px down, 6 px right
+    points = rng.uniform(60.0, 180.0, (20, 2))
+    np.testing.assert_allclose(picture_flow(texture, moved, points) - points, np.tile([6.0, 3.0], (20, 1)), atol=0.5)
+    np.testing.assert_allclose(picture_flow(texture, texture, points), points, atol=0.05)
+
+
 def test_the_caricature_direction_judges_the_overlay(astronaut_clip, face_model_available, shared):
     pytest.importorskip("dlib", reason="the bench extra is not installed (pip install -e '.[bench]')")
     from benchmarks.caricature_direction import Judge, measure, population_mean_shape
@@ -75,6 +88,9 @@ def test_the_caricature_direction_judges_the_overlay(astronaut_clip, face_model_
                for strength in (0.0, 1.0, 2.0)}
     assert figures[0.0]["frames_compared"] >= 3
     assert figures[0.0]["ratio"] == pytest.approx(1.0, abs=0.02) and figures[0.0]["identity"] < 0.1
+    assert figures[0.0]["stages"]["moved"]["ratio"] == pytest.approx(1.0, abs=0.01)
+    # The picture carries the mesh's change: what lay under the judge's points moved as the mesh did.
+    assert figures[1.0]["stages"]["moved"]["ratio"] > 1.1 and figures[1.0]["stages"]["moved"]["cos"] > 0.3
     # Exaggerated, the face the judge sees moves away from the mean along its own deviation, more
     # with more strength, and stays the same person.
     assert 1.1 < figures[1.0]["ratio"] < figures[2.0]["ratio"]
