@@ -22,7 +22,6 @@ offsets, no picture or point of the data.
 from __future__ import annotations
 
 import json
-import os
 import sys
 from collections import defaultdict
 
@@ -31,6 +30,7 @@ import numpy as np
 from benchmarks.common import REPO_ROOT, annotated_faces, track_annotated
 from benchmarks.fit_population_mean import person_of
 from stream_cari.config import FitConfig
+from stream_cari.io.atomic import write_file_atomic
 from stream_cari.model.mesh_depth import MESH_DEPTH_RESOURCE, MeshDepth
 from stream_cari.stages import FitStage
 from stream_cari.vision.tracking import FaceTracker
@@ -76,8 +76,7 @@ def main() -> int:
     print(f"{len(depths)} photos of {len(people)} people: scale {scale:.3f}; offset rms {shared:.3f} cm shared by "
           f"everyone, {own:.3f} cm each person's own about it")
     # Written beside the file and renamed over it, so that a failed run leaves the old file whole.
-    partial = OUTPUT.with_name(OUTPUT.name + ".partial")
-    partial.write_text(json.dumps({
+    write_file_atomic(OUTPUT, (json.dumps({
         "description": "the face-mesh network's depth against ICT's surface: its scale, and per face-mesh point "
                        "the offset every face shares (cm); see stream_cari/model/mesh_depth.py",
         "fitted_by": "benchmarks/fit_mesh_depth.py",
@@ -85,8 +84,7 @@ def main() -> int:
         "people": len(people),
         "scale": round(scale, 4),
         "offset_cm": [round(float(value), 4) for value in offset],
-    }) + "\n")
-    os.replace(partial, OUTPUT)
+    }) + "\n").encode())
     print(f"wrote {OUTPUT}")
     return 0
 

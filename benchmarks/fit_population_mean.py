@@ -25,7 +25,6 @@ detail at the 60 sparse points of the model and its drift with the yaw
 from __future__ import annotations
 
 import json
-import os
 import sys
 import tempfile
 from collections import defaultdict
@@ -36,6 +35,7 @@ import numpy as np
 
 from benchmarks.common import REPO_ROOT, annotated_faces, shared_dir, track_annotated
 from stream_cari.config import TrackingConfig
+from stream_cari.io.atomic import write_file_atomic
 from stream_cari.fitting.detail import PoseDrift
 from stream_cari.io.sources import open_source
 from stream_cari.jobs import run_fit
@@ -156,8 +156,7 @@ def main() -> int:
     print(f"landmark detail: the people's rms {np.sqrt((details ** 2).sum(axis=2).mean()):.3f} cm, their mean's "
           f"{np.sqrt((detail ** 2).sum(axis=1).mean()):.3f} cm")
     # Written beside the file and renamed over it, so that a failed run leaves the old norm whole.
-    partial = OUTPUT.with_name(OUTPUT.name + ".partial")
-    partial.write_text(json.dumps({
+    write_file_atomic(OUTPUT, json.dumps({
         "description": "mean ICT identity coefficients and landmark detail (cm, at the 60 sparse points) of real "
                        "people's fits; see stream_cari/model/population.py",
         "fitted_by": "benchmarks/fit_population_mean.py",
@@ -167,8 +166,7 @@ def main() -> int:
         "identity": np.round(mean, 6).tolist(),
         "detail_cm": np.round(detail, 6).tolist(),
         "detail_per_yaw_deg_cm": np.round(drift.per_yaw_deg, 7).tolist(),
-    }))
-    os.replace(partial, OUTPUT)
+    }).encode())
     print(f"wrote {OUTPUT}")
     return 0
 

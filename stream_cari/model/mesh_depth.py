@@ -20,13 +20,12 @@ Pure numpy.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
-from importlib import resources
 
 import numpy as np
 
+from stream_cari.data import package_record
 from stream_cari.errors import PackageDataError
 from stream_cari.model.correspondence import MESH_POINT_COUNT
 
@@ -75,14 +74,7 @@ class MeshDepth:
         PackageDataError
             The file is not JSON, or ``scale`` or ``offset_cm`` is missing or out of range.
         """
-        text = text if text is not None else (
-            resources.files("stream_cari.data").joinpath(MESH_DEPTH_RESOURCE).read_text())
-        try:
-            record = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise PackageDataError(f"{MESH_DEPTH_RESOURCE}: not JSON ({exc})") from None
-        if not isinstance(record, dict):
-            raise PackageDataError(f"{MESH_DEPTH_RESOURCE}: must hold a JSON object, got {type(record).__name__}")
+        record = package_record(MESH_DEPTH_RESOURCE, text)
         scale, offsets = record.get("scale"), record.get("offset_cm")
         if (not isinstance(scale, (int, float)) or isinstance(scale, bool) or not math.isfinite(scale)
                 or not SCALE_RANGE[0] <= scale <= SCALE_RANGE[1]):

@@ -14,12 +14,11 @@ Pure numpy.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
-from importlib import resources
 
 import numpy as np
 
+from stream_cari.data import package_record
 from stream_cari.errors import PackageDataError
 from stream_cari.fitting.detail import PoseDrift
 from stream_cari.model.sparse import SPARSE_POINT_COUNT
@@ -83,14 +82,7 @@ class PopulationNorm:
             60 × 3 finite numbers within ``MAX_MEAN_DETAIL_CM`` and
             ``MAX_DRIFT_CM_PER_DEG``, or ``people`` is not an integer of at least 2.
         """
-        text = text if text is not None else (
-            resources.files("stream_cari.data").joinpath(POPULATION_RESOURCE).read_text())
-        try:
-            record = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise PackageDataError(f"{POPULATION_RESOURCE}: not JSON ({exc})") from None
-        if not isinstance(record, dict):
-            raise PackageDataError(f"{POPULATION_RESOURCE}: must hold a JSON object, got {type(record).__name__}")
+        record = package_record(POPULATION_RESOURCE, text)
         values, people = record.get("identity"), record.get("people")
         if (not isinstance(values, list) or len(values) != identity_count
                 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)):
