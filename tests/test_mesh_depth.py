@@ -8,10 +8,12 @@ import pytest
 
 from stream_cari.config import FitConfig
 from stream_cari.errors import PackageDataError
-from stream_cari.fitting.design import depth_basis, depth_residual
+from stream_cari.fitting.design import (depth_basis, depth_pose_columns, depth_residual, depth_rows, image_residual,
+                                        root_weights)
 from stream_cari.fitting.morphable import MorphableFitter
 from stream_cari.model.correspondence import MESH_POINT_COUNT
 from stream_cari.model.mesh_depth import MAX_OFFSET_CM, MeshDepth
+from stream_cari.fitting.camera import rotation_from_vector
 from stream_cari.types import Pose, rotation_from_euler
 
 
@@ -100,6 +102,113 @@ def test_the_depth_rows_follow_the_model_as_the_pose_and_identity_change(sparse_
     np.testing.assert_allclose(residual(identity) - residual(identity + step), design @ step, atol=1e-9)
 
 
+def test_the_depth_rows_pose_columns_follow_a_turn_and_a_change_of_scale(sparse_model):
+    # The network's depth of a face, moved by a small rotation ω and scale change δ, changes the
+    # (centred) residual by minus the columns times (ω, δ): the scale moves the whole relief the
+    # network sees, the shared offset included.
+    identity, expression, pose = a_face(sparse_model, seed=3)
+    fitter = MorphableFitter(sparse_model, FitConfig())
+    rows = fitter.landmark_rows(pose, fitter.shape(identity, expression))
+    points = fitter.shape(identity, expression, rows)
+    offset = np.random.default_rng(4).normal(0.0, 0.4, rows.size)
+    depths = pose.scale * (points @ pose.rotation[2] + offset) + 25.0
+    root_w = np.random.default_rng(5).uniform(0.5, 1.5, rows.size)
+    before = depth_residual(pose, points, depths, offset, root_w)
+    columns = depth_rows(depth_pose_columns(points @ pose.rotation.T, offset), root_w)
+    for increment in ([1e-4, 0, 0, 0], [0, -2e-4, 0, 0], [0, 0, 3e-4, 0], [0, 0, 0, 1e-4], [1e-4, 1e-4, 0, -1e-4]):
+        omega, delta = np.array(increment[:3]), increment[3]
+        moved = Pose(rotation_from_vector(omega) @ pose.rotation, pose.translation, pose.scale * (1.0 + delta))
+        change = depth_residual(moved, points, depths, offset, root_w) - before
+        predicted = -columns @ np.array([*omega, delta, 0.0, 0.0])
+        np.testing.assert_allclose(change, predicted, atol=2e-3 * np.abs(predicted).max())
+
+
+def test_a_frames_identity_evidence_holds_its_depth_rows(sparse_model):
+    # The evidence with depth against the normal equations built row by row.
+    relation = MeshDepth.load()
+    identity, expression, pose = a_face(sparse_model, seed=9)
+    fitter = MorphableFitter(sparse_model, FitConfig(), mesh_depth=relation)
+    rows = fitter.landmark_rows(pose, fitter.shape(identity, expression))
+    points = network_points(fitter, pose, identity, expression, relation)[fitter.used_points]
+    rng = np.random.default_rng(10)
+    targets = points[:, :2] + rng.normal(0.0, 1.0, (rows.size, 2))
+    depths = relation.model_depth_px(points[:, 2]) + rng.normal(0.0, 2.0, rows.size)
+    offset = relation.offset_cm[fitter.used_points]
+    weights, depth_w = rng.uniform(0.2, 1.0, rows.size), rng.uniform(0.5, 2.0, rows.size)
+    shape = fitter.shape(identity, expression, rows)
+    plane = fitter.method.identity_evidence(image_residual(pose, shape, targets), weights, pose, rows, identity)
+    both = fitter.method.identity_evidence(image_residual(pose, shape, targets), weights, pose, rows, identity,
+                                           depth_residual(pose, shape, depths, offset, depth_w), depth_w)
+    without_identity = fitter.shape(np.zeros_like(identity), expression, rows)
+    raw = depths / pose.scale - offset - without_identity @ pose.rotation[2]
+    share = depth_w ** 2 / (depth_w ** 2).sum()
+    direct_residual = depth_w * (raw - share @ raw)
+    modes = np.einsum("a,kia->ik", pose.rotation[2], sparse_model.identity[:, rows])
+    direct = depth_w[:, None] * (modes - share @ modes)
+    np.testing.assert_allclose(both.normal - plane.normal, direct.T @ direct, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(both.rhs - plane.rhs, direct.T @ direct_residual, rtol=1e-9, atol=1e-7)
+
+
+def test_a_clean_depth_counts_its_points_weight_at_the_depth_sigma(sparse_model):
+    relation = MeshDepth.load()
+    identity, expression, pose = a_face(sparse_model, seed=11)
+    config = FitConfig(depth_sigma_cm=0.8)
+    fitter = MorphableFitter(sparse_model, config, mesh_depth=relation)
+    rows = fitter.landmark_rows(pose, fitter.shape(identity, expression))
+    depths = relation.model_depth_px(network_points(fitter, pose, identity, expression, relation)[fitter.used_points, 2])
+    weights = sparse_model.mesh_weights[fitter.used_points] * (config.landmark_sigma_cm / config.mesh_sigma_cm) ** 2
+    root_w = fitter._depth_weights(weights, np.ones(rows.size, bool), pose, fitter.shape(identity, expression, rows),
+                                   depths)
+    # A point of image σ 0.3 cm and depth σ 0.8 cm: its depth row weighs 1/0.8 per cm, as its image rows 1/0.3.
+    np.testing.assert_allclose(root_w, np.sqrt(sparse_model.mesh_weights[fitter.used_points]) / 0.8)
+    np.testing.assert_allclose(root_weights(weights)[:rows.size] / config.landmark_sigma_cm,
+                               np.sqrt(sparse_model.mesh_weights[fitter.used_points]) / 0.3)
+
+
+def test_wild_depths_do_not_carry_the_fit_off(sparse_model):
+    relation = MeshDepth.load()
+    identity, expression, pose = a_face(sparse_model, seed=12)
+    fitter = MorphableFitter(sparse_model, FitConfig(), mesh_depth=relation)
+    points = network_points(fitter, pose, identity, expression, relation)
+    clean = fitter.fit(points, accumulate=False)
+    plane = MorphableFitter(sparse_model, FitConfig()).fit(points[:, :2], accumulate=False)
+    one_wild = points.copy()
+    one_wild[fitter.used_points[7], 2] += 1000.0
+    fit = fitter.fit(one_wild, accumulate=False)
+    assert fit and shape_error_cm(fitter, fit, identity, expression) < 1.2 * shape_error_cm(fitter, clean, identity,
+                                                                                            expression) + 0.01
+    for scale in (1e6, 1e300):  # every depth absurd, or overflowing: the image plane alone
+        absurd = points.copy()
+        absurd[:, 2] *= scale
+        fit = fitter.fit(absurd, accumulate=False)
+        assert fit and fit.pose.scale > 0 and np.isfinite(fit.identity).all()
+        np.testing.assert_allclose(fit.identity, plane.identity, atol=1e-9)
+    # A video: one frame with a wild depth leaves no trace in the frames after it.
+    steady, glitched = (MorphableFitter(sparse_model, FitConfig(), mesh_depth=relation) for _ in range(2))
+    for frame in range(12):
+        turned = replace(pose, rotation=rotation_from_euler(10.0 + 2.0 * frame, -5.0, 2.0))
+        frame_points = network_points(steady, turned, identity, expression, relation)
+        last_steady = steady.fit(frame_points)
+        if frame == 4:
+            frame_points = frame_points.copy()
+            frame_points[fitter.used_points[:5], 2] += 3.0e4
+        last_glitched = glitched.fit(frame_points)
+    np.testing.assert_allclose(last_glitched.sparse60, last_steady.sparse60, atol=0.02)
+
+
+def test_the_papers_method_fits_a_video_given_the_depth_it_does_not_take(sparse_model):
+    relation = MeshDepth.load()
+    identity, expression, pose = a_face(sparse_model, seed=13)
+    for landmarks in ("mesh", "sparse60"):
+        fitter = MorphableFitter(sparse_model, FitConfig(landmarks=landmarks, identity_method="paper"),
+                                 mesh_depth=relation)
+        for frame in range(4):
+            turned = replace(pose, rotation=rotation_from_euler(10.0 + 3.0 * frame, -5.0, 2.0))
+            points = network_points(MorphableFitter(sparse_model, FitConfig()), turned, identity, expression, relation)
+            fit = fitter.fit(points if landmarks == "mesh" else points[:60, :2])
+            assert fit and np.isfinite(fit.identity).all()
+
+
 def test_the_depth_pins_the_face_where_the_image_plane_is_noisy(sparse_model):
     relation = MeshDepth.load()
     errors = {"plane": [], "depth": []}
@@ -136,11 +245,13 @@ def test_without_a_relation_or_with_a_zero_sigma_the_depth_is_ignored(sparse_mod
     points = network_points(reference, pose, identity, expression, relation)
     plane = reference.fit(points[:, :2], accumulate=False)
     for fitter in (MorphableFitter(sparse_model, FitConfig()),
-                   MorphableFitter(sparse_model, FitConfig(depth_sigma_cm=0.0), mesh_depth=relation),
-                   MorphableFitter(sparse_model, FitConfig(landmarks="sparse60"), mesh_depth=relation)):
-        fitted = fitter.fit(points if fitter.config.landmarks == "mesh" else points[:60, :2], accumulate=False)
-        if fitter.config.landmarks == "mesh":
-            np.testing.assert_array_equal(fitted.identity, plane.identity)
+                   MorphableFitter(sparse_model, FitConfig(depth_sigma_cm=0.0), mesh_depth=relation)):
+        np.testing.assert_array_equal(fitter.fit(points, accumulate=False).identity, plane.identity)
+    sparse = np.column_stack([points[:60, :2], np.full(60, 50.0)])
+    sparse_plane = MorphableFitter(sparse_model, FitConfig(landmarks="sparse60")).fit(sparse[:, :2], accumulate=False)
+    sparse_given = MorphableFitter(sparse_model, FitConfig(landmarks="sparse60"), mesh_depth=relation).fit(
+        sparse, accumulate=False)
+    np.testing.assert_array_equal(sparse_given.identity, sparse_plane.identity)
     taken = MorphableFitter(sparse_model, FitConfig(), mesh_depth=relation).fit(points, accumulate=False)
     assert not np.array_equal(taken.identity, plane.identity)
 
@@ -156,4 +267,19 @@ def test_missing_depths_drop_out_and_the_video_evidence_takes_the_depth(sparse_m
                                         identity, expression, relation))
         assert fit and np.isfinite(fit.identity).all()
     assert fitter.track.frames_accumulated > 0
-    assert fitter.fit(points, accumulate=False)
+    fit = fitter.fit(points, accumulate=False)
+    assert fit and np.isfinite(fit.identity).all() and np.isfinite(fit.sparse60).all()
+
+
+def test_a_videos_gathered_identity_evidence_holds_the_depth(sparse_model):
+    relation = MeshDepth.load()
+    identity, expression, pose = a_face(sparse_model, seed=14)
+    with_depth = MorphableFitter(sparse_model, FitConfig(), mesh_depth=relation)
+    plane = MorphableFitter(sparse_model, FitConfig())
+    for frame in range(10):
+        turned = replace(pose, rotation=rotation_from_euler(-20.0 + 5.0 * frame, -5.0, 2.0))
+        points = network_points(plane, turned, identity, expression, relation)
+        assert with_depth.fit(points) and plane.fit(points)
+    # Each depth row adds (R B)_z ᵀ(R B)_z at (mesh σ / depth σ)² of its point's weight: about a third more.
+    ratio = np.trace(with_depth.track.evidence.normal) / np.trace(plane.track.evidence.normal)
+    assert ratio > 1.1, ratio

@@ -40,7 +40,7 @@ def image_residual(pose: Pose, points: np.ndarray, targets: np.ndarray) -> np.nd
 
 def depth_residual(pose: Pose, points: np.ndarray, depths: np.ndarray, offset: np.ndarray,
                    root_w: np.ndarray) -> np.ndarray:
-    """The network's depth minus the model's, in model cm, weighted, its mean taken off; (n,).
+    """The network's depth minus the model's, weighted (cm times ``root_w``), its mean taken off; (n,).
 
     The network's depth has an offset of its own (where its crop centres the
     head), free in every frame: its weighted mean is taken off the residual,
@@ -63,6 +63,32 @@ def depth_residual(pose: Pose, points: np.ndarray, depths: np.ndarray, offset: n
     return depth_rows(depths / pose.scale - offset - points @ pose.rotation[2], root_w)
 
 
+def depth_pose_columns(rotated: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """The depth rows' pose columns before weighting: how a pose increment moves :func:`depth_residual`.
+
+    A rotation increment ω turns the face's camera-frame points v = R X by
+    ω × v, whose depth is ω₀ v_y − ω₁ v_x; a relative scale change δ scales
+    the network's depth of the whole relief, the face's and the offset
+    (v_z + offset); the image translation leaves the depth alone.
+
+    Parameters
+    ----------
+    rotated : ndarray, shape (n, 3)
+        The current face at the landmarks' rows in the camera frame, R X, cm.
+    offset : ndarray, shape (n,)
+        The network's depth against ICT's surface (as in :func:`depth_residual`), cm.
+
+    Returns
+    -------
+    ndarray, shape (n, 6)
+        Columns ω₀, ω₁, ω₂, δ, Δt_x/s, Δt_y/s, cm per unit (the order of the
+        image rows' pose block).
+    """
+    columns = np.zeros((rotated.shape[0], 6))
+    columns[:, 0], columns[:, 1], columns[:, 3] = rotated[:, 1], -rotated[:, 0], rotated[:, 2] + offset
+    return columns
+
+
 def depth_basis(basis: np.ndarray, pose: Pose, root_w: np.ndarray) -> np.ndarray:
     """Each mode's model depth per unit coefficient, weighted, its offset taken off as in :func:`depth_residual`.
 
@@ -75,7 +101,8 @@ def depth_basis(basis: np.ndarray, pose: Pose, root_w: np.ndarray) -> np.ndarray
 
     Returns
     -------
-    ndarray, shape (n, K), cm
+    ndarray, shape (n, K)
+        cm per unit coefficient times ``root_w``: dimensionless.
     """
     return depth_rows((pose.rotation[2] @ basis.reshape(3, -1)).reshape(basis.shape[1:]), root_w)
 

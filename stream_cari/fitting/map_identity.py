@@ -20,7 +20,8 @@ import numpy as np
 from stream_cari.config import FitConfig
 from stream_cari.fitting.camera import rotation_from_vector
 from stream_cari.fitting.design import (FitRound, IdentityEvidence, ModeDesigns, RoundResult, depth_basis,
-                                        depth_residual, depth_rows, image_residual, projected_basis, root_weights)
+                                        depth_pose_columns, depth_residual, depth_rows,
+                                        image_residual, projected_basis, root_weights)
 from stream_cari.fitting.evidence import ViewEvidence
 from stream_cari.fitting.qp import add_to_diagonal, cholesky, cholesky_solve, clip, solve_box_qp, whiten
 from stream_cari.model.linear_shape import LinearShape
@@ -96,7 +97,8 @@ class MapIdentity:
         # depth, z0, …, z_{n−1}, model depth, its offset taken off).
         design = np.empty((2 * count, POSE_PARAMETERS + modes.shape[2]))
         pose_block = design[:, :POSE_PARAMETERS].reshape(2, count, POSE_PARAMETERS)
-        vx, vy, vz = (current @ pose.rotation.T).T
+        rotated = current @ pose.rotation.T
+        vx, vy, vz = rotated.T
         # Π(e_k × v) for ω, Πv for δ, the identity for Δt/s.
         pose_block[0, :, 0], pose_block[0, :, 1], pose_block[0, :, 2] = 0.0, vz, -vy
         pose_block[0, :, 3], pose_block[0, :, 4], pose_block[0, :, 5] = vx, 1.0, 0.0
@@ -107,11 +109,9 @@ class MapIdentity:
         design *= root_w[:, None]
         if problem.depths is not None:
             depth_w = problem.depth_weights
-            # The depth rows, (R X)_z: ω × v gives (v_y, −v_x, 0) for ω, v_z for δ, nothing for Δt.
             depth_design = np.empty((count, design.shape[1]))
-            depth_pose = np.zeros((count, POSE_PARAMETERS))
-            depth_pose[:, 0], depth_pose[:, 1], depth_pose[:, 3] = vy, -vx, vz
-            depth_design[:, :POSE_PARAMETERS] = depth_rows(depth_pose, depth_w)
+            depth_design[:, :POSE_PARAMETERS] = depth_rows(
+                depth_pose_columns(rotated, problem.depth_offset), depth_w)
             depth_design[:, POSE_PARAMETERS:] = depth_basis(at_rows, pose, depth_w)
             design = np.vstack((design, depth_design))
             residual = np.concatenate((residual, depth_residual(pose, base, problem.depths, problem.depth_offset,

@@ -98,6 +98,12 @@ ROBUST_SCALE_FLOOR_PX = 1.0
 MAD_TO_SIGMA = 1.4826
 #: Iteratively re-weighted pose solves before the shape is touched.
 ROBUST_POSE_ROUNDS = 2
+#: Floor (model cm) of the depth's robust error scale: a face-mesh point's depth, its shared offset
+#: taken off, errs by about 0.2 cm (``benchmarks/fit_mesh_depth.py``).
+DEPTH_ROBUST_SCALE_FLOOR_CM = 0.1
+#: A depth this far (model cm) from the fitted face's, after the frame's offset, is no point of a face:
+#: it is left out rather than weighed down.
+MAX_DEPTH_ERROR_CM = 10.0
 #: A video frame starts from the last frame's rotation while the landmarks' median distance from it
 #: (after scale and offset) stays below this, in model cm: a turn of about 4° a frame.
 WARM_START_MAX_CM = 0.5
@@ -363,7 +369,8 @@ class MorphableFitter:
             evidence = None
             for _ in range(config.video_iterations if settled else config.iterations):
                 rows = self.landmark_rows(pose, shape)
-                depth_weights = None if depths is None else self._depth_weights(weights, depth_valid)
+                depth_weights = None if depths is None else self._depth_weights(weights, depth_valid, pose,
+                                                                                shape[rows], depths)
                 result = self.method.step(FitRound(targets, weights, pose, rows, shape[rows], identity, expression,
                                                    solve_identity, depths, self._depth_offset, depth_weights))
                 pose, identity, expression, evidence = result.pose, result.identity, result.expression, result.evidence
@@ -373,12 +380,16 @@ class MorphableFitter:
             if accumulate and not solve_identity and held is None and track.evidence_due(config.identity_interval):
                 depth = None
                 if depths is not None:
-                    depth_weights = self._depth_weights(weights, depth_valid)
+                    depth_weights = self._depth_weights(weights, depth_valid, pose, shape[rows], depths)
                     depth = depth_residual(pose, shape[rows], depths, self._depth_offset, depth_weights)
                 evidence = self.method.identity_evidence(residual, weights, pose, rows, identity, depth,
                                                          depth_weights)
         except (ValueError, np.linalg.LinAlgError) as exc:
             return FitResult(pose=None, reason=f"the fit failed: {exc}")
+        if not (pose.scale > 0.0 and np.isfinite(pose.scale) and np.isfinite(pose.rotation).all()
+                and np.isfinite(pose.translation).all() and np.isfinite(identity).all()
+                and np.isfinite(expression).all()):
+            return FitResult(pose=None, reason="the fit diverged")
         track.last_expression = expression
         if accumulate:
             if evidence is not None:
@@ -422,9 +433,25 @@ class MorphableFitter:
         weights = self._robust_weights(valid, error)
         return pose, rows, identity, expression, shape, weights
 
-    def _depth_weights(self, weights: np.ndarray, depth_valid: np.ndarray) -> np.ndarray:
-        """√ of each depth's weight, 1/cm: the point's own weight (its robust weight too) at σ = ``depth_sigma_cm``."""
-        return np.where(depth_valid, np.sqrt(weights * self._depth_share), 0.0) / self.config.landmark_sigma_cm
+    def _depth_weights(self, weights: np.ndarray, depth_valid: np.ndarray, pose: Pose, points: np.ndarray,
+                       depths: np.ndarray) -> np.ndarray:
+        """√ of each depth's weight, 1/cm: its point's weight (the image plane's robust weight too) at
+        σ = ``depth_sigma_cm``, times a Huber weight of the depth's own error about the median's.
+
+        A depth further than ``MAX_DEPTH_ERROR_CM`` from the fitted face's, or not finite, counts for
+        nothing: one wild depth must not carry the pose or the identity off.
+        """
+        error = depths / pose.scale - self._depth_offset - points @ pose.rotation[2]
+        usable = depth_valid & np.isfinite(error)
+        if not usable.any():
+            return np.zeros_like(weights)
+        error = np.abs(error - median(error[usable]))
+        usable &= error < MAX_DEPTH_ERROR_CM
+        if not usable.any():
+            return np.zeros_like(weights)
+        scale = max(MAD_TO_SIGMA * median(error[usable]), DEPTH_ROBUST_SCALE_FLOOR_CM)
+        huber = np.minimum(1.0, self.config.robust_threshold * scale / np.maximum(error, 1e-12))
+        return np.where(usable, np.sqrt(weights * self._depth_share * huber), 0.0) / self.config.landmark_sigma_cm
 
     def _robust_weights(self, valid, error) -> np.ndarray:
         """Huber weights from the reprojection errors (pixels, (n,)); 0 for missing landmarks."""

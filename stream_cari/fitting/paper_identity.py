@@ -58,8 +58,10 @@ class PaperIdentity:
         return RoundResult(pose, identity, expression, None)
 
     def identity_evidence(self, residual: np.ndarray, weights: np.ndarray, pose: Pose, rows: np.ndarray,
-                          identity: np.ndarray) -> None:
-        """None: the paper's identity is each frame's own, with no evidence to gather."""
+                          identity: np.ndarray, depth: np.ndarray | None = None,
+                          depth_weights: np.ndarray | None = None) -> None:
+        """None: the paper's identity is each frame's own, with no evidence to gather (and its eq. 5–6
+        are in the image plane: the fitter gives this method no depth)."""
         return None
 
     def _designs_at(self, targets, weights, pose, rows):

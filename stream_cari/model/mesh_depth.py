@@ -2,12 +2,15 @@
 
 The network gives each of its 468 points a relative depth, in the image's
 pixel scale, growing away from the camera. Against the fitted face's depth at
-the same points (:mod:`stream_cari.model.correspondence`) it is
+the same points (:mod:`stream_cari.model.correspondence`), the model's growing
+towards the camera, it is
 
-    z ≈ −scale · s (R X)_z + offset_i · s + c,
+    z ≈ −scale · s ((R X)_z + offset_i) + c,
 
-s the camera scale, c the frame's own offset (free), and offset_i a per-point
-difference every real face shares: the network's notion of a face's relief
+s the camera scale (pixels per cm), c the frame's own offset (free), and
+offset_i (cm) a per-point difference every real face shares, taken in the
+camera's frame (measured on faces turned by at most 30°, where that and the
+face's own frame differ little): the network's notion of a face's relief
 against ICT's mean surface (on the annotated photos 0.4 cm RMS over the
 points, where a person's own departure from it is about 0.2 cm). Left in, a
 fit that takes the depth would read that shared difference as everyone's
@@ -43,7 +46,8 @@ class MeshDepth:
     Attributes
     ----------
     scale : float
-        The network's depth per pixel of the model's depth, s (R X)_z.
+        The network's depth per pixel of the model's, s (R X)_z, sign flipped
+        (the two grow in opposite directions).
     offset_cm : ndarray, shape (468,), float64
         Per face-mesh point, the network's depth (over ``scale`` and s, in the
         model's sense) minus ICT's surface depth that every face shares, model
