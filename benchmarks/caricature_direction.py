@@ -47,7 +47,8 @@ deviations (input − mean). A caricature that gives everyone the same
 deformation has steps far more alike than the deviations.
 
     python -m benchmarks.caricature_direction CLIP|PHOTO [...] [--strength S] [--style global|local|balanced]
-        [--norm population|ict] [--no-landmark-detail] [--samples N] [--frames N]
+        [--norm population|ict] [--threshold symmetric|positive|none] [--no-landmark-detail] [--samples N]
+        [--frames N]
 """
 
 from __future__ import annotations
@@ -69,7 +70,7 @@ from stream_cari.io.sources import open_source
 from stream_cari.limits import MAX_FRAMES, MAX_STRENGTH
 from stream_cari.model.sparse import ORGANS
 from stream_cari.pipeline import Pipeline, PipelineConfig
-from stream_cari.warp.caricature import NORMS, STYLES, CaricatureParams
+from stream_cari.warp.caricature import NORMS, STYLES, THRESHOLD_RULES, CaricatureParams
 
 #: iBUG-68's inner points (brows, nose, eyes, mouth): the contour is where detectors disagree most.
 INNER = np.arange(17, 68)
@@ -247,6 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--strength", type=float_in(0.0, MAX_STRENGTH), default=CaricatureParams().strength)
     parser.add_argument("--style", choices=tuple(STYLES), default="balanced")
     parser.add_argument("--norm", choices=NORMS, default=CaricatureParams().norm)
+    parser.add_argument("--threshold", choices=THRESHOLD_RULES, default=CaricatureParams().threshold)
     parser.add_argument("--no-landmark-detail", action="store_true",
                         help="exaggerate the fitted identity alone, as before the landmark detail")
     parser.add_argument("--samples", type=int_in(1, MAX_SAMPLES), default=30,
@@ -254,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int_in(1, MAX_FRAMES), help="use only the first N frames of each clip")
     args = parser.parse_args(argv)
     config = PipelineConfig(caricature=CaricatureParams.from_style(args.style, strength=args.strength,
-                                                                   norm=args.norm,
+                                                                   norm=args.norm, threshold=args.threshold,
                                                                    landmark_detail=not args.no_landmark_detail))
     judge, mean = Judge(), population_mean_shape()
     results, left_out = [], {}
@@ -265,6 +267,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{path.name}: left out: {exc}", file=sys.stderr)
             left_out[str(path)] = str(exc)
     report = {"judge": f"dlib {judge.version}", "style": args.style, "strength": args.strength, "norm": args.norm,
+              "threshold": args.threshold,
               "landmark_detail": not args.no_landmark_detail,
               "inputs": [{k: v for k, v in r.items() if not k.startswith("mean_")} for r in results],
               "left_out": left_out}
@@ -277,7 +280,9 @@ def main(argv: list[str] | None = None) -> int:
             "median_identity": float(np.median([r["identity"] for r in results]))}
     name = args.inputs[0].stem if len(args.inputs) == 1 else f"{len(args.inputs)}_inputs"
     detail = "_no_detail" if args.no_landmark_detail else ""
-    write_json(f"caricature_direction_{name}_{args.style}_s{args.strength:g}_{args.norm}{detail}.json", report)
+    threshold = "" if args.threshold == CaricatureParams().threshold else f"_{args.threshold}"
+    write_json(f"caricature_direction_{name}_{args.style}_s{args.strength:g}_{args.norm}{detail}{threshold}.json",
+               report)
     print(json.dumps(report, indent=1))
     return 0 if results else 1
 

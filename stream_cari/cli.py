@@ -102,8 +102,8 @@ def _add_caricature_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--organ", type=arguments.organ_weight, action="append", default=[], metavar="ORGAN=W",
                        help=f"strength multiplier for one organ ({', '.join(ORGANS)}); repeatable")
     group.add_argument("--threshold", choices=THRESHOLD_RULES, default=defaults.threshold,
-                       help="exaggerate differences beyond 20%% either way (symmetric, default) or only positive "
-                            "ones, as the paper's equations are printed")
+                       help="exaggerate differences beyond 20%% either way (symmetric, default), only positive "
+                            "ones, as the paper's equations are printed, or every difference (none: Brennan's rule)")
     group.add_argument("--exaggerate-expression", action="store_true",
                        help="exaggerate the expressive face, not just the neutral one")
     group.add_argument("--no-landmark-detail", action="store_true",

@@ -34,6 +34,16 @@ def test_global_rule_pushes_only_large_differences():
     np.testing.assert_allclose(symmetric, [[2, 0, 0], [0.1, 0, 0], [-2, 0, 0], [0, 1.0, 0]])
     positive = exaggerate_difference(mean, person, strengths, "positive")
     np.testing.assert_allclose(positive, [[2, 0, 0], [0.1, 0, 0], [-1, 0, 0], [0, 1.0, 0]])
+    # Brennan's rule: every difference, however small, pushed by the same factor.
+    every = exaggerate_difference(mean, person, strengths, "none")
+    np.testing.assert_allclose(every, 2.0 * person)
+
+
+def test_without_a_threshold_the_global_step_is_the_difference_scaled():
+    mean, person = faces(4)
+    params = CaricatureParams.from_style("global", strength=0.7, threshold="none")
+    np.testing.assert_allclose(caricature_sparse(mean, person, params) - person,
+                               STRENGTH_GAIN * 0.7 * (person - mean), atol=1e-12)
 
 
 def test_local_shape_ignores_where_an_organ_sits():

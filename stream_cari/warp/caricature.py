@@ -37,7 +37,7 @@ from stream_cari.model.sparse import ORGANS, SPARSE_POINT_COUNT
 
 #: The paper's threshold: 20 % of the largest difference on each axis.
 THRESHOLD_FRACTION = 0.2
-THRESHOLD_RULES = ("symmetric", "positive")
+THRESHOLD_RULES = ("symmetric", "positive", "none")
 #: The organs' points one organ after another, where each organ starts, and each point's organ:
 #: eq. 16's per-organ steps as whole-array operations (a Python loop over the seven costs more than
 #: the arithmetic).
@@ -83,8 +83,9 @@ class CaricatureParams:
         caricature you see at a glance), 2 is strong. In [0, ``MAX_STRENGTH``].
     local_weight : float
         w of eq. 16 in [0, 1]: 0 global structure only, 1 local shape only.
-    threshold : {"symmetric", "positive"}
-        ``|D| > T`` (default) or the printed ``D > T``.
+    threshold : {"symmetric", "positive", "none"}
+        ``|D| > T`` (default), the printed ``D > T``, or every difference
+        exaggerated (Brennan's rule: no threshold).
     organ_weights : dict of str to float
         Multiplies the strength per organ (keys of ``ORGANS``), each in
         [0, ``MAX_ORGAN_WEIGHT``].
@@ -151,7 +152,7 @@ def exaggerate_difference(mean: np.ndarray, person: np.ndarray, strengths: np.nd
         S_a and S_p (or organs of each, centroid-aligned), cm.
     strengths : ndarray, shape (n,)
         b − 1 per point.
-    threshold : {"symmetric", "positive"}
+    threshold : {"symmetric", "positive", "none"}
     limit : ndarray, shape (3,) or (n, 3), optional
         The threshold T per axis, or per point and axis (each organ's own);
         default: 20 % of this set's largest |difference| on each axis.
@@ -178,6 +179,8 @@ def passes_threshold(difference: np.ndarray, threshold: str) -> np.ndarray:
 
 def _passes(difference: np.ndarray, limit: np.ndarray, threshold: str) -> np.ndarray:
     """The threshold rule for limits given per axis (3,) or per point and axis (n, 3)."""
+    if threshold == "none":
+        return np.ones(np.shape(difference), bool)
     return np.abs(difference) > limit if threshold == "symmetric" else difference > limit
 
 
