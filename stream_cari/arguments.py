@@ -117,7 +117,7 @@ def tracking_config(args: argparse.Namespace) -> TrackingConfig:
 
 def fit_config(args: argparse.Namespace) -> FitConfig:
     return FitConfig(landmarks=args.fit_landmarks, identity_method=args.identity_method,
-                     dense_source=args.dense_source)
+                     depth_sigma_cm=args.fit_depth_sigma, dense_source=args.dense_source)
 
 
 def pipeline_config(args: argparse.Namespace) -> PipelineConfig:

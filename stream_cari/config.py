@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass, field
 
 from stream_cari.errors import InputError
-from stream_cari.limits import MAX_FACE_INDEX, MAX_TURNTABLE_DEG
+from stream_cari.limits import MAX_DEPTH_SIGMA_CM, MAX_FACE_INDEX, MAX_TURNTABLE_DEG, MIN_DEPTH_SIGMA_CM
 
 DETECTOR_KINDS = ("blazeface", "haar")
 
@@ -156,13 +156,19 @@ class FitConfig:
         Expected error of the face-mesh network's relative depth at one point
         (``landmarks="mesh"``, ``identity_method="map"``), model centimetres,
         once its scale and the offset every face shares are taken off
-        (:mod:`stream_cari.model.mesh_depth`); 0 leaves the depth out and fits
-        the image plane alone. A weak cue: the network's depth is smooth and
-        partly its own prior. 0.5 brings the two halves of one clip's
-        identity closer (``benchmarks/identity_consistency.py``: 2.3 σ
-        against 2.9 σ without the depth, different people 6.1 σ as before)
-        and lowers the phantom expressions' p90 on a turning head (0.37
-        against 0.41).
+        (:mod:`stream_cari.model.mesh_depth`); 0 (the default) leaves the depth
+        out and fits the image plane alone, in [``MIN_DEPTH_SIGMA_CM``,
+        ``MAX_DEPTH_SIGMA_CM``] otherwise. A weak cue: the network's depth is
+        smooth and partly its own prior. At 0.5 the checks the project's own
+        network makes improve: the two halves of one clip's identity come
+        closer (``benchmarks/identity_consistency.py``: 2.4 σ against 2.9 σ,
+        different people 6.1 σ as before) and a turning head's phantom
+        expressions fall (p90 0.37 against 0.41). The independent checks get
+        worse, so it is off: the fitted landmarks stand further from the
+        annotated photos' (inner 51, median 6.5 % of the eye distance against
+        6.3 %) and dlib reads the caricature as moving less along the
+        person's own deviation (``benchmarks/caricature_direction.py``, cos
+        0.25 against 0.30 on the shared clips).
     expression_sparsity : float
         Weight of ``Σ expression`` (a Laplace prior: the weights are ≥ 0) against
         the landmark term, so that a face is explained by few blendshapes and a
@@ -247,7 +253,7 @@ class FitConfig:
 
     landmarks: str = "mesh"
     mesh_sigma_cm: float = 0.3
-    depth_sigma_cm: float = 0.5
+    depth_sigma_cm: float = 0.0
     expression_sparsity: float = 10.0
     identity_method: str = "map"
     iterations: int = 2
@@ -287,7 +293,10 @@ class FitConfig:
                      "frames_per_view", "max_evidence_frames"):
             if not 0.0 < getattr(self, name) < float("inf"):
                 raise InputError(f"fit {name} must be finite and > 0, got {getattr(self, name)}")
-        for name in ("expression_prior", "expression_sparsity", "depth_sigma_cm"):
+        if self.depth_sigma_cm != 0.0 and not MIN_DEPTH_SIGMA_CM <= self.depth_sigma_cm <= MAX_DEPTH_SIGMA_CM:
+            raise InputError(f"fit depth_sigma_cm must be 0 (no depth) or in [{MIN_DEPTH_SIGMA_CM:g}, "
+                             f"{MAX_DEPTH_SIGMA_CM:g}], got {self.depth_sigma_cm}")
+        for name in ("expression_prior", "expression_sparsity"):
             if not 0.0 <= getattr(self, name) < float("inf"):
                 raise InputError(f"fit {name} must be finite and >= 0, got {getattr(self, name)}")
         if self.identity_interval < 1:

@@ -18,6 +18,10 @@ MAX_FRAMES = 10**10
 MAX_STRENGTH = 10.0
 #: A per-organ multiplier of the strength.
 MAX_ORGAN_WEIGHT = 10.0
+#: ``--fit-depth-sigma``: the face-mesh depth's expected error, cm. Past a metre it weighs nothing;
+#: below a tenth of a millimetre it would outweigh the image itself by a million.
+MIN_DEPTH_SIGMA_CM = 0.01
+MAX_DEPTH_SIGMA_CM = 100.0
 #: The avatar turntable's swing either way, in degrees.
 MAX_TURNTABLE_DEG = 180.0
 #: Camera device numbers (``/dev/video0`` …).

@@ -25,6 +25,10 @@ def sparse_model(face_model_available):
     return SparseModel.from_face_model(load_face_model())
 
 
+#: A fit that takes the network's depth (the default leaves it out).
+WITH_DEPTH = FitConfig(depth_sigma_cm=0.5)
+
+
 def network_points(fitter, pose, identity, expression, relation, frame_offset=37.0):
     """The 468 points as the network gives them: image x, y and its depth, away from the camera, with
     the per-point offset of ``relation`` and an offset of the frame's own; shape (468, 3)."""
@@ -85,7 +89,7 @@ def test_the_frames_own_depth_offset_is_free():
 
 def test_the_depth_rows_follow_the_model_as_the_pose_and_identity_change(sparse_model):
     # The linearisation of the depth rows against a finite difference of the residual.
-    fitter = MorphableFitter(sparse_model, FitConfig(), mesh_depth=MeshDepth.load())
+    fitter = MorphableFitter(sparse_model, WITH_DEPTH, mesh_depth=MeshDepth.load())
     identity, expression, pose = a_face(sparse_model, seed=1)
     rows = fitter.landmark_rows(pose, fitter.shape(identity, expression))
     root_w = np.ones(rows.size)
@@ -127,7 +131,7 @@ def test_a_frames_identity_evidence_holds_its_depth_rows(sparse_model):
     # The evidence with depth against the normal equations built row by row.
     relation = MeshDepth.load()
     identity, expression, pose = a_face(sparse_model, seed=9)
-    fitter = MorphableFitter(sparse_model, FitConfig(), mesh_depth=relation)
+    fitter = MorphableFitter(sparse_model, WITH_DEPTH, mesh_depth=relation)
     rows = fitter.landmark_rows(pose, fitter.shape(identity, expression))
     points = network_points(fitter, pose, identity, expression, relation)[fitter.used_points]
     rng = np.random.default_rng(10)
@@ -168,7 +172,7 @@ def test_a_clean_depth_counts_its_points_weight_at_the_depth_sigma(sparse_model)
 def test_wild_depths_do_not_carry_the_fit_off(sparse_model):
     relation = MeshDepth.load()
     identity, expression, pose = a_face(sparse_model, seed=12)
-    fitter = MorphableFitter(sparse_model, FitConfig(), mesh_depth=relation)
+    fitter = MorphableFitter(sparse_model, WITH_DEPTH, mesh_depth=relation)
     points = network_points(fitter, pose, identity, expression, relation)
     clean = fitter.fit(points, accumulate=False)
     plane = MorphableFitter(sparse_model, FitConfig()).fit(points[:, :2], accumulate=False)
@@ -184,7 +188,7 @@ def test_wild_depths_do_not_carry_the_fit_off(sparse_model):
         assert fit and fit.pose.scale > 0 and np.isfinite(fit.identity).all()
         np.testing.assert_allclose(fit.identity, plane.identity, atol=1e-9)
     # A video: one frame with a wild depth leaves no trace in the frames after it.
-    steady, glitched = (MorphableFitter(sparse_model, FitConfig(), mesh_depth=relation) for _ in range(2))
+    steady, glitched = (MorphableFitter(sparse_model, WITH_DEPTH, mesh_depth=relation) for _ in range(2))
     for frame in range(12):
         turned = replace(pose, rotation=rotation_from_euler(10.0 + 2.0 * frame, -5.0, 2.0))
         frame_points = network_points(steady, turned, identity, expression, relation)
@@ -200,7 +204,7 @@ def test_the_papers_method_fits_a_video_given_the_depth_it_does_not_take(sparse_
     relation = MeshDepth.load()
     identity, expression, pose = a_face(sparse_model, seed=13)
     for landmarks in ("mesh", "sparse60"):
-        fitter = MorphableFitter(sparse_model, FitConfig(landmarks=landmarks, identity_method="paper"),
+        fitter = MorphableFitter(sparse_model, replace(WITH_DEPTH, landmarks=landmarks, identity_method="paper"),
                                  mesh_depth=relation)
         for frame in range(4):
             turned = replace(pose, rotation=rotation_from_euler(10.0 + 3.0 * frame, -5.0, 2.0))
@@ -215,7 +219,7 @@ def test_the_depth_pins_the_face_where_the_image_plane_is_noisy(sparse_model):
     for seed in range(4):
         identity, expression, pose = a_face(sparse_model, seed=seed)
         plane = MorphableFitter(sparse_model, FitConfig())
-        with_depth = MorphableFitter(sparse_model, FitConfig(), mesh_depth=relation)
+        with_depth = MorphableFitter(sparse_model, WITH_DEPTH, mesh_depth=relation)
         points = network_points(with_depth, pose, identity, expression, relation)
         points[:, :2] += np.random.default_rng(seed + 10).normal(0.0, 1.5, (points.shape[0], 2))
         errors["plane"].append(shape_error_cm(plane, plane.fit(points, accumulate=False), identity, expression))
@@ -230,9 +234,9 @@ def test_the_offset_every_face_shares_is_not_read_as_the_persons(sparse_model):
     identity, expression, pose = a_face(sparse_model, seed=6)
     relief = 4.0 * (sparse_model.identity[3] - sparse_model.identity[11])[sparse_model.mesh_rows] @ pose.rotation[2]
     relation = MeshDepth(0.95, relief - relief.mean())
-    told = MorphableFitter(sparse_model, FitConfig(), mesh_depth=relation)
+    told = MorphableFitter(sparse_model, WITH_DEPTH, mesh_depth=relation)
     points = network_points(told, pose, identity, expression, relation)
-    untold = MorphableFitter(sparse_model, FitConfig(), mesh_depth=replace(relation, offset_cm=np.zeros(MESH_POINT_COUNT)))
+    untold = MorphableFitter(sparse_model, WITH_DEPTH, mesh_depth=replace(relation, offset_cm=np.zeros(MESH_POINT_COUNT)))
     told_error = shape_error_cm(told, told.fit(points, accumulate=False), identity, expression)
     untold_error = shape_error_cm(untold, untold.fit(points, accumulate=False), identity, expression)
     assert told_error < 0.6 * untold_error, (told_error, untold_error)
@@ -249,17 +253,17 @@ def test_without_a_relation_or_with_a_zero_sigma_the_depth_is_ignored(sparse_mod
         np.testing.assert_array_equal(fitter.fit(points, accumulate=False).identity, plane.identity)
     sparse = np.column_stack([points[:60, :2], np.full(60, 50.0)])
     sparse_plane = MorphableFitter(sparse_model, FitConfig(landmarks="sparse60")).fit(sparse[:, :2], accumulate=False)
-    sparse_given = MorphableFitter(sparse_model, FitConfig(landmarks="sparse60"), mesh_depth=relation).fit(
+    sparse_given = MorphableFitter(sparse_model, replace(WITH_DEPTH, landmarks="sparse60"), mesh_depth=relation).fit(
         sparse, accumulate=False)
     np.testing.assert_array_equal(sparse_given.identity, sparse_plane.identity)
-    taken = MorphableFitter(sparse_model, FitConfig(), mesh_depth=relation).fit(points, accumulate=False)
+    taken = MorphableFitter(sparse_model, WITH_DEPTH, mesh_depth=relation).fit(points, accumulate=False)
     assert not np.array_equal(taken.identity, plane.identity)
 
 
 def test_missing_depths_drop_out_and_the_video_evidence_takes_the_depth(sparse_model):
     relation = MeshDepth.load()
     identity, expression, pose = a_face(sparse_model, seed=8)
-    fitter = MorphableFitter(sparse_model, FitConfig(), mesh_depth=relation)
+    fitter = MorphableFitter(sparse_model, WITH_DEPTH, mesh_depth=relation)
     points = network_points(fitter, pose, identity, expression, relation)
     points[::3, 2] = np.nan
     for yaw in (15.0, 18.0, 21.0, 30.0):
@@ -274,7 +278,7 @@ def test_missing_depths_drop_out_and_the_video_evidence_takes_the_depth(sparse_m
 def test_a_videos_gathered_identity_evidence_holds_the_depth(sparse_model):
     relation = MeshDepth.load()
     identity, expression, pose = a_face(sparse_model, seed=14)
-    with_depth = MorphableFitter(sparse_model, FitConfig(), mesh_depth=relation)
+    with_depth = MorphableFitter(sparse_model, WITH_DEPTH, mesh_depth=relation)
     plane = MorphableFitter(sparse_model, FitConfig())
     for frame in range(10):
         turned = replace(pose, rotation=rotation_from_euler(-20.0 + 5.0 * frame, -5.0, 2.0))
@@ -283,3 +287,19 @@ def test_a_videos_gathered_identity_evidence_holds_the_depth(sparse_model):
     # Each depth row adds (R B)_z ᵀ(R B)_z at (mesh σ / depth σ)² of its point's weight: about a third more.
     ratio = np.trace(with_depth.track.evidence.normal) / np.trace(plane.track.evidence.normal)
     assert ratio > 1.1, ratio
+
+
+@pytest.mark.parametrize("sigma", [-0.5, 0.001, 1e-200, 101.0, float("nan"), float("inf")])
+def test_a_depth_sigma_out_of_range_is_named(sigma):
+    from stream_cari.errors import InputError
+
+    with pytest.raises(InputError, match="depth_sigma_cm"):
+        FitConfig(depth_sigma_cm=sigma)
+
+
+def test_the_fit_stage_takes_the_depth_only_where_asked(face_model_available):
+    from stream_cari.stages import FitStage
+
+    assert FitStage(FitConfig()).fitter._mesh_depth is None
+    assert FitStage(WITH_DEPTH).fitter._mesh_depth is not None
+    assert FitStage(replace(WITH_DEPTH, landmarks="sparse60")).fitter._mesh_depth is None
