@@ -47,8 +47,8 @@ deviations (input − mean). A caricature that gives everyone the same
 deformation has steps far more alike than the deviations.
 
     python -m benchmarks.caricature_direction CLIP|PHOTO [...] [--strength S] [--style global|local|balanced]
-        [--norm population|ict] [--threshold symmetric|positive|none] [--no-landmark-detail] [--samples N]
-        [--frames N]
+        [--norm population|ict] [--threshold symmetric|positive|none] [--no-landmark-detail]
+        [--fit-depth-sigma CM] [--samples N] [--frames N]
 """
 
 from __future__ import annotations
@@ -64,7 +64,8 @@ import numpy as np
 
 from benchmarks.common import annotated_faces, similarity_aligned, write_json
 from benchmarks.judge import Judge, descriptor_distance
-from stream_cari.arguments import float_in, int_in
+from stream_cari.arguments import depth_sigma, float_in, int_in
+from stream_cari.config import FitConfig
 from stream_cari.errors import StreamCariError
 from stream_cari.io.sources import open_source
 from stream_cari.limits import MAX_FRAMES, MAX_STRENGTH
@@ -249,13 +250,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--style", choices=tuple(STYLES), default="balanced")
     parser.add_argument("--norm", choices=NORMS, default=CaricatureParams().norm)
     parser.add_argument("--threshold", choices=THRESHOLD_RULES, default=CaricatureParams().threshold)
+    parser.add_argument("--fit-depth-sigma", type=depth_sigma, default=FitConfig().depth_sigma_cm, metavar="CM",
+                        help="the fit takes the network's depth at this expected error (default 0: not at all)")
     parser.add_argument("--no-landmark-detail", action="store_true",
                         help="exaggerate the fitted identity alone, as before the landmark detail")
     parser.add_argument("--samples", type=int_in(1, MAX_SAMPLES), default=30,
                         help="frames compared per clip, spread over it")
     parser.add_argument("--frames", type=int_in(1, MAX_FRAMES), help="use only the first N frames of each clip")
     args = parser.parse_args(argv)
-    config = PipelineConfig(caricature=CaricatureParams.from_style(args.style, strength=args.strength,
+    config = PipelineConfig(fit=FitConfig(depth_sigma_cm=args.fit_depth_sigma),
+                            caricature=CaricatureParams.from_style(args.style, strength=args.strength,
                                                                    norm=args.norm, threshold=args.threshold,
                                                                    landmark_detail=not args.no_landmark_detail))
     judge, mean = Judge(), population_mean_shape()
@@ -267,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{path.name}: left out: {exc}", file=sys.stderr)
             left_out[str(path)] = str(exc)
     report = {"judge": f"dlib {judge.version}", "style": args.style, "strength": args.strength, "norm": args.norm,
-              "threshold": args.threshold,
+              "threshold": args.threshold, "fit_depth_sigma_cm": args.fit_depth_sigma,
               "landmark_detail": not args.no_landmark_detail,
               "inputs": [{k: v for k, v in r.items() if not k.startswith("mean_")} for r in results],
               "left_out": left_out}
@@ -281,6 +285,7 @@ def main(argv: list[str] | None = None) -> int:
     name = args.inputs[0].stem if len(args.inputs) == 1 else f"{len(args.inputs)}_inputs"
     detail = "_no_detail" if args.no_landmark_detail else ""
     threshold = "" if args.threshold == CaricatureParams().threshold else f"_{args.threshold}"
+    threshold += f"_depth{args.fit_depth_sigma:g}" if args.fit_depth_sigma else ""
     write_json(f"caricature_direction_{name}_{args.style}_s{args.strength:g}_{args.norm}{detail}{threshold}.json",
                report)
     print(json.dumps(report, indent=1))

@@ -12,10 +12,10 @@ the benchmark reports:
 * **side skin**: the share of the texture's side texels (face part, outside
   the landmark outline) that the skin model calls skin at the end of the
   clip — hair or background baked in shows as a low share;
-* the two threshold rules of eq. 13–15 side by side on the clip's fits: how
-  far the default (symmetric, |D| > T) and the printed (D > T) rule move the
-  sparse face from the person's (mean mm), and the share of coordinates each
-  exaggerates;
+* the threshold rules of eq. 13–15 side by side on the clip's fits: how far
+  the default (symmetric, |D| > T), the printed (D > T) rule and none (every
+  difference) move the sparse face from the person's (mean mm), and the share
+  of coordinates each exaggerates;
 * per-stage median / p95 ms of that pass, and the frames per second of the
   real job (``stream-cari process``, streamed, encoding included) on the clip.
 

@@ -1,7 +1,8 @@
 """Fit how the face-mesh network's depth relates to the model's: :mod:`stream_cari.model.mesh_depth`.
 
 Each annotated photo in ``../shared/faces`` is fitted alone with the depth
-left out (``depth_sigma_cm=0``), as the fit was before it took the depth.
+left out (``depth_sigma_cm=0``, the default), so that the relation does not
+depend on itself.
 Against the fitted face's depth at each face-mesh point (frames turned by at
 most ``MAX_YAW_DEG``):
 

@@ -35,8 +35,8 @@ import numpy as np
 
 from benchmarks.common import REPO_ROOT, annotated_faces, shared_dir, track_annotated
 from stream_cari.config import TrackingConfig
-from stream_cari.io.atomic import write_file_atomic
 from stream_cari.fitting.detail import PoseDrift
+from stream_cari.io.atomic import write_file_atomic
 from stream_cari.io.sources import open_source
 from stream_cari.jobs import run_fit
 from stream_cari.model.population import POPULATION_RESOURCE

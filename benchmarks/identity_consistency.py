@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.common import shared_dir, write_json
+from stream_cari.arguments import depth_sigma
 from stream_cari.config import FIT_LANDMARKS, FitConfig, TrackingConfig
 from stream_cari.io.sources import open_source
 from stream_cari.stages import FitStage, LandmarkStage
@@ -85,7 +86,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--landmarks", choices=FIT_LANDMARKS, default=FitConfig().landmarks)
     parser.add_argument("--expression-sparsity", type=float, default=FitConfig().expression_sparsity)
     parser.add_argument("--mesh-sigma", type=float, default=FitConfig().mesh_sigma_cm)
-    parser.add_argument("--depth-sigma", type=float, default=FitConfig().depth_sigma_cm,
+    parser.add_argument("--depth-sigma", type=depth_sigma, default=FitConfig().depth_sigma_cm,
                         help="cm; 0 leaves the network's depth out")
     parser.add_argument("--frames-per-view", type=float, default=FitConfig().frames_per_view)
     parser.add_argument("--view-bin", type=float, default=FitConfig().view_bin_deg, help="degrees")
@@ -95,10 +96,11 @@ def main(argv: list[str] | None = None) -> None:
     if not clips:
         parser.error(f"no clips given and none under {shared_dir() / 'recordings'}")
     config = FitConfig(landmarks=args.landmarks, expression_sparsity=args.expression_sparsity,
-                       mesh_sigma_cm=args.mesh_sigma, depth_sigma_cm=args.depth_sigma, frames_per_view=args.frames_per_view,
-                       view_bin_deg=args.view_bin, max_evidence_frames=args.max_evidence_frames)
-    settings = ("landmarks", "expression_sparsity", "mesh_sigma_cm", "depth_sigma_cm", "frames_per_view", "view_bin_deg",
-                "max_evidence_frames")
+                       mesh_sigma_cm=args.mesh_sigma, depth_sigma_cm=args.depth_sigma,
+                       frames_per_view=args.frames_per_view, view_bin_deg=args.view_bin,
+                       max_evidence_frames=args.max_evidence_frames)
+    settings = ("landmarks", "expression_sparsity", "mesh_sigma_cm", "depth_sigma_cm", "frames_per_view",
+                "view_bin_deg", "max_evidence_frames")
     result = {"config": {name: getattr(config, name) for name in settings}, **consistency(clips, args.frames, config)}
     write_json("identity_consistency.json", result)
     print(json.dumps(result, indent=1))

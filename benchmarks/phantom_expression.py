@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.common import shared_dir, write_json
+from stream_cari.arguments import depth_sigma
 from stream_cari.config import FIT_LANDMARKS, FitConfig, RenderConfig, TrackingConfig
 from stream_cari.io.sources import open_source
 from stream_cari.pipeline import Pipeline, PipelineConfig
@@ -70,7 +71,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--frames", type=int, default=150, help="frames of each clip (default 150)")
     parser.add_argument("--landmarks", choices=FIT_LANDMARKS, default=FitConfig().landmarks)
     parser.add_argument("--expression-sparsity", type=float, default=FitConfig().expression_sparsity)
-    parser.add_argument("--depth-sigma", type=float, default=FitConfig().depth_sigma_cm,
+    parser.add_argument("--depth-sigma", type=depth_sigma, default=FitConfig().depth_sigma_cm,
                         help="cm; 0 leaves the network's depth out")
     args = parser.parse_args(argv)
     clips = args.clips or [shared_dir() / "recordings" / f"{name}.mp4" for name in DEFAULT_CLIPS]

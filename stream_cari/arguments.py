@@ -16,7 +16,8 @@ from pathlib import Path
 from stream_cari.config import DetectorConfig, FitConfig, RenderConfig, SmoothingConfig, TrackingConfig
 from stream_cari.errors import InputError
 from stream_cari.io.preview import parse_address
-from stream_cari.limits import MAX_FRAME_SIDE, MAX_FRAMES, MAX_ORGAN_WEIGHT, MAX_STRENGTH, MIN_SCALED_SIDE
+from stream_cari.limits import (MAX_DEPTH_SIGMA_CM, MAX_FRAME_SIDE, MAX_FRAMES, MAX_ORGAN_WEIGHT, MAX_STRENGTH,
+                                MIN_DEPTH_SIGMA_CM, MIN_SCALED_SIDE)
 from stream_cari.model.sparse import ORGANS
 from stream_cari.pipeline import PipelineConfig
 from stream_cari.warp.caricature import CaricatureParams
@@ -55,6 +56,19 @@ def float_in(smallest: float, largest: float, above_smallest: bool = False) -> C
         return value
 
     return parse
+
+
+def depth_sigma(text: str) -> float:
+    """An argparse type: the face-mesh depth's expected error, cm: 0 (the depth left out) or in
+    [``MIN_DEPTH_SIGMA_CM``, ``MAX_DEPTH_SIGMA_CM``]."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if value != 0.0 and not MIN_DEPTH_SIGMA_CM <= value <= MAX_DEPTH_SIGMA_CM:
+        raise argparse.ArgumentTypeError(f"must be 0 (no depth) or a number in [{MIN_DEPTH_SIGMA_CM:g}, "
+                                         f"{MAX_DEPTH_SIGMA_CM:g}], got {text}")
+    return value
 
 
 strength = float_in(0.0, MAX_STRENGTH)

@@ -30,7 +30,7 @@ from stream_cari.errors import StreamCariError
 from stream_cari.io.image_sources import quiet_opencv_log
 from stream_cari.job_driver import JobReport, write_json_atomic
 from stream_cari.jobs import run_fit, run_landmarks, run_photo, run_process
-from stream_cari.limits import (MAX_CAMERA_INDEX, MAX_DEPTH_SIGMA_CM, MAX_FACE_INDEX, MAX_RETRIES, MAX_TURNTABLE_DEG,
+from stream_cari.limits import (MAX_CAMERA_INDEX, MAX_FACE_INDEX, MAX_RETRIES, MAX_TURNTABLE_DEG,
                                 MAX_VIRTUAL_CAMERA_FPS, MAX_WORKERS)
 from stream_cari.live import VirtualCamera, run_live
 from stream_cari.model.sparse import ORGANS
@@ -82,10 +82,11 @@ def _add_fit_arguments(parser: argparse.ArgumentParser) -> None:
                              "sparse60: the paper's 60, the contour on the silhouette")
     parser.add_argument("--identity-method", choices=IDENTITY_METHODS, default="map",
                         help="map: MAP under the identity prior (default); paper: the paper's eq. 6")
-    parser.add_argument("--fit-depth-sigma", type=arguments.float_in(0.0, MAX_DEPTH_SIGMA_CM),
-                        default=FitConfig().depth_sigma_cm, metavar="CM",
+    parser.add_argument("--fit-depth-sigma", type=arguments.depth_sigma, default=FitConfig().depth_sigma_cm,
+                        metavar="CM",
                         help="take the face-mesh network's depth as a weak cue at this expected error, cm "
-                             "(default 0: the image plane alone)")
+                             "(default 0: the image plane alone; the face-mesh MAP fit only, ignored with "
+                             "--fit-landmarks sparse60 or --identity-method paper)")
     parser.add_argument("--dense-source", choices=DENSE_SOURCES, default="model",
                         help="dense mesh: the ICT reconstruction (model, default) or the GFM warped by TPS")
 

@@ -163,12 +163,13 @@ class FitConfig:
         network makes improve: the two halves of one clip's identity come
         closer (``benchmarks/identity_consistency.py``: 2.4 σ against 2.9 σ,
         different people 6.1 σ as before) and a turning head's phantom
-        expressions fall (p90 0.37 against 0.41). The independent checks get
+        expressions fall (p90 0.38 against 0.41). The independent checks get
         worse, so it is off: the fitted landmarks stand further from the
-        annotated photos' (inner 51, median 6.5 % of the eye distance against
-        6.3 %) and dlib reads the caricature as moving less along the
-        person's own deviation (``benchmarks/caricature_direction.py``, cos
-        0.25 against 0.30 on the shared clips).
+        annotated photos' (``benchmarks/landmark_accuracy.py``, inner 51,
+        median 6.45 % of the eye distance against 6.29 %) and dlib reads the
+        caricature as moving less along the person's own deviation
+        (``benchmarks/caricature_direction.py``, cos 0.26 against 0.30 on the
+        shared clips).
     expression_sparsity : float
         Weight of ``Σ expression`` (a Laplace prior: the weights are ≥ 0) against
         the landmark term, so that a face is explained by few blendshapes and a

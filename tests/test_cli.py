@@ -184,6 +184,30 @@ def test_caricature_options_reach_the_configuration(arguments, norm, local_weigh
     assert (caricature.norm, caricature.local_weight, caricature.strength) == (norm, local_weight, 2.0)
 
 
+@pytest.mark.parametrize("command", ["process", "photo", "fit", "landmarks"])
+def test_the_fit_depth_and_the_threshold_reach_the_configuration(command):
+    from stream_cari.arguments import fit_config, pipeline_config
+    from stream_cari.cli import build_parser
+
+    outputs = {"fit": ["--json", "out.json"], "landmarks": ["--json", "out.json"]}.get(command, ["-o", "out.png"])
+    args = build_parser().parse_args([command, "in.mp4", *outputs, "--fit-depth-sigma", "0.5"])
+    assert fit_config(args).depth_sigma_cm == 0.5
+    assert fit_config(build_parser().parse_args([command, "in.mp4", *outputs])).depth_sigma_cm == 0.0
+    if command in ("process", "photo"):
+        args = build_parser().parse_args([command, "in.mp4", *outputs, "--threshold", "none"])
+        assert pipeline_config(args).caricature.threshold == "none"
+
+
+@pytest.mark.parametrize("value", ["-1", "0.001", "nan", "inf", "101", "deep"])
+def test_a_bad_fit_depth_sigma_is_refused_in_one_line(capsys, value):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fit", "in.mp4", "--json", "out.json", "--fit-depth-sigma", value])
+    assert exit_info.value.code == 2
+    error = capsys.readouterr().err
+    assert "--fit-depth-sigma: must be 0 (no depth) or a number in [0.01, 100]" in error
+    assert len(error.strip().splitlines()) == 1
+
+
 def test_an_unknown_norm_is_refused_in_one_line(capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(["process", "in.mp4", "-o", "out.mp4", "--norm", "mine"])

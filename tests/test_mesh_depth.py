@@ -8,12 +8,12 @@ import pytest
 
 from stream_cari.config import FitConfig
 from stream_cari.errors import PackageDataError
+from stream_cari.fitting.camera import rotation_from_vector
 from stream_cari.fitting.design import (depth_basis, depth_pose_columns, depth_residual, depth_rows, image_residual,
                                         root_weights)
 from stream_cari.fitting.morphable import MorphableFitter
 from stream_cari.model.correspondence import MESH_POINT_COUNT
 from stream_cari.model.mesh_depth import MAX_OFFSET_CM, MeshDepth
-from stream_cari.fitting.camera import rotation_from_vector
 from stream_cari.types import Pose, rotation_from_euler
 
 
@@ -159,7 +159,8 @@ def test_a_clean_depth_counts_its_points_weight_at_the_depth_sigma(sparse_model)
     config = FitConfig(depth_sigma_cm=0.8)
     fitter = MorphableFitter(sparse_model, config, mesh_depth=relation)
     rows = fitter.landmark_rows(pose, fitter.shape(identity, expression))
-    depths = relation.model_depth_px(network_points(fitter, pose, identity, expression, relation)[fitter.used_points, 2])
+    points = network_points(fitter, pose, identity, expression, relation)
+    depths = relation.model_depth_px(points[fitter.used_points, 2])
     weights = sparse_model.mesh_weights[fitter.used_points] * (config.landmark_sigma_cm / config.mesh_sigma_cm) ** 2
     root_w = fitter._depth_weights(weights, np.ones(rows.size, bool), pose, fitter.shape(identity, expression, rows),
                                    depths)
@@ -167,6 +168,14 @@ def test_a_clean_depth_counts_its_points_weight_at_the_depth_sigma(sparse_model)
     np.testing.assert_allclose(root_w, np.sqrt(sparse_model.mesh_weights[fitter.used_points]) / 0.8)
     np.testing.assert_allclose(root_weights(weights)[:rows.size] / config.landmark_sigma_cm,
                                np.sqrt(sparse_model.mesh_weights[fitter.used_points]) / 0.3)
+    # A point the image plane weighs down is weighed down in depth alike; a depth 3 cm off, by its own error.
+    used = np.flatnonzero(sparse_model.mesh_weights[fitter.used_points] > 0)[:2]
+    down, off = weights.copy(), depths.copy()
+    down[used[0]] *= 0.25
+    off[used[1]] += 3.0 * pose.scale
+    robust = fitter._depth_weights(down, np.ones(rows.size, bool), pose, fitter.shape(identity, expression, rows), off)
+    assert robust[used[0]] == pytest.approx(0.5 * root_w[used[0]])
+    assert 0.0 < robust[used[1]] < 0.3 * root_w[used[1]]
 
 
 def test_wild_depths_do_not_carry_the_fit_off(sparse_model):
@@ -206,11 +215,14 @@ def test_the_papers_method_fits_a_video_given_the_depth_it_does_not_take(sparse_
     for landmarks in ("mesh", "sparse60"):
         fitter = MorphableFitter(sparse_model, replace(WITH_DEPTH, landmarks=landmarks, identity_method="paper"),
                                  mesh_depth=relation)
+        plane_fitter = MorphableFitter(sparse_model, FitConfig(landmarks=landmarks, identity_method="paper"))
         for frame in range(4):
             turned = replace(pose, rotation=rotation_from_euler(10.0 + 3.0 * frame, -5.0, 2.0))
             points = network_points(MorphableFitter(sparse_model, FitConfig()), turned, identity, expression, relation)
             fit = fitter.fit(points if landmarks == "mesh" else points[:60, :2])
+            plane = plane_fitter.fit(points[:, :2] if landmarks == "mesh" else points[:60, :2])
             assert fit and np.isfinite(fit.identity).all()
+            np.testing.assert_array_equal(fit.identity, plane.identity)
 
 
 def test_the_depth_pins_the_face_where_the_image_plane_is_noisy(sparse_model):
@@ -236,7 +248,8 @@ def test_the_offset_every_face_shares_is_not_read_as_the_persons(sparse_model):
     relation = MeshDepth(0.95, relief - relief.mean())
     told = MorphableFitter(sparse_model, WITH_DEPTH, mesh_depth=relation)
     points = network_points(told, pose, identity, expression, relation)
-    untold = MorphableFitter(sparse_model, WITH_DEPTH, mesh_depth=replace(relation, offset_cm=np.zeros(MESH_POINT_COUNT)))
+    untold = MorphableFitter(sparse_model, WITH_DEPTH,
+                             mesh_depth=replace(relation, offset_cm=np.zeros(MESH_POINT_COUNT)))
     told_error = shape_error_cm(told, told.fit(points, accumulate=False), identity, expression)
     untold_error = shape_error_cm(untold, untold.fit(points, accumulate=False), identity, expression)
     assert told_error < 0.6 * untold_error, (told_error, untold_error)
@@ -303,3 +316,31 @@ def test_the_fit_stage_takes_the_depth_only_where_asked(face_model_available):
     assert FitStage(FitConfig()).fitter._mesh_depth is None
     assert FitStage(WITH_DEPTH).fitter._mesh_depth is not None
     assert FitStage(replace(WITH_DEPTH, landmarks="sparse60")).fitter._mesh_depth is None
+
+
+def test_a_fit_that_diverges_is_refused_not_returned(sparse_model):
+    # A round that ends at a non-positive scale or a non-finite identity (what absurd input can drive
+    # a least-squares step to) gives no fit and leaves the track as it was.
+    from stream_cari.fitting.design import RoundResult
+
+    class Diverging:
+        """The fitter's own method, its round's pose broken by ``broken_pose`` and identity scaled by ``factor``."""
+
+        def __init__(self, method, broken_pose, factor):
+            self.method, self.broken_pose, self.factor = method, broken_pose, factor
+
+        def step(self, problem):
+            done = self.method.step(problem)
+            return RoundResult(self.broken_pose(done.pose), done.identity * self.factor, done.expression, None)
+
+        def identity_evidence(self, *args):
+            return self.method.identity_evidence(*args)
+
+    identity, expression, pose = a_face(sparse_model, seed=15)
+    for broken_pose, identity_factor in ((lambda p: replace(p, scale=-p.scale), 1.0), (lambda p: p, np.nan)):
+        fitter = MorphableFitter(sparse_model, FitConfig())
+        points = fitter.project_landmarks(pose, identity, expression)
+        fitter.method = Diverging(fitter.method, broken_pose, identity_factor)
+        fit = fitter.fit(points)
+        assert not fit and fit.reason == "the fit diverged"
+        assert fitter.track.last_frame is None and fitter.track.frames_accumulated == 0

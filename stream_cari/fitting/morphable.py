@@ -21,10 +21,12 @@ points as fixed points of the ICT surface (:mod:`stream_cari.model.correspondenc
 not the paper's 60 mapped from them: the mapping's jaw is 11–15 % of the eye
 distance off, and its cheek contour must slide to the silhouette as the head
 turns, which is where a turning head's phantom expressions came from. The
-network's relative depth of those points is a weak cue too (``depth_sigma_cm``;
-:mod:`stream_cari.model.mesh_depth` gives its scale and the offset against
-ICT's surface that every face shares, and the frame's own offset is free):
-a single view leaves a face's relief to the prior, the depth pins part of it.
+network's relative depth of those points can be a weak cue too (with a
+``depth_sigma_cm`` above 0 and a ``mesh_depth``; off by default, see
+:class:`~stream_cari.config.FitConfig`): :mod:`stream_cari.model.mesh_depth`
+gives its scale and the offset against ICT's surface that every face shares,
+the frame's own offset is free, and a depth far off is weighed down or left
+out. A single view leaves a face's relief to the prior; the depth pins part of it.
 The paper's 60 with the sliding contour stay selectable (``landmarks="sparse60"``):
 each Gauss–Newton round then re-chooses the silhouette vertex of each cheek
 contour point for the current pose (contour fitting as in eos).
@@ -315,9 +317,10 @@ class MorphableFitter:
         ----------
         points : ndarray, shape (P, 2) or (P, 3)
             Image pixels, y down, and the face-mesh network's relative depth
-            (taken with a ``mesh_depth``, otherwise ignored): the network's
-            468 points (``landmarks="mesh"``) or the sparse-60 layout
-            (:attr:`point_count`); NaN rows are missing.
+            (image pixels, growing away from the camera; taken only by the
+            face-mesh MAP fit with a ``mesh_depth`` and ``depth_sigma_cm`` > 0,
+            otherwise ignored): the network's 468 points (``landmarks="mesh"``)
+            or the sparse-60 layout (:attr:`point_count`); NaN rows are missing.
         accumulate : bool
             Add this frame's identity evidence to the running sum (video); a
             single photo fit leaves it out.

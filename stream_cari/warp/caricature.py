@@ -10,7 +10,8 @@ detail, what the landmarks show and the identity modes do not reach
   20 % of the largest |D| on that axis; coordinates whose difference passes
   it are pushed out, S_g = S_a + b D, the others stay at S_p. The equations
   as printed test D > T (only positive differences are exaggerated); the
-  symmetric |D| > T is the default, the printed form is ``threshold="positive"``.
+  symmetric |D| > T is the default, the printed form is ``threshold="positive"``,
+  and ``threshold="none"`` exaggerates every difference (Brennan's rule).
 * **Local shape** (figure 6). Per organ (brows, eyes, nose, mouth, jaw), the
   mean organ is first moved so its centroid sits on the person's, then the
   same rule with the organ's own thresholds: the organ's shape is
@@ -172,7 +173,8 @@ def exaggerate_difference(mean: np.ndarray, person: np.ndarray, strengths: np.nd
 def passes_threshold(difference: np.ndarray, threshold: str) -> np.ndarray:
     """Which coordinates of S_p − S_a are exaggerated: past 20 % of the axis's largest |difference|.
 
-    ``"symmetric"`` tests |D| > T, ``"positive"`` D > T as printed; (n, 3) → (n, 3) bool.
+    ``"symmetric"`` tests |D| > T, ``"positive"`` D > T as printed, ``"none"`` passes every
+    coordinate; (n, 3) → (n, 3) bool.
     """
     return _passes(difference, THRESHOLD_FRACTION * np.abs(difference).max(axis=0), threshold)
 
