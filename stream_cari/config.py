@@ -305,6 +305,12 @@ class FitConfig:
         if self.paper_samples < 1:
             raise InputError(f"fit paper_samples must be >= 1, got {self.paper_samples}")
 
+    @property
+    def takes_depth(self) -> bool:
+        """Whether the fit takes the face-mesh network's depth: the face-mesh points, the MAP identity and a
+        ``depth_sigma_cm`` above 0 (the paper's 60 points and its eq. 5–6 are in the image plane)."""
+        return self.landmarks == "mesh" and self.identity_method == "map" and self.depth_sigma_cm > 0.0
+
 
 RENDER_MODES = ("overlay", "avatar")
 RENDER_STYLES = ("textured", "cartoon")

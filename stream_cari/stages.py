@@ -117,8 +117,7 @@ class FitStage:
         self.sparse_model = SparseModel.from_face_model(self.face_model)
         self.keeps_detail = config.landmarks == "mesh" and config.identity_method == "map"
         drift = None if raw_detail else PopulationNorm.load(identity_count=self.sparse_model.identity_count).drift
-        takes_depth = config.landmarks == "mesh" and config.identity_method == "map" and config.depth_sigma_cm > 0.0
-        depth = MeshDepth.load() if takes_depth else None
+        depth = MeshDepth.load() if config.takes_depth else None
         self.fitter = MorphableFitter(self.sparse_model, config, detail_drift=drift, mesh_depth=depth)
         self.smoothing = smoothing
         self.smoother = PoseExpressionSmoother(smoothing)

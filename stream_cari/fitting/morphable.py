@@ -223,8 +223,7 @@ class MorphableFitter:
             self._fixed_rows = model.sparse_rows
             self._point_weights = np.ones(SPARSE_POINT_COUNT)
         # The network's depth, where the fit takes it, counts (mesh σ / depth σ)² of its point's weight.
-        self._mesh_depth = mesh_depth if (mesh_depth is not None and config.landmarks == "mesh"
-                                          and config.identity_method == "map" and config.depth_sigma_cm > 0.0) else None
+        self._mesh_depth = mesh_depth if config.takes_depth else None
         self._depth_share = (config.mesh_sigma_cm / config.depth_sigma_cm) ** 2 if self._mesh_depth else 0.0
         self._depth_offset = mesh_depth.offset_cm[self._used_points] if self._mesh_depth else None
         self._detail = LandmarkDetail(model.mean[self._fixed_rows], model.mean[model.sparse_rows],
