@@ -1,5 +1,6 @@
 """Exaggeration of the sparse face (eq. 13–16) on hand-made point sets."""
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -8,8 +9,8 @@ import pytest
 from stream_cari.model.sparse import ORGANS
 from stream_cari.errors import PackageDataError
 from stream_cari.model.population import PopulationNorm
-from stream_cari.warp.caricature import (DETAIL_GAIN, STRENGTH_GAIN, CaricatureParams, caricature_sparse,
-                                         departure_faces, exaggerate_difference)
+from stream_cari.warp.caricature import (DETAIL_GAIN, MAX_MOVE_CM, STRENGTH_GAIN, CaricatureParams,
+                                         caricature_sparse, departure_faces, exaggerate_difference, held_move)
 
 
 def faces(seed=0):
@@ -39,11 +40,35 @@ def test_global_rule_pushes_only_large_differences():
     np.testing.assert_allclose(every, 2.0 * person)
 
 
-def test_without_a_threshold_the_global_step_is_the_difference_scaled():
+def test_without_a_threshold_the_global_step_is_the_difference_scaled_then_held():
     mean, person = faces(4)
     params = CaricatureParams.from_style("global", strength=0.7, threshold="none")
+    assert params == CaricatureParams.from_style("global", strength=0.7), "Brennan's rule is the default"
+    scaled = STRENGTH_GAIN * 0.7 * (person - mean)
     np.testing.assert_allclose(caricature_sparse(mean, person, params) - person,
-                               STRENGTH_GAIN * 0.7 * (person - mean), atol=1e-12)
+                               held_move(scaled, MAX_MOVE_CM), atol=1e-12)
+    unheld = replace(params, max_move_cm=math.inf)
+    np.testing.assert_allclose(caricature_sparse(mean, person, unheld) - person, scaled, atol=1e-12)
+
+
+def test_a_held_move_keeps_its_direction_grows_with_the_move_and_stays_under_the_limit():
+    direction = np.array([0.6, -0.8, 0.0])
+    lengths = np.array([0.0, 0.1, 1.25, 2.5, 5.0, 10.0, 100.0])
+    held = held_move(lengths[:, None] * direction, 2.5)
+    held_lengths = np.linalg.norm(held, axis=1)
+    np.testing.assert_allclose(held[1:] / held_lengths[1:, None], np.tile(direction, (6, 1)), atol=1e-12)
+    assert held_lengths[0] == 0.0 and np.all(np.diff(held_lengths) > 0) and held_lengths.max() < 2.5
+    assert held_lengths[2] > 0.984 * 1.25, "98.5 % of the move at half the limit"
+    assert held_lengths[-1] > 0.999 * 2.5
+    np.testing.assert_array_equal(held_move(lengths[:, None] * direction, math.inf), lengths[:, None] * direction)
+
+
+def test_a_stronger_caricature_moves_every_point_further_though_held():
+    mean, person = faces(5)
+    moves = [np.linalg.norm(caricature_sparse(mean, person, CaricatureParams(strength=s)) - person, axis=1)
+             for s in (0.5, 1.0, 2.0, 4.0)]
+    assert all(np.all(later > earlier) for earlier, later in zip(moves, moves[1:]))
+    assert max(move.max() for move in moves) < MAX_MOVE_CM
 
 
 def test_local_shape_ignores_where_an_organ_sits():
@@ -58,10 +83,12 @@ def test_local_shape_ignores_where_an_organ_sits():
 
 def test_blend_is_linear_in_the_local_weight():
     mean, person = faces(2)
-    g = caricature_sparse(mean, person, CaricatureParams(strength=1.5, local_weight=0.0))
-    l = caricature_sparse(mean, person, CaricatureParams(strength=1.5, local_weight=1.0))
-    b = caricature_sparse(mean, person, CaricatureParams(strength=1.5, local_weight=0.3))
+    g = caricature_sparse(mean, person, CaricatureParams(strength=1.5, local_weight=0.0, max_move_cm=math.inf))
+    l = caricature_sparse(mean, person, CaricatureParams(strength=1.5, local_weight=1.0, max_move_cm=math.inf))
+    b = caricature_sparse(mean, person, CaricatureParams(strength=1.5, local_weight=0.3, max_move_cm=math.inf))
     np.testing.assert_allclose(b, 0.7 * g + 0.3 * l, atol=1e-12)
+    held = caricature_sparse(mean, person, CaricatureParams(strength=1.5, local_weight=0.3))
+    np.testing.assert_allclose(held, person + held_move(b - person, MAX_MOVE_CM), atol=1e-12)
 
 
 def test_organ_weight_zero_freezes_that_organ():
@@ -74,7 +101,9 @@ def test_organ_weight_zero_freezes_that_organ():
 
 @pytest.mark.parametrize("kwargs, name", [({"strength": -1.0}, "strength"), ({"local_weight": 1.5}, "local_weight"),
                                           ({"threshold": "both"}, "threshold"), ({"norm": "mine"}, "norm"),
-                                          ({"organ_weights": {"ear": 1.0}}, "organ_weights")])
+                                          ({"organ_weights": {"ear": 1.0}}, "organ_weights"),
+                                          ({"max_move_cm": 0.0}, "max_move_cm"),
+                                          ({"max_move_cm": math.nan}, "max_move_cm")])
 def test_bad_parameters_name_the_argument(kwargs, name):
     with pytest.raises(ValueError, match=name):
         CaricatureParams(**kwargs)
@@ -88,13 +117,16 @@ def test_bad_style_and_shape_are_named():
 
 
 def test_strength_one_moves_a_face_by_the_gain_times_its_difference():
-    assert STRENGTH_GAIN == 3.0, "b = 1 + 3 × strength: the README's and the CLI's scale"
+    assert STRENGTH_GAIN == 3.5, "b = 1 + 3.5 × strength: the README's and the CLI's scale"
     mean = np.zeros((60, 3))
-    person = np.full((60, 3), 0.5)  # every coordinate past the threshold
-    result = caricature_sparse(mean, person, CaricatureParams.from_style("global", strength=1.0))
+    person = np.full((60, 3), 0.2)  # every coordinate past the threshold; moves of 1.2 cm, under half the limit
+    unheld = CaricatureParams.from_style("global", strength=1.0, threshold="symmetric", max_move_cm=math.inf)
+    result = caricature_sparse(mean, person, unheld)
     np.testing.assert_allclose(result, (1.0 + STRENGTH_GAIN) * person)
-    doubled = caricature_sparse(mean, person, CaricatureParams.from_style("global", strength=2.0))
+    doubled = caricature_sparse(mean, person, replace(unheld, strength=2.0))
     np.testing.assert_allclose(doubled - person, 2.0 * (result - person))
+    held = caricature_sparse(mean, person, replace(unheld, max_move_cm=MAX_MOVE_CM))
+    np.testing.assert_allclose(held, result, rtol=0.015)
 
 
 def test_the_packaged_population_norm_is_a_mean_of_real_people():

@@ -9,14 +9,18 @@ detail, what the landmarks show and the identity modes do not reach
 * **Global structure** (eq. 13–15). D = S_p − S_a; per axis, a threshold T of
   20 % of the largest |D| on that axis; coordinates whose difference passes
   it are pushed out, S_g = S_a + b D, the others stay at S_p. The equations
-  as printed test D > T (only positive differences are exaggerated); the
-  symmetric |D| > T is the default, the printed form is ``threshold="positive"``,
-  and ``threshold="none"`` exaggerates every difference (Brennan's rule).
+  as printed test D > T (only positive differences are exaggerated): that is
+  ``threshold="positive"``, the symmetric |D| > T is ``threshold="symmetric"``,
+  and the default ``threshold="none"`` exaggerates every difference
+  (Brennan's rule; see ``CaricatureParams.threshold`` for why).
 * **Local shape** (figure 6). Per organ (brows, eyes, nose, mouth, jaw), the
   mean organ is first moved so its centroid sits on the person's, then the
   same rule with the organ's own thresholds: the organ's shape is
   exaggerated, not its position.
 * **Blend** (eq. 16). S_c = (1 − w) S_g + w S_l.
+* **A face still** (past the paper). Each point's move S_c − S_p is softly
+  held under ``max_move_cm`` (:func:`held_move`): its direction is kept, and
+  a stronger caricature still moves every point further.
 
 Here b = 1 + ``STRENGTH_GAIN`` × strength, so strength 0 gives S_c = S_p
 exactly. Per-organ weights scale the strength of that organ's points, in both
@@ -52,9 +56,10 @@ STYLES = {"global": 0.0, "local": 1.0, "balanced": 0.5}
 #: it towards the mean, and on the shared talking-head clips the fitted identity's difference from the
 #: population's mean face, as dlib sees it projected onto the frame, is about a quarter of the
 #: person's own difference from the mean shape of real faces (``benchmarks/caricature_direction.py``).
-#: At b = 2 the face moves too little to see. Strength 1 (b = 4), with the landmark detail, gives
-#: about the judged ratio of a 2D Brennan warp of 1.5×.
-STRENGTH_GAIN = 3.0
+#: At b = 2 the face moves too little to see. Strength 1 (b = 4.5), with the landmark detail and no
+#: threshold, is judged a little further out than a 2D Brennan warp of 1.5× (ratio 1.33 against 1.29);
+#: at a gain of 4 the judged cos fell from 0.30 to 0.22 (300 frames of each shared clip).
+STRENGTH_GAIN = 3.5
 #: How much the landmark detail (:mod:`stream_cari.fitting.detail`) counts in S_p − S_a against the
 #: identity's difference. The detail is what the fit left over: the identity and expression took
 #: what they could of each trait, and a frame's residual is spread over a centimetre and averaged over
@@ -63,6 +68,14 @@ STRENGTH_GAIN = 3.0
 #: measured before the yaw's drift was taken off: judged cos 0.39 against 0.36); three times
 #: distorted more (identity 0.41).
 DETAIL_GAIN = 2.0
+#: How far (cm, model space) a point may move at most (:func:`held_move`). A fit's largest differences
+#: from the norm are its least certain (a chin pressed up by 1.2 cm, brows raised by 0.7 cm: part of it
+#: expression or pose the identity took), and unheld at b = 8 they move up to 7 cm: faces dlib's detector
+#: no longer finds as faces (half the sampled frames at strength 2 on the shared clips). Held at 2.5 cm it
+#: finds 70 % of them against 51 %, and the judged cos at strength 2 is 0.27 against 0.18. On those clips
+#: the median point moves 0.74 cm at strength 1 and keeps 99.8 % of its move (the tenth most held: 96 %);
+#: at strength 2, 1.5 cm and 97 % (73 %).
+MAX_MOVE_CM = 2.5
 #: The average face S_a the exaggeration departs from: the mean of real people's fits (Brennan's
 #: norm, :mod:`stream_cari.model.population`) or ICT's own mean face (the paper's GFM).
 NORMS = ("population", "ict")
@@ -80,13 +93,16 @@ class CaricatureParams:
     ----------
     strength : float
         b = 1 + ``STRENGTH_GAIN`` × strength in eq. 13–15: 0 leaves the face
-        as fitted, 1 quadruples the fit's difference from the mean (a
+        as fitted, 1 multiplies the fit's difference from the mean by 4.5 (a
         caricature you see at a glance), 2 is strong. In [0, ``MAX_STRENGTH``].
     local_weight : float
         w of eq. 16 in [0, 1]: 0 global structure only, 1 local shape only.
-    threshold : {"symmetric", "positive", "none"}
-        ``|D| > T`` (default), the printed ``D > T``, or every difference
-        exaggerated (Brennan's rule: no threshold).
+    threshold : {"none", "symmetric", "positive"}
+        Every difference exaggerated (Brennan's rule, default), the paper's
+        ``|D| > T``, or its ``D > T`` as printed. The paper's threshold leaves
+        a coordinate whose difference is under a fifth of its axis's largest
+        as fitted; on the shared clips that held the judged ratio at 1.25 where
+        Brennan's rule with the same cos reaches 1.33.
     organ_weights : dict of str to float
         Multiplies the strength per organ (keys of ``ORGANS``), each in
         [0, ``MAX_ORGAN_WEIGHT``].
@@ -102,15 +118,20 @@ class CaricatureParams:
         and the identity modes do not reach (:mod:`stream_cari.fitting.detail`;
         default), as the paper's S_p goes through the landmarks; False
         exaggerates the fitted identity alone.
+    max_move_cm : float
+        L of :func:`held_move`, cm, > 0: how far a point may move at most
+        (default ``MAX_MOVE_CM``); ``math.inf`` moves every point the full
+        b D of eq. 13–15.
     """
 
     strength: float = 1.0
     local_weight: float = STYLES["balanced"]
-    threshold: str = "symmetric"
+    threshold: str = "none"
     organ_weights: dict[str, float] = field(default_factory=default_organ_weights)
     identity_only: bool = True
     norm: str = "population"
     landmark_detail: bool = True
+    max_move_cm: float = MAX_MOVE_CM
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.strength <= MAX_STRENGTH:
@@ -119,6 +140,8 @@ class CaricatureParams:
             raise ValueError(f"local_weight must be in [0, 1], got {self.local_weight}")
         if self.threshold not in THRESHOLD_RULES:
             raise ValueError(f"threshold must be one of {THRESHOLD_RULES}, got {self.threshold!r}")
+        if not self.max_move_cm > 0.0:
+            raise ValueError(f"max_move_cm must be a length above 0 (cm; math.inf: no limit), got {self.max_move_cm}")
         if self.norm not in NORMS:
             raise ValueError(f"norm must be one of {NORMS}, got {self.norm!r}")
         unknown = set(self.organ_weights) - set(ORGANS)
@@ -260,4 +283,27 @@ def caricature_sparse(mean: np.ndarray, person: np.ndarray, params: CaricaturePa
     local_shape = np.empty_like(person)
     local_shape[_ORGAN_POINTS] = exaggerate_difference(organ_mean, organ_person, strengths[_ORGAN_POINTS],
                                                        params.threshold, limit)
-    return (1.0 - params.local_weight) * global_shape + params.local_weight * local_shape
+    blended = (1.0 - params.local_weight) * global_shape + params.local_weight * local_shape
+    return person + held_move(blended - person, params.max_move_cm)
+
+
+def held_move(move: np.ndarray, limit_cm: float) -> np.ndarray:
+    """Each point's move softly held under ``limit_cm``: m |m|⁻¹ · |m| / (1 + (|m| / L)⁴)^¼.
+
+    The held length grows with |m| (a stronger caricature still moves every
+    point further) and never reaches L; at L / 2 it is 98.5 % of |m|.
+
+    Parameters
+    ----------
+    move : ndarray, shape (n, 3)
+        S_c − S_p per point, cm.
+    limit_cm : float
+        L, cm; ``math.inf`` leaves every move as it is.
+
+    Returns
+    -------
+    ndarray, shape (n, 3)
+        The held moves, each along its own move.
+    """
+    length = np.linalg.norm(move, axis=1, keepdims=True)
+    return move / (1.0 + (length / limit_cm) ** 4) ** 0.25
