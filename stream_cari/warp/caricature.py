@@ -72,7 +72,7 @@ DETAIL_GAIN = 2.0
 #: from the norm are its least certain (a chin pressed up by 1.2 cm, brows raised by 0.7 cm: part of it
 #: expression or pose the identity took), and unheld at b = 8 they move up to 7 cm: faces dlib's detector
 #: no longer finds as faces (half the sampled frames at strength 2 on the shared clips). Held at 2.5 cm it
-#: finds 70 % of them against 51 %, and the judged cos at strength 2 is 0.27 against 0.18. On those clips
+#: finds 73 % of them against 53 %, and the judged cos at strength 2 is 0.27 against 0.18. On those clips
 #: the median point moves 0.74 cm at strength 1 and keeps 99.8 % of its move (the tenth most held: 96 %);
 #: at strength 2, 1.5 cm and 97 % (73 %).
 MAX_MOVE_CM = 2.5
