@@ -47,14 +47,15 @@ deviations (input − mean). A caricature that gives everyone the same
 deformation has steps far more alike than the deviations.
 
     python -m benchmarks.caricature_direction CLIP|PHOTO [...] [--strength S] [--style global|local|balanced]
-        [--norm population|ict] [--threshold symmetric|positive|none] [--no-landmark-detail]
-        [--fit-depth-sigma CM] [--samples N] [--frames N]
+        [--norm population|ict] [--threshold none|symmetric|positive] [--no-landmark-detail]
+        [--max-move-cm CM|inf] [--fit-depth-sigma CM] [--samples N] [--frames N]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from itertools import combinations
 from pathlib import Path
@@ -71,7 +72,7 @@ from stream_cari.io.sources import open_source
 from stream_cari.limits import MAX_FRAMES, MAX_STRENGTH
 from stream_cari.model.sparse import ORGANS
 from stream_cari.pipeline import Pipeline, PipelineConfig
-from stream_cari.warp.caricature import NORMS, STYLES, THRESHOLD_RULES, CaricatureParams
+from stream_cari.warp.caricature import NORMS, STRENGTH_GAIN, STYLES, THRESHOLD_RULES, CaricatureParams
 
 #: iBUG-68's inner points (brows, nose, eyes, mouth): the contour is where detectors disagree most.
 INNER = np.arange(17, 68)
@@ -254,6 +255,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="the fit takes the network's depth at this expected error (default 0: not at all)")
     parser.add_argument("--no-landmark-detail", action="store_true",
                         help="exaggerate the fitted identity alone, as before the landmark detail")
+    parser.add_argument("--max-move-cm", type=float_in(0.0, math.inf, above_smallest=True),
+                        default=CaricatureParams().max_move_cm, metavar="CM",
+                        help="how far a point may move at most (inf: every move in full)")
     parser.add_argument("--samples", type=int_in(1, MAX_SAMPLES), default=30,
                         help="frames compared per clip, spread over it")
     parser.add_argument("--frames", type=int_in(1, MAX_FRAMES), help="use only the first N frames of each clip")
@@ -261,7 +265,8 @@ def main(argv: list[str] | None = None) -> int:
     config = PipelineConfig(fit=FitConfig(depth_sigma_cm=args.fit_depth_sigma),
                             caricature=CaricatureParams.from_style(args.style, strength=args.strength,
                                                                    norm=args.norm, threshold=args.threshold,
-                                                                   landmark_detail=not args.no_landmark_detail))
+                                                                   landmark_detail=not args.no_landmark_detail,
+                                                                   max_move_cm=args.max_move_cm))
     judge, mean = Judge(), population_mean_shape()
     results, left_out = [], {}
     for path in args.inputs:
@@ -272,6 +277,8 @@ def main(argv: list[str] | None = None) -> int:
             left_out[str(path)] = str(exc)
     report = {"judge": f"dlib {judge.version}", "style": args.style, "strength": args.strength, "norm": args.norm,
               "threshold": args.threshold, "fit_depth_sigma_cm": args.fit_depth_sigma,
+              "strength_gain": STRENGTH_GAIN,
+              "max_move_cm": args.max_move_cm if math.isfinite(args.max_move_cm) else None,
               "landmark_detail": not args.no_landmark_detail,
               "inputs": [{k: v for k, v in r.items() if not k.startswith("mean_")} for r in results],
               "left_out": left_out}
@@ -286,6 +293,7 @@ def main(argv: list[str] | None = None) -> int:
     detail = "_no_detail" if args.no_landmark_detail else ""
     threshold = "" if args.threshold == CaricatureParams().threshold else f"_{args.threshold}"
     threshold += f"_depth{args.fit_depth_sigma:g}" if args.fit_depth_sigma else ""
+    threshold += "" if args.max_move_cm == CaricatureParams().max_move_cm else f"_hold{args.max_move_cm:g}"
     write_json(f"caricature_direction_{name}_{args.style}_s{args.strength:g}_{args.norm}{detail}{threshold}.json",
                report)
     print(json.dumps(report, indent=1))

@@ -107,7 +107,7 @@ def _add_caricature_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--organ", type=arguments.organ_weight, action="append", default=[], metavar="ORGAN=W",
                        help=f"strength multiplier for one organ ({', '.join(ORGANS)}); repeatable")
     group.add_argument("--threshold", choices=THRESHOLD_RULES, default=defaults.threshold,
-                       help="exaggerate every difference (none: Brennan's rule, default), those beyond 20%% "
+                       help="exaggerate every difference (none: Brennan's rule; the default), those beyond 20%% "
                             "either way (symmetric: the paper's), or only positive ones, as its equations are printed")
     group.add_argument("--exaggerate-expression", action="store_true",
                        help="exaggerate the expressive face, not just the neutral one")

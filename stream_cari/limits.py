@@ -13,8 +13,9 @@ MAX_FRAME_SIDE = 8192
 MIN_SCALED_SIDE = 16
 #: Most frames a job may be asked for (``--max-frames``, ``bench --frames``): over nine years at 30 fps.
 MAX_FRAMES = 10**10
-#: The caricature's strength B (b = 1 + 3.5 B of eq. 13–15, ``warp.caricature.STRENGTH_GAIN``): 10 puts a
-#: face 36 times its fitted difference from the mean, far past any recognisable caricature.
+#: The caricature's strength B (b = 1 + 3.5 B of eq. 13–15, ``warp.caricature.STRENGTH_GAIN``): at 10 every
+#: point of a face moves nearly as far as the caricature's hold lets it (``MAX_MOVE_CM``), far past any
+#: recognisable caricature.
 MAX_STRENGTH = 10.0
 #: A per-organ multiplier of the strength.
 MAX_ORGAN_WEIGHT = 10.0

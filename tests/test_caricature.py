@@ -61,6 +61,9 @@ def test_a_held_move_keeps_its_direction_grows_with_the_move_and_stays_under_the
     assert held_lengths[2] > 0.984 * 1.25, "98.5 % of the move at half the limit"
     assert held_lengths[-1] > 0.999 * 2.5
     np.testing.assert_array_equal(held_move(lengths[:, None] * direction, math.inf), lengths[:, None] * direction)
+    with np.errstate(over="raise", divide="raise", invalid="raise"):  # no power overflows, however long the move
+        np.testing.assert_allclose(np.linalg.norm(held_move(np.array([[1e150, 0.0, 0.0]]), 2.5)), 2.5)
+        np.testing.assert_allclose(held_move(np.array([[1.0, 0.0, 0.0]]), 1e-300), [[1e-300, 0.0, 0.0]])
 
 
 def test_a_stronger_caricature_moves_every_point_further_though_held():

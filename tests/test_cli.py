@@ -194,8 +194,9 @@ def test_the_fit_depth_and_the_threshold_reach_the_configuration(command):
     assert fit_config(args).depth_sigma_cm == 0.5
     assert fit_config(build_parser().parse_args([command, "in.mp4", *outputs])).depth_sigma_cm == 0.0
     if command in ("process", "photo"):
-        args = build_parser().parse_args([command, "in.mp4", *outputs, "--threshold", "none"])
-        assert pipeline_config(args).caricature.threshold == "none"
+        args = build_parser().parse_args([command, "in.mp4", *outputs, "--threshold", "symmetric"])
+        assert pipeline_config(args).caricature.threshold == "symmetric"
+        assert pipeline_config(build_parser().parse_args([command, "in.mp4", *outputs])).caricature.threshold == "none"
 
 
 @pytest.mark.parametrize("value", ["-1", "0.001", "nan", "inf", "101", "deep"])

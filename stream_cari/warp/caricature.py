@@ -42,7 +42,7 @@ from stream_cari.model.sparse import ORGANS, SPARSE_POINT_COUNT
 
 #: The paper's threshold: 20 % of the largest difference on each axis.
 THRESHOLD_FRACTION = 0.2
-THRESHOLD_RULES = ("symmetric", "positive", "none")
+THRESHOLD_RULES = ("none", "symmetric", "positive")
 #: The organs' points one organ after another, where each organ starts, and each point's organ:
 #: eq. 16's per-organ steps as whole-array operations (a Python loop over the seven costs more than
 #: the arithmetic).
@@ -70,11 +70,11 @@ STRENGTH_GAIN = 3.5
 DETAIL_GAIN = 2.0
 #: How far (cm, model space) a point may move at most (:func:`held_move`). A fit's largest differences
 #: from the norm are its least certain (a chin pressed up by 1.2 cm, brows raised by 0.7 cm: part of it
-#: expression or pose the identity took), and unheld at b = 8 they move up to 7 cm: faces dlib's detector
-#: no longer finds as faces (half the sampled frames at strength 2 on the shared clips). Held at 2.5 cm it
-#: finds 73 % of them against 53 %, and the judged cos at strength 2 is 0.27 against 0.18. On those clips
-#: the median point moves 0.74 cm at strength 1 and keeps 99.8 % of its move (the tenth most held: 96 %);
-#: at strength 2, 1.5 cm and 97 % (73 %).
+#: expression or pose the identity took), and unheld at b = 8 the largest moves reach 7 cm: faces
+#: dlib's detector no longer finds as faces (half the sampled frames at strength 2 on the shared clips).
+#: Held at 2.5 cm it finds 73 % of them against 53 %, and the judged cos at strength 2 is 0.27 against
+#: 0.18. On those clips the median point moves 0.74 cm at strength 1 and keeps 99.8 % of its move (the
+#: tenth most held: 96 %); at strength 2, 1.5 cm and 97 % (73 %).
 MAX_MOVE_CM = 2.5
 #: The average face S_a the exaggeration departs from: the mean of real people's fits (Brennan's
 #: norm, :mod:`stream_cari.model.population`) or ICT's own mean face (the paper's GFM).
@@ -101,8 +101,8 @@ class CaricatureParams:
         Every difference exaggerated (Brennan's rule, default), the paper's
         ``|D| > T``, or its ``D > T`` as printed. The paper's threshold leaves
         a coordinate whose difference is under a fifth of its axis's largest
-        as fitted; on the shared clips that held the judged ratio at 1.25 where
-        Brennan's rule with the same cos reaches 1.33.
+        as fitted; on the shared clips it is judged at ratio 1.27 and cos 0.29
+        where Brennan's rule reaches 1.32 and 0.32.
     organ_weights : dict of str to float
         Multiplies the strength per organ (keys of ``ORGANS``), each in
         [0, ``MAX_ORGAN_WEIGHT``].
@@ -121,7 +121,9 @@ class CaricatureParams:
     max_move_cm : float
         L of :func:`held_move`, cm, > 0: how far a point may move at most
         (default ``MAX_MOVE_CM``); ``math.inf`` moves every point the full
-        b D of eq. 13–15.
+        S_c − S_p of eq. 13–16 ((b − 1) D where a difference passes). Past a
+        strength of about 3 most points near the limit, and more strength
+        changes little.
     """
 
     strength: float = 1.0
@@ -291,7 +293,8 @@ def held_move(move: np.ndarray, limit_cm: float) -> np.ndarray:
     """Each point's move softly held under ``limit_cm``: m |m|⁻¹ · |m| / (1 + (|m| / L)⁴)^¼.
 
     The held length grows with |m| (a stronger caricature still moves every
-    point further) and never reaches L; at L / 2 it is 98.5 % of |m|.
+    point further) and approaches L; at L / 2 it is 98.5 % of |m|. Computed
+    as m / (r (1 + r⁻⁴)^¼) for r = |m| / L past 1, so that no power overflows.
 
     Parameters
     ----------
@@ -305,5 +308,6 @@ def held_move(move: np.ndarray, limit_cm: float) -> np.ndarray:
     ndarray, shape (n, 3)
         The held moves, each along its own move.
     """
-    length = np.linalg.norm(move, axis=1, keepdims=True)
-    return move / (1.0 + (length / limit_cm) ** 4) ** 0.25
+    ratio = np.linalg.norm(move, axis=1, keepdims=True) / limit_cm
+    small, large = np.minimum(ratio, 1.0), np.maximum(ratio, 1.0)
+    return move * np.where(ratio <= 1.0, (1.0 + small ** 4) ** -0.25, 1.0 / (large * (1.0 + large ** -4) ** 0.25))
