@@ -290,12 +290,13 @@ def main(argv: list[str] | None = None) -> int:
             "median_cos": float(np.median([r["cos"] for r in results])),
             "median_identity": float(np.median([r["identity"] for r in results]))}
     name = args.inputs[0].stem if len(args.inputs) == 1 else f"{len(args.inputs)}_inputs"
-    detail = "_no_detail" if args.no_landmark_detail else ""
-    threshold = "" if args.threshold == CaricatureParams().threshold else f"_{args.threshold}"
-    threshold += f"_depth{args.fit_depth_sigma:g}" if args.fit_depth_sigma else ""
-    threshold += "" if args.max_move_cm == CaricatureParams().max_move_cm else f"_hold{args.max_move_cm:g}"
-    write_json(f"caricature_direction_{name}_{args.style}_s{args.strength:g}_{args.norm}{detail}{threshold}.json",
-               report)
+    defaults = CaricatureParams()
+    # Each option away from its default names itself in the file name, so that runs do not overwrite each other.
+    options = "_no_detail" if args.no_landmark_detail else ""
+    options += "" if args.threshold == defaults.threshold else f"_{args.threshold}"
+    options += f"_depth{args.fit_depth_sigma:g}" if args.fit_depth_sigma else ""
+    options += "" if args.max_move_cm == defaults.max_move_cm else f"_hold{args.max_move_cm:g}"
+    write_json(f"caricature_direction_{name}_{args.style}_s{args.strength:g}_{args.norm}{options}.json", report)
     print(json.dumps(report, indent=1))
     return 0 if results else 1
 
