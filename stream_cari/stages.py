@@ -237,5 +237,5 @@ class CaricatureStage:
             # The fitted mesh moved by the exaggeration's own displacement S_c − S_p: at strength 0 the
             # caricature is the fitted mesh itself, bit for bit (the mesh's anchors may stand a rounding or
             # a kept identity's 0.03 cm off S_p, and a displacement onto S_p would move the face by as much).
-            caricature = fitted + builder.tps.warp_points(exaggerated - person).astype(np.float32)
+            caricature = fitted + builder.caricature_move(exaggerated - person).astype(np.float32)
         return fitted, caricature
