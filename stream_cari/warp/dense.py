@@ -23,9 +23,13 @@ from stream_cari.model.linear_shape import LinearShape
 from stream_cari.model.sparse import sparse_vertex_ids
 from stream_cari.warp.tps import ThinPlateSpline
 
-#: The parts seen only through an opening of the skin, and the iBUG-68 landmarks round the opening:
-#: the mouth socket (teeth, tongue) behind the inner lips, each eyeball behind its lids.
-OPENINGS = {"mouth_socket": np.arange(60, 68), "eyeball_right": np.arange(36, 42), "eyeball_left": np.arange(42, 48)}
+#: The part seen only through an opening of the skin, which the caricature carries whole: the mouth
+#: socket (teeth, tongue) behind the lips. Not the eyeballs: they fill their lids closely, and carried
+#: whole they stood in front of the lids where these close in (liveportrait_d9's eyes looked smaller
+#: at strength 1); the field at their own places keeps them behind.
+CARRIED_PART = "mouth_socket"
+#: The iBUG-68 landmarks round its opening: the inner lip contour.
+OPENING_LANDMARKS = np.arange(60, 68)
 #: Largest identity-coefficient change (standard deviations) for which the cached neutral + B α is
 #: reused. While a video's identity settles it moves by ~0.03 a frame; 0.05 of the strongest mode
 #: is 0.2 mm, and the caricature's anchors are placed exactly whatever the cache holds.
@@ -64,17 +68,16 @@ class DenseFaceBuilder:
                 raise ValueError("rows must be sorted distinct model vertices that include the 60 sparse ones")
         self.sparse_ids = np.searchsorted(self.rows, model_sparse)
         self.tps = tps or ThinPlateSpline(model.neutral[model_sparse], model.neutral[self.rows])
-        # The caricature's displacement is evaluated at each opening's centre for the whole part behind
-        # it. Evaluated at their own places, deep behind the skin, the socket and the eyeballs moved by
-        # other amounts than the lips and lids round them: on a talking clip the lips rose 0.3 cm further
-        # than the teeth, and the opening showed the socket's floor, coloured from the frame where it
-        # lies behind the lower lip (lip colour where the teeth were).
-        carried = model.neutral[self.rows].astype(np.float64)
-        for part, landmarks in OPENINGS.items():
-            start, stop = model.part_ranges[part]
-            inside = (self.rows >= start) & (self.rows < stop)
-            carried[inside] = model.neutral[model.landmark_vertex_ids[landmarks]].mean(axis=0)
-        self._carried = ThinPlateSpline(model.neutral[model_sparse], carried)
+        # The caricature's displacement is evaluated at the mouth's opening for the whole socket behind
+        # it. Evaluated at its own places, deep behind the skin, the socket moved by other amounts than
+        # the lips round it: on a talking clip the lips rose 0.3 cm further than the teeth, and the
+        # opening showed the socket's floor, coloured from the frame where it lies behind the lower lip
+        # (lip colour where the teeth were).
+        evaluated_at = model.neutral[self.rows].astype(np.float64)
+        start, stop = model.part_ranges[CARRIED_PART]
+        evaluated_at[(self.rows >= start) & (self.rows < stop)] = model.neutral[
+            model.landmark_vertex_ids[OPENING_LANDMARKS]].mean(axis=0)
+        self._carried = ThinPlateSpline(model.neutral[model_sparse], evaluated_at)
         # Modes first: with every vertex built the bases are the model's own arrays, not a copy.
         self._shape = LinearShape(model.neutral, model.identity_basis, model.expression_basis,
                                   None if rows is None else self.rows, layout="modes_first",
@@ -100,11 +103,11 @@ class DenseFaceBuilder:
     def caricature_move(self, sparse_moves: np.ndarray) -> np.ndarray:
         """The dense displacement that moves the 60 sparse points by ``sparse_moves``; (60, 3) → (R, 3), cm.
 
-        The TPS displacement field (section 2.2's warp) at each skin vertex's
-        place on the GFM; the parts seen through an opening (:data:`OPENINGS`)
-        move as one piece, by the field at the opening's centre, so that the
-        teeth and the eyes stay where the lips and lids show them. Linear in
-        the moves: no move moves nothing, bit for bit.
+        The TPS displacement field (section 2.2's warp) at each vertex's place
+        on the GFM, except the mouth socket (:data:`CARRIED_PART`), which moves
+        as one piece, by the field at the centre of the mouth's opening, so
+        that the teeth stay where the lips show them. Linear in the moves: no
+        move moves nothing, bit for bit.
         """
         return self._carried.warp_points(sparse_moves)
 
