@@ -164,7 +164,8 @@ class CaricatureStage:
 
     The caricature mesh is the fitted dense mesh plus the TPS displacement,
     anchored at the GFM's 60 sparse vertices, that takes its sparse points to
-    S_c (one product with the cached map). S_a, the face the exaggeration
+    S_c (products with the cached maps; the mouth socket's moves with the
+    lips' opening: :meth:`DenseFaceBuilder.caricature_move`). S_a, the face the exaggeration
     departs from, is the params' norm: the population's mean face
     (:mod:`stream_cari.model.population`) or ICT's. With ``identity_only`` the
     exaggeration is of the neutral face mean + B α and the expression's offset
