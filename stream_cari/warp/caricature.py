@@ -101,8 +101,9 @@ class CaricatureParams:
         Every difference exaggerated (Brennan's rule, default), the paper's
         ``|D| > T``, or its ``D > T`` as printed. The paper's threshold leaves
         a coordinate whose difference is under a fifth of its axis's largest
-        as fitted; on the shared clips it is judged at ratio 1.27 and cos 0.29
-        where Brennan's rule reaches 1.32 and 0.32.
+        as fitted; on the shared clips dlib judges the two alike (ratio 1.29
+        and cos 0.30 against Brennan's 1.30 and 0.31), but Brennan's sparse step
+        points along the person's deviation more closely.
     organ_weights : dict of str to float
         Multiplies the strength per organ (keys of ``ORGANS``), each in
         [0, ``MAX_ORGAN_WEIGHT``].
