@@ -109,3 +109,9 @@ def test_a_builder_of_some_rows_moves_them_as_the_whole_one_does(model, builder)
                  np.union1d(np.arange(0, 4000, 7), sparse_ids)):
         some = DenseFaceBuilder(model, rows=rows)
         np.testing.assert_allclose(some.caricature_move(moves), builder.caricature_move(moves)[rows], atol=1e-9)
+
+
+def test_a_shared_spline_must_reach_the_builders_rows(model, builder):
+    sparse_ids = builder.rows[builder.sparse_ids]
+    with pytest.raises(ValueError, match="tps must be a spline to the builder's"):
+        DenseFaceBuilder(model, tps=builder.tps, rows=np.union1d(np.arange(0, 4000, 7), sparse_ids))

@@ -34,7 +34,8 @@ CARRIED_PART = "mouth_socket"
 OPENING_LANDMARKS = np.arange(60, 68)
 #: How far (cm, on the GFM) under and over the lips' line the socket holds what an opened mouth shows:
 #: the teeth and tongue that the jaw brings into the opening. On the shared clips the socket seen
-#: through a fitted open mouth lies between 2.0 cm under the line and 0.1 cm over it.
+#: through a fitted open mouth lies between 2.0 cm under the line and 0.1 cm over it (over it, the
+#: band keeps a margin for the upper teeth of a wider-open mouth than these clips show).
 SOCKET_SHOWN_UNDER_CM, SOCKET_SHOWN_OVER_CM = 2.0, 0.5
 #: Over this far (cm) beyond that band the socket goes over from the line's height to its own.
 SOCKET_BLEND_CM = 1.0
@@ -102,6 +103,9 @@ class DenseFaceBuilder:
                 raise ValueError("rows must be sorted distinct model vertices that include the 60 sparse ones")
         self.sparse_ids = np.searchsorted(self.rows, model_sparse)
         self.tps = tps or ThinPlateSpline(model.neutral[model_sparse], model.neutral[self.rows])
+        if self.tps.points is None or self.tps.points.shape[0] != len(self.rows):
+            raise ValueError(f"tps must be a spline to the builder's {len(self.rows)} rows, got "
+                             f"{0 if self.tps.points is None else self.tps.points.shape[0]} points")
         # The mouth socket takes the displacement field at the depth of the lips' line, at its own x,
         # and over the band an opened mouth shows, at the line's height (socket_heights). At its own
         # places, deep behind the skin, the field is not the lips': on a talking clip the lips rose
