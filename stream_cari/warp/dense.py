@@ -165,7 +165,8 @@ class DenseFaceBuilder:
         ndarray, shape (R, 3), float64
             Per built row.
         """
-        moves = np.array(self.tps.warp_points(sparse_moves))
+        # warp_points gives a fresh array each call: the socket's rows are written into it, not a copy.
+        moves = self.tps.warp_points(sparse_moves)
         if self._socket_rows.size:
             moves[self._socket_rows] = self._socket_tps.warp_points(sparse_moves)
         return moves
