@@ -67,14 +67,19 @@ class Judge:
         self._predictor = dlib.shape_predictor(face_recognition_models.pose_predictor_model_location())
         self._encoder = dlib.face_recognition_model_v1(face_recognition_models.face_recognition_model_location())
 
-    def detect(self, image_bgr: np.ndarray) -> tuple[int, int, int, int] | None:
-        """The largest face's box (x0, y0, x1, y1) in a BGR uint8 picture, or None."""
+    def detect(self, image_bgr: np.ndarray, covering: tuple[float, float] | None = None
+               ) -> tuple[int, int, int, int] | None:
+        """The largest face's box (x0, y0, x1, y1) in a BGR uint8 picture, or None.
+
+        With ``covering`` (x, y), pixels: the largest of the faces whose box holds that point, so that
+        in a picture of several people the face judged is the one meant.
+        """
         rgb = np.ascontiguousarray(image_bgr[..., ::-1])
-        boxes = list(self._detector(rgb, DETECTOR_UPSAMPLE))
-        if not boxes:
-            return None
-        box = max(boxes, key=lambda b: b.width() * b.height())
-        return box.left(), box.top(), box.right(), box.bottom()
+        boxes = [(b.left(), b.top(), b.right(), b.bottom()) for b in self._detector(rgb, DETECTOR_UPSAMPLE)]
+        if covering is not None:
+            x, y = covering
+            boxes = [box for box in boxes if box[0] <= x <= box[2] and box[1] <= y <= box[3]]
+        return max(boxes, key=lambda box: (box[2] - box[0]) * (box[3] - box[1]), default=None)
 
     def face(self, image_bgr: np.ndarray, box: tuple[int, int, int, int] | None = None) -> JudgedFace | None:
         """The judge's points and descriptor of the face in ``box`` (detected when None), or None."""
