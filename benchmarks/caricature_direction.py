@@ -12,14 +12,25 @@ population mean shape — the Procrustes mean of the annotated faces in
   along the person's own deviation;
 * ``identity`` = the judge's face-descriptor distance, output vs input (dlib's
   same-person threshold: 0.6);
+* ``judge_floor``: what the judge reads into the input resampled by half a
+  pixel, no caricature at all: the ratio's change |ratio − 1| and the
+  identity. On faces of a few dozen pixels it is as large as a caricature's
+  (a 52-pixel face: ratio 0.70), and such an input's figures say little;
 * ``organ_ratio``: the ratio of each organ's own shape (the sparse model's
   organs: jaw, each brow, nose, each eye, the outer lips), its points aligned
   onto the mean's organ on their own, so that where the organ sits does not
-  count — what ``local`` exaggerates.
+  count — what ``local`` exaggerates; a similarity per organ takes out its
+  size and tilt too;
+* ``organ_ratio_in_face``: the same with the organ kept in the face's frame
+  (the whole face aligned over the inner 51 points, then the organ's centroid
+  put on the mean organ's): its shape with its size and tilt against the
+  face, where only its position does not count.
 
-Input and output are each judged in dlib's own detection on them. Frames
-whose output it does not find, or where it finds another face than the
-pipeline tracks, are left out and counted (``frames_left_out``).
+Input and output are each judged in dlib's own detection on them: the face
+whose box holds the centre of the face the pipeline tracks. Frames where it
+finds no such face in the output, or only other faces in the input, are
+left out and counted (``frames_left_out``). Give a picture once: the same
+picture under two names counts as two people.
 
 Each is the median over the sampled frames. ``stages`` measures the same
 ratio and cos at each step of the change. For the model's steps, the change
@@ -46,6 +57,18 @@ cosine of their mean steps (output − input) against that of their mean
 deviations (input − mean). A caricature that gives everyone the same
 deformation has steps far more alike than the deviations.
 
+``frontal`` gives the headline medians over the frames whose fitted head is
+turned and tilted by at most 10°, and ``yaw_pitch_deg`` the fitted pose's
+median: a similarity alignment takes out the face's size and tilt in the
+picture, not its turn.
+
+``across.deviation_parts`` asks what the judge's deviation from the mean
+shape is made of, across people (each input's mean, less what they all
+share), as the fit reads it: the head's pose (the norm's face at the fitted
+pose), the person (S_p − S_a: what an identity-only caricature exaggerates),
+the expression, and what the fit does not explain; each part's share of it
+and cosine with it. Only the person's part is a caricature's to exaggerate.
+
     python -m benchmarks.caricature_direction CLIP|PHOTO [...] [--strength S] [--style global|local|balanced]
         [--norm population|ict] [--threshold none|symmetric|positive] [--no-landmark-detail]
         [--max-move-cm CM|inf] [--fit-depth-sigma CM] [--samples N] [--frames N]
@@ -70,14 +93,24 @@ from stream_cari.config import FitConfig
 from stream_cari.errors import StreamCariError
 from stream_cari.io.sources import open_source
 from stream_cari.limits import MAX_FRAMES, MAX_STRENGTH
+from stream_cari.model.correspondence import similarity_transform
 from stream_cari.model.sparse import ORGANS
 from stream_cari.pipeline import Pipeline, PipelineConfig
 from stream_cari.warp.caricature import NORMS, STRENGTH_GAIN, STYLES, THRESHOLD_RULES, CaricatureParams
 
 #: iBUG-68's inner points (brows, nose, eyes, mouth): the contour is where detectors disagree most.
 INNER = np.arange(17, 68)
-#: The inner points the 60-point sparse face has (no inner lip).
-SPARSE_INNER = np.arange(17, 60)
+#: The points the 60-point sparse face has (iBUG 0–59: no inner lip), and its inner ones.
+SPARSE_COUNT = 60
+SPARSE_INNER = np.arange(17, SPARSE_COUNT)
+#: The faces whose deviations from the mean shape ``deviation_parts`` compares: the judge's points on
+#: the input, and the fit's faces projected at the frame's pose (the norm's, the person's S_p, and S_p
+#: with the frame's expression).
+DEVIATION_FACES = ("judge", "norm_posed", "person_posed", "expressive_posed")
+#: A frame's fitted head turned and tilted by at most this (degrees) counts as frontal (``frontal``).
+FRONTAL_DEG = 10.0
+#: Frontal frames an input needs for its frontal medians to count across inputs.
+MIN_FRONTAL_FRAMES = 3
 #: Frames a source without a frame count is sampled over.
 DEFAULT_FRAMES = 300
 #: Frames compared per input at most: each costs two judged faces.
@@ -88,10 +121,6 @@ class NothingToJudge(RuntimeError):
     """No sampled frame of an input had a face that both the pipeline and the judge found."""
 
 
-def _covers(box: tuple[int, int, int, int], face) -> bool:
-    """Whether the judge's ``box`` holds the centre of the pipeline's tracked ``face`` box (a FaceBox)."""
-    cx, cy = face.x + face.width / 2, face.y + face.height / 2
-    return box[0] <= cx <= box[2] and box[1] <= cy <= box[3]
 PROCRUSTES_ROUNDS = 10
 
 
@@ -141,6 +170,55 @@ def direction(before: np.ndarray, after: np.ndarray, mean: np.ndarray) -> dict[s
             "step": step, "deviation": deviation}
 
 
+def organ_ratios(before: np.ndarray, after: np.ndarray, mean: np.ndarray) -> dict[str, dict[str, float]]:
+    """Each organ's ratio |after − mean| / |before − mean| with the organ aligned alone and in the face's frame.
+
+    Parameters
+    ----------
+    before, after : ndarray, shape (n, 2)
+        The face's iBUG points 0 … n − 1 before and after the change, pixels (n = 60 or 68: the
+        organs of ``ORGANS`` all lie in the first 60).
+    mean : ndarray, shape (n, 2)
+        The mean shape at the same points.
+
+    Returns
+    -------
+    dict
+        ``alone``: organ → ratio, each organ similarity-aligned onto the mean's organ on its own;
+        ``in_face``: organ → ratio, the face similarity-aligned over its inner points (17 … n − 1),
+        then each organ's centroid moved onto the mean organ's.
+    """
+    inner = np.arange(17, len(mean))
+    in_face = []
+    for points in (before, after):
+        scale, rotation, translation = similarity_transform(points[inner], mean[inner])
+        in_face.append(scale * points @ rotation.T + translation)
+    figures: dict[str, dict[str, float]] = {"alone": {}, "in_face": {}}
+    for organ, points in ORGANS.items():
+        figures["alone"][organ] = direction(before[points], after[points], mean[points])["ratio"]
+        centred = [shape[points] - shape[points].mean(axis=0) for shape in (*in_face, mean)]
+        figures["in_face"][organ] = float(np.linalg.norm(centred[1] - centred[2])
+                                          / np.linalg.norm(centred[0] - centred[2]))
+    return figures
+
+
+def half_pixel_resample(image: np.ndarray) -> np.ndarray:
+    """``image`` resampled half a pixel right and down, bilinearly: the same picture, a little softer.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W, 3), uint8
+
+    Returns
+    -------
+    ndarray, shape (H, W, 3), uint8
+        Each pixel the mean of the four around (x + ½, y + ½), the border repeated.
+    """
+    height, width = image.shape[:2]
+    map_x, map_y = np.meshgrid(np.arange(width, dtype=np.float32) + 0.5, np.arange(height, dtype=np.float32) + 0.5)
+    return cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
 def picture_flow(before: np.ndarray, after: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Where the content of ``before`` at ``points`` lies in ``after``, by dense optical flow.
 
@@ -168,8 +246,12 @@ def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, 
     """The figures of one clip or photo (see the module docstring), with its mean step and deviation."""
     per_stage: dict[str, dict[str, list]] = {name: {"ratio": [], "cos": []}
                                             for name in ("sparse", "dense", "moved", "rendered")}
-    fit_error, identity, steps, deviations = [], [], [], []
-    organ_ratio: dict[str, list[float]] = {organ: [] for organ in ORGANS}
+    fit_error, identity, steps, deviations, poses = [], [], [], [], []
+    floor: dict[str, list[float]] = {"ratio": [], "identity": []}
+    parts: dict[str, list[np.ndarray]] = {name: [] for name in DEVIATION_FACES}
+    organ_figures: dict[str, dict[str, dict[str, list[float]]]] = {
+        stage: {alignment: {organ: [] for organ in ORGANS} for alignment in ("alone", "in_face")}
+        for stage in ("sparse", "dense", "moved", "rendered")}
     left_out = {"output_face_not_found": 0, "judge_saw_another_face": 0}
     with Pipeline(config) as pipeline, open_source(path) as source:
         count = source.frames_in_header
@@ -182,14 +264,19 @@ def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, 
             rendered = pipeline.process(frame)
             if frame.index % step_frames or not rendered.has_face:
                 continue
-            input_box, output_box = judge.detect(frame.image), judge.detect(rendered.image)
+            # The face judged in each picture is the one whose box holds the tracked face's centre: in
+            # a picture of several people the largest face may be another one, and in the output the
+            # caricature's box may no longer be the largest.
+            tracked = pipeline.last_face.box
+            centre = (tracked.x + tracked.width / 2, tracked.y + tracked.height / 2)
+            input_box = judge.detect(frame.image, covering=centre)
             if input_box is None:
+                if judge.detect(frame.image) is not None:
+                    left_out["judge_saw_another_face"] += 1
                 continue
+            output_box = judge.detect(rendered.image, covering=centre)
             if output_box is None:
                 left_out["output_face_not_found"] += 1
-                continue
-            if not _covers(input_box, pipeline.last_face.box):
-                left_out["judge_saw_another_face"] += 1
                 continue
             # Each picture is judged in its own detection, as dlib's predictor was trained: it keeps
             # its points inside the box it is given, so in the input's box a caricature's longer
@@ -209,30 +296,122 @@ def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, 
             sparse = direction(seen.points[SPARSE_INNER], seen.points[SPARSE_INNER] + sparse_step[SPARSE_INNER],
                                mean[SPARSE_INNER])
             dense = direction(seen.points[INNER], seen.points[INNER] + dense_step[INNER], mean[INNER])
-            moved = direction(seen.points[INNER], picture_flow(frame.image, rendered.image, seen.points[INNER]),
-                              mean[INNER])
+            moved_points = picture_flow(frame.image, rendered.image, seen.points)
+            moved = direction(seen.points[INNER], moved_points[INNER], mean[INNER])
             judged = direction(seen.points[INNER], drawn.points[INNER], mean[INNER])
             for name, figures in (("sparse", sparse), ("dense", dense), ("moved", moved), ("rendered", judged)):
                 per_stage[name]["ratio"].append(figures["ratio"])
                 per_stage[name]["cos"].append(figures["cos"])
-            for organ, points in ORGANS.items():
-                organ_ratio[organ].append(direction(seen.points[points], drawn.points[points], mean[points])["ratio"])
+            sparse_points = seen.points[:SPARSE_COUNT]
+            for name, before, after, shape in (
+                    ("sparse", sparse_points, sparse_points + sparse_step, mean[:SPARSE_COUNT]),
+                    ("dense", seen.points, seen.points + dense_step, mean),
+                    ("moved", seen.points, moved_points, mean),
+                    ("rendered", seen.points, drawn.points, mean)):
+                for alignment, ratios in organ_ratios(before, after, shape).items():
+                    for organ, ratio in ratios.items():
+                        organ_figures[name][alignment][organ].append(ratio)
+            # The judge's own floor: the input resampled by half a pixel is no caricature, and what the
+            # judge reads into it is how far its figures on this face can be trusted.
+            resampled = half_pixel_resample(frame.image)
+            resampled_box = judge.detect(resampled, covering=centre)
+            if resampled_box is not None:
+                again = judge.face(resampled, resampled_box)
+                unchanged = direction(seen.points[INNER], again.points[INNER], mean[INNER])
+                floor["ratio"].append(unchanged["ratio"])
+                floor["identity"].append(descriptor_distance(seen, again))
             identity.append(descriptor_distance(seen, drawn))
             steps.append(judged["step"])
             deviations.append(judged["deviation"])
+            # The judge's deviation beside the fit's reading of it: the norm's face at the frame's pose,
+            # then with the person's S_p, then with the frame's expression, each projected and aligned.
+            norm_face, person_face = pipeline.caricature.departure(fit)
+            expressive_face = person_face + fit.sparse60 - pipeline.caricature.neutral_sparse(fit)
+            parts["judge"].append(sparse_deviation(seen.points[:SPARSE_COUNT], mean))
+            for name, face in (("norm_posed", norm_face), ("person_posed", person_face),
+                               ("expressive_posed", expressive_face)):
+                parts[name].append(sparse_deviation(fit.pose.project(face), mean))
+            poses.append(fit.pose.euler_degrees()[:2])
     if not identity:
         raise NothingToJudge(f"{path}: no sampled frame had a face both the pipeline and the judge found "
                              f"({left_out})")
     stages = {name: {key: float(np.median(values)) for key, values in figures.items()}
               for name, figures in per_stage.items()}
     stages["fit"] = {"error_pct": float(np.median(fit_error))}
+    organ_medians = {stage: {alignment: {organ: float(np.median(values)) for organ, values in ratios.items()}
+                             for alignment, ratios in alignments.items()}
+                     for stage, alignments in organ_figures.items()}
+    for stage, alignments in organ_medians.items():
+        stages[stage]["organ_ratio"], stages[stage]["organ_ratio_in_face"] = alignments["alone"], alignments["in_face"]
     caricature = config.caricature
     return {"input": str(path), "strength": caricature.strength, "local_weight": caricature.local_weight,
             "norm": caricature.norm, "frames_compared": len(identity), "frames_left_out": left_out,
             "ratio": stages["rendered"]["ratio"], "cos": stages["rendered"]["cos"],
             "identity": float(np.median(identity)), "stages": stages,
-            "organ_ratio": {organ: float(np.median(values)) for organ, values in organ_ratio.items()},
-            "mean_step": np.mean(steps, axis=0), "mean_deviation": np.mean(deviations, axis=0)}
+            "organ_ratio": organ_medians["rendered"]["alone"],
+            "organ_ratio_in_face": organ_medians["rendered"]["in_face"],
+            "yaw_pitch_deg": np.median(poses, axis=0).tolist(),
+            "frontal": frontal_figures(poses, per_stage["rendered"], identity),
+            "judge_floor": {"ratio_change": float(np.median(np.abs(np.subtract(floor["ratio"], 1.0))))
+                            if floor["ratio"] else None,
+                            "identity": float(np.median(floor["identity"])) if floor["identity"] else None},
+            "mean_step": np.mean(steps, axis=0), "mean_deviation": np.mean(deviations, axis=0),
+            "mean_parts": {name: np.mean(values, axis=0) for name, values in parts.items()}}
+
+
+def frontal_figures(poses: list[tuple[float, float]], judged: dict[str, list[float]],
+                    identity: list[float]) -> dict[str, float | int | None]:
+    """The headline medians over the frames whose fitted head is turned and tilted by at most
+    ``FRONTAL_DEG`` (``frames``: how many; the medians None without any)."""
+    frontal = [index for index, (yaw, pitch) in enumerate(poses) if max(abs(yaw), abs(pitch)) <= FRONTAL_DEG]
+    if not frontal:
+        return {"frames": 0, "ratio": None, "cos": None, "identity": None}
+    return {"frames": len(frontal), "ratio": float(np.median(np.take(judged["ratio"], frontal))),
+            "cos": float(np.median(np.take(judged["cos"], frontal))),
+            "identity": float(np.median(np.take(identity, frontal)))}
+
+
+def sparse_deviation(points: np.ndarray, mean: np.ndarray) -> np.ndarray:
+    """iBUG points 0–59 similarity-aligned onto the mean shape over their inner ones (17–59), less the mean.
+
+    Parameters
+    ----------
+    points : ndarray, shape (60, 2)
+        Pixels.
+    mean : ndarray, shape (68, 2)
+        The mean shape.
+
+    Returns
+    -------
+    ndarray, shape (60, 2)
+        The deviation, in the mean shape's units.
+    """
+    scale, rotation, translation = similarity_transform(points[SPARSE_INNER], mean[SPARSE_INNER])
+    return scale * points @ rotation.T + translation - mean[:SPARSE_COUNT]
+
+
+def deviation_parts(inputs: list[dict]) -> dict[str, dict[str, float]]:
+    """How much of the judge's deviation, across people, each part of the fit's reading of it explains.
+
+    Each input's mean deviations (``mean_parts``) less their mean over the inputs (what every input
+    shares is left out), then for the judge's deviation D and each part X: ``share`` = ⟨X, D⟩ / |D|²
+    (the shares of the four parts add up to 1) and ``cos``. The parts: ``pose``, the norm's face at
+    each frame's fitted pose; ``person``, S_p − S_a (what the caricature exaggerates); ``expression``,
+    the frame's expression; ``unexplained``, D less the three.
+    """
+    mean_parts = {name: np.array([r["mean_parts"][name] for r in inputs]) for name in DEVIATION_FACES}
+    centred = {name: values - values.mean(axis=0) for name, values in mean_parts.items()}
+    judge = centred["judge"]
+    pieces = {"pose": centred["norm_posed"], "person": centred["person_posed"] - centred["norm_posed"],
+              "expression": centred["expressive_posed"] - centred["person_posed"]}
+    pieces["unexplained"] = judge - centred["expressive_posed"]
+    judge_norm = float(np.linalg.norm(judge))
+    figures = {}
+    for name, piece in pieces.items():
+        piece_norm = float(np.linalg.norm(piece))
+        figures[name] = {"share": float((piece * judge).sum()) / judge_norm ** 2,
+                         "cos": float((piece * judge).sum()) / (piece_norm * judge_norm) if piece_norm else 0.0}
+    return figures
 
 
 def mean_pairwise_cosine(vectors: list[np.ndarray]) -> float | None:
@@ -288,7 +467,14 @@ def main(argv: list[str] | None = None) -> int:
             "deviation_pairwise_cos": mean_pairwise_cosine([r["mean_deviation"] for r in results]),
             "median_ratio": float(np.median([r["ratio"] for r in results])),
             "median_cos": float(np.median([r["cos"] for r in results])),
-            "median_identity": float(np.median([r["identity"] for r in results]))}
+            "median_identity": float(np.median([r["identity"] for r in results])),
+            **{f"median_{key}": {organ: float(np.median([r[key][organ] for r in results])) for organ in ORGANS}
+               for key in ("organ_ratio", "organ_ratio_in_face")},
+            "deviation_parts": deviation_parts(results)}
+        frontal = [r["frontal"] for r in results if r["frontal"]["frames"] >= MIN_FRONTAL_FRAMES]
+        report["across"]["frontal"] = {
+            "inputs": len(frontal), **{f"median_{key}": float(np.median([f[key] for f in frontal])) if frontal else None
+                                       for key in ("ratio", "cos", "identity")}}
     name = args.inputs[0].stem if len(args.inputs) == 1 else f"{len(args.inputs)}_inputs"
     defaults = CaricatureParams()
     # Each option away from its default names itself in the file name, so that runs do not overwrite each other.

@@ -224,8 +224,11 @@ class CaricatureStage:
     def departure(self, fit: FitResult) -> tuple[np.ndarray, np.ndarray]:
         """S_a and S_p of eq. 13 for ``fit`` under the current params (:func:`departure_faces`); each
         (60, 3), float64, model cm."""
-        return departure_faces(self.params, self.norm_sparse, fit.sparse60, self._sparse_shape.neutral(fit.identity),
-                               fit.detail60)
+        return departure_faces(self.params, self.norm_sparse, fit.sparse60, self.neutral_sparse(fit), fit.detail60)
+
+    def neutral_sparse(self, fit: FitResult) -> np.ndarray:
+        """The fitted person without expression, mean + B α, at the 60 sparse points; (60, 3), float64, model cm."""
+        return self._sparse_shape.neutral(fit.identity)
 
     def _meshes(self, builder: DenseFaceBuilder, fit: FitResult,
                 timings: FrameTimings) -> tuple[np.ndarray, np.ndarray]:

@@ -62,6 +62,62 @@ def test_the_direction_measures_of_a_brennan_warp():
     assert towards["ratio"] == pytest.approx(0.5, abs=0.05) and towards["cos"] < -0.95
 
 
+def test_the_organ_ratios_see_an_organ_grown_in_the_face_and_reshaped_alone():
+    from benchmarks.caricature_direction import organ_ratios
+    from stream_cari.model.sparse import ORGANS
+
+    rng = np.random.default_rng(3)
+    # Organs small against the face, as in a face: each 0.15 about its own place.
+    places = rng.normal(0.0, 1.0, (len(ORGANS), 2))
+    mean = np.concatenate([place + rng.normal(0.0, 0.15, (len(points), 2))
+                           for place, points in zip(places, ORGANS.values())] + [rng.normal(0.0, 1.0, (8, 2))])
+    person = mean + rng.normal(0.0, 0.02, (68, 2))  # a deviation of every organ's shape, kept by the change
+
+    def changed(eye_scale, nose_stretch):  # the right eye grown about its centre, the nose stretched down
+        shape = person.copy()
+        eye, nose = ORGANS["eye_right"], ORGANS["nose"]
+        shape[eye] = person[eye].mean(axis=0) + eye_scale * (person[eye] - person[eye].mean(axis=0))
+        shape[nose, 1] = person[nose, 1].mean() + nose_stretch * (person[nose, 1] - person[nose, 1].mean())
+        turn = np.array([[np.cos(0.2), -np.sin(0.2)], [np.sin(0.2), np.cos(0.2)]])
+        return 80.0 * shape @ turn.T + [320.0, 240.0]  # placed in a frame by a similarity of its own
+
+    figures = organ_ratios(changed(1.2, 1.2), changed(1.4, 1.4), mean)
+    # Grown in the face, the eye moves away from the mean eye; alone, its size does not count.
+    assert figures["in_face"]["eye_right"] > 1.5 and figures["alone"]["eye_right"] == pytest.approx(1.0, abs=0.05)
+    assert figures["alone"]["nose"] > 1.4 and figures["in_face"]["nose"] > 1.4
+    for organ in ("mouth", "jaw", "brow_left"):
+        assert figures["in_face"][organ] == pytest.approx(1.0, abs=0.05)
+        assert figures["alone"][organ] == pytest.approx(1.0, abs=0.05)
+
+
+def test_the_deviation_parts_add_up_to_the_judges_deviation():
+    from benchmarks.caricature_direction import deviation_parts
+
+    rng = np.random.default_rng(4)
+    poses, people = rng.normal(0.0, 1.0, (2, 6, 60, 2))
+    shared = rng.normal(0.0, 5.0, (60, 2))  # what every input shares is left out
+    inputs = [{"mean_parts": {"judge": shared + pose + person, "norm_posed": shared + pose,
+                              "person_posed": shared + pose + person, "expressive_posed": shared + pose + person}}
+              for pose, person in zip(poses, people)]
+    parts = deviation_parts(inputs)
+    assert sum(part["share"] for part in parts.values()) == pytest.approx(1.0)
+    assert parts["expression"] == {"share": 0.0, "cos": 0.0}
+    assert parts["unexplained"]["share"] == pytest.approx(0.0, abs=1e-12)
+    # Pose and person independent and alike in size: each explains about half, at a cosine of about 0.7.
+    for name in ("pose", "person"):
+        assert 0.3 < parts[name]["share"] < 0.7 and 0.55 < parts[name]["cos"] < 0.85
+
+
+def test_the_half_pixel_resample_moves_a_ramp_by_half_a_pixel():
+    from benchmarks.caricature_direction import half_pixel_resample
+
+    ramp = np.tile((np.arange(64) * 2).astype(np.uint8)[None, :, None], (48, 1, 3))
+    resampled = half_pixel_resample(ramp)
+    assert resampled.shape == ramp.shape and resampled.dtype == np.uint8
+    np.testing.assert_array_equal(resampled[:, :-1].astype(int), ramp[:, :-1].astype(int) + 1)
+    np.testing.assert_array_equal(half_pixel_resample(np.full((8, 8, 3), 7, np.uint8)), 7)
+
+
 def test_the_picture_flow_follows_what_the_picture_moved():
     import cv2
 
@@ -96,4 +152,8 @@ def test_the_caricature_direction_judges_the_overlay(astronaut_clip, face_model_
     assert 1.1 < figures[1.0]["ratio"] < figures[2.0]["ratio"]
     assert figures[1.0]["cos"] > 0.3 and figures[2.0]["cos"] > 0.3
     assert figures[1.0]["identity"] < 0.6
-    assert set(figures[1.0]["organ_ratio"]) == set(ORGANS)
+    assert set(figures[1.0]["organ_ratio"]) == set(ORGANS) == set(figures[1.0]["organ_ratio_in_face"])
+    assert set(figures[1.0]["stages"]["sparse"]["organ_ratio_in_face"]) == set(ORGANS)
+    assert 0 <= figures[1.0]["frontal"]["frames"] <= figures[1.0]["frames_compared"]
+    # The input resampled by half a pixel is read as nearly the same face: the judge's floor on this clip.
+    assert figures[1.0]["judge_floor"]["ratio_change"] < 0.05 and figures[1.0]["judge_floor"]["identity"] < 0.1
