@@ -13,9 +13,11 @@ population mean shape — the Procrustes mean of the annotated faces in
 * ``identity`` = the judge's face-descriptor distance, output vs input (dlib's
   same-person threshold: 0.6);
 * ``judge_floor``: what the judge reads into the input resampled by half a
-  pixel, no caricature at all: the ratio's change |ratio − 1| and the
-  identity. On faces of a few dozen pixels it is as large as a caricature's
-  (a 52-pixel face: ratio 0.70), and such an input's figures say little;
+  pixel, no caricature at all: ratio, cos and identity, and the length of
+  that step against the caricature's judged step (``step_share``). Where it
+  is large (on some of the group photos' 52–90-pixel faces the ratio alone
+  moves by 0.1–0.3), an input's figures say little; ``face_width_px`` is the
+  judge's box width;
 * ``organ_ratio``: the ratio of each organ's own shape (the sparse model's
   organs: jaw, each brow, nose, each eye, the outer lips), its points aligned
   onto the mean's organ on their own, so that where the organ sits does not
@@ -27,10 +29,11 @@ population mean shape — the Procrustes mean of the annotated faces in
   face, where only its position does not count.
 
 Input and output are each judged in dlib's own detection on them: the face
-whose box holds the centre of the face the pipeline tracks. Frames where it
-finds no such face in the output, or only other faces in the input, are
-left out and counted (``frames_left_out``). Give a picture once: the same
-picture under two names counts as two people.
+whose box holds the centre of the face the pipeline tracks. Sampled frames
+where the pipeline drew no face, or the judge finds no face or only other
+faces in the input or the output, are left out and counted by reason
+(``frames_left_out``). Give a picture once: the same picture under two names
+counts as two people.
 
 Each is the median over the sampled frames. ``stages`` measures the same
 ratio and cos at each step of the change. For the model's steps, the change
@@ -57,17 +60,21 @@ cosine of their mean steps (output − input) against that of their mean
 deviations (input − mean). A caricature that gives everyone the same
 deformation has steps far more alike than the deviations.
 
-``frontal`` gives the headline medians over the frames whose fitted head is
-turned and tilted by at most 10°, and ``yaw_pitch_deg`` the fitted pose's
-median: a similarity alignment takes out the face's size and tilt in the
+``frontal`` gives the headline medians over the frames whose fitted yaw and
+pitch are each within 10° (``across.frontal``: over the inputs with at least
+10 such frames, beside the same inputs' medians over all their frames), with
+each input's median fitted yaw and pitch (``yaw_pitch_deg``) and median |yaw|:
+a similarity alignment takes out the face's size and its roll in the
 picture, not its turn.
 
 ``across.deviation_parts`` asks what the judge's deviation from the mean
-shape is made of, across people (each input's mean, less what they all
-share), as the fit reads it: the head's pose (the norm's face at the fitted
-pose), the person (S_p − S_a: what an identity-only caricature exaggerates),
-the expression, and what the fit does not explain; each part's share of it
-and cosine with it. Only the person's part is a caricature's to exaggerate.
+shape is made of, as the fit reads it, over the inner points the sparse face
+has (17–59; ``deviation_parts_with_contour``: 0–59): how the inputs' mean
+deviations differ from each other (each less what they all share), split
+into the head's pose (the norm's face at the fitted pose), the person (S_p −
+S_a: what an identity-only caricature exaggerates), the expression, and what
+the fit does not explain; each part's share of it and cosine with it. Only
+the person's part is a caricature's to exaggerate.
 
     python -m benchmarks.caricature_direction CLIP|PHOTO [...] [--strength S] [--style global|local|balanced]
         [--norm population|ict] [--threshold none|symmetric|positive] [--no-landmark-detail]
@@ -87,7 +94,7 @@ import cv2
 import numpy as np
 
 from benchmarks.common import annotated_faces, similarity_aligned, write_json
-from benchmarks.judge import Judge, descriptor_distance
+from benchmarks.judge import Judge, descriptor_distance, largest_box
 from stream_cari.arguments import depth_sigma, float_in, int_in
 from stream_cari.config import FitConfig
 from stream_cari.errors import StreamCariError
@@ -96,7 +103,8 @@ from stream_cari.limits import MAX_FRAMES, MAX_STRENGTH
 from stream_cari.model.correspondence import similarity_transform
 from stream_cari.model.sparse import ORGANS
 from stream_cari.pipeline import Pipeline, PipelineConfig
-from stream_cari.warp.caricature import NORMS, STRENGTH_GAIN, STYLES, THRESHOLD_RULES, CaricatureParams
+from stream_cari.warp.caricature import (DETAIL_GAIN, NORMS, STRENGTH_GAIN, STYLES, THRESHOLD_RULES,
+                                        CaricatureParams)
 
 #: iBUG-68's inner points (brows, nose, eyes, mouth): the contour is where detectors disagree most.
 INNER = np.arange(17, 68)
@@ -107,20 +115,25 @@ SPARSE_INNER = np.arange(17, SPARSE_COUNT)
 #: the input, and the fit's faces projected at the frame's pose (the norm's, the person's S_p, and S_p
 #: with the frame's expression).
 DEVIATION_FACES = ("judge", "norm_posed", "person_posed", "expressive_posed")
-#: A frame's fitted head turned and tilted by at most this (degrees) counts as frontal (``frontal``).
+#: A frame whose fitted yaw and pitch are each within this (degrees) counts as frontal (``frontal``).
 FRONTAL_DEG = 10.0
-#: Frontal frames an input needs for its frontal medians to count across inputs.
-MIN_FRONTAL_FRAMES = 3
+#: Frontal frames an input needs for its frontal medians to count across inputs: a third of the
+#: default samples, so that an input's frontal median is not one or two frames'.
+MIN_FRONTAL_FRAMES = 10
 #: Frames a source without a frame count is sampled over.
 DEFAULT_FRAMES = 300
-#: Frames compared per input at most: each costs two judged faces.
+#: Frames compared per input at most: each costs three judged faces (input, output, the floor's).
 MAX_SAMPLES = 10_000
+#: Why a sampled frame was not compared (``frames_left_out``).
+LEFT_OUT_REASONS = ("pipeline_face_not_found", "input_face_not_found", "judge_saw_another_face",
+                    "output_face_not_found", "output_saw_another_face")
 
 
 class NothingToJudge(RuntimeError):
     """No sampled frame of an input had a face that both the pipeline and the judge found."""
 
 
+#: Rounds of the Procrustes mean: it settles to rounding within a few.
 PROCRUSTES_ROUNDS = 10
 
 
@@ -185,13 +198,12 @@ def organ_ratios(before: np.ndarray, after: np.ndarray, mean: np.ndarray) -> dic
     -------
     dict
         ``alone``: organ → ratio, each organ similarity-aligned onto the mean's organ on its own;
-        ``in_face``: organ → ratio, the face similarity-aligned over its inner points (17 … n − 1),
-        then each organ's centroid moved onto the mean organ's.
+        ``in_face``: organ → ratio, the face similarity-aligned over the inner points the sparse
+        face has (17–59, at every step alike), then each organ's centroid moved onto the mean organ's.
     """
-    inner = np.arange(17, len(mean))
     in_face = []
     for points in (before, after):
-        scale, rotation, translation = similarity_transform(points[inner], mean[inner])
+        scale, rotation, translation = similarity_transform(points[SPARSE_INNER], mean[SPARSE_INNER])
         in_face.append(scale * points @ rotation.T + translation)
     figures: dict[str, dict[str, float]] = {"alone": {}, "in_face": {}}
     for organ, points in ORGANS.items():
@@ -203,7 +215,8 @@ def organ_ratios(before: np.ndarray, after: np.ndarray, mean: np.ndarray) -> dic
 
 
 def half_pixel_resample(image: np.ndarray) -> np.ndarray:
-    """``image`` resampled half a pixel right and down, bilinearly: the same picture, a little softer.
+    """``image`` sampled bilinearly at (x + ½, y + ½): the picture moved half a pixel up and left and
+    softened by a 2 × 2 box blur, no caricature at all.
 
     Parameters
     ----------
@@ -212,7 +225,7 @@ def half_pixel_resample(image: np.ndarray) -> np.ndarray:
     Returns
     -------
     ndarray, shape (H, W, 3), uint8
-        Each pixel the mean of the four around (x + ½, y + ½), the border repeated.
+        Each pixel the mean of the four from (x, y) to (x + 1, y + 1), the border repeated.
     """
     height, width = image.shape[:2]
     map_x, map_y = np.meshgrid(np.arange(width, dtype=np.float32) + 0.5, np.arange(height, dtype=np.float32) + 0.5)
@@ -243,16 +256,22 @@ def picture_flow(before: np.ndarray, after: np.ndarray, points: np.ndarray) -> n
 
 def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, samples: int = 30,
             max_frames: int | None = None) -> dict:
-    """The figures of one clip or photo (see the module docstring), with its mean step and deviation."""
+    """The figures of one clip or photo (see the module docstring).
+
+    Besides the figures the report prints, the result holds the input's mean judged step and
+    deviation (``mean_step``, ``mean_deviation``: each (51, 2), the mean shape's units) and the mean
+    deviations of ``DEVIATION_FACES`` (``mean_parts``: each (60, 2)), for the comparisons across inputs.
+    """
     per_stage: dict[str, dict[str, list]] = {name: {"ratio": [], "cos": []}
                                             for name in ("sparse", "dense", "moved", "rendered")}
-    fit_error, identity, steps, deviations, poses = [], [], [], [], []
-    floor: dict[str, list[float]] = {"ratio": [], "identity": []}
+    fit_error, identity, steps, deviations, poses, face_widths = [], [], [], [], [], []
+    floor: dict[str, list[float]] = {"ratio": [], "cos": [], "identity": [], "step_share": []}
     parts: dict[str, list[np.ndarray]] = {name: [] for name in DEVIATION_FACES}
     organ_figures: dict[str, dict[str, dict[str, list[float]]]] = {
         stage: {alignment: {organ: [] for organ in ORGANS} for alignment in ("alone", "in_face")}
         for stage in ("sparse", "dense", "moved", "rendered")}
-    left_out = {"output_face_not_found": 0, "judge_saw_another_face": 0}
+    left_out = dict.fromkeys(LEFT_OUT_REASONS, 0)
+    sampled = 0
     with Pipeline(config) as pipeline, open_source(path) as source:
         count = source.frames_in_header
         limit = min(count, max_frames) if count and max_frames else (count or max_frames or DEFAULT_FRAMES)
@@ -262,21 +281,24 @@ def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, 
             if frame.index >= limit:
                 break
             rendered = pipeline.process(frame)
-            if frame.index % step_frames or not rendered.has_face:
+            if frame.index % step_frames:
+                continue
+            sampled += 1
+            if not rendered.has_face:
+                left_out["pipeline_face_not_found"] += 1
                 continue
             # The face judged in each picture is the one whose box holds the tracked face's centre: in
             # a picture of several people the largest face may be another one, and in the output the
             # caricature's box may no longer be the largest.
             tracked = pipeline.last_face.box
             centre = (tracked.x + tracked.width / 2, tracked.y + tracked.height / 2)
-            input_box = judge.detect(frame.image, covering=centre)
+            input_boxes, output_boxes = judge.boxes(frame.image), judge.boxes(rendered.image)
+            input_box, output_box = largest_box(input_boxes, centre), largest_box(output_boxes, centre)
             if input_box is None:
-                if judge.detect(frame.image) is not None:
-                    left_out["judge_saw_another_face"] += 1
+                left_out["judge_saw_another_face" if input_boxes else "input_face_not_found"] += 1
                 continue
-            output_box = judge.detect(rendered.image, covering=centre)
             if output_box is None:
-                left_out["output_face_not_found"] += 1
+                left_out["output_saw_another_face" if output_boxes else "output_face_not_found"] += 1
                 continue
             # Each picture is judged in its own detection, as dlib's predictor was trained: it keeps
             # its points inside the box it is given, so in the input's box a caricature's longer
@@ -319,14 +341,22 @@ def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, 
                 again = judge.face(resampled, resampled_box)
                 unchanged = direction(seen.points[INNER], again.points[INNER], mean[INNER])
                 floor["ratio"].append(unchanged["ratio"])
+                floor["cos"].append(unchanged["cos"])
                 floor["identity"].append(descriptor_distance(seen, again))
+                judged_step = float(np.linalg.norm(judged["step"]))
+                floor["step_share"].append(float(np.linalg.norm(unchanged["step"])) / judged_step
+                                           if judged_step else math.inf)
+            face_widths.append(input_box[2] - input_box[0])
             identity.append(descriptor_distance(seen, drawn))
             steps.append(judged["step"])
             deviations.append(judged["deviation"])
             # The judge's deviation beside the fit's reading of it: the norm's face at the frame's pose,
             # then with the person's S_p, then with the frame's expression, each projected and aligned.
             norm_face, person_face = pipeline.caricature.departure(fit)
-            expressive_face = person_face + fit.sparse60 - pipeline.caricature.neutral_sparse(fit)
+            # With identity_only S_p is the neutral face, and the frame's expression is added to it;
+            # without, S_p already holds it.
+            expressive_face = (person_face + fit.sparse60 - pipeline.caricature.neutral_sparse(fit)
+                               if config.caricature.identity_only else person_face)
             parts["judge"].append(sparse_deviation(seen.points[:SPARSE_COUNT], mean))
             for name, face in (("norm_posed", norm_face), ("person_posed", person_face),
                                ("expressive_posed", expressive_face)):
@@ -345,24 +375,40 @@ def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, 
         stages[stage]["organ_ratio"], stages[stage]["organ_ratio_in_face"] = alignments["alone"], alignments["in_face"]
     caricature = config.caricature
     return {"input": str(path), "strength": caricature.strength, "local_weight": caricature.local_weight,
-            "norm": caricature.norm, "frames_compared": len(identity), "frames_left_out": left_out,
+            "norm": caricature.norm, "frames_sampled": sampled,
+            "frames_compared": len(identity), "frames_left_out": left_out,
             "ratio": stages["rendered"]["ratio"], "cos": stages["rendered"]["cos"],
             "identity": float(np.median(identity)), "stages": stages,
             "organ_ratio": organ_medians["rendered"]["alone"],
             "organ_ratio_in_face": organ_medians["rendered"]["in_face"],
             "yaw_pitch_deg": np.median(poses, axis=0).tolist(),
+            "abs_yaw_deg": float(np.median(np.abs(np.asarray(poses)[:, 0]))),
+            "face_width_px": float(np.median(face_widths)),
             "frontal": frontal_figures(poses, per_stage["rendered"], identity),
-            "judge_floor": {"ratio_change": float(np.median(np.abs(np.subtract(floor["ratio"], 1.0))))
-                            if floor["ratio"] else None,
-                            "identity": float(np.median(floor["identity"])) if floor["identity"] else None},
+            "judge_floor": {key: float(np.median(values)) if values else None for key, values in floor.items()},
             "mean_step": np.mean(steps, axis=0), "mean_deviation": np.mean(deviations, axis=0),
             "mean_parts": {name: np.mean(values, axis=0) for name, values in parts.items()}}
 
 
 def frontal_figures(poses: list[tuple[float, float]], judged: dict[str, list[float]],
                     identity: list[float]) -> dict[str, float | int | None]:
-    """The headline medians over the frames whose fitted head is turned and tilted by at most
-    ``FRONTAL_DEG`` (``frames``: how many; the medians None without any)."""
+    """The headline medians over the frames whose fitted yaw and pitch are each within ``FRONTAL_DEG``.
+
+    Parameters
+    ----------
+    poses : list of (yaw, pitch)
+        Each compared frame's fitted head pose, degrees (:meth:`Pose.euler_degrees`).
+    judged : dict
+        ``ratio`` and ``cos``: each compared frame's judged figures, in the order of ``poses``.
+    identity : list of float
+        Each compared frame's descriptor distance, in the same order.
+
+    Returns
+    -------
+    dict
+        ``frames``: how many are frontal; ``ratio``, ``cos``, ``identity``: their medians (None
+        without any).
+    """
     frontal = [index for index, (yaw, pitch) in enumerate(poses) if max(abs(yaw), abs(pitch)) <= FRONTAL_DEG]
     if not frontal:
         return {"frames": 0, "ratio": None, "cos": None, "identity": None}
@@ -390,22 +436,41 @@ def sparse_deviation(points: np.ndarray, mean: np.ndarray) -> np.ndarray:
     return scale * points @ rotation.T + translation - mean[:SPARSE_COUNT]
 
 
-def deviation_parts(inputs: list[dict]) -> dict[str, dict[str, float]]:
+def deviation_parts(inputs: list[dict], points: np.ndarray = SPARSE_INNER) -> dict[str, dict[str, float]] | None:
     """How much of the judge's deviation, across people, each part of the fit's reading of it explains.
 
-    Each input's mean deviations (``mean_parts``) less their mean over the inputs (what every input
-    shares is left out), then for the judge's deviation D and each part X: ``share`` = ⟨X, D⟩ / |D|²
-    (the shares of the four parts add up to 1) and ``cos``. The parts: ``pose``, the norm's face at
-    each frame's fitted pose; ``person``, S_p − S_a (what the caricature exaggerates); ``expression``,
-    the frame's expression; ``unexplained``, D less the three.
+    Each input's mean deviations (``mean_parts``) at ``points``, less their mean over the inputs
+    (what every input shares is left out): how the inputs' mean deviations differ from each other,
+    not a frame's deviation. For the judge's deviation D and each part X: ``share`` = ⟨X, D⟩ / |D|²
+    (the shares of the four parts add up to 1) and ``cos``.
+
+    Parameters
+    ----------
+    inputs : list of dict
+        :func:`measure`'s results; ``mean_parts`` holds each of ``DEVIATION_FACES``, (60, 2) float64,
+        the mean shape's units.
+    points : ndarray of int
+        The iBUG points compared: by default the inner ones the sparse face has (17–59), those the
+        headline cos is over less the inner lips.
+
+    Returns
+    -------
+    dict or None
+        Under ``pose`` (the norm's face at each frame's fitted pose: rotation, scale and shift),
+        ``person`` (S_p − S_a as the caricature takes them: the neutral face with the landmark
+        detail at its gain, against the norm's), ``expression`` (the frame's expression) and
+        ``unexplained`` (D less the three): ``share`` and ``cos``. None when the inputs'
+        deviations do not differ.
     """
-    mean_parts = {name: np.array([r["mean_parts"][name] for r in inputs]) for name in DEVIATION_FACES}
+    mean_parts = {name: np.array([r["mean_parts"][name] for r in inputs])[:, points] for name in DEVIATION_FACES}
     centred = {name: values - values.mean(axis=0) for name, values in mean_parts.items()}
     judge = centred["judge"]
+    judge_norm = float(np.linalg.norm(judge))
+    if judge_norm == 0.0:
+        return None
     pieces = {"pose": centred["norm_posed"], "person": centred["person_posed"] - centred["norm_posed"],
               "expression": centred["expressive_posed"] - centred["person_posed"]}
     pieces["unexplained"] = judge - centred["expressive_posed"]
-    judge_norm = float(np.linalg.norm(judge))
     figures = {}
     for name, piece in pieces.items():
         piece_norm = float(np.linalg.norm(piece))
@@ -456,7 +521,7 @@ def main(argv: list[str] | None = None) -> int:
             left_out[str(path)] = str(exc)
     report = {"judge": f"dlib {judge.version}", "style": args.style, "strength": args.strength, "norm": args.norm,
               "threshold": args.threshold, "fit_depth_sigma_cm": args.fit_depth_sigma,
-              "strength_gain": STRENGTH_GAIN,
+              "strength_gain": STRENGTH_GAIN, "detail_gain": DETAIL_GAIN,
               "max_move_cm": args.max_move_cm if math.isfinite(args.max_move_cm) else None,
               "landmark_detail": not args.no_landmark_detail,
               "inputs": [{k: v for k, v in r.items() if not k.startswith("mean_")} for r in results],
@@ -470,11 +535,17 @@ def main(argv: list[str] | None = None) -> int:
             "median_identity": float(np.median([r["identity"] for r in results])),
             **{f"median_{key}": {organ: float(np.median([r[key][organ] for r in results])) for organ in ORGANS}
                for key in ("organ_ratio", "organ_ratio_in_face")},
-            "deviation_parts": deviation_parts(results)}
-        frontal = [r["frontal"] for r in results if r["frontal"]["frames"] >= MIN_FRONTAL_FRAMES]
+            "deviation_parts": deviation_parts(results),
+            "deviation_parts_with_contour": deviation_parts(results, np.arange(SPARSE_COUNT))}
+        # The frontal medians beside the same inputs' medians over all their frames: what leaving
+        # out turned frames changes, apart from which inputs have enough frontal ones.
+        frontal = [r for r in results if r["frontal"]["frames"] >= MIN_FRONTAL_FRAMES]
         report["across"]["frontal"] = {
-            "inputs": len(frontal), **{f"median_{key}": float(np.median([f[key] for f in frontal])) if frontal else None
-                                       for key in ("ratio", "cos", "identity")}}
+            "inputs": len(frontal),
+            **{f"median_{key}": float(np.median([r["frontal"][key] for r in frontal])) if frontal else None
+               for key in ("ratio", "cos", "identity")},
+            **{f"all_frames_median_{key}": float(np.median([r[key] for r in frontal])) if frontal else None
+               for key in ("ratio", "cos", "identity")}}
     name = args.inputs[0].stem if len(args.inputs) == 1 else f"{len(args.inputs)}_inputs"
     defaults = CaricatureParams()
     # Each option away from its default names itself in the file name, so that runs do not overwrite each other.

@@ -67,19 +67,15 @@ class Judge:
         self._predictor = dlib.shape_predictor(face_recognition_models.pose_predictor_model_location())
         self._encoder = dlib.face_recognition_model_v1(face_recognition_models.face_recognition_model_location())
 
+    def boxes(self, image_bgr: np.ndarray) -> list[tuple[int, int, int, int]]:
+        """Every face's box (x0, y0, x1, y1), pixels, in a BGR uint8 picture of shape (H, W, 3)."""
+        rgb = np.ascontiguousarray(image_bgr[..., ::-1])
+        return [(b.left(), b.top(), b.right(), b.bottom()) for b in self._detector(rgb, DETECTOR_UPSAMPLE)]
+
     def detect(self, image_bgr: np.ndarray, covering: tuple[float, float] | None = None
                ) -> tuple[int, int, int, int] | None:
-        """The largest face's box (x0, y0, x1, y1) in a BGR uint8 picture, or None.
-
-        With ``covering`` (x, y), pixels: the largest of the faces whose box holds that point, so that
-        in a picture of several people the face judged is the one meant.
-        """
-        rgb = np.ascontiguousarray(image_bgr[..., ::-1])
-        boxes = [(b.left(), b.top(), b.right(), b.bottom()) for b in self._detector(rgb, DETECTOR_UPSAMPLE)]
-        if covering is not None:
-            x, y = covering
-            boxes = [box for box in boxes if box[0] <= x <= box[2] and box[1] <= y <= box[3]]
-        return max(boxes, key=lambda box: (box[2] - box[0]) * (box[3] - box[1]), default=None)
+        """The largest face's box in a BGR uint8 picture (:func:`largest_box`), or None."""
+        return largest_box(self.boxes(image_bgr), covering)
 
     def face(self, image_bgr: np.ndarray, box: tuple[int, int, int, int] | None = None) -> JudgedFace | None:
         """The judge's points and descriptor of the face in ``box`` (detected when None), or None."""
@@ -96,6 +92,29 @@ class Judge:
     @cached_property
     def version(self) -> str:
         return str(self._dlib.__version__)
+
+
+def largest_box(boxes: list[tuple[int, int, int, int]], covering: tuple[float, float] | None = None
+                ) -> tuple[int, int, int, int] | None:
+    """The largest of ``boxes``, or of those that hold the point ``covering``.
+
+    Parameters
+    ----------
+    boxes : list of (x0, y0, x1, y1)
+        Face boxes, pixels.
+    covering : (x, y), optional
+        Pixels: only boxes with x0 ≤ x ≤ x1 and y0 ≤ y ≤ y1 count, so that in a picture of several
+        people the face judged is the one meant.
+
+    Returns
+    -------
+    (x0, y0, x1, y1) or None
+        None when no box counts.
+    """
+    if covering is not None:
+        x, y = covering
+        boxes = [box for box in boxes if box[0] <= x <= box[2] and box[1] <= y <= box[3]]
+    return max(boxes, key=lambda box: (box[2] - box[0]) * (box[3] - box[1]), default=None)
 
 
 def descriptor_distance(a: JudgedFace, b: JudgedFace) -> float:

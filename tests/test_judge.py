@@ -99,13 +99,39 @@ def test_the_deviation_parts_add_up_to_the_judges_deviation():
     inputs = [{"mean_parts": {"judge": shared + pose + person, "norm_posed": shared + pose,
                               "person_posed": shared + pose + person, "expressive_posed": shared + pose + person}}
               for pose, person in zip(poses, people)]
-    parts = deviation_parts(inputs)
-    assert sum(part["share"] for part in parts.values()) == pytest.approx(1.0)
-    assert parts["expression"] == {"share": 0.0, "cos": 0.0}
-    assert parts["unexplained"]["share"] == pytest.approx(0.0, abs=1e-12)
-    # Pose and person independent and alike in size: each explains about half, at a cosine of about 0.7.
-    for name in ("pose", "person"):
-        assert 0.3 < parts[name]["share"] < 0.7 and 0.55 < parts[name]["cos"] < 0.85
+    for points in (np.arange(17, 60), np.arange(60)):
+        parts = deviation_parts(inputs, points)
+        assert sum(part["share"] for part in parts.values()) == pytest.approx(1.0)
+        assert parts["expression"] == {"share": 0.0, "cos": 0.0}
+        assert parts["unexplained"]["share"] == pytest.approx(0.0, abs=1e-12)
+        # Pose and person independent and alike in size: each explains about half, at a cosine of about 0.7.
+        for name in ("pose", "person"):
+            assert 0.3 < parts[name]["share"] < 0.7 and 0.55 < parts[name]["cos"] < 0.85
+    # The pose alone on the contour, the person alone on the inner points: each part is read where it is.
+    contour, inner = np.arange(17), np.arange(17, 60)
+    for entry, pose, person in zip(inputs, poses, people):
+        entry["mean_parts"]["norm_posed"] = shared.copy()
+        entry["mean_parts"]["norm_posed"][contour] += pose[contour]
+        entry["mean_parts"]["person_posed"] = entry["mean_parts"]["norm_posed"].copy()
+        entry["mean_parts"]["person_posed"][inner] += person[inner]
+        entry["mean_parts"]["expressive_posed"] = entry["mean_parts"]["person_posed"]
+        entry["mean_parts"]["judge"] = entry["mean_parts"]["person_posed"]
+    assert deviation_parts(inputs)["person"]["share"] == pytest.approx(1.0)
+    assert deviation_parts(inputs)["pose"]["share"] == pytest.approx(0.0, abs=1e-12)
+    # One picture under two names: nothing differs between the inputs, and there is nothing to split.
+    assert deviation_parts([inputs[0], inputs[0]]) is None
+
+
+def test_the_largest_box_is_the_one_that_holds_the_tracked_face():
+    from benchmarks.judge import largest_box
+
+    boxes = [(0, 0, 100, 100), (200, 50, 260, 110), (190, 40, 280, 140)]
+    assert largest_box(boxes) == (0, 0, 100, 100)
+    assert largest_box(boxes, covering=(230.0, 80.0)) == (190, 40, 280, 140)
+    assert largest_box(boxes, covering=(195.0, 45.0)) == (190, 40, 280, 140)
+    assert largest_box(boxes, covering=(100.0, 100.0)) == (0, 0, 100, 100)  # the edges count
+    assert largest_box(boxes, covering=(150.0, 20.0)) is None
+    assert largest_box([]) is None
 
 
 def test_the_half_pixel_resample_moves_a_ramp_by_half_a_pixel():
@@ -156,4 +182,7 @@ def test_the_caricature_direction_judges_the_overlay(astronaut_clip, face_model_
     assert set(figures[1.0]["stages"]["sparse"]["organ_ratio_in_face"]) == set(ORGANS)
     assert 0 <= figures[1.0]["frontal"]["frames"] <= figures[1.0]["frames_compared"]
     # The input resampled by half a pixel is read as nearly the same face: the judge's floor on this clip.
-    assert figures[1.0]["judge_floor"]["ratio_change"] < 0.05 and figures[1.0]["judge_floor"]["identity"] < 0.1
+    floor = figures[1.0]["judge_floor"]
+    assert abs(floor["ratio"] - 1.0) < 0.05 and floor["identity"] < 0.1 and floor["step_share"] < 0.5
+    assert figures[1.0]["frames_sampled"] == (figures[1.0]["frames_compared"]
+                                              + sum(figures[1.0]["frames_left_out"].values()))
