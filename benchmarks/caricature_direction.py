@@ -120,6 +120,8 @@ FRONTAL_DEG = 10.0
 #: Frontal frames an input needs for its frontal medians to count across inputs: a third of the
 #: default samples, so that an input's frontal median is not one or two frames'.
 MIN_FRONTAL_FRAMES = 10
+#: Inputs' mean deviations that differ by less than this share of their size do not differ.
+SAME_DEVIATION_TOLERANCE = 1e-9
 #: Frames a source without a frame count is sampled over.
 DEFAULT_FRAMES = 300
 #: Frames compared per input at most: each costs three judged faces (input, output, the floor's).
@@ -258,9 +260,31 @@ def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, 
             max_frames: int | None = None) -> dict:
     """The figures of one clip or photo (see the module docstring).
 
-    Besides the figures the report prints, the result holds the input's mean judged step and
-    deviation (``mean_step``, ``mean_deviation``: each (51, 2), the mean shape's units) and the mean
-    deviations of ``DEVIATION_FACES`` (``mean_parts``: each (60, 2)), for the comparisons across inputs.
+    Parameters
+    ----------
+    path : Path
+        A clip or a photo.
+    config : PipelineConfig
+        The pipeline and the caricature judged.
+    mean : ndarray, shape (68, 2)
+        The population mean shape (:func:`population_mean_shape`).
+    judge : Judge
+    samples : int
+        About how many frames to compare, spread evenly over the first ``max_frames`` (or the
+        clip's header frame count, or ``DEFAULT_FRAMES``).
+    max_frames : int, optional
+
+    Returns
+    -------
+    dict
+        The figures the report prints per input, and for the comparisons across inputs the mean
+        judged step and deviation (``mean_step``, ``mean_deviation``: each (51, 2), the mean shape's
+        units) and the mean deviations of ``DEVIATION_FACES`` (``mean_parts``: each (60, 2)).
+
+    Raises
+    ------
+    NothingToJudge
+        When no sampled frame could be compared.
     """
     per_stage: dict[str, dict[str, list]] = {name: {"ratio": [], "cos": []}
                                             for name in ("sparse", "dense", "moved", "rendered")}
@@ -344,8 +368,8 @@ def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, 
                 floor["cos"].append(unchanged["cos"])
                 floor["identity"].append(descriptor_distance(seen, again))
                 judged_step = float(np.linalg.norm(judged["step"]))
-                floor["step_share"].append(float(np.linalg.norm(unchanged["step"])) / judged_step
-                                           if judged_step else math.inf)
+                if judged_step:
+                    floor["step_share"].append(float(np.linalg.norm(unchanged["step"])) / judged_step)
             face_widths.append(input_box[2] - input_box[0])
             identity.append(descriptor_distance(seen, drawn))
             steps.append(judged["step"])
@@ -385,7 +409,8 @@ def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, 
             "abs_yaw_deg": float(np.median(np.abs(np.asarray(poses)[:, 0]))),
             "face_width_px": float(np.median(face_widths)),
             "frontal": frontal_figures(poses, per_stage["rendered"], identity),
-            "judge_floor": {key: float(np.median(values)) if values else None for key, values in floor.items()},
+            "judge_floor": {"frames": len(floor["ratio"]),
+                            **{key: float(np.median(values)) if values else None for key, values in floor.items()}},
             "mean_step": np.mean(steps, axis=0), "mean_deviation": np.mean(deviations, axis=0),
             "mean_parts": {name: np.mean(values, axis=0) for name, values in parts.items()}}
 
@@ -466,7 +491,8 @@ def deviation_parts(inputs: list[dict], points: np.ndarray = SPARSE_INNER) -> di
     centred = {name: values - values.mean(axis=0) for name, values in mean_parts.items()}
     judge = centred["judge"]
     judge_norm = float(np.linalg.norm(judge))
-    if judge_norm == 0.0:
+    # Inputs that are one picture leave rounding, not a difference, once their mean is taken off.
+    if judge_norm <= SAME_DEVIATION_TOLERANCE * float(np.linalg.norm(mean_parts["judge"])):
         return None
     pieces = {"pose": centred["norm_posed"], "person": centred["person_posed"] - centred["norm_posed"],
               "expression": centred["expressive_posed"] - centred["person_posed"]}

@@ -68,13 +68,37 @@ class Judge:
         self._encoder = dlib.face_recognition_model_v1(face_recognition_models.face_recognition_model_location())
 
     def boxes(self, image_bgr: np.ndarray) -> list[tuple[int, int, int, int]]:
-        """Every face's box (x0, y0, x1, y1), pixels, in a BGR uint8 picture of shape (H, W, 3)."""
+        """Every face dlib's detector finds.
+
+        Parameters
+        ----------
+        image_bgr : ndarray, shape (H, W, 3), uint8
+            A BGR picture.
+
+        Returns
+        -------
+        list of (x0, y0, x1, y1)
+            The faces' boxes, pixels; empty when it finds none.
+        """
         rgb = np.ascontiguousarray(image_bgr[..., ::-1])
         return [(b.left(), b.top(), b.right(), b.bottom()) for b in self._detector(rgb, DETECTOR_UPSAMPLE)]
 
     def detect(self, image_bgr: np.ndarray, covering: tuple[float, float] | None = None
                ) -> tuple[int, int, int, int] | None:
-        """The largest face's box in a BGR uint8 picture (:func:`largest_box`), or None."""
+        """The largest face's box.
+
+        Parameters
+        ----------
+        image_bgr : ndarray, shape (H, W, 3), uint8
+            A BGR picture.
+        covering : (x, y), optional
+            Pixels: only the faces whose box holds this point count (:func:`largest_box`).
+
+        Returns
+        -------
+        (x0, y0, x1, y1) or None
+            None when no face counts.
+        """
         return largest_box(self.boxes(image_bgr), covering)
 
     def face(self, image_bgr: np.ndarray, box: tuple[int, int, int, int] | None = None) -> JudgedFace | None:

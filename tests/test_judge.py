@@ -118,8 +118,9 @@ def test_the_deviation_parts_add_up_to_the_judges_deviation():
         entry["mean_parts"]["judge"] = entry["mean_parts"]["person_posed"]
     assert deviation_parts(inputs)["person"]["share"] == pytest.approx(1.0)
     assert deviation_parts(inputs)["pose"]["share"] == pytest.approx(0.0, abs=1e-12)
-    # One picture under two names: nothing differs between the inputs, and there is nothing to split.
+    # One picture under two or three names: nothing differs between the inputs, and there is nothing to split.
     assert deviation_parts([inputs[0], inputs[0]]) is None
+    assert deviation_parts([inputs[1]] * 3) is None
 
 
 def test_the_largest_box_is_the_one_that_holds_the_tracked_face():
