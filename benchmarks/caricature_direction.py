@@ -203,10 +203,7 @@ def organ_ratios(before: np.ndarray, after: np.ndarray, mean: np.ndarray) -> dic
         ``in_face``: organ → ratio, the face similarity-aligned over the inner points the sparse
         face has (17–59, at every step alike), then each organ's centroid moved onto the mean organ's.
     """
-    in_face = []
-    for points in (before, after):
-        scale, rotation, translation = similarity_transform(points[SPARSE_INNER], mean[SPARSE_INNER])
-        in_face.append(scale * points @ rotation.T + translation)
+    in_face = [aligned_over_inner(points, mean) for points in (before, after)]
     figures: dict[str, dict[str, float]] = {"alone": {}, "in_face": {}}
     for organ, points in ORGANS.items():
         figures["alone"][organ] = direction(before[points], after[points], mean[points])["ratio"]
@@ -214,6 +211,26 @@ def organ_ratios(before: np.ndarray, after: np.ndarray, mean: np.ndarray) -> dic
         figures["in_face"][organ] = float(np.linalg.norm(centred[1] - centred[2])
                                           / np.linalg.norm(centred[0] - centred[2]))
     return figures
+
+
+def aligned_over_inner(points: np.ndarray, mean: np.ndarray) -> np.ndarray:
+    """Every one of ``points`` moved by the similarity that takes their inner ones (17–59, those the
+    sparse face has) onto the mean shape's.
+
+    Parameters
+    ----------
+    points : ndarray, shape (n, 2)
+        iBUG points 0 … n − 1, pixels, n ≥ 60.
+    mean : ndarray, shape (n, 2)
+        The mean shape at the same points.
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+        In the mean shape's units.
+    """
+    scale, rotation, translation = similarity_transform(points[SPARSE_INNER], mean[SPARSE_INNER])
+    return scale * points @ rotation.T + translation
 
 
 def half_pixel_resample(image: np.ndarray) -> np.ndarray:
@@ -443,7 +460,7 @@ def frontal_figures(poses: list[tuple[float, float]], judged: dict[str, list[flo
 
 
 def sparse_deviation(points: np.ndarray, mean: np.ndarray) -> np.ndarray:
-    """iBUG points 0–59 similarity-aligned onto the mean shape over their inner ones (17–59), less the mean.
+    """iBUG points 0–59 aligned onto the mean shape (:func:`aligned_over_inner`), less the mean.
 
     Parameters
     ----------
@@ -457,8 +474,7 @@ def sparse_deviation(points: np.ndarray, mean: np.ndarray) -> np.ndarray:
     ndarray, shape (60, 2)
         The deviation, in the mean shape's units.
     """
-    scale, rotation, translation = similarity_transform(points[SPARSE_INNER], mean[SPARSE_INNER])
-    return scale * points @ rotation.T + translation - mean[:SPARSE_COUNT]
+    return aligned_over_inner(points, mean[:SPARSE_COUNT]) - mean[:SPARSE_COUNT]
 
 
 def deviation_parts(inputs: list[dict], points: np.ndarray = SPARSE_INNER) -> dict[str, dict[str, float]] | None:
