@@ -331,8 +331,7 @@ def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, 
             # The face judged in each picture is the one whose box holds the tracked face's centre: in
             # a picture of several people the largest face may be another one, and in the output the
             # caricature's box may no longer be the largest.
-            tracked = pipeline.last_face.box
-            centre = (tracked.x + tracked.width / 2, tracked.y + tracked.height / 2)
+            centre = pipeline.last_face.box.centre
             input_boxes, output_boxes = judge.boxes(frame.image), judge.boxes(rendered.image)
             input_box, output_box = largest_box(input_boxes, centre), largest_box(output_boxes, centre)
             if input_box is None:

@@ -36,7 +36,7 @@ CROP_SCALE = 1.7
 def face_crop(image: np.ndarray, box) -> np.ndarray:
     """The square around ``box`` (a FaceBox) scaled by ``CROP_SCALE``, as a TILE × TILE tile."""
     side = CROP_SCALE * max(box.width, box.height)
-    cx, cy = box.x + box.width / 2, box.y + box.height / 2
+    cx, cy = box.centre
     x0, y0 = int(max(cx - side / 2, 0)), int(max(cy - side / 2, 0))
     x1, y1 = int(min(cx + side / 2, image.shape[1])), int(min(cy + side / 2, image.shape[0]))
     return cv2.resize(image[y0:y1, x0:x1], (TILE, TILE), interpolation=cv2.INTER_AREA)

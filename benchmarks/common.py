@@ -88,7 +88,7 @@ def detection_for(face: AnnotatedFace, boxes: list[FaceBox]) -> FaceBox | None:
     covering = [b for b in boxes if b.x <= centre[0] <= b.x + b.width and b.y <= centre[1] <= b.y + b.height]
     if not covering:
         return None
-    return min(covering, key=lambda b: np.hypot(b.x + b.width / 2 - centre[0], b.y + b.height / 2 - centre[1]))
+    return min(covering, key=lambda b: np.hypot(*np.subtract(b.centre, centre)))
 
 
 def track_annotated(face: AnnotatedFace, tracker: FaceTracker) -> FaceResult | None:

@@ -70,6 +70,11 @@ class FaceBox:
         return self.width * self.height
 
     @property
+    def centre(self) -> tuple[float, float]:
+        """The box's centre (x, y), image pixels."""
+        return self.x + self.width / 2.0, self.y + self.height / 2.0
+
+    @property
     def corners(self) -> np.ndarray:
         """``[x0, y0, x1, y1]``, shape (4,), float64, image pixels (what :func:`stream_cari.vision.detect.box_iou` takes)."""
         return np.array([self.x, self.y, self.x + self.width, self.y + self.height], np.float64)

@@ -62,6 +62,12 @@ def test_choose_face_largest_or_by_position():
     assert choose_face([], None) is None
 
 
+def test_a_face_box_knows_its_centre_and_corners():
+    box = FaceBox(10.0, 20.0, 30.0, 50.0, 0.9)
+    assert box.centre == (25.0, 45.0)
+    np.testing.assert_array_equal(box.corners, [10.0, 20.0, 40.0, 70.0])
+
+
 def test_a_blank_frame_has_no_face_and_raises_nothing(tracker):
     for value in (0, 128, 255):
         result = tracker.find(np.full((480, 640, 3), value, np.uint8))

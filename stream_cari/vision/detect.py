@@ -349,14 +349,14 @@ class FaceDetector:
     def _was_rejected(self, face: FaceBox) -> bool:
         """Whether a full-range face is centred inside a face rejected in the last REJECTED_FOR_FRAMES."""
         self._forget_old_rejections()
-        centre_x, centre_y = face.x + face.width / 2.0, face.y + face.height / 2.0
+        centre_x, centre_y = face.centre
         return any(x0 <= centre_x <= x1 and y0 <= centre_y <= y1 for (x0, y0, x1, y1), _ in self._rejected)
 
     def _refine(self, image_bgr: np.ndarray, face: FaceBox) -> FaceBox:
         """The short-range detection inside a crop around a full-range box, else the box."""
         side = int(round(max(face.width, face.height) * REFINE_CROP_SCALE))
-        left = int(round(face.x + face.width / 2.0 - side / 2.0))
-        top = int(round(face.y + face.height / 2.0 - side / 2.0))
+        centre_x, centre_y = face.centre
+        left, top = int(round(centre_x - side / 2.0)), int(round(centre_y - side / 2.0))
         shift = np.float32([[1, 0, -left], [0, 1, -top]])
         crop = cv2.warpAffine(image_bgr, shift, (side, side), borderMode=cv2.BORDER_CONSTANT)
         found = self._near.detect(crop)

@@ -58,8 +58,7 @@ def roi_from_detection(face: FaceBox) -> FaceRoi:
         angle = eye_line_angle(face.keypoints[0], face.keypoints[1])
     else:
         angle = 0.0
-    return FaceRoi(face.x + face.width / 2.0, face.y + face.height / 2.0,
-                   max(face.width, face.height) * DETECTION_ROI_SCALE, angle)
+    return FaceRoi(*face.centre, max(face.width, face.height) * DETECTION_ROI_SCALE, angle)
 
 
 def roi_from_mesh(mesh_xy: np.ndarray, scale: float) -> FaceRoi:
