@@ -91,6 +91,33 @@ def facing_camera(face_normals: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     return towards_camera >= FACING_COSINE * np.sqrt(np.einsum("ij,ij->i", face_normals, face_normals))
 
 
+def part_triangles(model: FaceModel, part: str) -> np.ndarray:
+    """The triangles of ``model`` whose corners all lie in ``part`` (a key of ``part_ranges``); (F, 3) int."""
+    start, stop = model.part_ranges[part]
+    return model.triangles[np.all((model.triangles >= start) & (model.triangles < stop), axis=1)]
+
+
+def turned_over(triangles: np.ndarray, before: np.ndarray, after: np.ndarray) -> np.ndarray:
+    """Which triangles a warp from ``before`` to ``after`` turned over: each one's normal after it
+    points against, or square across, its normal before (the surface folded there).
+
+    Parameters
+    ----------
+    triangles : ndarray, shape (F, 3), int
+    before, after : ndarray, shape (V, 3)
+        The same vertices before and after the warp, cm.
+
+    Returns
+    -------
+    ndarray, shape (F,), bool
+    """
+    normals = []
+    for vertices in (before, after):
+        corners = np.asarray(vertices, np.float64)[triangles]
+        normals.append(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]))
+    return (normals[0] * normals[1]).sum(axis=1) <= 0.0
+
+
 def border_distance(model: FaceModel, triangles: np.ndarray) -> np.ndarray:
     """Distance along the mesh (cm) from each vertex to the outer border of a triangle subset.
 
