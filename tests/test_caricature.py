@@ -9,8 +9,9 @@ import pytest
 from stream_cari.model.sparse import ORGANS
 from stream_cari.errors import PackageDataError
 from stream_cari.model.population import PopulationNorm
-from stream_cari.warp.caricature import (DETAIL_GAIN, MAX_MOVE_CM, STRENGTH_GAIN, CaricatureParams,
-                                         caricature_sparse, departure_faces, exaggerate_difference, held_move)
+from stream_cari.warp.caricature import (DETAIL_GAIN, KEPT_GAP, MAX_MOVE_CM, STRENGTH_GAIN, CaricatureParams,
+                                         caricature_sparse, departure_faces, exaggerate_difference, gap_held,
+                                         held_move, neighbour_pairs)
 
 
 def faces(seed=0):
@@ -45,6 +46,8 @@ def test_without_a_threshold_the_global_step_is_the_difference_scaled_then_held(
     params = CaricatureParams.from_style("global", strength=0.7, threshold="none")
     assert params == CaricatureParams.from_style("global", strength=0.7), "Brennan's rule is the default"
     scaled = STRENGTH_GAIN * 0.7 * (person - mean)
+    # The random points' neighbours run into each other: the gaps' hold has tests of its own.
+    params = replace(params, kept_gap=0.0)
     np.testing.assert_allclose(caricature_sparse(mean, person, params) - person,
                                held_move(scaled, MAX_MOVE_CM), atol=1e-12)
     unheld = replace(params, max_move_cm=math.inf)
@@ -68,7 +71,8 @@ def test_a_held_move_keeps_its_direction_grows_with_the_move_and_stays_under_the
 
 def test_a_stronger_caricature_moves_every_point_further_though_held():
     mean, person = faces(5)
-    moves = [np.linalg.norm(caricature_sparse(mean, person, CaricatureParams(strength=s)) - person, axis=1)
+    moves = [np.linalg.norm(caricature_sparse(mean, person, CaricatureParams(strength=s, kept_gap=0.0)) - person,
+                            axis=1)
              for s in (0.5, 1.0, 2.0, 4.0)]
     assert all(np.all(later > earlier) for earlier, later in zip(moves, moves[1:]))
     assert max(move.max() for move in moves) < MAX_MOVE_CM
@@ -86,11 +90,12 @@ def test_local_shape_ignores_where_an_organ_sits():
 
 def test_blend_is_linear_in_the_local_weight():
     mean, person = faces(2)
-    g = caricature_sparse(mean, person, CaricatureParams(strength=1.5, local_weight=0.0, max_move_cm=math.inf))
-    l = caricature_sparse(mean, person, CaricatureParams(strength=1.5, local_weight=1.0, max_move_cm=math.inf))
-    b = caricature_sparse(mean, person, CaricatureParams(strength=1.5, local_weight=0.3, max_move_cm=math.inf))
+    unheld = CaricatureParams(strength=1.5, max_move_cm=math.inf, kept_gap=0.0)
+    g = caricature_sparse(mean, person, replace(unheld, local_weight=0.0))
+    l = caricature_sparse(mean, person, replace(unheld, local_weight=1.0))
+    b = caricature_sparse(mean, person, replace(unheld, local_weight=0.3))
     np.testing.assert_allclose(b, 0.7 * g + 0.3 * l, atol=1e-12)
-    held = caricature_sparse(mean, person, CaricatureParams(strength=1.5, local_weight=0.3))
+    held = caricature_sparse(mean, person, CaricatureParams(strength=1.5, local_weight=0.3, kept_gap=0.0))
     np.testing.assert_allclose(held, person + held_move(b - person, MAX_MOVE_CM), atol=1e-12)
 
 
@@ -106,7 +111,9 @@ def test_organ_weight_zero_freezes_that_organ():
                                           ({"threshold": "both"}, "threshold"), ({"norm": "mine"}, "norm"),
                                           ({"organ_weights": {"ear": 1.0}}, "organ_weights"),
                                           ({"max_move_cm": 0.0}, "max_move_cm"),
-                                          ({"max_move_cm": math.nan}, "max_move_cm")])
+                                          ({"max_move_cm": math.nan}, "max_move_cm"),
+                                          ({"kept_gap": 1.5}, "kept_gap"), ({"kept_gap": -0.1}, "kept_gap"),
+                                          ({"kept_gap": math.nan}, "kept_gap")])
 def test_bad_parameters_name_the_argument(kwargs, name):
     with pytest.raises(ValueError, match=name):
         CaricatureParams(**kwargs)
@@ -130,6 +137,95 @@ def test_strength_one_moves_a_face_by_the_gain_times_its_difference():
     np.testing.assert_allclose(doubled - person, 2.0 * (result - person))
     held = caricature_sparse(mean, person, replace(unheld, max_move_cm=MAX_MOVE_CM))
     np.testing.assert_allclose(held, result, rtol=0.015)
+
+
+def grid_face(seed=0):
+    """60 points on a 6 × 10 grid of 1 cm, jittered by 1 mm and given depths: neighbours that are known."""
+    rng = np.random.default_rng(seed)
+    row, column = np.divmod(np.arange(60), 10)
+    return np.column_stack([column, row, rng.normal(0.0, 1.0, 60)]) + rng.normal(0.0, 0.1, (60, 3)) * [1, 1, 0]
+
+
+def closings(person, move, pairs):
+    """How much nearer ``move`` brings each pair, along their frontal separation, and their gaps."""
+    separation = person[pairs[:, 1], :2] - person[pairs[:, 0], :2]
+    gap = np.linalg.norm(separation, axis=1)
+    return -((move[pairs[:, 1], :2] - move[pairs[:, 0], :2]) * separation).sum(axis=1) / gap, gap
+
+
+def test_neighbours_are_the_frontal_triangulation_s_edges():
+    face = grid_face()
+    pairs = neighbour_pairs(face)
+    lengths = np.linalg.norm(face[pairs[:, 0], :2] - face[pairs[:, 1], :2], axis=1)
+    found = {tuple(pair) for pair in pairs.tolist()}
+    grid_neighbours = {(i, i + 1) for i in range(60) if i % 10 != 9} | {(i, i + 10) for i in range(50)}
+    assert grid_neighbours <= found, "every point's neighbours along the grid"
+    row, column = np.divmod(pairs, 10)
+    inside = np.all((row > 0) & (row < 5) & (column > 0) & (column < 9), axis=1)
+    assert lengths[inside].max() < 1.7, "off the grid's border (where the hull adds slivers), the nearest only"
+    assert np.all(pairs[:, 0] < pairs[:, 1]) and len(found) == len(pairs)
+    deeper = face + [0.0, 0.0, 5.0]
+    np.testing.assert_array_equal(neighbour_pairs(deeper), pairs)  # the frontal view alone
+    assert neighbour_pairs(np.zeros((60, 3))).shape == (0, 2), "points on one spot have no neighbours"
+
+
+@pytest.mark.parametrize("kept", [0.25, KEPT_GAP, 1.0])
+def test_every_pair_keeps_its_share_of_the_gap_and_each_move_only_shortens(kept):
+    person = grid_face(1)
+    pairs = neighbour_pairs(person)
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        move = rng.normal(0.0, rng.uniform(0.2, 3.0), (60, 3))
+        held = gap_held(person, move, pairs, kept)
+        closing, gap = closings(person, held, pairs)
+        assert np.all(closing <= (1.0 - kept) * gap + 1e-9)
+        share = (held * move).sum(axis=1) / (move * move).sum(axis=1)
+        np.testing.assert_allclose(held, share[:, None] * move, atol=1e-12)  # along its own move
+        assert np.all((share >= 0.0) & (share <= 1.0))
+
+
+def test_moves_that_close_no_gap_past_the_limit_are_left_as_they_are():
+    person = grid_face(3)
+    pairs = neighbour_pairs(person)
+    grown = (0.4 * (person - person.mean(axis=0)) + [1.0, -2.0, 0.5])  # the face moved and made larger
+    np.testing.assert_array_equal(gap_held(person, grown, pairs, KEPT_GAP), grown)
+    shrunk = -0.45 * (person - person.mean(axis=0))  # every gap closed by 45 %: under half of it
+    np.testing.assert_array_equal(gap_held(person, shrunk, pairs, KEPT_GAP), shrunk)
+
+
+def test_a_point_pressed_into_its_neighbour_stops_at_the_kept_gap_and_no_other_moves():
+    person = grid_face(4)
+    pairs = neighbour_pairs(person)
+    move = np.zeros((60, 3))
+    move[23] = 1.5 * (person[33] - person[23]) * [1, 1, 0] + [0.0, 0.0, 0.4]  # past its neighbour above
+    held = gap_held(person, move, pairs, 0.5)
+    gap = np.linalg.norm((person[33] - person[23])[:2])
+    remaining = np.dot((person[33] + held[33] - person[23] - held[23])[:2], (person[33] - person[23])[:2]) / gap
+    assert remaining >= 0.5 * gap - 1e-12
+    share = np.dot(held[23], move[23]) / np.dot(move[23], move[23])
+    np.testing.assert_allclose(held[23], share * move[23], atol=1e-12)
+    assert 0.0 < share <= 1.0 / 3.0 + 1e-12, "at most half the gap closed of the 1.5 the move would close"
+    np.testing.assert_array_equal(np.delete(held, 23, axis=0), 0.0)
+    met = gap_held(person, move, pairs, 0.0)  # neighbours may meet, not pass
+    np.testing.assert_allclose(np.dot((person[33] + met[33] - person[23] - met[23])[:2],
+                                      (person[33] - person[23])[:2]) / gap, 0.0, atol=1e-12)
+
+
+def test_the_caricature_keeps_the_gaps_and_without_the_hold_closes_them():
+    person = grid_face(5)
+    mean = person.copy()
+    mean[[23, 24]] -= [0.0, 0.1, 0.0]  # the norm's two points sit lower: exaggerated, they rise
+    mean[[33, 34]] += [0.0, 0.1, 0.0]  # and the two above them come down onto them
+    params = CaricatureParams.from_style("global", strength=4.0)
+    pairs = neighbour_pairs(mean)
+    held = caricature_sparse(mean, person, params) - person
+    unheld = caricature_sparse(mean, person, replace(params, kept_gap=0.0)) - person
+    closing, gap = closings(person, unheld, pairs)
+    assert closing.max() > 0.9 * gap[np.argmax(closing)], "unheld, the points nearly meet"
+    closing, gap = closings(person, held, pairs)
+    assert np.all(closing <= (1.0 - KEPT_GAP) * gap + 1e-9)
+    np.testing.assert_allclose(np.delete(held, [23, 24, 33, 34], axis=0),
+                               np.delete(unheld, [23, 24, 33, 34], axis=0), atol=1e-12)
 
 
 def test_the_packaged_population_norm_is_a_mean_of_real_people():

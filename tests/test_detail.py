@@ -171,7 +171,8 @@ def test_the_detail_is_exaggerated_against_the_norm_s_own():
     neutral, fitted = norm + rng.normal(0.0, 0.3, (60, 3)), norm + rng.normal(0.0, 0.3, (60, 3))
     detail = norm_detail.copy()
     norms = {"population": (norm, norm_detail)}
-    params = CaricatureParams.from_style("global", strength=1.0, max_move_cm=math.inf)
+    # Neither hold: the random points' neighbours would run into each other.
+    params = CaricatureParams.from_style("global", strength=1.0, max_move_cm=math.inf, kept_gap=0.0)
     # A person with the norm's detail: only the identity's difference is exaggerated.
     mean, person = departure_faces(params, norms, fitted, neutral, detail)
     np.testing.assert_allclose(person - mean, neutral - norm)

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from stream_cari.config import RenderConfig
+from stream_cari.model.geometry import part_triangles, turned_over
 from stream_cari.model.population import PopulationNorm
 from stream_cari.model.sparse import sparse_vertex_ids
-from stream_cari.warp.caricature import DETAIL_GAIN, CaricatureParams, caricature_sparse
+from stream_cari.warp.caricature import DETAIL_GAIN, KEPT_GAP, CaricatureParams, caricature_sparse, neighbour_pairs
 from stream_cari.warp.dense import DenseFaceBuilder
 
 
@@ -75,6 +76,33 @@ def test_a_face_at_the_norm_is_left_as_it_is(pipeline, frames, norm):
         assert np.abs(caricature - fitted).max() > 0.3, "against the other norm the same face is exaggerated"
     finally:
         stage.params = CaricatureParams()
+
+
+def test_a_strong_caricature_keeps_neighbouring_points_apart_and_does_not_fold_the_face(pipeline, frames):
+    """Unheld, ``global`` 2 brings the astronaut's neighbouring sparse points past each other and the
+    dense warp turns hundreds of the face's triangles over; held, each pair keeps half its gap."""
+    pipeline.reset()
+    pipeline.process(frames[0])
+    fit, stage = pipeline.last_fit, pipeline.caricature
+    triangles = part_triangles(pipeline.fit.face_model, "face")
+    held_params = CaricatureParams.from_style("global", strength=2.0)
+    folded = {}
+    try:
+        for params in (held_params, replace(held_params, kept_gap=0.0)):
+            stage.params = params
+            fitted, caricature = stage.full_meshes(fit)
+            folded[params.kept_gap] = int(turned_over(triangles, fitted, caricature).sum())
+        stage.params = held_params
+        norm, person = stage.departure(fit)
+        move = stage.exaggerated_sparse(fit) - fit.sparse60
+    finally:
+        stage.params = CaricatureParams()
+    assert folded[0.0] > 100 and folded[KEPT_GAP] < folded[0.0] / 4, folded
+    pairs = neighbour_pairs(norm)
+    separation = person[pairs[:, 1], :2] - person[pairs[:, 0], :2]
+    gap = np.linalg.norm(separation, axis=1)
+    closing = -((move[pairs[:, 1], :2] - move[pairs[:, 0], :2]) * separation).sum(axis=1) / gap
+    assert np.all(closing <= (1.0 - KEPT_GAP) * gap + 1e-6)
 
 
 def test_strength_zero_reproduces_the_fitted_face(pipeline, frames):

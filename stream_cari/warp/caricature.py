@@ -20,7 +20,10 @@ detail, what the landmarks show and the identity modes do not reach
 * **Blend** (eq. 16). S_c = (1 − w) S_g + w S_l.
 * **A face still** (past the paper). Each point's move S_c − S_p is softly
   held under ``max_move_cm`` (:func:`held_move`): its direction is kept, and
-  a stronger caricature still moves every point further.
+  a stronger caricature still moves every point further. Then no two
+  neighbouring points come nearer than ``kept_gap`` of their distance
+  (:func:`gap_held`): organs exaggerated on their own do not run into each
+  other, an eye does not shut, and the surface between them does not fold.
 
 Here b = 1 + ``STRENGTH_GAIN`` × strength, so strength 0 gives S_c = S_p
 exactly. Per-organ weights scale the strength of that organ's points, in both
@@ -34,8 +37,10 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
+from scipy.spatial import Delaunay, QhullError
 
 from stream_cari.limits import MAX_ORGAN_WEIGHT, MAX_STRENGTH
 from stream_cari.model.sparse import ORGANS, SPARSE_POINT_COUNT
@@ -79,6 +84,22 @@ MAX_MOVE_CM = 2.5
 #: The average face S_a the exaggeration departs from: the mean of real people's fits (Brennan's
 #: norm, :mod:`stream_cari.model.population`) or ICT's own mean face (the paper's GFM).
 NORMS = ("population", "ict")
+#: The share of each gap between neighbouring sparse points that the caricature keeps at least
+#: (:func:`gap_held`). Unheld, the dense mesh folded over (triangles turned over against the fitted
+#: face's) in up to 1120 of the face's triangles in a frame at ``balanced`` 2 on the shared clips, and
+#: in ``local`` from strength 1: obama's eyes went under a fold at ``global`` 2, video_retalking_2's brows
+#: came down over his eyes, ``local`` pressed the nose base into the upper lip. Keeping half of each gap,
+#: at most 340 (what is left is mostly an open mouth's lips, which no sparse point holds), and dlib reads
+#: ``balanced`` 2 along the person's own deviation at cos 0.31 against 0.27 (300 frames of each clip);
+#: keeping 35 % or 65 % measured cos 0.24 and 0.21 against 0.29 (a first version of the hold, 150 frames;
+#: ``benchmarks/caricature_direction.py --kept-gap``).
+KEPT_GAP = 0.5
+#: Rounds of per-point shares in :func:`gap_held` before one share for every move settles what is left:
+#: on the shared clips' fits, at every style and at strengths up to 10, the rounds settle within 16.
+GAP_ROUNDS = 16
+#: How far past its limit (cm) a pair's closing may stand and count as held: a pair shortened to its
+#: limit lands on it give or take a rounding, and would count as over it round after round.
+GAP_TOLERANCE_CM = 1e-9
 
 
 def default_organ_weights() -> dict[str, float]:
@@ -125,6 +146,11 @@ class CaricatureParams:
         S_c − S_p of eq. 13–16 ((b − 1) D where a difference passes). Past a
         strength of about 3 most points near the limit, and more strength
         changes little.
+    kept_gap : float
+        In [0, 1]: the share of the frontal distance between neighbouring
+        sparse points that the caricature keeps at least (:func:`gap_held`;
+        default ``KEPT_GAP``); 0 leaves the moves as eq. 13–16 and the
+        length's hold give them, and neighbours may meet and pass.
     """
 
     strength: float = 1.0
@@ -135,6 +161,7 @@ class CaricatureParams:
     norm: str = "population"
     landmark_detail: bool = True
     max_move_cm: float = MAX_MOVE_CM
+    kept_gap: float = KEPT_GAP
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.strength <= MAX_STRENGTH:
@@ -145,6 +172,8 @@ class CaricatureParams:
             raise ValueError(f"threshold must be one of {THRESHOLD_RULES}, got {self.threshold!r}")
         if not self.max_move_cm > 0.0:
             raise ValueError(f"max_move_cm must be a length above 0 (cm; math.inf: no limit), got {self.max_move_cm}")
+        if not 0.0 <= self.kept_gap <= 1.0:
+            raise ValueError(f"kept_gap must be a share in [0, 1], got {self.kept_gap}")
         if self.norm not in NORMS:
             raise ValueError(f"norm must be one of {NORMS}, got {self.norm!r}")
         unknown = set(self.organ_weights) - set(ORGANS)
@@ -258,7 +287,7 @@ def departure_faces(params: CaricatureParams, norms: Mapping[str, tuple[np.ndarr
 
 
 def caricature_sparse(mean: np.ndarray, person: np.ndarray, params: CaricatureParams) -> np.ndarray:
-    """S_c from S_a and S_p (eq. 13–16); shape (60, 3), cm.
+    """S_c from S_a and S_p (eq. 13–16), each move held (:func:`held_move`, :func:`gap_held`); shape (60, 3), cm.
 
     Parameters
     ----------
@@ -287,7 +316,108 @@ def caricature_sparse(mean: np.ndarray, person: np.ndarray, params: CaricaturePa
     local_shape[_ORGAN_POINTS] = exaggerate_difference(organ_mean, organ_person, strengths[_ORGAN_POINTS],
                                                        params.threshold, limit)
     blended = (1.0 - params.local_weight) * global_shape + params.local_weight * local_shape
-    return person + held_move(blended - person, params.max_move_cm)
+    move = held_move(blended - person, params.max_move_cm)
+    if params.kept_gap > 0.0:
+        move = gap_held(person, move, neighbour_pairs(mean), params.kept_gap)
+    return person + move
+
+
+def neighbour_pairs(face: np.ndarray) -> np.ndarray:
+    """The neighbouring sparse points: the edges of the Delaunay triangulation of ``face`` seen from the front.
+
+    A video's norm is the same every frame: the pairs of the last few faces
+    are kept (a triangulation costs more than the rest of eq. 13–16).
+
+    Parameters
+    ----------
+    face : ndarray, shape (n, 3)
+        A sparse face (the norm S_a), model cm; its x and y are the frontal view.
+
+    Returns
+    -------
+    ndarray, shape (m, 2), int64
+        Each edge once, lower index first: brow over eyelid, upper lid over lower, nose over lip,
+        lip over chin, and so on; none when the points make no triangle (all on one line).
+    """
+    frontal = np.ascontiguousarray(np.asarray(face, np.float64)[:, :2])
+    return _neighbour_pairs(frontal.tobytes(), len(frontal))
+
+
+@lru_cache(maxsize=8)
+def _neighbour_pairs(frontal_bytes: bytes, count: int) -> np.ndarray:
+    try:
+        triangles = Delaunay(np.frombuffer(frontal_bytes, np.float64).reshape(count, 2)).simplices
+    except QhullError:
+        # Points all on one line or one spot have no triangles: no one's neighbour.
+        triangles = np.zeros((0, 3), np.int64)
+    edges = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [0, 2]]]), axis=1)
+    pairs = np.unique(edges, axis=0).astype(np.int64)
+    # Shared by every caller of the cache: read-only, so none can change another's.
+    pairs.flags.writeable = False
+    return pairs
+
+
+def gap_held(person: np.ndarray, move: np.ndarray, pairs: np.ndarray, kept: float) -> np.ndarray:
+    """The moves shortened where they would close a gap between neighbours past ``1 − kept`` of it.
+
+    The gap of a pair is their frontal (x, y) distance in ``person`` and the
+    closing is how much nearer the moves bring them along it. Exaggerated
+    separately, two organs can meet and pass (in ``local`` the nose base and
+    the upper lip each move away from their own centre, onto each other), a
+    thin aperture can shut (eyelids), a brow can come down over its eye: the
+    dense warp then folds the surface there. Of a pair closed too far, the
+    points whose own move takes them towards the other are shortened, by the
+    share that leaves the gap its limit, each point by the least share of its
+    pairs; a point moving away from the other is not, as shortening it would
+    close the gap further. Rounds of that settle within a few; what is still
+    closed past the limit after ``GAP_ROUNDS`` of them is taken off by one
+    share for every move, so every pair keeps at least ``kept`` of its gap.
+    A move that opens gaps, or closes none past the limit, is left as it is.
+
+    Parameters
+    ----------
+    person : ndarray, shape (n, 3)
+        S_p, model cm.
+    move : ndarray, shape (n, 3)
+        S_c − S_p per point, cm.
+    pairs : ndarray, shape (m, 2), int
+        The neighbour pairs (:func:`neighbour_pairs`).
+    kept : float
+        The share of each gap kept at least, in [0, 1]: 0 lets neighbours meet, not pass.
+
+    Returns
+    -------
+    ndarray, shape (n, 3)
+        Each point's move scaled by a share in [0, 1].
+    """
+    first, second = pairs[:, 0], pairs[:, 1]
+    separation = person[second, :2] - person[first, :2]
+    gap = np.linalg.norm(separation, axis=1)
+    along = separation / np.maximum(gap, np.finfo(np.float64).tiny)[:, None]
+    allowed = (1.0 - kept) * gap
+    move = np.array(move, np.float64)
+    for _ in range(GAP_ROUNDS):
+        # How far each point of a pair moves towards the other: the closing is their sum.
+        first_towards = (move[first, :2] * along).sum(axis=1)
+        second_towards = -(move[second, :2] * along).sum(axis=1)
+        over = first_towards + second_towards > allowed + GAP_TOLERANCE_CM
+        if not over.any():
+            return move
+        towards = np.maximum(first_towards, 0.0) + np.maximum(second_towards, 0.0)
+        away = towards - (first_towards + second_towards)
+        # The share of the closing moves that brings the pair to its limit, the moves away kept.
+        pair_share = (allowed[over] + away[over]) / towards[over]
+        point_share = np.ones(len(move))
+        for points, part in ((first, first_towards), (second, second_towards)):
+            shortened = part[over] > 0.0
+            np.minimum.at(point_share, points[over][shortened], pair_share[shortened])
+        move *= point_share[:, None]
+    # One share for every move scales every closing alike, so it brings each pair within its limit.
+    closing = -((move[second, :2] - move[first, :2]) * along).sum(axis=1)
+    over = closing > allowed + GAP_TOLERANCE_CM
+    if over.any():
+        move *= np.min(allowed[over] / closing[over])
+    return move
 
 
 def held_move(move: np.ndarray, limit_cm: float) -> np.ndarray:
