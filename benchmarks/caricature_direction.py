@@ -27,6 +27,9 @@ population mean shape — the Procrustes mean of the annotated faces in
   (the whole face aligned over the inner 51 points, then the organ's centroid
   put on the mean organ's): its shape with its size and tilt against the
   face, where only its position does not count.
+* ``folded_triangles``: how many of the face's triangles the caricature mesh
+  turns over against the fitted mesh (the surface folded), median and
+  largest over every sampled frame with a face, judged or not.
 
 Input and output are each judged in dlib's own detection on them: the face
 whose box holds the centre of the face the pipeline tracks. Sampled frames
@@ -78,7 +81,7 @@ the person's part is a caricature's to exaggerate.
 
     python -m benchmarks.caricature_direction CLIP|PHOTO [...] [--strength S] [--style global|local|balanced]
         [--norm population|ict] [--threshold none|symmetric|positive] [--no-landmark-detail]
-        [--max-move-cm CM|inf] [--fit-depth-sigma CM] [--samples N] [--frames N]
+        [--max-move-cm CM|inf] [--kept-gap SHARE] [--fit-depth-sigma CM] [--samples N] [--frames N]
 """
 
 from __future__ import annotations
@@ -101,6 +104,7 @@ from stream_cari.errors import StreamCariError
 from stream_cari.io.sources import open_source
 from stream_cari.limits import MAX_FRAMES, MAX_STRENGTH
 from stream_cari.model.correspondence import similarity_transform
+from stream_cari.model.geometry import part_triangles, turned_over
 from stream_cari.model.sparse import ORGANS
 from stream_cari.pipeline import Pipeline, PipelineConfig
 from stream_cari.warp.caricature import (DETAIL_GAIN, NORMS, STRENGTH_GAIN, STYLES, THRESHOLD_RULES,
@@ -305,7 +309,7 @@ def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, 
     """
     per_stage: dict[str, dict[str, list]] = {name: {"ratio": [], "cos": []}
                                             for name in ("sparse", "dense", "moved", "rendered")}
-    fit_error, identity, steps, deviations, poses, face_widths = [], [], [], [], [], []
+    fit_error, identity, steps, deviations, poses, face_widths, folded = [], [], [], [], [], [], []
     floor: dict[str, list[float]] = {"ratio": [], "cos": [], "identity": [], "step_share": []}
     parts: dict[str, list[np.ndarray]] = {name: [] for name in DEVIATION_FACES}
     organ_figures: dict[str, dict[str, dict[str, list[float]]]] = {
@@ -318,6 +322,7 @@ def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, 
         limit = min(count, max_frames) if count and max_frames else (count or max_frames or DEFAULT_FRAMES)
         step_frames = max(1, limit // samples)
         landmark_vertices = pipeline.fit.face_model.landmark_vertex_ids
+        face_triangles = part_triangles(pipeline.fit.face_model, "face")
         for frame in source:
             if frame.index >= limit:
                 break
@@ -328,6 +333,8 @@ def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, 
             if not rendered.has_face:
                 left_out["pipeline_face_not_found"] += 1
                 continue
+            fitted_mesh, caricature_mesh = pipeline.caricature.full_meshes(pipeline.last_fit)
+            folded.append(int(turned_over(face_triangles, fitted_mesh, caricature_mesh).sum()))
             # The face judged in each picture is the one whose box holds the tracked face's centre: in
             # a picture of several people the largest face may be another one, and in the output the
             # caricature's box may no longer be the largest.
@@ -352,7 +359,6 @@ def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, 
             # The model's own change, projected, applied to what the judge saw: what the rendered
             # figures would be if the picture moved exactly as the model did and the judge followed.
             sparse_step = fit.pose.project(pipeline.caricature.exaggerated_sparse(fit)) - fit.pose.project(fit.sparse60)
-            fitted_mesh, caricature_mesh = pipeline.caricature.full_meshes(fit)
             dense_step = (fit.pose.project(caricature_mesh[landmark_vertices])
                           - fit.pose.project(fitted_mesh[landmark_vertices]))
             sparse = direction(seen.points[SPARSE_INNER], seen.points[SPARSE_INNER] + sparse_step[SPARSE_INNER],
@@ -424,6 +430,7 @@ def measure(path: Path, config: PipelineConfig, mean: np.ndarray, judge: Judge, 
             "yaw_pitch_deg": np.median(poses, axis=0).tolist(),
             "abs_yaw_deg": float(np.median(np.abs(np.asarray(poses)[:, 0]))),
             "face_width_px": float(np.median(face_widths)),
+            "folded_triangles": {"median": float(np.median(folded)), "max": int(max(folded))},
             "frontal": frontal_figures(poses, per_stage["rendered"], identity),
             "judge_floor": {"frames": len(floor["ratio"]),
                             **{key: float(np.median(values)) if values else None for key, values in floor.items()}},
@@ -543,6 +550,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-move-cm", type=float_in(0.0, math.inf, above_smallest=True),
                         default=CaricatureParams().max_move_cm, metavar="CM",
                         help="how far a point may move at most (inf: every move in full)")
+    parser.add_argument("--kept-gap", type=float_in(0.0, 1.0), default=CaricatureParams().kept_gap, metavar="SHARE",
+                        help="the share of the gap between neighbouring points kept at least (0: they may meet)")
     parser.add_argument("--samples", type=int_in(1, MAX_SAMPLES), default=30,
                         help="frames compared per clip, spread over it")
     parser.add_argument("--frames", type=int_in(1, MAX_FRAMES), help="use only the first N frames of each clip")
@@ -551,7 +560,8 @@ def main(argv: list[str] | None = None) -> int:
                             caricature=CaricatureParams.from_style(args.style, strength=args.strength,
                                                                    norm=args.norm, threshold=args.threshold,
                                                                    landmark_detail=not args.no_landmark_detail,
-                                                                   max_move_cm=args.max_move_cm))
+                                                                   max_move_cm=args.max_move_cm,
+                                                                   kept_gap=args.kept_gap))
     judge, mean = Judge(), population_mean_shape()
     results, left_out = [], {}
     for path in args.inputs:
@@ -564,6 +574,7 @@ def main(argv: list[str] | None = None) -> int:
               "threshold": args.threshold, "fit_depth_sigma_cm": args.fit_depth_sigma,
               "strength_gain": STRENGTH_GAIN, "detail_gain": DETAIL_GAIN,
               "max_move_cm": args.max_move_cm if math.isfinite(args.max_move_cm) else None,
+              "kept_gap": args.kept_gap,
               "landmark_detail": not args.no_landmark_detail,
               "inputs": [{k: v for k, v in r.items() if not k.startswith("mean_")} for r in results],
               "left_out": left_out}
@@ -574,6 +585,8 @@ def main(argv: list[str] | None = None) -> int:
             "median_ratio": float(np.median([r["ratio"] for r in results])),
             "median_cos": float(np.median([r["cos"] for r in results])),
             "median_identity": float(np.median([r["identity"] for r in results])),
+            "folded_triangles": {"median": float(np.median([r["folded_triangles"]["median"] for r in results])),
+                                 "max": max(r["folded_triangles"]["max"] for r in results)},
             **{f"median_{key}": {organ: float(np.median([r[key][organ] for r in results])) for organ in ORGANS}
                for key in ("organ_ratio", "organ_ratio_in_face")},
             "deviation_parts": deviation_parts(results),
@@ -594,6 +607,7 @@ def main(argv: list[str] | None = None) -> int:
     options += "" if args.threshold == defaults.threshold else f"_{args.threshold}"
     options += f"_depth{args.fit_depth_sigma:g}" if args.fit_depth_sigma else ""
     options += "" if args.max_move_cm == defaults.max_move_cm else f"_hold{args.max_move_cm:g}"
+    options += "" if args.kept_gap == defaults.kept_gap else f"_gap{args.kept_gap:g}"
     write_json(f"caricature_direction_{name}_{args.style}_s{args.strength:g}_{args.norm}{options}.json", report)
     print(json.dumps(report, indent=1))
     return 0 if results else 1
