@@ -219,7 +219,7 @@ class CaricatureStage:
         """The sparse face the caricature mesh is warped to: the fitted S_p moved by eq. 13–16's
         S_c − S_p; (60, 3), float64, model cm."""
         norm, person = self.departure(fit)
-        return fit.sparse60 + (caricature_sparse(norm, person, self.params) - person)
+        return fit.sparse60 + (caricature_sparse(norm, person, self.params, drawn=fit.sparse60) - person)
 
     def departure(self, fit: FitResult) -> tuple[np.ndarray, np.ndarray]:
         """S_a and S_p of eq. 13 for ``fit`` under the current params (:func:`departure_faces`); each
@@ -236,7 +236,7 @@ class CaricatureStage:
             fitted = builder.build(self.dense_source, fit.identity, fit.expression, fit.sparse60)
         with timings.stage("exaggerate"):
             norm, person = self.departure(fit)
-            exaggerated = caricature_sparse(norm, person, self.params)
+            exaggerated = caricature_sparse(norm, person, self.params, drawn=fit.sparse60)
         with timings.stage("tps"):
             # The fitted mesh moved by the exaggeration's own displacement S_c − S_p: at strength 0 the
             # caricature is the fitted mesh itself, bit for bit (the mesh's anchors may stand a rounding or

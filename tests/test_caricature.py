@@ -9,6 +9,7 @@ import pytest
 from stream_cari.model.sparse import ORGANS
 from stream_cari.errors import PackageDataError
 from stream_cari.model.population import PopulationNorm
+from stream_cari.warp import caricature
 from stream_cari.warp.caricature import (DETAIL_GAIN, KEPT_GAP, MAX_MOVE_CM, STRENGTH_GAIN, CaricatureParams,
                                          caricature_sparse, departure_faces, exaggerate_difference, gap_held,
                                          held_move, neighbour_pairs)
@@ -184,6 +185,56 @@ def test_every_pair_keeps_its_share_of_the_gap_and_each_move_only_shortens(kept)
         assert np.all((share >= 0.0) & (share <= 1.0))
 
 
+@pytest.mark.parametrize("rounds", [0, 1])
+def test_the_last_share_keeps_every_gap_however_few_the_rounds(monkeypatch, rounds):
+    person = grid_face(6)
+    pairs = neighbour_pairs(person)
+    monkeypatch.setattr(caricature, "GAP_ROUNDS", rounds)
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        move = rng.normal(0.0, 2.0, (60, 3))
+        closing, gap = closings(person, gap_held(person, move, pairs, KEPT_GAP), pairs)
+        assert np.all(closing <= (1.0 - KEPT_GAP) * gap + 1e-9)
+
+
+def test_the_rounds_settle_the_pairs_before_the_last_share_is_needed(monkeypatch):
+    person = grid_face(11)
+    pairs = neighbour_pairs(person)
+    rng = np.random.default_rng(12)
+    moves = [rng.normal(0.0, 0.4, (60, 3)) for _ in range(20)]
+    held = [gap_held(person, move, pairs, KEPT_GAP) for move in moves]
+    monkeypatch.setattr(caricature, "GAP_ROUNDS", 1000)
+    for move, once in zip(moves, held):
+        np.testing.assert_allclose(once, gap_held(person, move, pairs, KEPT_GAP), atol=1e-9)
+
+
+def test_a_point_that_barely_closes_a_gap_keeps_its_move_and_the_moves_change_smoothly():
+    person = grid_face(8)
+    pairs = neighbour_pairs(person)
+    along = (person[33] - person[23])[:2] / np.linalg.norm((person[33] - person[23])[:2])
+    across = np.array([-along[1], along[0]])
+    held = {}
+    for towards in (1e-6, -1e-6):
+        move = np.zeros((60, 3))
+        move[33, :2] = -1.4 * np.linalg.norm((person[33] - person[23])[:2]) * along  # down onto 23
+        move[23, :2] = 0.3 * across + towards * along  # 23 goes sideways, a hair towards 33 or away
+        held[towards] = gap_held(person, move, pairs, KEPT_GAP)
+    np.testing.assert_allclose(held[1e-6], held[-1e-6], atol=1e-5)
+    np.testing.assert_allclose(held[1e-6][23, :2] @ across, 0.3, atol=1e-5)  # its sideways move stays whole
+
+
+def test_of_a_pair_only_the_point_moving_towards_the_other_gives_back():
+    person = grid_face(9)
+    pairs = neighbour_pairs(person)
+    along = (person[33] - person[23])[:2] / np.linalg.norm((person[33] - person[23])[:2])
+    move = np.zeros((60, 3))
+    move[33, :2] = -1.2 * np.linalg.norm((person[33] - person[23])[:2]) * along  # down onto 23
+    move[23, :2] = -0.1 * along  # 23 moves away from it, a little
+    held = gap_held(person, move, pairs, KEPT_GAP)
+    np.testing.assert_array_equal(held[23], move[23])
+    assert np.linalg.norm(held[33]) < np.linalg.norm(move[33])
+
+
 def test_moves_that_close_no_gap_past_the_limit_are_left_as_they_are():
     person = grid_face(3)
     pairs = neighbour_pairs(person)
@@ -201,14 +252,31 @@ def test_a_point_pressed_into_its_neighbour_stops_at_the_kept_gap_and_no_other_m
     held = gap_held(person, move, pairs, 0.5)
     gap = np.linalg.norm((person[33] - person[23])[:2])
     remaining = np.dot((person[33] + held[33] - person[23] - held[23])[:2], (person[33] - person[23])[:2]) / gap
-    assert remaining >= 0.5 * gap - 1e-12
+    assert remaining >= 0.5 * gap - 1e-9
     share = np.dot(held[23], move[23]) / np.dot(move[23], move[23])
     np.testing.assert_allclose(held[23], share * move[23], atol=1e-12)
-    assert 0.0 < share <= 1.0 / 3.0 + 1e-12, "at most half the gap closed of the 1.5 the move would close"
+    assert 0.0 < share <= 1.0 / 3.0 + 1e-9, "at most half the gap closed of the 1.5 the move would close"
     np.testing.assert_array_equal(np.delete(held, 23, axis=0), 0.0)
     met = gap_held(person, move, pairs, 0.0)  # neighbours may meet, not pass
     np.testing.assert_allclose(np.dot((person[33] + met[33] - person[23] - met[23])[:2],
                                       (person[33] - person[23])[:2]) / gap, 0.0, atol=1e-12)
+
+
+def test_the_neutral_face_s_gaps_are_kept_and_in_the_drawn_face_neighbours_at_most_meet():
+    neutral = grid_face(10)
+    pairs = neighbour_pairs(neutral)
+    along = (neutral[33] - neutral[23])[:2] / np.linalg.norm((neutral[33] - neutral[23])[:2])
+    gap = np.linalg.norm((neutral[33] - neutral[23])[:2])
+    move = np.zeros((60, 3))
+    move[33, :2] = -0.8 * gap * along  # down onto 23 by 80 % of the neutral gap
+    opened = neutral.copy()
+    opened[33, :2] += 0.5 * gap * along  # an expression opens the gap by half
+    pressed = neutral.copy()
+    pressed[33, :2] -= 0.7 * gap * along  # or presses it to 30 % of it
+    for drawn, left in ((opened, 1.5 - 0.5), (pressed, 0.0)):
+        held = gap_held(drawn, move, pairs, 0.5, reference=neutral)
+        remaining = np.dot((drawn[33] + held[33] - drawn[23] - held[23])[:2], along)
+        np.testing.assert_allclose(remaining, left * gap, atol=1e-9)
 
 
 def test_the_caricature_keeps_the_gaps_and_without_the_hold_closes_them():

@@ -32,7 +32,7 @@ def test_caricature_sparse_points_equal_s_c(pipeline, frames):
     fit = pipeline.last_fit
     norm, person = pipeline.caricature.departure(fit)
     np.testing.assert_allclose(person, fit.sparse60 + DETAIL_GAIN * fit.detail60)
-    expected = fit.sparse60 + caricature_sparse(norm, person, params) - person
+    expected = fit.sparse60 + caricature_sparse(norm, person, params, drawn=fit.sparse60) - person
     ids = sparse_vertex_ids(pipeline.fit.face_model)
     np.testing.assert_allclose(pipeline.last_caricature[ids], expected, atol=1e-4)
     # Frames build the drawn vertices only: those rows of the full mesh, exactly.
@@ -51,7 +51,8 @@ def test_identity_only_keeps_the_expression(pipeline, frames):
     neutral = stage.mean_sparse + np.tensordot(fit.identity, pipeline.fit.sparse_model.identity[:, :60], axes=1)
     norm, detail = stage.norm_sparse["population"]
     person = neutral + DETAIL_GAIN * fit.detail60
-    exaggerated = caricature_sparse(norm + DETAIL_GAIN * detail, person, stage.params) - person + neutral
+    exaggerated = (caricature_sparse(norm + DETAIL_GAIN * detail, person, stage.params, drawn=fit.sparse60)
+                   - person + neutral)
     ids = sparse_vertex_ids(pipeline.fit.face_model)
     # S_c of the neutral face plus this frame's expression offset, S_p − S_p(neutral).
     np.testing.assert_allclose(pipeline.last_caricature[ids], exaggerated + fit.sparse60 - neutral, atol=1e-4)
@@ -80,7 +81,8 @@ def test_a_face_at_the_norm_is_left_as_it_is(pipeline, frames, norm):
 
 def test_a_strong_caricature_keeps_neighbouring_points_apart_and_does_not_fold_the_face(pipeline, frames):
     """Unheld, ``global`` 2 brings the astronaut's neighbouring sparse points past each other and the
-    dense warp turns hundreds of the face's triangles over; held, each pair keeps half its gap."""
+    dense warp turns hundreds of the face's triangles over; held, each pair keeps half its gap in
+    S_p, and in the face drawn (the fitted one, its expression and all) none pass each other."""
     pipeline.reset()
     pipeline.process(frames[0])
     fit, stage = pipeline.last_fit, pipeline.caricature
@@ -101,8 +103,11 @@ def test_a_strong_caricature_keeps_neighbouring_points_apart_and_does_not_fold_t
     pairs = neighbour_pairs(norm)
     separation = person[pairs[:, 1], :2] - person[pairs[:, 0], :2]
     gap = np.linalg.norm(separation, axis=1)
-    closing = -((move[pairs[:, 1], :2] - move[pairs[:, 0], :2]) * separation).sum(axis=1) / gap
+    along = separation / gap[:, None]
+    closing = -((move[pairs[:, 1], :2] - move[pairs[:, 0], :2]) * along).sum(axis=1)
     assert np.all(closing <= (1.0 - KEPT_GAP) * gap + 1e-6)
+    drawn_gap = ((fit.sparse60[pairs[:, 1], :2] - fit.sparse60[pairs[:, 0], :2]) * along).sum(axis=1)
+    assert np.all(closing <= np.maximum(drawn_gap, 0.0) + 1e-6), "no two neighbours of the face drawn pass"
 
 
 def test_strength_zero_reproduces_the_fitted_face(pipeline, frames):

@@ -21,9 +21,12 @@ detail, what the landmarks show and the identity modes do not reach
 * **A face still** (past the paper). Each point's move S_c − S_p is softly
   held under ``max_move_cm`` (:func:`held_move`): its direction is kept, and
   a stronger caricature still moves every point further. Then no two
-  neighbouring points come nearer than ``kept_gap`` of their distance
-  (:func:`gap_held`): organs exaggerated on their own do not run into each
-  other, an eye does not shut, and the surface between them does not fold.
+  neighbouring points come nearer than ``kept_gap`` of their distance in
+  S_p (:func:`gap_held`), and in the face drawn, expression and all, they at
+  most meet: organs exaggerated on their own do not run into each other, an
+  eye does not shut, and the surface between them does not fold. A pair
+  held there stays at its limit as the strength rises, so past it a
+  stronger caricature no longer moves those points further.
 
 Here b = 1 + ``STRENGTH_GAIN`` × strength, so strength 0 gives S_c = S_p
 exactly. Per-organ weights scale the strength of that organ's points, in both
@@ -89,17 +92,24 @@ NORMS = ("population", "ict")
 #: face's) in up to 1120 of the face's triangles in a frame at ``balanced`` 2 on the shared clips, and
 #: in ``local`` from strength 1: obama's eyes went under a fold at ``global`` 2, video_retalking_2's brows
 #: came down over his eyes, ``local`` pressed the nose base into the upper lip. Keeping half of each gap,
-#: at most 340 (what is left is mostly an open mouth's lips, which no sparse point holds), and dlib reads
-#: ``balanced`` 2 along the person's own deviation at cos 0.31 against 0.27 (300 frames of each clip);
-#: keeping 35 % or 65 % measured cos 0.24 and 0.21 against 0.29 (a first version of the hold, 150 frames;
-#: ``benchmarks/caricature_direction.py --kept-gap``).
+#: at most 340 (what is left is mostly an open mouth's lips, some of the lids and nostrils, which no
+#: sparse point holds), and dlib reads ``balanced`` 2 along the person's own deviation at cos 0.29
+#: against 0.27 (300 frames of each clip); with a first version of the hold, keeping 35 % or 65 %
+#: measured 0.24 and 0.21 against 0.29 (150 frames; ``benchmarks/caricature_direction.py --kept-gap``).
 KEPT_GAP = 0.5
-#: Rounds of per-point shares in :func:`gap_held` before one share for every move settles what is left:
-#: on the shared clips' fits, at every style and at strengths up to 10, the rounds settle within 16.
-GAP_ROUNDS = 16
+#: Rounds of :func:`gap_held` before one share for every move settles what is left. Pairs that share a
+#: point settle together over rounds; on the shared clips' fits, at every style and strength up to 10,
+#: 32 rounds give the moves 1000 do, and a call takes 0.15 ms at strength 1 (0.55 ms at 10).
+GAP_ROUNDS = 32
 #: How far past its limit (cm) a pair's closing may stand and count as held: a pair shortened to its
 #: limit lands on it give or take a rounding, and would count as over it round after round.
 GAP_TOLERANCE_CM = 1e-9
+#: A point bringing this share of a pair's closing or more is shortened by the pair's whole share; one
+#: bringing less, in proportion (:func:`gap_held`). Shortened by the whole share, a point that barely
+#: closed a gap lost much of its move and got it back when its move turned (a jaw point jumping 17 px
+#: between frames on video_retalking_3); with a quarter, the frames' moves change by over 2 mm more
+#: than unheld in 3 of 2051 steps at the default, against 9.
+FULL_SHARE_PART = 0.25
 
 
 def default_organ_weights() -> dict[str, float]:
@@ -148,9 +158,10 @@ class CaricatureParams:
         changes little.
     kept_gap : float
         In [0, 1]: the share of the frontal distance between neighbouring
-        sparse points that the caricature keeps at least (:func:`gap_held`;
-        default ``KEPT_GAP``); 0 leaves the moves as eq. 13–16 and the
-        length's hold give them, and neighbours may meet and pass.
+        sparse points of the face drawn that the caricature keeps at least
+        (:func:`gap_held`; default ``KEPT_GAP``). 0 leaves the moves as
+        eq. 13–16 and the length's hold give them: neighbours may then meet
+        and pass each other (``gap_held`` itself at 0 lets them meet, not pass).
     """
 
     strength: float = 1.0
@@ -286,7 +297,8 @@ def departure_faces(params: CaricatureParams, norms: Mapping[str, tuple[np.ndarr
     return norm + DETAIL_GAIN * norm_detail, person + DETAIL_GAIN * detail
 
 
-def caricature_sparse(mean: np.ndarray, person: np.ndarray, params: CaricatureParams) -> np.ndarray:
+def caricature_sparse(mean: np.ndarray, person: np.ndarray, params: CaricatureParams,
+                      drawn: np.ndarray | None = None) -> np.ndarray:
     """S_c from S_a and S_p (eq. 13–16), each move held (:func:`held_move`, :func:`gap_held`); shape (60, 3), cm.
 
     Parameters
@@ -296,12 +308,26 @@ def caricature_sparse(mean: np.ndarray, person: np.ndarray, params: CaricaturePa
     person : ndarray, shape (60, 3)
         S_p.
     params : CaricatureParams
+    drawn : ndarray, shape (60, 3), optional
+        The face the move S_c − S_p will be added to (default S_p): with
+        ``identity_only`` S_p is the neutral face, and the face drawn is the
+        fitted one, its expression and all. :func:`gap_held` keeps S_p's gaps
+        and lets no two neighbours of the drawn face pass each other.
+
+    Raises
+    ------
+    ValueError
+        When a face has another shape or a coordinate that is not finite.
     """
     mean = np.asarray(mean, np.float64)
     person = np.asarray(person, np.float64)
-    for name, points in (("mean", mean), ("person", person)):
+    drawn = person if drawn is None else np.asarray(drawn, np.float64)
+    for name, points in (("mean", mean), ("person", person), ("drawn", drawn)):
         if points.shape != (SPARSE_POINT_COUNT, 3):
             raise ValueError(f"{name} must have shape ({SPARSE_POINT_COUNT}, 3), got {points.shape}")
+        if not np.isfinite(points).all():
+            raise ValueError(f"{name} must hold finite coordinates (cm), got {np.count_nonzero(~np.isfinite(points))} "
+                             "that are not")
     strengths = params.point_strengths()
     global_shape = exaggerate_difference(mean, person, strengths, params.threshold)
     # Each organ: the mean organ moved onto the person's organ centroid, its difference exaggerated
@@ -318,7 +344,7 @@ def caricature_sparse(mean: np.ndarray, person: np.ndarray, params: CaricaturePa
     blended = (1.0 - params.local_weight) * global_shape + params.local_weight * local_shape
     move = held_move(blended - person, params.max_move_cm)
     if params.kept_gap > 0.0:
-        move = gap_held(person, move, neighbour_pairs(mean), params.kept_gap)
+        move = gap_held(drawn, move, neighbour_pairs(mean), params.kept_gap, reference=person)
     return person + move
 
 
@@ -337,7 +363,8 @@ def neighbour_pairs(face: np.ndarray) -> np.ndarray:
     -------
     ndarray, shape (m, 2), int64
         Each edge once, lower index first: brow over eyelid, upper lid over lower, nose over lip,
-        lip over chin, and so on; none when the points make no triangle (all on one line).
+        lip over chin, and so on; none when the points make no triangle (all on one line). Of
+        points at one spot the triangulation keeps one, and the others have no neighbours.
     """
     frontal = np.ascontiguousarray(np.asarray(face, np.float64)[:, :2])
     return _neighbour_pairs(frontal.tobytes(), len(frontal))
@@ -357,60 +384,75 @@ def _neighbour_pairs(frontal_bytes: bytes, count: int) -> np.ndarray:
     return pairs
 
 
-def gap_held(person: np.ndarray, move: np.ndarray, pairs: np.ndarray, kept: float) -> np.ndarray:
-    """The moves shortened where they would close a gap between neighbours past ``1 − kept`` of it.
+def gap_held(drawn: np.ndarray, move: np.ndarray, pairs: np.ndarray, kept: float,
+             reference: np.ndarray | None = None) -> np.ndarray:
+    """The moves with what would close a gap between neighbours past ``1 − kept`` of it taken off.
 
-    The gap of a pair is their frontal (x, y) distance in ``person`` and the
-    closing is how much nearer the moves bring them along it. Exaggerated
-    separately, two organs can meet and pass (in ``local`` the nose base and
-    the upper lip each move away from their own centre, onto each other), a
-    thin aperture can shut (eyelids), a brow can come down over its eye: the
-    dense warp then folds the surface there. Of a pair closed too far, the
-    points whose own move takes them towards the other are shortened, by the
-    share that leaves the gap its limit, each point by the least share of its
-    pairs; a point moving away from the other is not, as shortening it would
-    close the gap further. Rounds of that settle within a few; what is still
-    closed past the limit after ``GAP_ROUNDS`` of them is taken off by one
-    share for every move, so every pair keeps at least ``kept`` of its gap.
-    A move that opens gaps, or closes none past the limit, is left as it is.
+    The gap of a pair is their frontal (x, y) distance in ``reference`` (S_p,
+    the neutral face, which changes only as slowly as the identity does), and
+    the closing is how much nearer the moves bring them along that line; in
+    ``drawn``, the face the moves are added to, whatever its expression, two
+    points may come to meet along it but not pass. Exaggerated separately, two organs can meet and
+    pass (in ``local`` the nose base and the upper lip each move away from
+    their own centre, onto each other), a thin aperture can shut (eyelids), a
+    brow can come down over its eye: the dense warp then folds the surface
+    there. Of a pair closed too far, each point's move is shortened by a
+    share that grows with how far it moves towards the other (c), so that
+    the two take the excess e off together: 1 − e c / (c₁² + c₂²). A point
+    moving away or across gives nothing, one that barely closes the gap
+    keeps nearly all of its move, and the moves change smoothly from frame
+    to frame. Each point takes the least share of its pairs, in rounds, as
+    pairs that share a point settle together; whatever is still closed past
+    the limit after ``GAP_ROUNDS`` is taken off by one share for every move,
+    so that every pair keeps at least ``kept`` of its gap. A move that closes
+    no gap past the limit is left as it is.
 
     Parameters
     ----------
-    person : ndarray, shape (n, 3)
-        S_p, model cm.
+    drawn : ndarray, shape (n, 3)
+        The sparse face the moves are added to, model cm.
     move : ndarray, shape (n, 3)
-        S_c − S_p per point, cm.
+        The moves, cm.
     pairs : ndarray, shape (m, 2), int
         The neighbour pairs (:func:`neighbour_pairs`).
     kept : float
         The share of each gap kept at least, in [0, 1]: 0 lets neighbours meet, not pass.
+    reference : ndarray, shape (n, 3), optional
+        The face whose gaps are kept (default ``drawn``), model cm.
 
     Returns
     -------
     ndarray, shape (n, 3)
-        Each point's move scaled by a share in [0, 1].
+        Each point's move scaled by a share in [0, 1], cm.
     """
     first, second = pairs[:, 0], pairs[:, 1]
-    separation = person[second, :2] - person[first, :2]
+    reference = drawn if reference is None else reference
+    separation = reference[second, :2] - reference[first, :2]
     gap = np.linalg.norm(separation, axis=1)
     along = separation / np.maximum(gap, np.finfo(np.float64).tiny)[:, None]
-    allowed = (1.0 - kept) * gap
+    # An expression that narrows a gap (lips pressed, an eye shut) narrows the room to close it, down
+    # to none: in the drawn face the points meet at most.
+    allowed = np.minimum((1.0 - kept) * gap, ((drawn[second, :2] - drawn[first, :2]) * along).sum(axis=1))
+    allowed = np.maximum(allowed, 0.0)
     move = np.array(move, np.float64)
     for _ in range(GAP_ROUNDS):
         # How far each point of a pair moves towards the other: the closing is their sum.
         first_towards = (move[first, :2] * along).sum(axis=1)
         second_towards = -(move[second, :2] * along).sum(axis=1)
-        over = first_towards + second_towards > allowed + GAP_TOLERANCE_CM
+        excess = first_towards + second_towards - allowed
+        over = excess > GAP_TOLERANCE_CM
         if not over.any():
             return move
-        towards = np.maximum(first_towards, 0.0) + np.maximum(second_towards, 0.0)
-        away = towards - (first_towards + second_towards)
-        # The share of the closing moves that brings the pair to its limit, the moves away kept.
-        pair_share = (allowed[over] + away[over]) / towards[over]
+        first_part, second_part = (np.maximum(part[over], 0.0) for part in (first_towards, second_towards))
+        towards = first_part + second_part
+        # The share of the moves towards each other that brings the pair to its limit, the moves away
+        # kept; a point that brings less than a quarter of the closing takes it in proportion, so that
+        # one barely closing the gap keeps nearly all of its move and the moves change smoothly.
+        pair_cut = excess[over] / towards
         point_share = np.ones(len(move))
-        for points, part in ((first, first_towards), (second, second_towards)):
-            shortened = part[over] > 0.0
-            np.minimum.at(point_share, points[over][shortened], pair_share[shortened])
+        for points, part in ((first, first_part), (second, second_part)):
+            weight = np.minimum(part / (FULL_SHARE_PART * towards), 1.0)
+            np.minimum.at(point_share, points[over], 1.0 - pair_cut * weight)
         move *= point_share[:, None]
     # One share for every move scales every closing alike, so it brings each pair within its limit.
     closing = -((move[second, :2] - move[first, :2]) * along).sum(axis=1)
