@@ -92,7 +92,19 @@ def facing_camera(face_normals: np.ndarray, rotation: np.ndarray) -> np.ndarray:
 
 
 def part_triangles(model: FaceModel, part: str) -> np.ndarray:
-    """The triangles of ``model`` whose corners all lie in ``part`` (a key of ``part_ranges``); (F, 3) int."""
+    """The triangles of one part of the model.
+
+    Parameters
+    ----------
+    model : FaceModel
+    part : str
+        A key of ``model.part_ranges`` (``"face"``, ``"mouth_socket"``, ...).
+
+    Returns
+    -------
+    ndarray, shape (F, 3), int
+        The model's triangles whose three corners all lie in the part, vertex ids as in the model.
+    """
     start, stop = model.part_ranges[part]
     return model.triangles[np.all((model.triangles >= start) & (model.triangles < stop), axis=1)]
 
@@ -110,6 +122,8 @@ def turned_over(triangles: np.ndarray, before: np.ndarray, after: np.ndarray) ->
     Returns
     -------
     ndarray, shape (F,), bool
+        True where the two normals' dot product is 0 or less: a triangle flattened onto a line
+        counts, and so does one that had no area before.
     """
     normals = []
     for vertices in (before, after):
