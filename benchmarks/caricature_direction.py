@@ -551,7 +551,8 @@ def main(argv: list[str] | None = None) -> int:
                         default=CaricatureParams().max_move_cm, metavar="CM",
                         help="how far a point may move at most (inf: every move in full)")
     parser.add_argument("--kept-gap", type=float_in(0.0, 1.0), default=CaricatureParams().kept_gap, metavar="SHARE",
-                        help="the share of the gap between neighbouring points kept at least (0: they may meet)")
+                        help="the share of the gap between neighbouring points kept at least (0: no hold, they may "
+                             "meet and pass)")
     parser.add_argument("--samples", type=int_in(1, MAX_SAMPLES), default=30,
                         help="frames compared per clip, spread over it")
     parser.add_argument("--frames", type=int_in(1, MAX_FRAMES), help="use only the first N frames of each clip")

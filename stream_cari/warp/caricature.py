@@ -158,10 +158,11 @@ class CaricatureParams:
         changes little.
     kept_gap : float
         In [0, 1]: the share of the frontal distance between neighbouring
-        sparse points of the face drawn that the caricature keeps at least
-        (:func:`gap_held`; default ``KEPT_GAP``). 0 leaves the moves as
-        eq. 13–16 and the length's hold give them: neighbours may then meet
-        and pass each other (``gap_held`` itself at 0 lets them meet, not pass).
+        sparse points of S_p that the caricature keeps at least, neighbours
+        of the face drawn never passing each other (:func:`gap_held`; default
+        ``KEPT_GAP``). 0 leaves the moves as eq. 13–16 and the length's hold
+        give them: neighbours may then meet and pass each other (``gap_held``
+        itself at 0 lets them meet, not pass).
     """
 
     strength: float = 1.0
@@ -392,20 +393,23 @@ def gap_held(drawn: np.ndarray, move: np.ndarray, pairs: np.ndarray, kept: float
     the neutral face, which changes only as slowly as the identity does), and
     the closing is how much nearer the moves bring them along that line; in
     ``drawn``, the face the moves are added to, whatever its expression, two
-    points may come to meet along it but not pass. Exaggerated separately, two organs can meet and
-    pass (in ``local`` the nose base and the upper lip each move away from
-    their own centre, onto each other), a thin aperture can shut (eyelids), a
-    brow can come down over its eye: the dense warp then folds the surface
-    there. Of a pair closed too far, each point's move is shortened by a
-    share that grows with how far it moves towards the other (c), so that
-    the two take the excess e off together: 1 − e c / (c₁² + c₂²). A point
-    moving away or across gives nothing, one that barely closes the gap
-    keeps nearly all of its move, and the moves change smoothly from frame
-    to frame. Each point takes the least share of its pairs, in rounds, as
-    pairs that share a point settle together; whatever is still closed past
-    the limit after ``GAP_ROUNDS`` is taken off by one share for every move,
-    so that every pair keeps at least ``kept`` of its gap. A move that closes
-    no gap past the limit is left as it is.
+    points may come to meet along it but not pass. Exaggerated separately,
+    two organs can meet and pass (in ``local`` the nose base and the upper
+    lip each move away from their own centre, onto each other), a thin
+    aperture can shut (eyelids), a brow can come down over its eye: the dense
+    warp then folds the surface there.
+
+    Of a pair closed too far by e, with c₁ and c₂ how far each point moves
+    towards the other (0 for one moving away or across), the moves towards
+    each other are cut by e / (c₁ + c₂): each point's whole move is shortened
+    by that share, or, when it brings under ``FULL_SHARE_PART`` of the
+    closing, by that share times its part over ``FULL_SHARE_PART``, so that
+    one barely closing the gap keeps nearly all of its move and the moves
+    change smoothly from frame to frame. Each point takes the least share of
+    its pairs, in rounds, as pairs that share a point settle together;
+    whatever is still closed past the limit after ``GAP_ROUNDS`` is taken off
+    by one share for every move, so that every pair keeps at least ``kept``
+    of its gap. A move that closes no gap past the limit is left as it is.
 
     Parameters
     ----------
@@ -435,19 +439,21 @@ def gap_held(drawn: np.ndarray, move: np.ndarray, pairs: np.ndarray, kept: float
     allowed = np.minimum((1.0 - kept) * gap, ((drawn[second, :2] - drawn[first, :2]) * along).sum(axis=1))
     allowed = np.maximum(allowed, 0.0)
     move = np.array(move, np.float64)
+
+    def towards_each_other() -> tuple[np.ndarray, np.ndarray]:
+        """How far each point of a pair moves towards the other: the closing is their sum."""
+        return (move[first, :2] * along).sum(axis=1), -(move[second, :2] * along).sum(axis=1)
+
     for _ in range(GAP_ROUNDS):
-        # How far each point of a pair moves towards the other: the closing is their sum.
-        first_towards = (move[first, :2] * along).sum(axis=1)
-        second_towards = -(move[second, :2] * along).sum(axis=1)
+        first_towards, second_towards = towards_each_other()
         excess = first_towards + second_towards - allowed
         over = excess > GAP_TOLERANCE_CM
         if not over.any():
             return move
         first_part, second_part = (np.maximum(part[over], 0.0) for part in (first_towards, second_towards))
         towards = first_part + second_part
-        # The share of the moves towards each other that brings the pair to its limit, the moves away
-        # kept; a point that brings less than a quarter of the closing takes it in proportion, so that
-        # one barely closing the gap keeps nearly all of its move and the moves change smoothly.
+        # The cut of the moves towards each other that brings the pair to its limit, the moves away
+        # kept; a point that brings less than FULL_SHARE_PART of the closing takes it in proportion.
         pair_cut = excess[over] / towards
         point_share = np.ones(len(move))
         for points, part in ((first, first_part), (second, second_part)):
@@ -455,7 +461,7 @@ def gap_held(drawn: np.ndarray, move: np.ndarray, pairs: np.ndarray, kept: float
             np.minimum.at(point_share, points[over], 1.0 - pair_cut * weight)
         move *= point_share[:, None]
     # One share for every move scales every closing alike, so it brings each pair within its limit.
-    closing = -((move[second, :2] - move[first, :2]) * along).sum(axis=1)
+    closing = sum(towards_each_other())
     over = closing > allowed + GAP_TOLERANCE_CM
     if over.any():
         move *= np.min(allowed[over] / closing[over])
