@@ -65,3 +65,61 @@ def test_a_move_that_would_fold_the_grid_is_shortened_until_it_does_not():
     moved = surround_positions(box, anchors, np.array([[60.0, 0.0], [-60.0, 0.0]]))
     assert (_signed_areas(moved, grid_triangles()) > 0).all()
     assert np.abs(moved - grid_points(box)).max() > 1.0, "still moved, as far as it can without folding"
+
+
+def _sphere_cap(radius: float = 10.0, reach_deg: float = 80.0, rings: int = 16, spokes: int = 48):
+    """A cap of a sphere about +z (the camera's axis from the front), out to ``reach_deg`` from its pole;
+    vertices (n, 3) cm and triangles counter-clockwise seen from outside."""
+    from scipy.spatial import Delaunay
+
+    polar = np.radians(np.linspace(0.0, reach_deg, rings + 1)[1:])
+    around = np.linspace(0.0, 2.0 * np.pi, spokes, endpoint=False)
+    polar, around = (grid.ravel() for grid in np.meshgrid(polar, around))
+    points = np.vstack([[0.0, 0.0, radius], radius * np.column_stack(
+        [np.sin(polar) * np.cos(around), np.sin(polar) * np.sin(around), np.cos(polar)])])
+    # Triangulated on the polar angle's own disc, so that rings keep their spacing to the rim.
+    angle = np.arccos(points[:, 2] / radius)
+    flat = np.column_stack([angle * np.cos(np.arctan2(points[:, 1], points[:, 0])),
+                            angle * np.sin(np.arctan2(points[:, 1], points[:, 0]))])
+    triangles = Delaunay(flat).simplices
+    corners = points[triangles]
+    outward = np.einsum("ij,ij->i", np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]),
+                        corners.mean(axis=1))
+    triangles[outward < 0] = triangles[outward < 0][:, ::-1]
+    return points, triangles
+
+
+def _turned(degrees: float) -> np.ndarray:
+    """Model to camera for a head turned about its vertical axis."""
+    angle = np.radians(degrees)
+    return np.array([[np.cos(angle), 0.0, np.sin(angle)], [0.0, 1.0, 0.0], [-np.sin(angle), 0.0, np.cos(angle)]])
+
+
+def test_the_visible_outline_is_the_outline_seen_from_the_front_and_the_silhouette_where_a_turn_hides_it():
+    from stream_cari.model.geometry import outer_border_points
+    from stream_cari.warp.surround import SILHOUETTE_ANCHORS, VisibleOutline
+
+    points, triangles = _sphere_cap()
+    outline = outer_border_points(triangles, points, 32)
+    visible = VisibleOutline(triangles, points, outline, band_cm=4.0)
+    # From the front the whole rim (80° from the pole) faces the camera: the outline alone, in its order.
+    np.testing.assert_array_equal(visible.rows(points, np.eye(3)), outline)
+    # Turned by 25°, the far rim lies behind the sphere's edge: 115° from the view, facing away.
+    rotation = _turned(25.0)
+    rows = visible.rows(points, rotation)
+    normals = points / np.linalg.norm(points, axis=1, keepdims=True)
+    towards = normals @ rotation[2]
+    kept_outline = rows[np.isin(rows, outline)]
+    # The mesh's normals at the rim stand a ring's spacing (5°) off the sphere's.
+    assert (towards[kept_outline] > -np.sin(np.radians(6.0))).all(), "only outline points that face the camera"
+    assert set(outline[towards[outline] > np.sin(np.radians(6.0))]) <= set(kept_outline), "and every one that does"
+    assert kept_outline.size < outline.size
+    silhouette = rows[~np.isin(rows, outline)]
+    assert 4 <= silhouette.size <= SILHOUETTE_ANCHORS
+    # The sphere's edge seen from the camera: the normal across the view (to a ring's spacing, 5°) ...
+    assert np.abs(towards[silhouette]).max() < np.sin(np.radians(6.0))
+    # ... on the far side, where the outline was left out, spread along it (top to bottom of the edge).
+    camera = points @ rotation.T
+    far_side = np.sign(camera[np.setdiff1d(outline, kept_outline), 0].mean())
+    assert (np.sign(camera[silhouette, 0]) == far_side).all()
+    assert np.ptp(camera[silhouette, 1]) > 0.5 * np.ptp(camera[outline, 1])

@@ -16,7 +16,8 @@ from stream_cari.render.frame_targets import FrameTargets
 from stream_cari.render.shaders import load_program
 from stream_cari.render.unlocked import UnlockedGL
 from stream_cari.types import Pose
-from stream_cari.warp.surround import GRID_CELLS, grid_points, grid_triangles, surround_box, surround_positions
+from stream_cari.warp.surround import (GRID_CELLS, VisibleOutline, grid_points, grid_triangles, surround_box,
+                                       surround_positions)
 
 #: Anchors of the surround's warp, spread evenly along the overlay's outline: one every 2.5 cm or so,
 #: enough to follow it, few enough for a small solve (with the grid's border, 56 anchors).
@@ -24,7 +25,7 @@ SURROUND_ANCHORS = 32
 
 
 class SurroundPass:
-    """The surround's program, its grid's vertex buffers, and the overlay outline's anchor rows.
+    """The surround's program, its grid's vertex buffers, and where its anchors are taken from.
 
     Parameters
     ----------
@@ -44,8 +45,9 @@ class SurroundPass:
         self._unlocked = unlocked
         self._linear = linear
         # Points spread evenly along the overlay's outline, in mesh rows: where the surround's warp takes
-        # the face's displacement from.
-        self._outline_rows = outer_border_points(outline_triangles, rest_vertices, SURROUND_ANCHORS)
+        # the face's displacement from, where the frame shows them (the silhouette where it does not).
+        self._outline = VisibleOutline(outline_triangles, rest_vertices,
+                                       outer_border_points(outline_triangles, rest_vertices, SURROUND_ANCHORS))
         self._program = load_program(ctx, "surround.vert", "surround.frag")
         grid_vertices = (GRID_CELLS + 1) ** 2
         self._position = ctx.buffer(reserve=grid_vertices * 8, dynamic=True)
@@ -73,10 +75,12 @@ class SurroundPass:
         -------
         tuple or None
             The box and the grid's vertices, or None when the caricature moves no point of its
-            outline (the frame around it stays as it is).
+            edge as the frame shows it (:class:`~stream_cari.warp.surround.VisibleOutline`; the
+            frame around it stays as it is).
         """
-        anchors = fit_pose.project(fitted[self._outline_rows])
-        displacements = pose.project(vertices[self._outline_rows]) - anchors
+        rows = self._outline.rows(fitted, fit_pose.rotation)
+        anchors = fit_pose.project(fitted[rows])
+        displacements = pose.project(vertices[rows]) - anchors
         grid_box = surround_box(face_box, frame_size)
         positions = surround_positions(grid_box, anchors, displacements)
         return None if positions is None else (grid_box, positions)

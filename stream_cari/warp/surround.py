@@ -6,9 +6,9 @@ the caricature makes the face wider or narrower, those pixels must move with
 the face's outline, or the old outline shows behind a narrower face and a
 wider one ends in a seam. So the frame around the face is drawn as a grid in
 frame pixels whose vertices move by a smooth field: the face's own
-displacement at its outline, zero on the grid's border, a 2D thin-plate spline
-in between (Bookstein 1989, kernel U(r) = r² log r: the smoothest field
-through those values). Each grid vertex is coloured from the frame at where
+displacement at its edge as the frame shows it (:class:`VisibleOutline`), zero
+on the grid's border, a 2D thin-plate spline in between (Bookstein 1989,
+kernel U(r) = r² log r: the smoothest field through those values). Each grid vertex is coloured from the frame at where
 it was, so the surroundings are the frame itself, moved.
 
 Coordinates are frame pixels, (x, row), float64. Pure numpy.
@@ -17,6 +17,10 @@ Coordinates are frame pixels, (x, row), float64. Pure numpy.
 from __future__ import annotations
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.spatial import cKDTree
+
+from stream_cari.model.geometry import outer_border_points
 
 #: The surround reaches this far beyond the face's box on each side, as a share of the box's size.
 SURROUND_MARGIN = 0.5
@@ -32,6 +36,97 @@ STILL_PX = 0.05
 #: Relative weight of smoothness against interpolation in the spline's solve (anchors of a turned head
 #: can nearly coincide; an exact interpolant through them would swing).
 SMOOTHING = 1e-4
+#: How far inside the overlay's outline (cm, on the neutral head) the fitted face's silhouette is looked
+#: for (:class:`VisibleOutline`): on obama's head, turned by 27°, the far side's outline lies behind the
+#: cheek, and the cheek's edge the frame shows runs 1–3 cm inside it.
+SILHOUETTE_BAND_CM = 4.0
+#: At most this many points of the silhouette join the surround's anchors, spread along it.
+SILHOUETTE_ANCHORS = 16
+
+
+class VisibleOutline:
+    """The face's edge as the frame shows it: the overlay outline's points that face the camera, and
+    the fitted face's silhouette where the head's turn hides the outline behind the cheek.
+
+    The surround's warp moves the frame about the face by the face's displacement at its edge. On a
+    turned head the far side's outline lies behind the cheek: it moves as the hidden side of the head
+    does, not as the cheek's edge the frame shows, and the frame beside that edge, moved by it, left a
+    sliver of the face's own edge (skin) outside the drawn face with background between (obama from
+    strength 1). There the silhouette takes its place: the vertices of the edges between a triangle
+    facing the camera and one facing away, in the band of the face within ``band_cm`` of the outline.
+
+    Parameters
+    ----------
+    triangles : ndarray, shape (K, 3), int
+        The triangles overlay mode draws, in mesh rows, counter-clockwise seen from outside.
+    rest : ndarray, shape (R, 3)
+        The neutral head at the same rows, model cm.
+    outline_rows : ndarray of int, shape (n,)
+        The outline's points (:func:`~stream_cari.model.geometry.outer_border_points`), mesh rows.
+    band_cm : float
+        How far inside the outline the silhouette is looked for, cm.
+    """
+
+    def __init__(self, triangles: np.ndarray, rest: np.ndarray, outline_rows: np.ndarray,
+                 band_cm: float = SILHOUETTE_BAND_CM) -> None:
+        triangles = np.asarray(triangles, np.int64)
+        rest = np.asarray(rest, np.float64)
+        self.outline_rows = np.asarray(outline_rows, np.int64)
+        border = outer_border_points(triangles, rest, rest.shape[0])
+        distance = cKDTree(rest[border]).query(rest)[0] if border.size else np.full(rest.shape[0], np.inf)
+        self._band = triangles[np.all(distance[triangles] <= band_cm, axis=1)]
+        # Each outline point's normal: the sum of its band triangles' area-weighted normals.
+        corners = self._band.reshape(-1)
+        point_of_row = np.full(rest.shape[0], -1, np.int64)
+        point_of_row[self.outline_rows] = np.arange(self.outline_rows.size)
+        touching = point_of_row[corners] >= 0
+        self._outline_incidence = coo_matrix(
+            (np.ones(np.count_nonzero(touching)), (point_of_row[corners[touching]],
+                                                   np.repeat(np.arange(len(self._band)), 3)[touching])),
+            shape=(self.outline_rows.size, len(self._band))).tocsr()
+        # The band's inner edges, each with the two triangles on either side of it.
+        edges = np.sort(np.concatenate([self._band[:, [0, 1]], self._band[:, [1, 2]], self._band[:, [2, 0]]]), axis=1)
+        sides = np.tile(np.arange(len(self._band)), 3)
+        order = np.lexsort((edges[:, 1], edges[:, 0]))
+        edges, sides = edges[order], sides[order]
+        shared = np.flatnonzero((edges[1:] == edges[:-1]).all(axis=1))
+        self._inner_edges = edges[shared]
+        self._edge_sides = np.column_stack([sides[shared], sides[shared + 1]])
+
+    def rows(self, fitted: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+        """The mesh rows the surround takes the face's displacement from, for the fitted face at ``rotation``.
+
+        Parameters
+        ----------
+        fitted : ndarray, shape (R, 3)
+            The fitted mesh, model cm.
+        rotation : ndarray, shape (3, 3)
+            Model to camera of the frame; its third row points towards the camera.
+
+        Returns
+        -------
+        ndarray of int64
+            The outline's points that face the camera, in their order, then up to
+            ``SILHOUETTE_ANCHORS`` of the silhouette's vertices spread along it (none when the whole
+            band faces the camera, as on a frontal face: the outline alone).
+        """
+        fitted = np.asarray(fitted, np.float64)
+        band = self._band
+        first = fitted[band[:, 0]]
+        face_normals = np.cross(fitted[band[:, 1]] - first, fitted[band[:, 2]] - first)
+        towards = face_normals @ np.asarray(rotation, np.float64)[2]
+        seen_outline = self.outline_rows[(self._outline_incidence @ towards) > 0.0]
+        facing = towards > 0.0
+        turning = facing[self._edge_sides[:, 0]] != facing[self._edge_sides[:, 1]]
+        silhouette = np.unique(self._inner_edges[turning])
+        if silhouette.size > SILHOUETTE_ANCHORS:
+            # Spread along it: in order of the angle about the band's centre, seen from the camera.
+            seen_from = fitted[silhouette] @ np.asarray(rotation, np.float64)[:2].T
+            centre = (fitted[band.reshape(-1)] @ np.asarray(rotation, np.float64)[:2].T).mean(axis=0)
+            angle = np.arctan2(*(seen_from - centre).T[::-1])
+            ordered = silhouette[np.argsort(angle)]
+            silhouette = ordered[np.linspace(0, ordered.size - 1, SILHOUETTE_ANCHORS).round().astype(np.int64)]
+        return np.concatenate([seen_outline, silhouette])
 
 
 def surround_box(face_box: tuple[float, float, float, float], frame_size: tuple[int, int],
