@@ -10,6 +10,8 @@ uniform sampler2D picture;  // the picture under the caricature, raw B, G, R, in
 uniform sampler2D fitted_depth_map;  // overlay: the fitted face's depth in the frame's camera
 uniform bool projective;    // overlay: the frame where the fitted face shows this point, else the kept texture
 uniform float depth_tolerance;  // how far behind the seen surface a point still counts as seen
+uniform float depth_slope_scale;  // overlay: 2 × the depth's half range (cm) × the pose's pixels per cm
+uniform float grazing_slope;  // overlay: depth per distance across past which a surface is seen edge-on
 uniform float ambient;
 uniform bool outline;
 in vec4 coordinates;        // atlas uv, frame uv
@@ -47,6 +49,13 @@ void main() {
         float seen = texture(fitted_depth_map, coordinates.zw).r;
         float hidden = smoothstep(depth_tolerance, 2.0 * depth_tolerance, weights.w - seen);
         frame_weight *= 1.0 - weights.z * hidden * step(1.0, dot(moved, moved));
+        // What the frame hides that the drawing sees edge-on lies past the face's silhouette in the
+        // frame: the exaggeration turned the side of the face into view there, and neither the frame
+        // nor the kept texture (which saw it edge-on too) holds the face's colour, so it is left out
+        // and the frame moved round the face shows. The slope, cm of depth per cm across, from the
+        // window depth's screen derivatives, is tan of the angle between the surface and the screen.
+        float slope = depth_slope_scale * length(vec2(dFdx(gl_FragCoord.z), dFdy(gl_FragCoord.z)));
+        if (weights.z * hidden > 0.5 && slope > grazing_slope) discard;
     }
     vec3 base = mix(kept, texture(frame, coordinates.zw).rgb, frame_weight);
     float diffuse = projective ? 1.0 : weights.z;
