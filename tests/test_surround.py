@@ -97,29 +97,71 @@ def _turned(degrees: float) -> np.ndarray:
 
 def test_the_visible_outline_is_the_outline_seen_from_the_front_and_the_silhouette_where_a_turn_hides_it():
     from stream_cari.model.geometry import outer_border_points
-    from stream_cari.warp.surround import SILHOUETTE_ANCHORS, VisibleOutline
+    from stream_cari.warp.surround import EDGE_SECTORS, VisibleOutline
 
     points, triangles = _sphere_cap()
     outline = outer_border_points(triangles, points, 32)
     visible = VisibleOutline(triangles, points, outline, band_cm=4.0)
-    # From the front the whole rim (80° from the pole) faces the camera: the outline alone, in its order.
-    np.testing.assert_array_equal(visible.rows(points, np.eye(3)), outline)
+    # From the front the whole rim (80° from the pole) faces the camera: outline points alone, all round.
+    frontal = visible.rows(points, np.eye(3))
+    assert set(frontal) <= set(outline) and frontal.size >= 0.75 * outline.size
     # Turned by 25°, the far rim lies behind the sphere's edge: 115° from the view, facing away.
     rotation = _turned(25.0)
     rows = visible.rows(points, rotation)
-    normals = points / np.linalg.norm(points, axis=1, keepdims=True)
-    towards = normals @ rotation[2]
+    assert rows.size <= EDGE_SECTORS
+    towards = (points / np.linalg.norm(points, axis=1, keepdims=True)) @ rotation[2]
     kept_outline = rows[np.isin(rows, outline)]
     # The mesh's normals at the rim stand a ring's spacing (5°) off the sphere's.
     assert (towards[kept_outline] > -np.sin(np.radians(6.0))).all(), "only outline points that face the camera"
-    assert set(outline[towards[outline] > np.sin(np.radians(6.0))]) <= set(kept_outline), "and every one that does"
-    assert kept_outline.size < outline.size
     silhouette = rows[~np.isin(rows, outline)]
-    assert 4 <= silhouette.size <= SILHOUETTE_ANCHORS
-    # The sphere's edge seen from the camera: the normal across the view (to a ring's spacing, 5°) ...
-    assert np.abs(towards[silhouette]).max() < np.sin(np.radians(6.0))
-    # ... on the far side, where the outline was left out, spread along it (top to bottom of the edge).
+    # The sphere's edge seen from the camera: the normal across the view (to a ring's spacing) ...
+    assert silhouette.size >= 4 and np.abs(towards[silhouette]).max() < np.sin(np.radians(6.0))
+    # ... on the far side, where the outline was left out, from its top to its bottom.
     camera = points @ rotation.T
-    far_side = np.sign(camera[np.setdiff1d(outline, kept_outline), 0].mean())
+    far_side = np.sign(camera[outline[towards[outline] < 0.0], 0].mean())
     assert (np.sign(camera[silhouette, 0]) == far_side).all()
     assert np.ptp(camera[silhouette, 1]) > 0.5 * np.ptp(camera[outline, 1])
+    # Every point taken is the edge seen from the camera: as far out as the cap reaches in its direction.
+    centre = camera[outline, :2].mean(axis=0)
+    offset, taken = camera[:, :2] - centre, camera[rows, :2] - centre
+    angle = np.arctan2(offset[:, 1], offset[:, 0])
+    for point in taken:
+        around = np.abs(np.angle(np.exp(1j * (angle - np.arctan2(point[1], point[0]))))) < np.pi / 32
+        assert np.hypot(*point) >= 0.95 * np.hypot(*offset[around].T).max()
+
+
+def test_a_silhouette_inside_the_face_is_not_taken_for_its_edge():
+    """A dimple (an eye socket's walls) inside a cap seen from the front: its walls' silhouette lies
+    nearer the centre than the rim, and the rim alone is the edge."""
+    from stream_cari.model.geometry import outer_border_points
+    from stream_cari.warp.surround import VisibleOutline
+
+    points, triangles = _sphere_cap(reach_deg=60.0, rings=24)
+    radius = np.hypot(points[:, 0], points[:, 1])
+    # An undercut pit 2 cm across at 4 cm off the pole, its floor wider than its mouth: its walls face
+    # away from a camera looking on.
+    pit = np.hypot(points[:, 0] - 4.0, points[:, 1]) < 1.0
+    points = points.copy()
+    points[pit, 2] -= 3.0
+    points[pit, :2] = [4.0, 0.0] + 1.8 * (points[pit, :2] - [4.0, 0.0])
+    corners = points[triangles]
+    towards = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])[:, 2]
+    assert (towards[pit[triangles].any(axis=1)] < 0.0).any(), "the pit has walls facing away"
+    outline = outer_border_points(triangles, points, 32)
+    rows = VisibleOutline(triangles, points, outline, band_cm=20.0).rows(points, np.eye(3))
+    assert rows.size >= 24
+    assert radius[rows].min() > 0.95 * radius[outline].min(), "no point of the pit's walls"
+
+
+def test_a_face_turned_away_or_without_a_border_gives_no_edge():
+    from stream_cari.warp.surround import VisibleOutline
+
+    from stream_cari.model.geometry import outer_border_points
+
+    points, triangles = _sphere_cap()
+    outline = outer_border_points(triangles, points, 32)
+    assert VisibleOutline(triangles, points, outline).rows(points, _turned(180.0)).size == 0
+    # Without an outline only a silhouette can be the edge: the cap turned by 25° still has one.
+    unbordered = VisibleOutline(triangles, points, np.zeros(0, np.int64))
+    assert unbordered.rows(points, np.eye(3)).size == 0
+    assert unbordered.rows(points, _turned(25.0)).size > 0

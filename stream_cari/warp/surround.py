@@ -37,23 +37,32 @@ STILL_PX = 0.05
 #: can nearly coincide; an exact interpolant through them would swing).
 SMOOTHING = 1e-4
 #: How far inside the overlay's outline (cm, on the neutral head) the fitted face's silhouette is looked
-#: for (:class:`VisibleOutline`): on obama's head, turned by 27°, the far side's outline lies behind the
-#: cheek, and the cheek's edge the frame shows runs 1–3 cm inside it.
-SILHOUETTE_BAND_CM = 4.0
-#: At most this many points of the silhouette join the surround's anchors, spread along it.
-SILHOUETTE_ANCHORS = 16
+#: for (:class:`VisibleOutline`): on obama's fits, turned by 27°, the far cheek's edge the frame shows
+#: runs up to 5.7 cm inside the outline, which lies behind it.
+SILHOUETTE_BAND_CM = 8.0
+#: The face's edge is taken in this many equal angles about its centre, seen from the camera: in each,
+#: the point farthest out. As many as the outline has anchors, so that a frontal face keeps about one
+#: outline point in each.
+EDGE_SECTORS = 32
+#: A sector's farthest point is the edge only when it reaches this share of the way to the line between
+#: the picks up to ``NEIGHBOUR_PICKS`` on either side of it (the face's edge is convex but for dents of a
+#: few per cent at the jaw's corners).
+EDGE_REACH_SHARE = 0.9
+NEIGHBOUR_PICKS = 2
 
 
 class VisibleOutline:
-    """The face's edge as the frame shows it: the overlay outline's points that face the camera, and
-    the fitted face's silhouette where the head's turn hides the outline behind the cheek.
+    """The face's edge as the frame shows it, where the surround's warp takes the face's displacement.
 
-    The surround's warp moves the frame about the face by the face's displacement at its edge. On a
-    turned head the far side's outline lies behind the cheek: it moves as the hidden side of the head
-    does, not as the cheek's edge the frame shows, and the frame beside that edge, moved by it, left a
-    sliver of the face's own edge (skin) outside the drawn face with background between (obama from
-    strength 1). There the silhouette takes its place: the vertices of the edges between a triangle
-    facing the camera and one facing away, in the band of the face within ``band_cm`` of the outline.
+    On a turned head the far side's outline lies behind the cheek: it moves as the hidden side of the
+    head does, not as the cheek's edge the frame shows, and the frame beside that edge, moved by it,
+    was pulled out past the drawn face (the background's edge doubled beside obama's far cheek from
+    strength 1). So the edge is taken as the frame shows it: the candidates are the outline's points
+    that face the camera and the fitted face's silhouette within ``band_cm`` of the outline (the
+    vertices of the edges between a triangle facing the camera and one facing away), and in each of
+    ``EDGE_SECTORS`` equal angles about the outline's centre, seen from the camera, the one farthest
+    out is the edge there. A silhouette inside the face (an eye socket's, the nose's) lies nearer the
+    centre than the face's edge in its direction, and is not taken.
 
     Parameters
     ----------
@@ -64,7 +73,7 @@ class VisibleOutline:
     outline_rows : ndarray of int, shape (n,)
         The outline's points (:func:`~stream_cari.model.geometry.outer_border_points`), mesh rows.
     band_cm : float
-        How far inside the outline the silhouette is looked for, cm.
+        How far inside the outline (straight-line distance on ``rest``) the silhouette is looked for, cm.
     """
 
     def __init__(self, triangles: np.ndarray, rest: np.ndarray, outline_rows: np.ndarray,
@@ -72,6 +81,7 @@ class VisibleOutline:
         triangles = np.asarray(triangles, np.int64)
         rest = np.asarray(rest, np.float64)
         self.outline_rows = np.asarray(outline_rows, np.int64)
+        # Every vertex of the outer border (as many points as there are vertices takes each one).
         border = outer_border_points(triangles, rest, rest.shape[0])
         distance = cKDTree(rest[border]).query(rest)[0] if border.size else np.full(rest.shape[0], np.inf)
         self._band = triangles[np.all(distance[triangles] <= band_cm, axis=1)]
@@ -94,7 +104,7 @@ class VisibleOutline:
         self._edge_sides = np.column_stack([sides[shared], sides[shared + 1]])
 
     def rows(self, fitted: np.ndarray, rotation: np.ndarray) -> np.ndarray:
-        """The mesh rows the surround takes the face's displacement from, for the fitted face at ``rotation``.
+        """The mesh rows of the face's edge for the fitted face at ``rotation``.
 
         Parameters
         ----------
@@ -105,28 +115,45 @@ class VisibleOutline:
 
         Returns
         -------
-        ndarray of int64
-            The outline's points that face the camera, in their order, then up to
-            ``SILHOUETTE_ANCHORS`` of the silhouette's vertices spread along it (none when the whole
-            band faces the camera, as on a frontal face: the outline alone).
+        ndarray of int64, shape (≤ EDGE_SECTORS,)
+            In order of angle about the outline's centre, one per sector that has a candidate: on a
+            frontal face mostly the outline's own points, on a turned one the silhouette where the
+            outline faces away. Empty when nothing faces the camera.
         """
         fitted = np.asarray(fitted, np.float64)
+        rotation = np.asarray(rotation, np.float64)
         band = self._band
         first = fitted[band[:, 0]]
-        face_normals = np.cross(fitted[band[:, 1]] - first, fitted[band[:, 2]] - first)
-        towards = face_normals @ np.asarray(rotation, np.float64)[2]
-        seen_outline = self.outline_rows[(self._outline_incidence @ towards) > 0.0]
+        towards = np.cross(fitted[band[:, 1]] - first, fitted[band[:, 2]] - first) @ rotation[2]
         facing = towards > 0.0
         turning = facing[self._edge_sides[:, 0]] != facing[self._edge_sides[:, 1]]
-        silhouette = np.unique(self._inner_edges[turning])
-        if silhouette.size > SILHOUETTE_ANCHORS:
-            # Spread along it: in order of the angle about the band's centre, seen from the camera.
-            seen_from = fitted[silhouette] @ np.asarray(rotation, np.float64)[:2].T
-            centre = (fitted[band.reshape(-1)] @ np.asarray(rotation, np.float64)[:2].T).mean(axis=0)
-            angle = np.arctan2(*(seen_from - centre).T[::-1])
-            ordered = silhouette[np.argsort(angle)]
-            silhouette = ordered[np.linspace(0, ordered.size - 1, SILHOUETTE_ANCHORS).round().astype(np.int64)]
-        return np.concatenate([seen_outline, silhouette])
+        candidates = np.union1d(self.outline_rows[(self._outline_incidence @ towards) > 0.0],
+                                self._inner_edges[turning])
+        if not candidates.size:
+            return candidates
+        centre = (fitted[self.outline_rows if self.outline_rows.size else candidates] @ rotation[:2].T).mean(axis=0)
+        offset = fitted[candidates] @ rotation[:2].T - centre
+        angle = np.arctan2(offset[:, 1], offset[:, 0])
+        sector = np.minimum(((angle + np.pi) / (2.0 * np.pi) * EDGE_SECTORS).astype(np.int64), EDGE_SECTORS - 1)
+        reach = np.hypot(offset[:, 0], offset[:, 1])
+        order = np.lexsort((-reach, sector))
+        _, farthest = np.unique(sector[order], return_index=True)
+        picked, point = candidates[order[farthest]], offset[order[farthest]]
+        if picked.size <= 2 * NEIGHBOUR_PICKS:
+            return picked
+        # A sector holds no edge point where its farthest lies well inside the line between the picks
+        # on either side of it (the outline's points are spread by length, not by angle, so a sector
+        # may have none, and its farthest is an eye socket's or a brow's silhouette).
+        direction = point / np.maximum(np.hypot(point[:, 0], point[:, 1]), 1e-12)[:, None]
+        edge_reach = np.zeros(picked.size)
+        for step in range(1, NEIGHBOUR_PICKS + 1):
+            before, after = np.roll(point, step, axis=0), np.roll(point, -step, axis=0)
+            along = after - before
+            crossing = direction[:, 0] * along[:, 1] - direction[:, 1] * along[:, 0]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                reach_there = (before[:, 0] * along[:, 1] - before[:, 1] * along[:, 0]) / crossing
+            edge_reach = np.maximum(edge_reach, np.where(np.isfinite(reach_there), reach_there, 0.0))
+        return picked[np.hypot(point[:, 0], point[:, 1]) >= EDGE_REACH_SHARE * edge_reach]
 
 
 def surround_box(face_box: tuple[float, float, float, float], frame_size: tuple[int, int],
