@@ -10,8 +10,7 @@ uniform sampler2D picture;  // the picture under the caricature, raw B, G, R, in
 uniform sampler2D fitted_depth_map;  // overlay: the fitted face's depth in the frame's camera
 uniform bool projective;    // overlay: the frame where the fitted face shows this point, else the kept texture
 uniform float depth_tolerance;  // how far behind the seen surface a point still counts as seen
-uniform float depth_slope_scale;  // overlay: 2 × the depth's half range (cm) × the pose's pixels per cm
-uniform float grazing_slope;  // overlay: depth per distance across past which a surface is seen edge-on
+uniform float no_face_depth;  // overlay: the fitted face's filtered depth past which the frame shows no face
 uniform float ambient;
 uniform bool outline;
 in vec4 coordinates;        // atlas uv, frame uv
@@ -48,14 +47,14 @@ void main() {
         vec2 moved = coordinates.zw * frame_size - gl_FragCoord.xy;
         float seen = texture(fitted_depth_map, coordinates.zw).r;
         float hidden = smoothstep(depth_tolerance, 2.0 * depth_tolerance, weights.w - seen);
-        frame_weight *= 1.0 - weights.z * hidden * step(1.0, dot(moved, moved));
-        // What the frame hides that the drawing sees edge-on lies past the face's silhouette in the
-        // frame: the exaggeration turned the side of the face into view there, and neither the frame
-        // nor the kept texture (which saw it edge-on too) holds the face's colour, so it is left out
-        // and the frame moved round the face shows. The slope, cm of depth per cm across, from the
-        // window depth's screen derivatives, is tan of the angle between the surface and the screen.
-        float slope = depth_slope_scale * length(vec2(dFdx(gl_FragCoord.z), dFdy(gl_FragCoord.z)));
-        if (weights.z * hidden > 0.5 && slope > grazing_slope) discard;
+        float uncovered = weights.z * hidden * step(1.0, dot(moved, moved));
+        frame_weight *= 1.0 - uncovered;
+        // What the frame hides, drawn where the frame shows no face at all, is the side of the head
+        // that the exaggeration brought into view past the face's silhouette in the frame: neither the
+        // frame nor the kept texture (which saw it edge-on) holds the face's colour there, so it is
+        // left out and the frame moved round the face shows.
+        float fitted_here = texture(fitted_depth_map, gl_FragCoord.xy / frame_size).r;
+        if (uncovered > 0.5 && fitted_here > no_face_depth) discard;
     }
     vec3 base = mix(kept, texture(frame, coordinates.zw).rgb, frame_weight);
     float diffuse = projective ? 1.0 : weights.z;

@@ -375,10 +375,11 @@ def test_skin_the_exaggeration_uncovers_takes_the_kept_texture(renderer, face_mo
     assert uncovered.sum() < 0.2 * drawn.sum(), "and only there"
 
 
-def test_the_side_a_turn_brings_into_view_past_the_silhouette_is_left_to_the_frame(renderer, face_model):
-    """A head fitted turned 35°, drawn turned 20° less: the cheek the nose hid comes into view facing the
-    camera and takes the kept texture (green); the side of the face behind the silhouette comes into
-    view edge-on, and is not drawn from the kept texture, which saw it edge-on too: the frame shows."""
+def test_the_side_a_turn_brings_into_view_past_the_fitted_face_is_left_to_the_frame(renderer, face_model):
+    """A head fitted turned 35°, drawn turned 20° less and 2 cm further out towards its far side: the cheek
+    the nose hid comes into view where the frame shows the face, and takes the kept texture (green); the
+    side of the head behind the silhouette comes into view where the frame shows no face, and is not
+    drawn from the kept texture, which saw it edge-on too: the frame shows there."""
     from stream_cari.fitting.camera import rotation_from_vector
 
     frame = np.zeros((160, 160, 3), np.uint8)
@@ -388,14 +389,17 @@ def test_the_side_a_turn_brings_into_view_past_the_silhouette_is_left_to_the_fra
     renderer.set_texture(texture)
     pose = Pose(rotation_from_vector(np.array([0.0, np.radians(35.0), 0.0])), np.array([80.0, 80.0]), 5.0)
     fitted = face_model.neutral.astype(np.float64)
-    turned_back = fitted @ rotation_from_vector(np.array([0.0, np.radians(-20.0), 0.0])).T
+    drawn = fitted @ rotation_from_vector(np.array([0.0, np.radians(-20.0), 0.0])).T
+    face = pose.project(fitted[renderer._mode_rows["overlay"]])
+    # Towards the side the turn hides: the one the face reaches further on in the picture.
+    far_side = 1.0 if face[:, 0].max() - 80.0 > 80.0 - face[:, 0].min() else -1.0
+    drawn = drawn + 2.0 * far_side * pose.rotation[0]
     normals = np.tile([0.0, 0.0, 1.0], (face_model.vertex_count, 1))
-    out = renderer.render(turned_back, normals, pose, RenderConfig(feather_cm=0.0), frame, frame_bgr=frame,
+    out = renderer.render(drawn, normals, pose, RenderConfig(feather_cm=0.0), frame, frame_bgr=frame,
                           fitted=fitted, fit_pose=pose)
     kept = (out[..., 1] > 200) & (out[..., 0] < 50)
-    rows, columns = np.nonzero(kept)
-    nose_tip = pose.project(turned_back[face_model.landmark_vertex_ids[[30]]])[0]
-    face = pose.project(turned_back[renderer._mode_rows["overlay"]])
-    far_edge = face[:, 0].max() if nose_tip[0] > 80.0 else face[:, 0].min()
+    columns = np.nonzero(kept)[1]
+    drawn_face = pose.project(drawn[renderer._mode_rows["overlay"]])[:, 0]
+    far_edge = drawn_face.max() if far_side > 0 else drawn_face.min()
     assert kept.sum() > 10, "the cheek behind the nose shows the kept texture"
     assert np.abs(columns - far_edge).min() > 8, "none of it along the far side's edge"

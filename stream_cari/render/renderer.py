@@ -23,7 +23,6 @@ pixel boxes :mod:`stream_cari.render.projection`'s (numpy).
 
 from __future__ import annotations
 
-import math
 import time
 
 import moderngl
@@ -54,12 +53,14 @@ LIGHT_DIRECTION = (0.0, 0.0, 1.0)
 #: texture. The depth is the bake's, at half the frame's size, where a cheek seen at a grazing angle
 #: falls by more than 0.4 cm within one texel.
 OCCLUSION_TOLERANCE_CM = 1.0
-#: Overlay: what the frame hides and the drawing sees more obliquely than this (the cosine between the
-#: surface's normal and the view) is left out. On a turned head the exaggeration brings into view some
-#: of the face's side beyond its silhouette in the frame, which the kept texture saw edge-on too: drawn
-#: from it, a sliver of skin stood off the far cheek with background between (obama, turned 27°, from
-#: strength 1). Skin a nose made smaller uncovers faces the camera and keeps the kept texture.
-GRAZING_FRONTALITY = 0.3
+#: Overlay: where the fitted face's depth in the frame, filtered, is past this, the frame shows no face
+#: (the depth target is cleared to 1, the far end of its range; a face lies within about 0.33–0.67). What
+#: the frame hides and the caricature draws there is left out, so the frame moved round the face shows:
+#: on a turned head the exaggeration brings into view some of the side of the head past the face's
+#: silhouette in the frame, which the kept texture saw edge-on too, and drawn from it a sliver of skin
+#: stood off the far cheek with background between (obama, turned 27°, from strength 1). Skin a nose
+#: made smaller uncovers, where the frame shows the face, keeps the kept texture.
+NO_FACE_DEPTH = 0.75
 #: Texels uploaded beyond the box a pass draws in: a linear filter at its edge reads one beyond.
 SAMPLED_MARGIN_PX = 2
 
@@ -299,8 +300,7 @@ class FaceRenderer:
             program["use_frame"].value = live
             program["projective"].value = projective
             program["depth_tolerance"].value = OCCLUSION_TOLERANCE_CM / (2.0 * DEPTH_HALF_RANGE_CM)
-            program["depth_slope_scale"].value = 2.0 * DEPTH_HALF_RANGE_CM * pose.scale
-            program["grazing_slope"].value = math.sqrt(GRAZING_FRONTALITY ** -2 - 1.0)
+            program["no_face_depth"].value = NO_FACE_DEPTH
             program["fitted_depth_map"].value = 3
             program["fit_rotation"].write(matrix_bytes(fit_pose.rotation if live else pose.rotation))
             program["light_direction"].value = LIGHT_DIRECTION
