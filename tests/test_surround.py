@@ -95,73 +95,89 @@ def _turned(degrees: float) -> np.ndarray:
     return np.array([[np.cos(angle), 0.0, np.sin(angle)], [0.0, 1.0, 0.0], [-np.sin(angle), 0.0, np.cos(angle)]])
 
 
+def _edge(visible, points, rotation):
+    """The edge's points in camera coordinates, (n, 3), and how much each is its outline point's own."""
+    rows, weights = visible.points(points, rotation)
+    np.testing.assert_allclose(weights.sum(axis=1), 1.0)
+    assert (weights >= 0.0).all()
+    own = weights[np.arange(len(weights)), np.searchsorted(rows, visible.outline_rows)]
+    return weights @ (points @ rotation.T)[rows], own
+
+
 def test_the_visible_outline_is_the_outline_seen_from_the_front_and_the_silhouette_where_a_turn_hides_it():
     from stream_cari.model.geometry import outer_border_points
-    from stream_cari.warp.surround import EDGE_SECTORS, VisibleOutline
+    from stream_cari.warp.surround import VisibleOutline
 
     points, triangles = _sphere_cap()
     outline = outer_border_points(triangles, points, 32)
     visible = VisibleOutline(triangles, points, outline, band_cm=4.0)
-    # From the front the whole rim (80° from the pole) faces the camera: outline points alone, all round.
-    frontal = visible.rows(points, np.eye(3))
-    assert set(frontal) <= set(outline) and frontal.size >= 0.75 * outline.size
-    # Turned by 25°, the far rim lies behind the sphere's edge: 115° from the view, facing away.
+    # From the front the whole rim (80° from the pole) faces the camera: the outline as it is.
+    edge, own = _edge(visible, points, np.eye(3))
+    np.testing.assert_allclose(own, 1.0)
+    np.testing.assert_allclose(edge, points[outline])
+    # Turned by 25°, the far rim lies behind the sphere's edge, 115° from the view, facing away.
     rotation = _turned(25.0)
-    rows = visible.rows(points, rotation)
-    assert rows.size <= EDGE_SECTORS
+    edge, own = _edge(visible, points, rotation)
     towards = (points / np.linalg.norm(points, axis=1, keepdims=True)) @ rotation[2]
-    kept_outline = rows[np.isin(rows, outline)]
-    # The mesh's normals at the rim stand a ring's spacing (5°) off the sphere's.
-    assert (towards[kept_outline] > -np.sin(np.radians(6.0))).all(), "only outline points that face the camera"
-    silhouette = rows[~np.isin(rows, outline)]
-    # The sphere's edge seen from the camera: the normal across the view (to a ring's spacing) ...
-    assert silhouette.size >= 4 and np.abs(towards[silhouette]).max() < np.sin(np.radians(6.0))
-    # ... on the far side, where the outline was left out, from its top to its bottom.
     camera = points @ rotation.T
-    far_side = np.sign(camera[outline[towards[outline] < 0.0], 0].mean())
-    assert (np.sign(camera[silhouette, 0]) == far_side).all()
-    assert np.ptp(camera[silhouette, 1]) > 0.5 * np.ptp(camera[outline, 1])
-    # Every point taken is the edge seen from the camera: as far out as the cap reaches in its direction.
-    centre = camera[outline, :2].mean(axis=0)
-    offset, taken = camera[:, :2] - centre, camera[rows, :2] - centre
-    angle = np.arctan2(offset[:, 1], offset[:, 0])
-    for point in taken:
-        around = np.abs(np.angle(np.exp(1j * (angle - np.arctan2(point[1], point[0]))))) < np.pi / 32
-        assert np.hypot(*point) >= 0.95 * np.hypot(*offset[around].T).max()
+    # The outline's points that face the camera stay; those that clearly face away are replaced by the
+    # sphere's edge as the camera sees it (the circle of its radius about its centre), near them.
+    facing, away = towards[outline] > 0.2, towards[outline] < -0.2
+    np.testing.assert_allclose(own[facing], 1.0)
+    assert away.sum() >= 4 and (own[away] < 0.1).all()
+    np.testing.assert_allclose(np.hypot(edge[away, 0], edge[away, 1]), 10.0, rtol=0.03)
+    assert (np.linalg.norm(edge[away, :2] - camera[outline[away], :2], axis=1) < 4.0).all()
+    far_side = np.sign(camera[outline[away], 0].mean())
+    assert (np.sign(edge[away, 0]) == far_side).all()
 
 
-def test_a_silhouette_inside_the_face_is_not_taken_for_its_edge():
-    """A dimple (an eye socket's walls) inside a cap seen from the front: its walls' silhouette lies
-    nearer the centre than the rim, and the rim alone is the edge."""
+def test_the_visible_outline_slides_along_the_silhouette_as_the_head_turns():
+    """Turned by a quarter degree at a time, the edge moves about as far as the sphere's points do (4 mm
+    at 10 cm), not by a vertex's spacing (9 mm): the frame round the face does not step."""
     from stream_cari.model.geometry import outer_border_points
     from stream_cari.warp.surround import VisibleOutline
-
-    points, triangles = _sphere_cap(reach_deg=60.0, rings=24)
-    radius = np.hypot(points[:, 0], points[:, 1])
-    # An undercut pit 2 cm across at 4 cm off the pole, its floor wider than its mouth: its walls face
-    # away from a camera looking on.
-    pit = np.hypot(points[:, 0] - 4.0, points[:, 1]) < 1.0
-    points = points.copy()
-    points[pit, 2] -= 3.0
-    points[pit, :2] = [4.0, 0.0] + 1.8 * (points[pit, :2] - [4.0, 0.0])
-    corners = points[triangles]
-    towards = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])[:, 2]
-    assert (towards[pit[triangles].any(axis=1)] < 0.0).any(), "the pit has walls facing away"
-    outline = outer_border_points(triangles, points, 32)
-    rows = VisibleOutline(triangles, points, outline, band_cm=20.0).rows(points, np.eye(3))
-    assert rows.size >= 24
-    assert radius[rows].min() > 0.95 * radius[outline].min(), "no point of the pit's walls"
-
-
-def test_a_face_turned_away_or_without_a_border_gives_no_edge():
-    from stream_cari.warp.surround import VisibleOutline
-
-    from stream_cari.model.geometry import outer_border_points
 
     points, triangles = _sphere_cap()
     outline = outer_border_points(triangles, points, 32)
-    assert VisibleOutline(triangles, points, outline).rows(points, _turned(180.0)).size == 0
-    # Without an outline only a silhouette can be the edge: the cap turned by 25° still has one.
-    unbordered = VisibleOutline(triangles, points, np.zeros(0, np.int64))
-    assert unbordered.rows(points, np.eye(3)).size == 0
-    assert unbordered.rows(points, _turned(25.0)).size > 0
+    visible = VisibleOutline(triangles, points, outline)
+    edges = [_edge(visible, points, _turned(angle))[0] for angle in np.arange(22.0, 28.0, 0.25)]
+    steps = [np.linalg.norm(after - before, axis=1).max() for before, after in zip(edges, edges[1:])]
+    assert max(steps) < 0.15
+
+
+def test_an_inner_silhouette_is_not_taken_for_the_edge():
+    """An undercut pit on the far side of a turned cap: its walls face away too, but they lie farther
+    from the hidden rim and nearer the centre than the cap's own edge, and that is the edge."""
+    from stream_cari.model.geometry import outer_border_points
+    from stream_cari.warp.surround import VisibleOutline
+
+    points, triangles = _sphere_cap(reach_deg=80.0, rings=24)
+    rotation = _turned(25.0)
+    far_side = np.sign((points @ rotation.T)[:, 0][np.argmin(points @ rotation[2])])
+    centre = np.array([4.0 * far_side, 0.0])
+    pit = np.hypot(points[:, 0] - centre[0], points[:, 1] - centre[1]) < 1.0
+    points = points.copy()
+    points[pit, 2] -= 3.0
+    points[pit, :2] = centre + 1.8 * (points[pit, :2] - centre)
+    outline = outer_border_points(triangles, points, 32)
+    visible = VisibleOutline(triangles, points, outline, band_cm=20.0)
+    towards = (points / np.linalg.norm(points, axis=1, keepdims=True)) @ rotation[2]
+    away = towards[outline] < -0.2
+    edge, own = _edge(visible, points, rotation)
+    rows, weights = visible.points(points, rotation)
+    assert away.sum() >= 4
+    assert weights[away][:, pit[rows]].sum(axis=1).max() < 1e-3, "nothing of the pit's walls"
+    np.testing.assert_allclose(np.hypot(edge[away, 0], edge[away, 1]), 10.0, rtol=0.03)
+
+
+def test_a_face_turned_away_keeps_its_outline_and_one_without_a_border_has_no_edge():
+    from stream_cari.model.geometry import outer_border_points
+    from stream_cari.warp.surround import VisibleOutline
+
+    points, triangles = _sphere_cap()
+    outline = outer_border_points(triangles, points, 32)
+    # Turned away, no silhouette faces the camera: the outline stays as it is.
+    edge, own = _edge(VisibleOutline(triangles, points, outline), points, _turned(180.0))
+    assert (own > 0.95).all()
+    rows, weights = VisibleOutline(triangles, points, np.zeros(0, np.int64)).points(points, _turned(25.0))
+    assert weights.shape == (0, rows.size)

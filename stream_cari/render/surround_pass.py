@@ -78,9 +78,11 @@ class SurroundPass:
             edge as the frame shows it (:class:`~stream_cari.warp.surround.VisibleOutline`; the
             frame around it stays as it is).
         """
-        rows = self._outline.rows(fitted, fit_pose.rotation)
-        anchors = fit_pose.project(fitted[rows])
-        displacements = pose.project(vertices[rows]) - anchors
+        rows, weights = self._outline.points(fitted, fit_pose.rotation)
+        # Both projections are affine: a weighted mean of vertices projects to the same mean of their pixels.
+        anchors = weights @ fit_pose.project(fitted[rows])
+        drawn = weights @ pose.project(vertices[rows])
+        displacements = drawn - anchors
         grid_box = surround_box(face_box, frame_size)
         positions = surround_positions(grid_box, anchors, displacements)
         return None if positions is None else (grid_box, positions)

@@ -40,29 +40,40 @@ SMOOTHING = 1e-4
 #: for (:class:`VisibleOutline`): on obama's fits, turned by 27°, the far cheek's edge the frame shows
 #: runs up to 5.7 cm inside the outline, which lies behind it.
 SILHOUETTE_BAND_CM = 8.0
-#: The face's edge is taken in this many equal angles about its centre, seen from the camera: in each,
-#: the point farthest out. As many as the outline has anchors, so that a frontal face keeps about one
-#: outline point in each.
-EDGE_SECTORS = 32
-#: A sector's farthest point is the edge only when it reaches this share of the way to the line between
-#: the picks up to ``NEIGHBOUR_PICKS`` on either side of it (the face's edge is convex but for dents of a
-#: few per cent at the jaw's corners).
-EDGE_REACH_SHARE = 0.9
-NEIGHBOUR_PICKS = 2
+#: The silhouette's vertices are those whose normal's share towards the camera is within about this of 0
+#: (a Gaussian weight of it).
+SILHOUETTE_FRONTALITY = 0.07
+#: An outline point turned away takes the silhouette within about this of it in the picture (cm seen from
+#: the camera; a Gaussian weight of the distance): the cheek's edge in front of it, not a silhouette
+#: elsewhere on the face.
+SILHOUETTE_REACH_CM = 1.5
+#: Of the silhouette near an outline point, the part farther from the outline's centre counts more, by
+#: exp(this × its distance from the centre over the outline's mean distance): the face's edge, not an
+#: eye socket's or a fold's silhouette inside it.
+OUTWARD_PREFERENCE = 8.0
+#: An outline point hands over to the silhouette as its normal's share towards the camera goes from this
+#: to minus this (smoothly: an anchor that stepped between frames moved the frame round the face by 5 px
+#: where the head stood still).
+TURNING_FRONTALITY = 0.1
+#: The summed silhouette weight at which the silhouette stands in for an outline point half way: where
+#: little of it lies near, the outline point keeps its place.
+SILHOUETTE_EVIDENCE = 0.5
 
 
 class VisibleOutline:
     """The face's edge as the frame shows it, where the surround's warp takes the face's displacement.
 
-    On a turned head the far side's outline lies behind the cheek: it moves as the hidden side of the
-    head does, not as the cheek's edge the frame shows, and the frame beside that edge, moved by it,
-    was pulled out past the drawn face (the background's edge doubled beside obama's far cheek from
-    strength 1). So the edge is taken as the frame shows it: the candidates are the outline's points
-    that face the camera and the fitted face's silhouette within ``band_cm`` of the outline (the
-    vertices of the edges between a triangle facing the camera and one facing away), and in each of
-    ``EDGE_SECTORS`` equal angles about the outline's centre, seen from the camera, the one farthest
-    out is the edge there. A silhouette inside the face (an eye socket's, the nose's) lies nearer the
-    centre than the face's edge in its direction, and is not taken.
+    The outline's points are the anchors where they face the camera. On a turned head the far side's
+    outline lies behind the cheek: it moves as the hidden side of the head does, not as the cheek's
+    edge the frame shows, and the frame beside that edge, moved by it, was pulled out past the drawn
+    face (the background's edge doubled beside obama's far cheek from strength 1). An outline point
+    that faces away is replaced by the fitted face's silhouette near it in the picture (the vertices
+    whose normal turns from the camera, within ``band_cm`` of the outline), the part farther out from
+    the outline's centre counting more: the cheek's edge in front of it, not a silhouette inside the
+    face. Everything is weighed smoothly (a Gaussian of the normal's turn and of the distance, the hand
+    over as the outline point turns), so each anchor is a weighted mean of vertices that slides as the
+    head turns: a first version, which took the farthest vertex in each of 32 angles, made the frame
+    round the face step by 5 px between frames where the head stood still.
 
     Parameters
     ----------
@@ -84,27 +95,17 @@ class VisibleOutline:
         # Every vertex of the outer border (as many points as there are vertices takes each one).
         border = outer_border_points(triangles, rest, rest.shape[0])
         distance = cKDTree(rest[border]).query(rest)[0] if border.size else np.full(rest.shape[0], np.inf)
-        self._band = triangles[np.all(distance[triangles] <= band_cm, axis=1)]
-        # Each outline point's normal: the sum of its band triangles' area-weighted normals.
-        corners = self._band.reshape(-1)
-        point_of_row = np.full(rest.shape[0], -1, np.int64)
-        point_of_row[self.outline_rows] = np.arange(self.outline_rows.size)
-        touching = point_of_row[corners] >= 0
-        self._outline_incidence = coo_matrix(
-            (np.ones(np.count_nonzero(touching)), (point_of_row[corners[touching]],
-                                                   np.repeat(np.arange(len(self._band)), 3)[touching])),
-            shape=(self.outline_rows.size, len(self._band))).tocsr()
-        # The band's inner edges, each with the two triangles on either side of it.
-        edges = np.sort(np.concatenate([self._band[:, [0, 1]], self._band[:, [1, 2]], self._band[:, [2, 0]]]), axis=1)
-        sides = np.tile(np.arange(len(self._band)), 3)
-        order = np.lexsort((edges[:, 1], edges[:, 0]))
-        edges, sides = edges[order], sides[order]
-        shared = np.flatnonzero((edges[1:] == edges[:-1]).all(axis=1))
-        self._inner_edges = edges[shared]
-        self._edge_sides = np.column_stack([sides[shared], sides[shared + 1]])
+        band = triangles[np.all(distance[triangles] <= band_cm, axis=1)]
+        # The band's own vertices, the outline's among them, and each vertex's triangles.
+        self._rows, local = np.unique(np.concatenate([band.reshape(-1), self.outline_rows]), return_inverse=True)
+        self._band = local[:band.size].reshape(band.shape)
+        self._outline = local[band.size:]
+        self._incidence = coo_matrix((np.ones(self._band.size), (self._band.reshape(-1),
+                                                                  np.repeat(np.arange(len(band)), 3))),
+                                     shape=(self._rows.size, len(band))).tocsr()
 
-    def rows(self, fitted: np.ndarray, rotation: np.ndarray) -> np.ndarray:
-        """The mesh rows of the face's edge for the fitted face at ``rotation``.
+    def points(self, fitted: np.ndarray, rotation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The face's edge for the fitted face at ``rotation``, one point for each outline point.
 
         Parameters
         ----------
@@ -115,45 +116,48 @@ class VisibleOutline:
 
         Returns
         -------
-        ndarray of int64, shape (≤ EDGE_SECTORS,)
-            In order of angle about the outline's centre, one per sector that has a candidate: on a
-            frontal face mostly the outline's own points, on a turned one the silhouette where the
-            outline faces away. Empty when nothing faces the camera.
+        rows : ndarray of int64, shape (m,)
+            Mesh rows: the band's vertices and the outline's.
+        weights : ndarray of float64, shape (n, m)
+            Each row sums to 1: the edge's point for each outline point is ``weights @ positions[rows]``,
+            in the mesh and (the camera being scaled-orthographic) in the picture alike.
         """
         fitted = np.asarray(fitted, np.float64)
         rotation = np.asarray(rotation, np.float64)
+        if not self._outline.size:
+            return self._rows, np.zeros((0, self._rows.size))
         band = self._band
-        first = fitted[band[:, 0]]
-        towards = np.cross(fitted[band[:, 1]] - first, fitted[band[:, 2]] - first) @ rotation[2]
-        facing = towards > 0.0
-        turning = facing[self._edge_sides[:, 0]] != facing[self._edge_sides[:, 1]]
-        candidates = np.union1d(self.outline_rows[(self._outline_incidence @ towards) > 0.0],
-                                self._inner_edges[turning])
-        if not candidates.size:
-            return candidates
-        centre = (fitted[self.outline_rows if self.outline_rows.size else candidates] @ rotation[:2].T).mean(axis=0)
-        offset = fitted[candidates] @ rotation[:2].T - centre
-        angle = np.arctan2(offset[:, 1], offset[:, 0])
-        sector = np.minimum(((angle + np.pi) / (2.0 * np.pi) * EDGE_SECTORS).astype(np.int64), EDGE_SECTORS - 1)
-        reach = np.hypot(offset[:, 0], offset[:, 1])
-        order = np.lexsort((-reach, sector))
-        _, farthest = np.unique(sector[order], return_index=True)
-        picked, point = candidates[order[farthest]], offset[order[farthest]]
-        if picked.size <= 2 * NEIGHBOUR_PICKS:
-            return picked
-        # A sector holds no edge point where its farthest lies well inside the line between the picks
-        # on either side of it (the outline's points are spread by length, not by angle, so a sector
-        # may have none, and its farthest is an eye socket's or a brow's silhouette).
-        direction = point / np.maximum(np.hypot(point[:, 0], point[:, 1]), 1e-12)[:, None]
-        edge_reach = np.zeros(picked.size)
-        for step in range(1, NEIGHBOUR_PICKS + 1):
-            before, after = np.roll(point, step, axis=0), np.roll(point, -step, axis=0)
-            along = after - before
-            crossing = direction[:, 0] * along[:, 1] - direction[:, 1] * along[:, 0]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                reach_there = (before[:, 0] * along[:, 1] - before[:, 1] * along[:, 0]) / crossing
-            edge_reach = np.maximum(edge_reach, np.where(np.isfinite(reach_there), reach_there, 0.0))
-        return picked[np.hypot(point[:, 0], point[:, 1]) >= EDGE_REACH_SHARE * edge_reach]
+        positions = fitted[self._rows]
+        first = positions[band[:, 0]]
+        normals = self._incidence @ np.cross(positions[band[:, 1]] - first, positions[band[:, 2]] - first)
+        # Each vertex's normal's share towards the camera: the silhouette is where it is 0.
+        towards = normals @ rotation[2] / np.maximum(np.linalg.norm(normals, axis=1), 1e-12)
+        count = self._outline.size
+        weights = np.zeros((count, self._rows.size))
+        weights[np.arange(count), self._outline] = 1.0
+        # How much the silhouette stands in for each outline point: none while it faces the camera, all
+        # once it faces away (smoothly in between), where a silhouette lies near it.
+        turned = np.clip(0.5 - towards[self._outline] / (2.0 * TURNING_FRONTALITY), 0.0, 1.0)
+        turning = np.flatnonzero(turned > 0.0)
+        # The vertices about the silhouette: past three of its widths the weight is under 1e-4.
+        about = np.flatnonzero(np.abs(towards) < 3.0 * SILHOUETTE_FRONTALITY)
+        if not turning.size or not about.size:
+            return self._rows, weights
+        seen_from = positions @ rotation[:2].T
+        outline = seen_from[self._outline]
+        centre = outline.mean(axis=0)
+        reach = np.linalg.norm(seen_from[about] - centre, axis=1) / max(
+            float(np.linalg.norm(outline - centre, axis=1).mean()), 1e-12)
+        # Near each outline point, the vertices about the silhouette, the farther out the more.
+        apart = ((outline[turning, None, :] - seen_from[None, about, :]) ** 2).sum(axis=2)
+        silhouette = np.exp(-(towards[about] / SILHOUETTE_FRONTALITY) ** 2 - apart / (2.0 * SILHOUETTE_REACH_CM ** 2)
+                            + OUTWARD_PREFERENCE * (reach - 1.0))
+        found = silhouette.sum(axis=1)
+        handed = turned[turning]
+        handed = handed * handed * (3.0 - 2.0 * handed) * found / (found + SILHOUETTE_EVIDENCE)
+        weights[turning[:, None], about[None, :]] += (handed / np.maximum(found, 1e-300))[:, None] * silhouette
+        weights[turning, self._outline[turning]] -= handed
+        return self._rows, weights
 
 
 def surround_box(face_box: tuple[float, float, float, float], frame_size: tuple[int, int],
