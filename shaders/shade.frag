@@ -54,7 +54,7 @@ void main() {
         // frame nor the kept texture (which saw it edge-on) holds the face's colour there, so it is
         // left out and the frame moved round the face shows.
         float fitted_here = texture(fitted_depth_map, gl_FragCoord.xy / frame_size).r;
-        if (uncovered > 0.5 && fitted_here > no_face_depth) discard;
+        if (uncovered > 0.0 && fitted_here > no_face_depth) discard;
     }
     vec3 base = mix(kept, texture(frame, coordinates.zw).rgb, frame_weight);
     float diffuse = projective ? 1.0 : weights.z;
