@@ -49,12 +49,16 @@ void main() {
         float hidden = smoothstep(depth_tolerance, 2.0 * depth_tolerance, weights.w - seen);
         float uncovered = weights.z * hidden * step(1.0, dot(moved, moved));
         frame_weight *= 1.0 - uncovered;
+#ifndef OPAQUE
         // What the frame hides, drawn where the frame shows no face at all, is the side of the head
         // that the exaggeration brought into view past the face's silhouette in the frame: neither the
         // frame nor the kept texture (which saw it edge-on) holds the face's colour there, so it is
-        // left out and the frame moved round the face shows.
-        float fitted_here = texture(fitted_depth_map, gl_FragCoord.xy / frame_size).r;
-        if (uncovered > 0.0 && fitted_here > no_face_depth) discard;
+        // left out and the frame moved round the face shows. Only in this build, which the renderer
+        // gives the triangles the frame sees from behind: a discard in the opaque one would cost
+        // llvmpipe its early depth test over the whole face (2 ms a frame at 640 × 480). Only for what
+        // the frame hides, so most fragments skip the look-up (whose level a branch must name).
+        if (uncovered > 0.0 && textureLod(fitted_depth_map, gl_FragCoord.xy / frame_size, 0.0).r > no_face_depth) discard;
+#endif
     }
     vec3 base = mix(kept, texture(frame, coordinates.zw).rgb, frame_weight);
     float diffuse = projective ? 1.0 : weights.z;

@@ -168,6 +168,10 @@ class FaceRenderer:
             for (build, style), program in self._shade_programs.items() if build == "opaque"})
         #: Per drawn triangle, whether overlay mode draws it opaque (every corner's seam weight 1).
         self._overlay_opaque = (np.asarray(overlay_seam, np.float32)[vertex_ids][faces] >= 1.0).all(axis=1)
+        start, stop = model.part_ranges["face"]
+        #: Per drawn triangle, whether it is the face's skin: only skin the frame sees from behind can come
+        #: into view past the face's silhouette (the eyeballs' and the mouth socket's backs stay behind it).
+        self._skin = ((vertex_ids[faces] >= start) & (vertex_ids[faces] < stop)).all(axis=1)
 
         width, height = atlas.size
         self._atlas_texture = ctx.texture((width, height), 3, alignment=1)
@@ -288,7 +292,13 @@ class FaceRenderer:
             targets.output.use()
         if overlay:
             builds = ("opaque", "blended")
-            ranges = self._mesh.select(triangles & self._overlay_opaque, triangles & ~self._overlay_opaque)
+            opaque = self._overlay_opaque
+            if projective:
+                # What the frame sees from behind may come into view where the frame shows no face, and only
+                # the blended build leaves such fragments out (a turned face's far side; its discard makes
+                # llvmpipe shade every fragment that build draws, hidden ones too, so only these go there).
+                opaque = opaque & ~(self._skin & self._facing_away(fitted, fit_pose))
+            ranges = self._mesh.select(triangles & opaque, triangles & ~opaque)
         else:
             builds = ("opaque",)
             ranges = self._mesh.select(triangles)
@@ -300,7 +310,6 @@ class FaceRenderer:
             program["use_frame"].value = live
             program["projective"].value = projective
             program["depth_tolerance"].value = OCCLUSION_TOLERANCE_CM / (2.0 * DEPTH_HALF_RANGE_CM)
-            program["no_face_depth"].value = NO_FACE_DEPTH
             program["fitted_depth_map"].value = 3
             program["fit_rotation"].write(matrix_bytes(fit_pose.rotation if live else pose.rotation))
             program["light_direction"].value = LIGHT_DIRECTION
@@ -309,6 +318,7 @@ class FaceRenderer:
             program["frame"].value = 1
             if build == "blended":
                 program["picture"].value = 2
+                program["no_face_depth"].value = NO_FACE_DEPTH
         self._atlas_texture.use(0)
         targets.frame_texture.use(1)
         self._linear.use(1)
@@ -343,6 +353,17 @@ class FaceRenderer:
             timings.add("render", (drawn - started) * 1e3)
             timings.add("readback", (time.perf_counter() - drawn) * 1e3)
         return image
+
+    def _facing_away(self, mesh: np.ndarray, pose: Pose) -> np.ndarray:
+        """Which drawn triangles (:attr:`triangles`) of ``mesh`` face away from ``pose``'s camera; (K,) bool."""
+        # Per coordinate: gathering 1-D columns is several times faster than (K, 3, 3) fancy indexing.
+        x, y, z = (np.ascontiguousarray(column) for column in np.asarray(mesh, np.float64).T)
+        first, second, third = self.triangles.T
+        ax, ay, az = x[second] - x[first], y[second] - y[first], z[second] - z[first]
+        bx, by, bz = x[third] - x[first], y[third] - y[first], z[third] - z[first]
+        towards = pose.rotation[2]
+        return (towards[0] * (ay * bz - az * by) + towards[1] * (az * bx - ax * bz)
+                + towards[2] * (ax * by - ay * bx)) < 0.0
 
     def _draw_fitted_depth(self, fitted: np.ndarray, fit_pose: Pose, triangles: np.ndarray) -> None:
         """The fitted face's depth in the frame's camera, and each fitted vertex's own, for the shading's

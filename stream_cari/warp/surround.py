@@ -117,7 +117,7 @@ class VisibleOutline:
         Returns
         -------
         rows : ndarray of int64, shape (m,)
-            Mesh rows: the band's vertices and the outline's.
+            Mesh rows: the outline's points and the band's vertices that stand in for them.
         weights : ndarray of float64, shape (n, m)
             Each row sums to 1: the edge's point for each outline point is ``weights @ positions[rows]``,
             in the mesh and (the camera being scaled-orthographic) in the picture alike.
@@ -142,7 +142,7 @@ class VisibleOutline:
         # The vertices about the silhouette: past three of its widths the weight is under 1e-4.
         about = np.flatnonzero(np.abs(towards) < 3.0 * SILHOUETTE_FRONTALITY)
         if not turning.size or not about.size:
-            return self._rows, weights
+            return self._rows[self._outline], weights[:, self._outline]
         seen_from = positions @ rotation[:2].T
         outline = seen_from[self._outline]
         centre = outline.mean(axis=0)
@@ -157,7 +157,8 @@ class VisibleOutline:
         handed = handed * handed * (3.0 - 2.0 * handed) * found / (found + SILHOUETTE_EVIDENCE)
         weights[turning[:, None], about[None, :]] += (handed / np.maximum(found, 1e-300))[:, None] * silhouette
         weights[turning, self._outline[turning]] -= handed
-        return self._rows, weights
+        used = np.flatnonzero(weights.any(axis=0))
+        return self._rows[used], weights[:, used]
 
 
 def surround_box(face_box: tuple[float, float, float, float], frame_size: tuple[int, int],
