@@ -51,10 +51,11 @@ SILHOUETTE_REACH_CM = 1.5
 #: exp(this × its distance from the centre over the outline's mean distance): the face's edge, not an
 #: eye socket's or a fold's silhouette inside it.
 OUTWARD_PREFERENCE = 8.0
-#: An outline point hands over to the silhouette as its normal's share towards the camera goes from this
-#: to minus this (smoothly: an anchor that stepped between frames moved the frame round the face by 5 px
-#: where the head stood still).
-TURNING_FRONTALITY = 0.1
+#: An outline point hands over to the silhouette as its normal's share towards the camera goes from the
+#: first to the second (smoothly: an anchor that stepped between frames moved the frame round the face by
+#: 5 px where the head stood still). Past 0: on a frontal face three of ICT's outline points at the jaw
+#: face a little away (about −0.05), and the frame there moves with them as it did.
+HAND_OVER_FRONTALITY = (-0.05, -0.25)
 #: The summed silhouette weight at which the silhouette stands in for an outline point half way: where
 #: little of it lies near, the outline point keeps its place.
 SILHOUETTE_EVIDENCE = 0.5
@@ -137,7 +138,8 @@ class VisibleOutline:
         weights[np.arange(count), self._outline] = 1.0
         # How much the silhouette stands in for each outline point: none while it faces the camera, all
         # once it faces away (smoothly in between), where a silhouette lies near it.
-        turned = np.clip(0.5 - towards[self._outline] / (2.0 * TURNING_FRONTALITY), 0.0, 1.0)
+        begins, ends = HAND_OVER_FRONTALITY
+        turned = np.clip((towards[self._outline] - begins) / (ends - begins), 0.0, 1.0)
         turning = np.flatnonzero(turned > 0.0)
         # The vertices about the silhouette: past three of its widths the weight is under 1e-4.
         about = np.flatnonzero(np.abs(towards) < 3.0 * SILHOUETTE_FRONTALITY)
