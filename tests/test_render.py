@@ -349,9 +349,9 @@ def test_unlocked_box_copies_match_moderngl_and_touch_only_the_box(ctx):
         resource.release()
 
 
-def test_skin_the_exaggeration_uncovers_takes_the_kept_texture(renderer, face_model):
-    """A head turned 35°: the nose hides part of the far cheek in the frame. Flattened, the nose uncovers
-    it, and the frame there shows the nose, not that cheek: the kept texture (green) colours it."""
+def _turned_head_over_blue(renderer, face_model):
+    """A blue 160 × 160 frame, a green kept texture, and ICT's mean head fitted turned 35°: (frame, pose,
+    fitted mesh)."""
     from stream_cari.fitting.camera import rotation_from_vector
 
     frame = np.zeros((160, 160, 3), np.uint8)
@@ -360,7 +360,13 @@ def test_skin_the_exaggeration_uncovers_takes_the_kept_texture(renderer, face_mo
     texture[..., 1] = 255
     renderer.set_texture(texture)
     pose = Pose(rotation_from_vector(np.array([0.0, np.radians(35.0), 0.0])), np.array([80.0, 80.0]), 5.0)
-    fitted = face_model.neutral.astype(np.float64)
+    return frame, pose, face_model.neutral.astype(np.float64)
+
+
+def test_skin_the_exaggeration_uncovers_takes_the_kept_texture(renderer, face_model):
+    """A head turned 35°: the nose hides part of the far cheek in the frame. Flattened, the nose uncovers
+    it, and the frame there shows the nose, not that cheek: the kept texture (green) colours it."""
+    frame, pose, fitted = _turned_head_over_blue(renderer, face_model)
     normals = np.tile([0.0, 0.0, 1.0], (face_model.vertex_count, 1))
     settings = RenderConfig(feather_cm=0.0)
     as_fitted = renderer.render(fitted, normals, pose, settings, frame, frame_bgr=frame, fitted=fitted, fit_pose=pose)
@@ -382,13 +388,7 @@ def test_the_side_a_turn_brings_into_view_past_the_fitted_face_is_left_to_the_fr
     drawn from the kept texture, which saw it edge-on too: the frame shows there."""
     from stream_cari.fitting.camera import rotation_from_vector
 
-    frame = np.zeros((160, 160, 3), np.uint8)
-    frame[..., 0] = 255
-    texture = np.zeros((*reversed(renderer.atlas_size), 3), np.uint8)
-    texture[..., 1] = 255
-    renderer.set_texture(texture)
-    pose = Pose(rotation_from_vector(np.array([0.0, np.radians(35.0), 0.0])), np.array([80.0, 80.0]), 5.0)
-    fitted = face_model.neutral.astype(np.float64)
+    frame, pose, fitted = _turned_head_over_blue(renderer, face_model)
     drawn = fitted @ rotation_from_vector(np.array([0.0, np.radians(-20.0), 0.0])).T
     face = pose.project(fitted[renderer._mode_rows["overlay"]])
     # Towards the side the turn hides: the one the face reaches further on in the picture.
