@@ -20,3 +20,11 @@ def test_a_warp_that_folds_a_triangle_over_is_told_from_one_that_stretches_or_tu
     flattened = vertices.copy()
     flattened[3] = [0.5, 0.5, 0.0]  # squashed onto the edge: no side faces out any more
     np.testing.assert_array_equal(turned_over(triangles, vertices, flattened), [False, True])
+
+
+def test_triangle_normals_are_twice_the_area_along_the_counter_clockwise_normal():
+    from stream_cari.model.geometry import triangle_normals
+
+    vertices = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 3.0, 0.0], [0.0, 0.0, 1.0]])
+    normals = triangle_normals(vertices, np.array([[0, 1, 2], [0, 2, 1], [0, 1, 3]]))
+    np.testing.assert_allclose(normals, [[0.0, 0.0, 6.0], [0.0, 0.0, -6.0], [0.0, -2.0, 0.0]])

@@ -85,6 +85,17 @@ class VertexNormals:
 FACING_COSINE = -0.25
 
 
+def triangle_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Each triangle's area-weighted normal (twice its area long), counter-clockwise seen from outside;
+    (V, 3), (F, 3) int → (F, 3) float64."""
+    # Per coordinate: gathering 1-D columns is several times faster than (F, 3, 3) fancy indexing.
+    x, y, z = (np.ascontiguousarray(column) for column in np.asarray(vertices, np.float64).T)
+    first, second, third = np.asarray(triangles).T
+    ax, ay, az = x[second] - x[first], y[second] - y[first], z[second] - z[first]
+    bx, by, bz = x[third] - x[first], y[third] - y[first], z[third] - z[first]
+    return np.column_stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])
+
+
 def facing_camera(face_normals: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """Which triangles can be seen from a camera with this rotation; (F, 3), (3, 3) → (F,) bool."""
     towards_camera = face_normals @ rotation[2].astype(np.float32)
@@ -125,11 +136,7 @@ def turned_over(triangles: np.ndarray, before: np.ndarray, after: np.ndarray) ->
         True where the two normals' dot product is 0 or less: a triangle flattened onto a line
         counts, and so does one that had no area before.
     """
-    normals = []
-    for vertices in (before, after):
-        corners = np.asarray(vertices, np.float64)[triangles]
-        normals.append(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]))
-    return (normals[0] * normals[1]).sum(axis=1) <= 0.0
+    return (triangle_normals(before, triangles) * triangle_normals(after, triangles)).sum(axis=1) <= 0.0
 
 
 def border_distance(model: FaceModel, triangles: np.ndarray) -> np.ndarray:

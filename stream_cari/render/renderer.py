@@ -32,6 +32,7 @@ from stream_cari.config import RenderConfig
 from stream_cari.model.atlas import Atlas
 from stream_cari.model.drawn_mesh import DrawnMesh, full_mesh
 from stream_cari.model.face_model import FaceModel
+from stream_cari.model.geometry import triangle_normals
 from stream_cari.render.atlas_passes import AtlasPasses
 from stream_cari.render.context import create_context
 from stream_cari.render.frame_targets import FrameTargets
@@ -356,14 +357,7 @@ class FaceRenderer:
 
     def _facing_away(self, mesh: np.ndarray, pose: Pose) -> np.ndarray:
         """Which drawn triangles (:attr:`triangles`) of ``mesh`` face away from ``pose``'s camera; (K,) bool."""
-        # Per coordinate: gathering 1-D columns is several times faster than (K, 3, 3) fancy indexing.
-        x, y, z = (np.ascontiguousarray(column) for column in np.asarray(mesh, np.float64).T)
-        first, second, third = self.triangles.T
-        ax, ay, az = x[second] - x[first], y[second] - y[first], z[second] - z[first]
-        bx, by, bz = x[third] - x[first], y[third] - y[first], z[third] - z[first]
-        towards = pose.rotation[2]
-        return (towards[0] * (ay * bz - az * by) + towards[1] * (az * bx - ax * bz)
-                + towards[2] * (ax * by - ay * bx)) < 0.0
+        return triangle_normals(mesh, self.triangles) @ pose.rotation[2] < 0.0
 
     def _draw_fitted_depth(self, fitted: np.ndarray, fit_pose: Pose, triangles: np.ndarray) -> None:
         """The fitted face's depth in the frame's camera, and each fitted vertex's own, for the shading's

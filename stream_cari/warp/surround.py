@@ -8,8 +8,9 @@ wider one ends in a seam. So the frame around the face is drawn as a grid in
 frame pixels whose vertices move by a smooth field: the face's own
 displacement at its edge as the frame shows it (:class:`VisibleOutline`), zero
 on the grid's border, a 2D thin-plate spline in between (Bookstein 1989,
-kernel U(r) = r² log r: the smoothest field through those values). Each grid vertex is coloured from the frame at where
-it was, so the surroundings are the frame itself, moved.
+kernel U(r) = r² log r: the smoothest field through those values). Each grid
+vertex is coloured from the frame at where it was, so the surroundings are the
+frame itself, moved.
 
 Coordinates are frame pixels, (x, row), float64. Pure numpy.
 """
@@ -20,7 +21,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.spatial import cKDTree
 
-from stream_cari.model.geometry import outer_border_points
+from stream_cari.model.geometry import outer_border_points, triangle_normals
 
 #: The surround reaches this far beyond the face's box on each side, as a share of the box's size.
 SURROUND_MARGIN = 0.5
@@ -127,15 +128,11 @@ class VisibleOutline:
         rotation = np.asarray(rotation, np.float64)
         if not self._outline.size:
             return self._rows, np.zeros((0, self._rows.size))
-        band = self._band
         positions = fitted[self._rows]
-        first = positions[band[:, 0]]
-        normals = self._incidence @ np.cross(positions[band[:, 1]] - first, positions[band[:, 2]] - first)
+        normals = self._incidence @ triangle_normals(positions, self._band)
         # Each vertex's normal's share towards the camera: the silhouette is where it is 0.
         towards = normals @ rotation[2] / np.maximum(np.linalg.norm(normals, axis=1), 1e-12)
         count = self._outline.size
-        weights = np.zeros((count, self._rows.size))
-        weights[np.arange(count), self._outline] = 1.0
         # How much the silhouette stands in for each outline point: none while it faces the camera, all
         # once it faces away (smoothly in between), where a silhouette lies near it.
         begins, ends = HAND_OVER_FRONTALITY
@@ -144,7 +141,9 @@ class VisibleOutline:
         # The vertices about the silhouette: past three of its widths the weight is under 1e-4.
         about = np.flatnonzero(np.abs(towards) < 3.0 * SILHOUETTE_FRONTALITY)
         if not turning.size or not about.size:
-            return self._rows[self._outline], weights[:, self._outline]
+            return self._rows[self._outline], np.eye(count)
+        weights = np.zeros((count, self._rows.size))
+        weights[np.arange(count), self._outline] = 1.0
         seen_from = positions @ rotation[:2].T
         outline = seen_from[self._outline]
         centre = outline.mean(axis=0)
