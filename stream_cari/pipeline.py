@@ -28,7 +28,7 @@ from stream_cari.model.sparse import sparse_vertex_ids
 from stream_cari.render_stage import DrawJob, RenderStage
 from stream_cari.stages import CaricatureStage, FitStage, LandmarkStage
 from stream_cari.timings import FrameTimings
-from stream_cari.types import Frame, RenderedFrame, TrackedFace
+from stream_cari.types import Frame, Pose, RenderedFrame, TrackedFace
 from stream_cari.vision.landmarks import use_one_opencv_thread
 from stream_cari.warp.caricature import CaricatureParams
 from stream_cari.warp.dense import DenseFaceBuilder
@@ -246,6 +246,35 @@ class Pipeline:
         the overlay's picture and the turntable's time).
         """
         return self._gl.submit(self._render.draw_again, frame, settings).result()
+
+    def draw_person(self, pose: Pose, frame_size: tuple[int, int], settings: RenderConfig | None = None,
+                    expression: np.ndarray | None = None) -> np.ndarray:
+        """The last fitted person, unexaggerated, drawn as an avatar at any pose from the kept texture alone.
+
+        Parameters
+        ----------
+        pose : Pose
+            The camera, in pixels of a frame of ``frame_size`` (width, height).
+        settings : RenderConfig, optional
+            Style and background (default the pipeline's); drawn as an avatar whatever its mode.
+        expression : ndarray, shape (E,), optional
+            Blendshape weights in ``SparseModel.expression_names`` order; default none: the person's
+            neutral face (mean + identity modes).
+
+        Returns
+        -------
+        ndarray, shape (height, width, 3), uint8
+            BGR.
+        """
+        if not self.last_fit:
+            raise ValueError("no person to draw: the last frame had no face")
+        neutral = np.zeros_like(self.last_fit.expression)
+        expression = neutral if expression is None else np.asarray(expression, np.float64)
+        if expression.shape != neutral.shape:
+            raise ValueError(f"expression must have the model's {neutral.size} weights, got shape {expression.shape}")
+        vertices = self.caricature.builder.from_model(self.last_fit.identity, expression)
+        return self._gl.submit(self._render.draw_mesh, vertices, pose, frame_size,
+                               settings or self.config.render).result()
 
     def _front(self, frame: Frame) -> DrawJob:
         """Landmarks, fit and meshes for one frame: everything before the GL side."""

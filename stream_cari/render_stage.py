@@ -8,7 +8,7 @@ says so, then drawn with the pose :func:`~stream_cari.render.avatar.draw_pose` g
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -25,7 +25,7 @@ from stream_cari.render.avatar import HeadFraming, centred_pose, draw_pose
 from stream_cari.render.renderer import FaceRenderer
 from stream_cari.texture.keeper import TextureKeeper
 from stream_cari.timings import FrameTimings
-from stream_cari.types import Frame, RenderedFrame
+from stream_cari.types import Frame, Pose, RenderedFrame
 
 
 class AvatarBackground:
@@ -201,6 +201,30 @@ class RenderStage:
         return self.renderer.render(caricature, normals, pose, settings, base,
                                     facing_camera(face_normals, pose.rotation), frame_bgr=frame.image,
                                     fitted=fitted, fit_pose=fit.pose, timings=timings)
+
+    def draw_mesh(self, vertices: np.ndarray, pose: Pose, frame_size: tuple[int, int],
+                  settings: RenderConfig) -> np.ndarray:
+        """A mesh at :attr:`mesh_rows` drawn as an avatar at ``pose`` from the kept texture alone.
+
+        Parameters
+        ----------
+        vertices : ndarray, shape (R, 3), float32
+            Model cm, one row per :attr:`mesh_rows`.
+        pose : Pose
+            The camera, in pixels of a frame of ``frame_size`` (width, height).
+        settings : RenderConfig
+            Style and background; drawn as ``mode="avatar"`` whatever its mode.
+
+        Returns
+        -------
+        ndarray, shape (height, width, 3), uint8
+            BGR.
+        """
+        settings = replace(settings, mode="avatar")
+        normals, face_normals = self.normals.with_faces(vertices)
+        width, height = frame_size
+        base = self._background.at((height, width, 3), settings)
+        return self.renderer.render(vertices, normals, pose, settings, base, facing_camera(face_normals, pose.rotation))
 
     def _without_face(self, frame: Frame, settings: RenderConfig) -> np.ndarray:
         if settings.mode == "overlay":

@@ -173,6 +173,39 @@ def test_render_again_draws_the_last_frame_in_another_mode(pipeline, frames):
     assert (avatar[0, 0] == RenderConfig().background_bgr).all()
 
 
+def test_draw_person_draws_the_fitted_head_from_the_kept_texture_at_any_pose(pipeline, frames):
+    from stream_cari.types import Pose, rotation_from_euler
+
+    pipeline.reset()
+    pipeline.set_caricature(CaricatureParams(strength=0.0))
+    try:
+        pipeline.process(frames[0])
+        fit = pipeline.last_fit
+        background = np.array(RenderConfig().background_bgr)
+        # At the fitted pose with the fitted expression: the unexaggerated avatar's outline, coloured from
+        # the kept texture rather than the frame (given overlay settings, it is still drawn as an avatar).
+        avatar = pipeline.render_again(frames[0], RenderConfig(mode="avatar"))
+        drawn = pipeline.draw_person(fit.pose, frames[0].size, RenderConfig(), expression=fit.expression)
+        assert drawn.shape == frames[0].image.shape and drawn.dtype == np.uint8
+        head, avatar_head = (np.any(image != background, axis=2) for image in (drawn, avatar))
+        assert (head & avatar_head).sum() / (head | avatar_head).sum() > 0.97
+        face = pipeline.last_face.box
+        inner = (slice(int(face.y + 0.3 * face.height), int(face.y + 0.7 * face.height)),
+                 slice(int(face.x + 0.3 * face.width), int(face.x + 0.7 * face.width)))
+        assert np.abs(drawn[inner].astype(float) - avatar[inner]).mean() < 20.0
+        # Turned 30° about the head's own vertical axis, the head's outline moves.
+        turned = Pose(fit.pose.rotation @ rotation_from_euler(30.0, 0.0, 0.0), fit.pose.translation, fit.pose.scale)
+        turned_head = np.any(pipeline.draw_person(turned, frames[0].size) != background, axis=2)
+        assert (head ^ turned_head).sum() > 0.05 * head.sum()
+        with pytest.raises(ValueError, match="expression"):
+            pipeline.draw_person(fit.pose, frames[0].size, expression=np.zeros(3))
+        pipeline.reset()
+        with pytest.raises(ValueError, match="no person"):
+            pipeline.draw_person(fit.pose, frames[0].size)
+    finally:
+        pipeline.set_caricature(CaricatureParams())
+
+
 def test_stream_gives_the_same_frames_in_order_as_one_by_one(pipeline, frames):
     pipeline.reset()
     pipeline.set_caricature(CaricatureParams())
