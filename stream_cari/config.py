@@ -170,6 +170,32 @@ class FitConfig:
         caricature as moving less along the person's own deviation
         (``benchmarks/caricature_direction.py``, cos 0.26 against 0.30 on the
         shared clips).
+    network_relief : bool
+        Match the face-mesh points (``landmarks="mesh"``) where the
+        network's own relief puts them: each point's ICT surface point moved
+        along the model's depth by the offset every face shares between the
+        network's depth and ICT's surface (:mod:`stream_cari.model.mesh_depth`,
+        measured on the annotated photos). The network's points move with a
+        turn of the head as points of that relief do: on turning avatar
+        renders of the shared clips' people, each point's sideways error per
+        unit sin(yaw) follows that offset (correlation 0.76, slope 1.0 on
+        liveportrait_d3; under a nod, 0.62–0.69). Matched at the surface, a
+        turned face's points are partly read as a jaw and a mouth moved
+        sideways with the turn. With the relief, a neutral face turning ±35°
+        fits to smaller expressions (``benchmarks/phantom_expression.py``,
+        largest weight median / p90: 0.13 / 0.21 against 0.19 / 0.30), on
+        the real clips the fitted jaw no longer goes sideways with the head
+        (over nine clips, the median size of its slope: 0.006 per 10° of yaw against
+        0.048; obama, turning ±32°: correlation 0.21 against 0.92), and the
+        people's landmark detail drifts less with the yaw (0.044 cm per 10°
+        against 0.060). Off by default: the independent judge reads the
+        caricature of fits at the relief as less of the person
+        (``benchmarks/caricature_direction.py``, the shared clips, 300
+        frames, the population norm rebuilt from such fits: ratio 1.29 and cos
+        0.28 against 1.33 and 0.32, most on turned clips: obama cos 0.41
+        against 0.54), and the fitted landmarks stand a little further from
+        the annotated photos' (``benchmarks/landmark_accuracy.py``, inner 51,
+        median 6.37 % of the eye distance against 6.29 %).
     expression_sparsity : float
         Weight of ``Σ expression`` (a Laplace prior: the weights are ≥ 0) against
         the landmark term, so that a face is explained by few blendshapes and a
@@ -255,6 +281,7 @@ class FitConfig:
     landmarks: str = "mesh"
     mesh_sigma_cm: float = 0.3
     depth_sigma_cm: float = 0.0
+    network_relief: bool = False
     expression_sparsity: float = 10.0
     identity_method: str = "map"
     iterations: int = 2
@@ -310,6 +337,12 @@ class FitConfig:
         """Whether the fit takes the face-mesh network's depth: the face-mesh points, the MAP identity and a
         ``depth_sigma_cm`` above 0 (the paper's 60 points and its eq. 5–6 are in the image plane)."""
         return self.landmarks == "mesh" and self.identity_method == "map" and self.depth_sigma_cm > 0.0
+
+    @property
+    def takes_relief(self) -> bool:
+        """Whether the face-mesh points are matched at the network's relief (``network_relief`` with
+        ``landmarks="mesh"``; the paper's 60 points are not the network's)."""
+        return self.landmarks == "mesh" and self.network_relief
 
 
 RENDER_MODES = ("overlay", "avatar")

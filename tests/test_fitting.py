@@ -363,6 +363,37 @@ def test_a_neutral_face_turning_its_head_fits_to_near_zero_expressions(sparse_mo
                                                                                np.percentile(largest, 90))
 
 
+def test_points_at_the_networks_relief_are_not_read_as_a_jaw_moved_with_the_turn(sparse_model):
+    """The network's points turn as points of its own relief: matched at ICT's surface instead, the
+    difference is read as a jaw and a mouth moved sideways with the head."""
+    from stream_cari.model.mesh_depth import MeshDepth
+
+    offset = MeshDepth.load().offset_cm
+    relief = sparse_model.with_mesh_relief(offset)
+    moved = relief.mean - sparse_model.mean
+    np.testing.assert_allclose(moved[sparse_model.mesh_rows, 2], offset, atol=1e-12)
+    assert not np.delete(moved, sparse_model.mesh_rows, axis=0).any() and not moved[:, :2].any()
+    with pytest.raises(ValueError, match="offset_cm"):
+        sparse_model.with_mesh_relief(offset[:10])
+
+    names = sparse_model.expression_names
+    sideways = [names.index(name) for name in ("jawLeft", "jawRight", "mouthLeft", "mouthRight")]
+    rng = np.random.default_rng(3)
+    identity = rng.standard_normal(sparse_model.identity_count)
+    face = relief.mean[relief.mesh_rows] + np.einsum("k,kia->ia", identity, relief.identity[:, relief.mesh_rows])
+    largest = {}
+    for matched in (True, False):
+        fitter = MorphableFitter(sparse_model, FitConfig(network_relief=matched))
+        largest[matched] = []
+        for frame in range(90):
+            pose = Pose(rotation_from_euler(35.0 * np.sin(frame / 10.0), 0.0, 0.0), np.array([320.0, 240.0]), 20.0)
+            fit = fitter.fit(pose.project(face) + rng.normal(0.0, 0.5, (face.shape[0], 2)))
+            largest[matched].append(fit.expression[sideways].max())
+    assert np.percentile(largest[True], 90) <= 0.05, np.percentile(largest[True], 90)
+    # (0.21 and 0.27 with the packaged offsets.)
+    assert np.median(largest[False]) >= 0.1, np.median(largest[False])
+
+
 @pytest.mark.parametrize("name, weight", [("jawOpen", 0.5), ("eyeBlink_L", 1.0), ("mouthSmile_R", 0.7)])
 def test_talking_blinking_and_smiling_still_come_through(sparse_model, name, weight):
     rng = np.random.default_rng(13)

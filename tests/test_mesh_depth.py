@@ -32,8 +32,12 @@ WITH_DEPTH = FitConfig(depth_sigma_cm=0.5)
 def network_points(fitter, pose, identity, expression, relation, frame_offset=37.0):
     """The 468 points as the network gives them: image x, y and its depth, away from the camera, with
     the per-point offset of ``relation`` and an offset of the frame's own; shape (468, 3)."""
-    shape = fitter.shape(identity, expression)[fitter.model.mesh_rows]
-    model_depth_px = pose.scale * (shape @ pose.rotation[2] + relation.offset_cm)
+    # The network's depth is its own relief: ICT's surface plus the offset every face shares, which the rows
+    # of a fitter matching the points at that relief hold already.
+    relief = fitter.shape(identity, expression)[fitter.model.mesh_rows] @ pose.rotation[2]
+    if not fitter.config.takes_relief:
+        relief = relief + relation.offset_cm
+    model_depth_px = pose.scale * relief
     depth = -relation.scale * model_depth_px + frame_offset
     return np.column_stack([fitter.project_landmarks(pose, identity, expression), depth])
 
@@ -153,10 +157,12 @@ def test_a_frames_identity_evidence_holds_its_depth_rows(sparse_model):
     np.testing.assert_allclose(both.rhs - plane.rhs, direct.T @ direct_residual, rtol=1e-9, atol=1e-7)
 
 
-def test_a_clean_depth_counts_its_points_weight_at_the_depth_sigma(sparse_model):
+@pytest.mark.parametrize("network_relief", [False, True])
+def test_a_clean_depth_counts_its_points_weight_at_the_depth_sigma(sparse_model, network_relief):
+    # At the network's relief the rows hold the shared offset: it must not be taken off the depth again.
     relation = MeshDepth.load()
     identity, expression, pose = a_face(sparse_model, seed=11)
-    config = FitConfig(depth_sigma_cm=0.8)
+    config = FitConfig(depth_sigma_cm=0.8, network_relief=network_relief)
     fitter = MorphableFitter(sparse_model, config, mesh_depth=relation)
     rows = fitter.landmark_rows(pose, fitter.shape(identity, expression))
     points = network_points(fitter, pose, identity, expression, relation)

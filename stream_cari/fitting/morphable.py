@@ -27,6 +27,14 @@ network's relative depth of those points can be a weak cue too (with a
 gives its scale and the offset against ICT's surface that every face shares,
 the frame's own offset is free, and a depth far off is weighed down or left
 out. A single view leaves a face's relief to the prior; the depth pins part of it.
+The network's 2D points are not quite those surface points: as the head
+turns they move as points of the network's own relief do, and where that
+relief differs from ICT's, a turned face's points are partly read as a jaw
+and a mouth moved sideways with the turn. ``network_relief`` matches each
+point where that relief puts it instead: its surface point moved along the
+model's depth by the offset every face shares
+(:meth:`SparseModel.with_mesh_relief`; off by default, see
+:class:`~stream_cari.config.FitConfig`).
 The paper's 60 with the sliding contour stay selectable (``landmarks="sparse60"``):
 each Gauss–Newton round then re-chooses the silhouette vertex of each cheek
 contour point for the current pose (contour fitting as in eos).
@@ -185,9 +193,14 @@ class MorphableFitter:
         How the face-mesh network's depth relates to the model's. With it,
         a fit of the face-mesh points by the MAP identity takes their depth
         too, at ``config.depth_sigma_cm`` (> 0); None fits the image plane alone.
+        Its offsets place the face-mesh points at the network's relief
+        (``config.network_relief``; None there: the packaged relation).
 
     Attributes
     ----------
+    model : SparseModel
+        The model the landmarks are matched to: ``model``, its face-mesh
+        points at the network's relief where ``config.network_relief`` says so.
     track : TrackState
         The tracked person's state: identity evidence, where the next frame starts.
     method : MapIdentity or PaperIdentity
@@ -196,6 +209,9 @@ class MorphableFitter:
 
     def __init__(self, model: SparseModel, config: FitConfig = FitConfig(),
                  detail_drift: PoseDrift | None = None, mesh_depth: MeshDepth | None = None) -> None:
+        surface = model
+        if config.takes_relief:
+            model = model.with_mesh_relief((mesh_depth or MeshDepth.load()).offset_cm)
         self.model = model
         self.config = config
         self._shape = LinearShape(model.mean, model.identity, model.expression, layout="modes_last")
@@ -225,8 +241,13 @@ class MorphableFitter:
         # The network's depth, where the fit takes it, counts (mesh σ / depth σ)² of its point's weight.
         self._mesh_depth = mesh_depth if config.takes_depth else None
         self._depth_share = (config.mesh_sigma_cm / config.depth_sigma_cm) ** 2 if self._mesh_depth else 0.0
-        self._depth_offset = mesh_depth.offset_cm[self._used_points] if self._mesh_depth else None
-        self._detail = LandmarkDetail(model.mean[self._fixed_rows], model.mean[model.sparse_rows],
+        # At the network's relief the matched rows hold the shared offset already.
+        self._depth_offset = None
+        if self._mesh_depth:
+            self._depth_offset = (np.zeros(self._used_points.size) if config.takes_relief
+                                  else mesh_depth.offset_cm[self._used_points])
+        # The detail is spread from where each point is on the face: its surface point.
+        self._detail = LandmarkDetail(surface.mean[self._fixed_rows], model.mean[model.sparse_rows],
                                       same_points=config.landmarks == "sparse60", drift=detail_drift)
         self.track = TrackState(model.identity_count, model.expression_count, config)
         self._held_identity: np.ndarray | None = None

@@ -19,7 +19,7 @@ Pure numpy. Model space: ICT's, centimetres, +x the subject's left, +y up,
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -218,6 +218,27 @@ class SparseModel:
             mesh_rows=vertex_ids.size + np.arange(mesh.barycentric.shape[0]),
             mesh_weights=mesh.weights.copy(),
         )
+
+    def with_mesh_relief(self, offset_cm: np.ndarray) -> "SparseModel":
+        """The model with each face-mesh point moved along the model's depth axis (z, towards the camera).
+
+        Parameters
+        ----------
+        offset_cm : ndarray, shape (468,), float64
+            Per face-mesh point, in the network's order, model cm
+            (:attr:`~stream_cari.model.mesh_depth.MeshDepth.offset_cm`).
+
+        Returns
+        -------
+        SparseModel
+            The same rows, modes and blendshapes; only ``mean`` at ``mesh_rows`` differs.
+        """
+        offset_cm = np.asarray(offset_cm, np.float64)
+        if offset_cm.shape != self.mesh_rows.shape or not np.isfinite(offset_cm).all():
+            raise ValueError(f"offset_cm must be {self.mesh_rows.size} finite numbers, got shape {offset_cm.shape}")
+        mean = self.mean.copy()
+        mean[self.mesh_rows, 2] += offset_cm
+        return replace(self, mean=mean)
 
     def sample_coefficients(self, count: int = 200, seed: int = 0) -> np.ndarray:
         """Identity coefficients of the paper's sample faces, drawn from N(0, 1) (ICT's sampler).
