@@ -28,7 +28,8 @@ from stream_cari.model.sparse import sparse_vertex_ids
 from stream_cari.render_stage import DrawJob, RenderStage
 from stream_cari.stages import CaricatureStage, FitStage, LandmarkStage
 from stream_cari.timings import FrameTimings
-from stream_cari.types import Frame, Pose, RenderedFrame, TrackedFace
+from stream_cari.limits import MAX_FRAME_SIDE
+from stream_cari.types import Frame, Pose, RenderedFrame, TrackedFace, check_pose
 from stream_cari.vision.landmarks import use_one_opencv_thread
 from stream_cari.warp.caricature import CaricatureParams
 from stream_cari.warp.dense import DenseFaceBuilder
@@ -251,29 +252,56 @@ class Pipeline:
                     expression: np.ndarray | None = None) -> np.ndarray:
         """The last fitted person, unexaggerated, drawn as an avatar at any pose from the kept texture alone.
 
+        The person is the last processed frame's fit (:attr:`last_fit`: under
+        :meth:`process_stream`, the frame being tracked, one ahead of the one
+        returned), with the identity's mean + identity modes whatever the
+        fit's ``dense_source``.
+
         Parameters
         ----------
         pose : Pose
-            The camera, in pixels of a frame of ``frame_size`` (width, height).
+            The camera: a rotation (orthonormal, determinant +1), an image
+            position and a scale above 0, in pixels of a frame of ``frame_size``.
+        frame_size : (int, int)
+            Width and height of the picture, each in 1–``MAX_FRAME_SIDE``.
         settings : RenderConfig, optional
-            Style and background (default the pipeline's); drawn as an avatar whatever its mode.
+            Style and background (default the pipeline's); drawn as an avatar
+            whatever its mode, and at ``pose``: its ``camera`` and
+            ``turntable_deg`` are not used.
         expression : ndarray, shape (E,), optional
-            Blendshape weights in ``SparseModel.expression_names`` order; default none: the person's
-            neutral face (mean + identity modes).
+            Blendshape weights in [0, 1], in ``SparseModel.expression_names``
+            order; default none: the person's neutral face.
 
         Returns
         -------
         ndarray, shape (height, width, 3), uint8
             BGR.
+
+        Raises
+        ------
+        ValueError
+            No face was fitted in the last frame processed, or an argument is
+            out of range (the message names it).
         """
         if not self.last_fit:
-            raise ValueError("no person to draw: the last frame had no face")
+            raise ValueError("no person to draw: the last frame processed had no face, "
+                             "or none was processed since the pipeline was made or reset")
+        check_pose(pose, "pose")
+        if (len(np.shape(frame_size)) != 1 or len(frame_size) != 2
+                or not all(isinstance(side, (int, np.integer)) and not isinstance(side, bool)
+                           and 1 <= side <= MAX_FRAME_SIDE for side in frame_size)):
+            raise ValueError(f"frame_size must be (width, height), two whole numbers in 1–{MAX_FRAME_SIDE}, "
+                             f"got {frame_size!r}")
+        if settings is not None and not isinstance(settings, RenderConfig):
+            raise ValueError(f"settings must be a RenderConfig, got {type(settings).__name__}")
         neutral = np.zeros_like(self.last_fit.expression)
         expression = neutral if expression is None else np.asarray(expression, np.float64)
         if expression.shape != neutral.shape:
             raise ValueError(f"expression must have the model's {neutral.size} weights, got shape {expression.shape}")
+        if not (np.isfinite(expression).all() and (expression >= 0.0).all() and (expression <= 1.0).all()):
+            raise ValueError("expression weights must be numbers in [0, 1]")
         vertices = self.caricature.builder.from_model(self.last_fit.identity, expression)
-        return self._gl.submit(self._render.draw_mesh, vertices, pose, frame_size,
+        return self._gl.submit(self._render.draw_mesh, vertices, pose, (int(frame_size[0]), int(frame_size[1])),
                                settings or self.config.render).result()
 
     def _front(self, frame: Frame) -> DrawJob:

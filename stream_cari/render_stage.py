@@ -211,7 +211,9 @@ class RenderStage:
         vertices : ndarray, shape (R, 3), float32
             Model cm, one row per :attr:`mesh_rows`.
         pose : Pose
-            The camera, in pixels of a frame of ``frame_size`` (width, height).
+            The camera, in pixels of a frame of ``frame_size``.
+        frame_size : (int, int)
+            Width and height of the picture.
         settings : RenderConfig
             Style and background; drawn as ``mode="avatar"`` whatever its mode.
 

@@ -10,6 +10,7 @@ Coordinate frames used throughout:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -229,6 +230,28 @@ class Pose:
                 "translation": np.round(self.translation, 3).tolist(),
                 "scale": round(float(self.scale), 6),
                 "yaw_pitch_roll_deg": [round(yaw, 3), round(pitch, 3), round(roll, 3)]}
+
+
+#: How far a pose's rotation may be from orthonormal (largest entry of RᵀR − I) and still count as one.
+ROTATION_TOLERANCE = 1e-6
+
+
+def check_pose(pose: object, name: str) -> None:
+    """Raise ValueError, naming ``name``, unless ``pose`` is a :class:`Pose` with a finite rotation
+    (orthonormal, determinant +1), a finite image position and a finite scale above 0."""
+    if not isinstance(pose, Pose):
+        raise ValueError(f"{name} must be a Pose, got {type(pose).__name__}")
+    rotation, translation = np.asarray(pose.rotation, np.float64), np.asarray(pose.translation, np.float64)
+    if rotation.shape != (3, 3) or not np.isfinite(rotation).all():
+        raise ValueError(f"{name}.rotation must be a 3 × 3 matrix of finite numbers")
+    if (np.abs(rotation.T @ rotation - np.eye(3)).max() > ROTATION_TOLERANCE
+            or np.linalg.det(rotation) < 0.0):
+        raise ValueError(f"{name}.rotation must be a rotation: orthonormal, determinant +1")
+    if translation.shape != (2,) or not np.isfinite(translation).all():
+        raise ValueError(f"{name}.translation must be two finite numbers")
+    if not (isinstance(pose.scale, (int, float, np.floating, np.integer)) and math.isfinite(pose.scale)
+            and pose.scale > 0.0):
+        raise ValueError(f"{name}.scale must be a finite number above 0, got {pose.scale!r}")
 
 
 def rotation_from_euler(yaw_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:

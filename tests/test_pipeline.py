@@ -197,8 +197,27 @@ def test_draw_person_draws_the_fitted_head_from_the_kept_texture_at_any_pose(pip
         turned = Pose(fit.pose.rotation @ rotation_from_euler(30.0, 0.0, 0.0), fit.pose.translation, fit.pose.scale)
         turned_head = np.any(pipeline.draw_person(turned, frames[0].size) != background, axis=2)
         assert (head ^ turned_head).sum() > 0.05 * head.sum()
+        neutral = pipeline.draw_person(fit.pose, frames[0].size)
         with pytest.raises(ValueError, match="expression"):
             pipeline.draw_person(fit.pose, frames[0].size, expression=np.zeros(3))
+        for weights in (np.full_like(fit.expression, np.nan), np.full_like(fit.expression, 5.0)):
+            with pytest.raises(ValueError, match="expression"):
+                pipeline.draw_person(fit.pose, frames[0].size, expression=weights)
+        mirrored = fit.pose.rotation @ np.diag([-1.0, 1.0, 1.0])
+        for pose, named in ((fit.pose.rotation, "pose must be a Pose"),
+                            (Pose(2.0 * fit.pose.rotation, fit.pose.translation, fit.pose.scale), "pose.rotation"),
+                            (Pose(mirrored, fit.pose.translation, fit.pose.scale), "pose.rotation"),
+                            (Pose(fit.pose.rotation, np.array([np.nan, 0.0]), fit.pose.scale), "pose.translation"),
+                            (Pose(fit.pose.rotation, fit.pose.translation, 0.0), "pose.scale")):
+            with pytest.raises(ValueError, match=named):
+                pipeline.draw_person(pose, frames[0].size)
+        for size in ((0, 0), (640, -1), (640.0, 480.0), frames[0].image.shape, (20000, 20000)):
+            with pytest.raises(ValueError, match="frame_size"):
+                pipeline.draw_person(fit.pose, size)
+        with pytest.raises(ValueError, match="settings"):
+            pipeline.draw_person(fit.pose, frames[0].size, settings="avatar")
+        # What it refused left it drawing as before.
+        assert np.array_equal(pipeline.draw_person(fit.pose, frames[0].size), neutral)
         pipeline.reset()
         with pytest.raises(ValueError, match="no person"):
             pipeline.draw_person(fit.pose, frames[0].size)

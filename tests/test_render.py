@@ -136,6 +136,20 @@ def test_avatar_draws_the_whole_head_opaque(renderer, face_model):
     assert (avatar[head][:, 1] > 100).all() and (avatar[0, 0] == (10, 20, 30)).all()
 
 
+def test_a_frame_size_the_gl_cannot_make_leaves_the_renderer_drawing(ctx, renderer, face_model):
+    import moderngl
+
+    background = np.full((24, 24, 3), (10, 20, 30), np.uint8)
+    normals = np.tile([0.0, 0.0, 1.0], (face_model.vertex_count, 1))
+    pose = Pose(np.eye(3), np.array([12.0, 12.0]), 0.6)
+    before = renderer.render(face_model.neutral, normals, pose, RenderConfig(mode="avatar"), background)
+    with pytest.raises(moderngl.Error):
+        renderer.render(face_model.neutral, normals, pose, RenderConfig(mode="avatar"), np.zeros((0, 24, 3), np.uint8))
+    ctx.error  # reading it clears the failed attachment's error, which this test provoked
+    after = renderer.render(face_model.neutral, normals, pose, RenderConfig(mode="avatar"), background)
+    assert np.array_equal(after, before)
+
+
 def test_overlay_blends_over_the_frame_by_its_seam_weight_only(renderer, face_model):
     # The face at 2 px/cm over noise, drawn twice in two solid colours facing the light.
     frame = np.random.default_rng(1).integers(0, 256, (64, 64, 3), dtype=np.uint8)

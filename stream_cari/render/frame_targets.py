@@ -63,6 +63,8 @@ class FrameTargets:
             for resource in (self.frame_texture, self.camera_depth, self.depth_target, self.surround_target,
                              self.base_texture, self.output, self.output_colour, self.output_depth):
                 resource.release()
+            # Until the new ones are made: a size the GL cannot make leaves none, not released ones in use.
+            self.size = None
         ctx = self._ctx
         self._uploaded_frame = None
         self.frame_texture = ctx.texture(size, 3, alignment=1)
