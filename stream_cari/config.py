@@ -181,31 +181,46 @@ class FitConfig:
         unit sin(yaw) follows that offset (correlation 0.76, slope 1.0 on
         liveportrait_d3; under a nod, 0.62–0.69). Matched at the surface, a
         turned face's points are partly read as a jaw and a mouth moved
-        sideways with the turn. With the relief, a neutral face turning ±35°
-        fits to smaller expressions (``benchmarks/phantom_expression.py``,
-        largest weight median / p90: 0.13 / 0.21 against 0.19 / 0.30), on
-        the real clips the fitted jaw no longer goes sideways with the head
-        (over nine clips, the median size of its slope: 0.006 per 10° of yaw against
-        0.048; obama, turning ±32°: correlation 0.21 against 0.92), and the
-        people's landmark detail drifts less with the yaw (0.044 cm per 10°
-        against 0.060). Off by default: the independent judge reads the
-        caricature of fits at the relief as less of the person
-        (``benchmarks/caricature_direction.py``, the shared clips, 300
-        frames, the population norm rebuilt from such fits: ratio 1.29 and cos
-        0.28 against 1.33 and 0.32, most on turned clips: obama cos 0.41
-        against 0.54), and the fitted landmarks stand a little further from
-        the annotated photos' (``benchmarks/landmark_accuracy.py``, inner 51,
-        median 6.37 % of the eye distance against 6.29 %).
-    expression_sparsity : float
-        Weight of ``Σ expression`` (a Laplace prior: the weights are ≥ 0) against
-        the landmark term, so that a face is explained by few blendshapes and a
-        trait of the person (a long chin) stays identity rather than a jaw
-        opened and a mouth closed over it. The eyes' blendshapes (lids and gaze)
-        are exempt.
-        10 takes a neutral face's largest phantom weight on
-        ``benchmarks/phantom_expression.py`` (median over three clips) from
-        0.28 to 0.12 while the talking clips' jaw follows the lips' gap more
-        closely (correlation 0.6–1.0) and blinks still follow the eyelids.
+        sideways with the turn. Measured with ``sideways_sparsity`` at 1, the
+        relief against the surface: a neutral face turning ±35°
+        (``benchmarks/phantom_expression.py``, largest weight median / p90)
+        0.13 / 0.21 against 0.19 / 0.30; on the real clips the fitted jaw
+        goes sideways with the head less on seven of nine (the median size
+        of its slope 0.006 per 10° of yaw against 0.048; obama, turning ±32°,
+        correlation 0.21 against 0.92), more on liveportrait_d6 and d9, which
+        turn least (−0.15 and −0.16 against −0.03 and −0.04); the people's
+        landmark detail drifts less with the yaw (0.044 cm per 10° against
+        0.060). Off by default: the independent judge reads the caricature of
+        such fits as less of the person (``benchmarks/caricature_direction.py``,
+        the shared clips, 300 frames, with this default switched on and the
+        population norm rebuilt from such fits: ratio 1.29 and cos 0.28
+        against 1.33 and 0.32, most on turned clips: obama cos 0.41 against
+        0.54), and the fitted landmarks stand a little further from the
+        annotated photos' (``benchmarks/landmark_accuracy.py``, inner 51,
+        median 6.37 % of the eye distance against 6.29 %). The packaged
+        population norm and its yaw drift come from fits without it: rebuild
+        them (``benchmarks/fit_population_mean.py``) with it on before
+        judging a caricature of such fits.
+    sideways_sparsity : float
+        ``expression_sparsity`` is this many times larger for the jaw's and
+        the mouth's sideways blendshapes (``jawLeft``, ``jawRight``,
+        ``mouthLeft``, ``mouthRight``). In the image they move the face's
+        points much as a small turn of the head does, and the fit's error in
+        a turning head's pose was read as them: at 1, a neutral face turning
+        ±35° (``benchmarks/phantom_expression.py``) had its largest weight at
+        a median 0.19 (p90 0.30; 0.31 over every frame), mostly these four,
+        and on the real clips the fitted jaw went sideways with the head
+        (liveportrait_d3: 0.16 per 10° of yaw over 300 frames). At 2: 0.14
+        (p90 0.17; 0.19 over every frame), d3's jaw 0.09 per 10°; 1.5 leaves
+        the turn at 0.16. dlib reads the caricature as before (the shared
+        clips, 300 frames: ratio 1.32 and cos 0.33 against 1.33 and 0.32;
+        strength 2: 1.58 and 0.32). The error the four no longer take goes
+        partly into the identity: the rendered head turns of
+        ``benchmarks/scan_landmarks.py --rendered`` come to 2.21 mm against
+        2.11 (the frontal renders 1.79 against 1.80). A sideways jaw or
+        mouth of the face's own is read less fully: on synthetic faces a
+        ``mouthLeft`` of 0.6 fits to 0.55 (0.58 at 1), a ``jawRight`` of 0.8,
+        which a turn resembles most, to 0.44 (0.51).
     identity_method : {"map", "paper"}
         ``"map"``: the MAP identity under the N(0, 1) prior on ICT's modes (one
         regularised solve). ``"paper"``: eq. 4–6, least squares over 200 sample
@@ -283,6 +298,7 @@ class FitConfig:
     depth_sigma_cm: float = 0.0
     network_relief: bool = False
     expression_sparsity: float = 10.0
+    sideways_sparsity: float = 2.0
     identity_method: str = "map"
     iterations: int = 2
     video_iterations: int = 1
@@ -324,7 +340,7 @@ class FitConfig:
         if self.depth_sigma_cm != 0.0 and not MIN_DEPTH_SIGMA_CM <= self.depth_sigma_cm <= MAX_DEPTH_SIGMA_CM:
             raise InputError(f"fit depth_sigma_cm must be 0 (no depth) or in [{MIN_DEPTH_SIGMA_CM:g}, "
                              f"{MAX_DEPTH_SIGMA_CM:g}], got {self.depth_sigma_cm}")
-        for name in ("expression_prior", "expression_sparsity"):
+        for name in ("expression_prior", "expression_sparsity", "sideways_sparsity"):
             if not 0.0 <= getattr(self, name) < float("inf"):
                 raise InputError(f"fit {name} must be finite and >= 0, got {getattr(self, name)}")
         if self.identity_interval < 1:

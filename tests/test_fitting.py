@@ -363,9 +363,20 @@ def test_a_neutral_face_turning_its_head_fits_to_near_zero_expressions(sparse_mo
                                                                                np.percentile(largest, 90))
 
 
+def test_a_sideways_jaw_or_mouth_pays_more_than_other_blendshapes_and_the_eyes_nothing(sparse_model):
+    from stream_cari.fitting.design import ModeDesigns
+
+    sparsity = dict(zip(sparse_model.expression_names,
+                        ModeDesigns(sparse_model, FitConfig(expression_sparsity=10.0, sideways_sparsity=2.5))
+                        .expression_sparsity))
+    assert [sparsity[name] for name in ("jawLeft", "jawRight", "mouthLeft", "mouthRight")] == [25.0] * 4
+    assert sparsity["jawOpen"] == sparsity["mouthSmile_L"] == 10.0 and sparsity["eyeBlink_L"] == 0.0
+
+
 def test_points_at_the_networks_relief_are_not_read_as_a_jaw_moved_with_the_turn(sparse_model):
-    """The network's points turn as points of its own relief: matched at ICT's surface instead, the
-    difference is read as a jaw and a mouth moved sideways with the head."""
+    """The mechanism of ``network_relief``: points that turn as points of the relief do are read back
+    neutral at the relief, and at ICT's surface as a jaw and a mouth moved sideways with the head (the
+    sideways blendshapes at the others' sparsity, as before ``sideways_sparsity``)."""
     from stream_cari.model.mesh_depth import MeshDepth
 
     offset = MeshDepth.load().offset_cm
@@ -383,7 +394,7 @@ def test_points_at_the_networks_relief_are_not_read_as_a_jaw_moved_with_the_turn
     face = relief.mean[relief.mesh_rows] + np.einsum("k,kia->ia", identity, relief.identity[:, relief.mesh_rows])
     largest = {}
     for matched in (True, False):
-        fitter = MorphableFitter(sparse_model, FitConfig(network_relief=matched))
+        fitter = MorphableFitter(sparse_model, FitConfig(network_relief=matched, sideways_sparsity=1.0))
         largest[matched] = []
         for frame in range(90):
             pose = Pose(rotation_from_euler(35.0 * np.sin(frame / 10.0), 0.0, 0.0), np.array([320.0, 240.0]), 20.0)
@@ -394,8 +405,11 @@ def test_points_at_the_networks_relief_are_not_read_as_a_jaw_moved_with_the_turn
     assert np.median(largest[False]) >= 0.1, np.median(largest[False])
 
 
-@pytest.mark.parametrize("name, weight", [("jawOpen", 0.5), ("eyeBlink_L", 1.0), ("mouthSmile_R", 0.7)])
-def test_talking_blinking_and_smiling_still_come_through(sparse_model, name, weight):
+@pytest.mark.parametrize("name, weight, least_share", [
+    ("jawOpen", 0.5, 0.6), ("eyeBlink_L", 1.0, 0.6), ("mouthSmile_R", 0.7, 0.6),
+    # A sideways mouth or jaw pays more (it could be a turn of the head): read, but less fully.
+    ("mouthLeft", 0.6, 0.8), ("jawRight", 0.8, 0.4)])
+def test_talking_blinking_and_smiling_still_come_through(sparse_model, name, weight, least_share):
     rng = np.random.default_rng(13)
     identity = rng.standard_normal(sparse_model.identity_count)
     fitter = MorphableFitter(sparse_model)
@@ -413,13 +427,14 @@ def test_talking_blinking_and_smiling_still_come_through(sparse_model, name, wei
     true_motion = (sparse_model.expression[:, sparse_model.mesh_rows].T @ expression).T
     fitted_motion = (sparse_model.expression[:, sparse_model.mesh_rows].T @ fit.expression).T
     share = float((fitted_motion * true_motion).sum() / (true_motion * true_motion).sum())
-    assert share >= 0.6, (share, dict(zip(names, fit.expression.round(2))))
+    assert share >= least_share, (share, dict(zip(names, fit.expression.round(2))))
 
 
 @pytest.mark.parametrize("changes, named", [
     ({"landmarks": "dlib"}, "landmarks"), ({"mesh_sigma_cm": float("nan")}, "mesh_sigma_cm"),
     ({"mesh_sigma_cm": 0.0}, "mesh_sigma_cm"), ({"expression_sparsity": -1.0}, "expression_sparsity"),
     ({"expression_sparsity": float("inf")}, "expression_sparsity"), ({"view_bin_deg": 0.0}, "view_bin_deg"),
+    ({"sideways_sparsity": -1.0}, "sideways_sparsity"), ({"sideways_sparsity": float("nan")}, "sideways_sparsity"),
     ({"frames_per_view": float("nan")}, "frames_per_view"), ({"landmark_sigma_cm": float("inf")}, "landmark_sigma_cm"),
     ({"held_identity": (0.0, float("nan"))}, "held_identity"),
     ({"held_detail": ((0.0, float("inf"), 0.0),) * 60}, "held_detail must hold finite"),

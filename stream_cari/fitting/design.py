@@ -22,6 +22,9 @@ from stream_cari.types import Pose
 
 #: Blendshapes that the expression sparsity leaves alone (by name prefix): the eyelids' and the gaze's.
 EYELID_EXPRESSIONS = ("eyeBlink", "eyeSquint", "eyeWide", "eyeLook")
+#: Blendshapes whose points move in the image much as a small turn of the head moves them: the jaw's and
+#: the mouth's sideways shifts. Their sparsity is ``FitConfig.sideways_sparsity`` times the others'.
+SIDEWAYS_EXPRESSIONS = ("jawLeft", "jawRight", "mouthLeft", "mouthRight")
 
 
 def root_weights(weights: np.ndarray) -> np.ndarray:
@@ -227,7 +230,8 @@ class ModeDesigns:
     model : SparseModel
         Its modes, blendshapes and blendshape names.
     config : FitConfig
-        ``expression_sparsity``, the λ of the blendshapes it does not exempt.
+        ``expression_sparsity``, the λ of the blendshapes it does not exempt, and
+        ``sideways_sparsity``, its factor for ``SIDEWAYS_EXPRESSIONS``.
 
     Attributes
     ----------
@@ -252,9 +256,10 @@ class ModeDesigns:
         self.modes = np.concatenate([self.identity, self.expression], axis=2)
         self.expression_lower, self.expression_upper = np.zeros(expression_count), np.ones(expression_count)
         # The eyes' blendshapes (lids and gaze) are states of the eye, not shapes a face could have instead:
-        # no sparsity.
+        # no sparsity. A sideways jaw or mouth must outweigh the turn of the head it could also be.
         self.expression_sparsity = config.expression_sparsity * np.array(
-            [0.0 if name.startswith(EYELID_EXPRESSIONS) else 1.0 for name in model.expression_names])
+            [0.0 if name.startswith(EYELID_EXPRESSIONS) else
+             config.sideways_sparsity if name in SIDEWAYS_EXPRESSIONS else 1.0 for name in model.expression_names])
 
     @staticmethod
     def weighted(basis: np.ndarray, rows: np.ndarray, pose: Pose, root_w: np.ndarray) -> np.ndarray:
