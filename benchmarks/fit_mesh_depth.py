@@ -45,6 +45,7 @@ def photo_depths() -> list[tuple[str, np.ndarray, np.ndarray]]:
     """Per usable photo: its person, the network's depth (468,) over s, the fitted face's (R X)_z (468,), both
     centred; model cm (the network's still in its own scale and sign)."""
     tracker = FaceTracker()
+    # Without the relief: the offset it would add is what this measures.
     fit_stage = FitStage(FitConfig(depth_sigma_cm=0.0, network_relief=False), raw_detail=True)
     fitter, model = fit_stage.fitter, fit_stage.sparse_model
     depths = []

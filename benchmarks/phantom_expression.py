@@ -15,10 +15,14 @@ A texture taken from every frame, or the frame itself projected onto the
 neutral mesh, would paint the clip's talking mouth and smiles onto the
 neutral face, and the fit would rightly read them. The report gives, per
 clip and motion, the largest expression weight of each frame (median and
-p90), the median ``jawOpen`` and the blendshapes that were largest most often,
-with the yaw range the fit saw. The faces are the model's own (their shape is
-exactly representable), so this measures expressions made up by landmark
-error and pose, not by a face the model cannot fit.
+p90; over the clips, the medians of those and, pooled, of every frame), the
+median ``jawOpen`` and the blendshapes that were largest most often, with the
+yaw range the fit saw and how much of the drawn yaw it reads (``yaw_gain``).
+The faces' shape is the model's own (exactly representable), so this
+measures expressions made up by landmark error and pose, not by a face the
+model cannot fit. Their texture is a real frame's: what of that frame's
+expression the fit did not read when it chose it (lids half lowered, lips
+parted) and its gaze are painted on, as on a real face.
 
 A check on real faces beside it (``clip_sideways``): on the clip's own fit,
 how far the jaw and the mouth go sideways per 10° of the head's yaw and how
@@ -26,7 +30,7 @@ closely they follow it. People turning their heads do not move their jaws
 with the turn; a fit that misreads the turned face's points does.
 
     python -m benchmarks.phantom_expression [CLIP ...] [--frames N] [--landmarks mesh|sparse60]
-        [--expression-sparsity X] [--depth-sigma CM] [--network-relief]
+        [--expression-sparsity X] [--sideways-sparsity X] [--depth-sigma CM] [--network-relief]
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ import numpy as np
 from benchmarks.common import shared_dir, write_json
 from stream_cari.arguments import depth_sigma
 from stream_cari.config import FIT_LANDMARKS, FitConfig, RenderConfig, TrackingConfig
+from stream_cari.errors import InputError
 from stream_cari.io.sources import open_source
 from stream_cari.pipeline import Pipeline, PipelineConfig
 from stream_cari.render.avatar import TURNTABLE_HZ
@@ -53,6 +58,9 @@ from stream_cari.warp.caricature import CaricatureParams
 DEFAULT_CLIPS = ("liveportrait_d3", "liveportrait_d6", "liveportrait_d9", "liveportrait_d0")
 #: The turn's largest yaw either way, degrees (the head turn of issue 23's scan clip).
 TURN_DEG = 35.0
+#: A clip whose fitted yaw spans less than this (degrees) gives no sideways slope: over a smaller range
+#: a talking mouth's sideways moves, not the turn, make the slope.
+MIN_SIDEWAYS_YAW_RANGE_DEG = 10.0
 MOTIONS = ("follow", "turn")
 
 AVATAR = replace(RenderConfig(), mode="avatar")
@@ -76,14 +84,17 @@ class ClipMotion:
 def sideways_with_yaw(expressions: np.ndarray, yaws: np.ndarray, names: tuple[str, ...]) -> dict:
     """How far a clip's fitted jaw and mouth go sideways (right weight less left) per 10° of yaw, and
     their correlation with it: real faces turning their heads do not move their jaws with the turn, so
-    what follows the yaw is the fit's. ``expressions`` (N, E), ``yaws`` (N,) degrees."""
-    result = {}
+    what follows the yaw is the fit's. ``expressions`` (N, E), ``yaws`` (N,) degrees. The figures are
+    None where the yaw spans less than ``MIN_SIDEWAYS_YAW_RANGE_DEG`` (and a correlation where the
+    weights do not vary)."""
+    result: dict = {"yaw_range_deg": [float(yaws.min()), float(yaws.max())] if yaws.size else None}
+    turned = yaws.size > 1 and float(np.ptp(yaws)) >= MIN_SIDEWAYS_YAW_RANGE_DEG
     for part in ("jaw", "mouth"):
         sideways = expressions[:, names.index(f"{part}Right")] - expressions[:, names.index(f"{part}Left")]
         spread = np.std(yaws) * np.std(sideways)
-        result[f"{part}_per_10deg"] = float(10.0 * np.polyfit(yaws, sideways, 1)[0]) if yaws.size > 1 else None
+        result[f"{part}_per_10deg"] = float(10.0 * np.polyfit(yaws, sideways, 1)[0]) if turned else None
         result[f"{part}_yaw_correlation"] = (float(np.mean((yaws - yaws.mean()) * (sideways - sideways.mean()))
-                                                   / spread) if spread > 0 else None)
+                                                   / spread) if turned and spread > 0 else None)
     return result
 
 
@@ -106,8 +117,7 @@ def clip_motion(clip: Path, frames: int, config: FitConfig) -> ClipMotion | None
     expressions = np.array(expressions)
     yaws = np.array([pose.euler_degrees()[0] for pose in poses])
     return ClipMotion(kept, poses, identity, int(np.argmin(expressions.sum(axis=1))), fps,
-                      sideways_with_yaw(expressions, yaws, names) | {"yaw_range_deg": [float(yaws.min()),
-                                                                                       float(yaws.max())]})
+                      sideways_with_yaw(expressions, yaws, names))
 
 
 def turning_poses(start: Pose, count: int) -> list[Pose]:
@@ -117,11 +127,12 @@ def turning_poses(start: Pose, count: int) -> list[Pose]:
 
 
 def read_expressions(pipeline: Pipeline, poses: list[Pose], frame: Frame, fps: float, config: FitConfig) -> dict:
-    """The person drawn neutral at each pose, the drawings fitted as one video: the phantom figures."""
+    """The person drawn neutral at each pose, the drawings fitted as one video: the phantom figures, and
+    how much of the drawn yaw the fit reads (``yaw_gain``: the slope of fitted on drawn yaw)."""
     landmarks, fit = LandmarkStage(TrackingConfig()), FitStage(config)
     names = fit.sparse_model.expression_names
     jaw = names.index("jawOpen")
-    largest, jaw_open, yaws, most = [], [], [], collections.Counter()
+    largest, jaw_open, yaws, drawn_yaws, most = [], [], [], [], collections.Counter()
     for index, pose in enumerate(poses):
         drawn = Frame(pipeline.draw_person(pose, frame.size), index, index / fps)
         face = landmarks(drawn)
@@ -130,12 +141,17 @@ def read_expressions(pipeline: Pipeline, poses: list[Pose], frame: Frame, fps: f
             largest.append(float(fitted.expression.max()))
             jaw_open.append(float(fitted.expression[jaw]))
             yaws.append(fitted.pose.euler_degrees()[0])
+            drawn_yaws.append(pose.euler_degrees()[0])
             most[names[int(np.argmax(fitted.expression))]] += 1
     if not largest:
         return {"frames_fitted": 0}
+    turned = float(np.ptp(drawn_yaws)) >= MIN_SIDEWAYS_YAW_RANGE_DEG
     return {"frames_fitted": len(largest), "largest_median": float(np.median(largest)),
             "largest_p90": float(np.percentile(largest, 90)), "jaw_open_median": float(np.median(jaw_open)),
-            "yaw_range_deg": [float(min(yaws)), float(max(yaws))], "most_often_largest": dict(most.most_common(4))}
+            "yaw_range_deg": [float(min(yaws)), float(max(yaws))],
+            "yaw_gain": float(np.polyfit(drawn_yaws, yaws, 1)[0]) if turned else None,
+            "most_often_largest": dict(most.most_common(4)),
+            "largest_per_frame": [round(value, 4) for value in largest]}
 
 
 def phantom_expressions(clip: Path, frames: int, config: FitConfig) -> dict:
@@ -144,6 +160,7 @@ def phantom_expressions(clip: Path, frames: int, config: FitConfig) -> dict:
     nothing = {"neutral_frame": None, "clip_sideways": None, **{name: {"frames_fitted": 0} for name in MOTIONS}}
     if motion is None:
         return nothing
+    nothing["clip_sideways"] = motion.sideways
     neutral_frame = motion.frames[motion.neutral_index]
     held = PipelineConfig(fit=replace(config, held_identity=tuple(motion.identity.tolist())),
                           render=AVATAR, caricature=UNEXAGGERATED)
@@ -158,12 +175,15 @@ def phantom_expressions(clip: Path, frames: int, config: FitConfig) -> dict:
 
 
 def summary(per_clip: dict, motion: str) -> dict:
-    """Medians over the clips of one motion's per-clip median and p90."""
+    """One motion over the clips: the medians of each clip's median and p90, and the median and p90
+    of every frame of every clip together (``pooled_*``)."""
     fitted = [row[motion] for row in per_clip.values() if row[motion]["frames_fitted"]]
     if not fitted:
-        return {"largest_median": None, "largest_p90": None}
+        return {"largest_median": None, "largest_p90": None, "pooled_median": None, "pooled_p90": None}
+    pooled = np.concatenate([row["largest_per_frame"] for row in fitted])
     return {"largest_median": float(np.median([row["largest_median"] for row in fitted])),
-            "largest_p90": float(np.median([row["largest_p90"] for row in fitted]))}
+            "largest_p90": float(np.median([row["largest_p90"] for row in fitted])),
+            "pooled_median": float(np.median(pooled)), "pooled_p90": float(np.percentile(pooled, 90))}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -172,6 +192,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--frames", type=int, default=150, help="frames of each clip (default 150)")
     parser.add_argument("--landmarks", choices=FIT_LANDMARKS, default=FitConfig().landmarks)
     parser.add_argument("--expression-sparsity", type=float, default=FitConfig().expression_sparsity)
+    parser.add_argument("--sideways-sparsity", type=float, default=FitConfig().sideways_sparsity,
+                        help="the sideways jaw's and mouth's sparsity, times the others'")
     parser.add_argument("--depth-sigma", type=depth_sigma, default=FitConfig().depth_sigma_cm,
                         help="cm; 0 leaves the network's depth out")
     parser.add_argument("--network-relief", action="store_true",
@@ -181,10 +203,15 @@ def main(argv: list[str] | None = None) -> None:
     clips = [clip for clip in clips if clip.is_file()]
     if not clips:
         parser.error(f"no clips given and none of {DEFAULT_CLIPS} under {shared_dir() / 'recordings'}")
-    config = FitConfig(landmarks=args.landmarks, expression_sparsity=args.expression_sparsity,
-                       depth_sigma_cm=args.depth_sigma, network_relief=args.network_relief)
+    try:
+        config = FitConfig(landmarks=args.landmarks, expression_sparsity=args.expression_sparsity,
+                           sideways_sparsity=args.sideways_sparsity, depth_sigma_cm=args.depth_sigma,
+                           network_relief=args.network_relief)
+    except InputError as error:
+        parser.error(str(error))
     per_clip = {clip.stem: phantom_expressions(clip, args.frames, config) for clip in clips}
     result = {"config": {"landmarks": config.landmarks, "expression_sparsity": config.expression_sparsity,
+                         "sideways_sparsity": config.sideways_sparsity,
                          "depth_sigma_cm": config.depth_sigma_cm, "network_relief": config.network_relief},
               **{motion: summary(per_clip, motion) for motion in MOTIONS}, "clips": per_clip}
     write_json("phantom_expression.json", result)

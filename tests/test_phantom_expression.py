@@ -32,3 +32,7 @@ def test_a_jaw_that_goes_sideways_with_the_yaw_is_measured_and_one_that_does_not
     assert abs(figures["mouth_yaw_correlation"]) < 0.4
     still = sideways_with_yaw(np.zeros((yaws.size, len(NAMES))), yaws, NAMES)
     assert still["jaw_per_10deg"] == 0.0 and still["jaw_yaw_correlation"] is None
+    # A head that barely turns gives no slope: its mouth's own moves would make it.
+    barely = sideways_with_yaw(expressions, yaws / 8.0, NAMES)
+    assert barely["jaw_per_10deg"] is None and barely["mouth_yaw_correlation"] is None
+    assert barely["yaw_range_deg"] == [-2.5, 2.5]
