@@ -217,10 +217,11 @@ class FitConfig:
         strength 2: 1.58 and 0.32). The error the four no longer take goes
         partly into the identity: the rendered head turns of
         ``benchmarks/scan_landmarks.py --rendered`` come to 2.21 mm against
-        2.11 (the frontal renders 1.79 against 1.80). A sideways jaw or
-        mouth of the face's own is read less fully: on synthetic faces a
-        ``mouthLeft`` of 0.6 fits to 0.55 (0.58 at 1), a ``jawRight`` of 0.8,
-        which a turn resembles most, to 0.44 (0.51).
+        2.11, worse (the frontal renders 1.79 against 1.80), and the
+        closed-lip photos read a little more ``jawOpen`` (median 0.06 against
+        0.05). A sideways jaw or mouth of the face's own is read less fully:
+        on a synthetic face a ``mouthLeft`` of 0.6 fits to 0.55 (0.58 at 1),
+        a ``jawRight`` of 0.8 to 0.44 (0.51).
     identity_method : {"map", "paper"}
         ``"map"``: the MAP identity under the N(0, 1) prior on ICT's modes (one
         regularised solve). ``"paper"``: eq. 4–6, least squares over 200 sample

@@ -363,6 +363,30 @@ def test_a_neutral_face_turning_its_head_fits_to_near_zero_expressions(sparse_mo
                                                                                np.percentile(largest, 90))
 
 
+def test_points_turning_as_the_networks_do_are_not_read_as_a_sideways_jaw_by_default(sparse_model):
+    """The network's points turn as points of its own relief: fitted at ICT's surface (the default), the
+    difference was read as a jaw and a mouth moved sideways with the turn until they paid twice."""
+    from stream_cari.model.mesh_depth import MeshDepth
+
+    relief = sparse_model.with_mesh_relief(MeshDepth.load().offset_cm)
+    names = sparse_model.expression_names
+    sideways = [names.index(name) for name in ("jawLeft", "jawRight", "mouthLeft", "mouthRight")]
+    rng = np.random.default_rng(3)
+    identity = rng.standard_normal(sparse_model.identity_count)
+    face = relief.mean[relief.mesh_rows] + np.einsum("k,kia->ia", identity, relief.identity[:, relief.mesh_rows])
+    largest = {}
+    for config in (FitConfig(), FitConfig(sideways_sparsity=1.0)):
+        fitter = MorphableFitter(sparse_model, config)
+        largest[config.sideways_sparsity] = []
+        for frame in range(90):
+            pose = Pose(rotation_from_euler(35.0 * np.sin(frame / 10.0), 0.0, 0.0), np.array([320.0, 240.0]), 20.0)
+            fit = fitter.fit(pose.project(face) + rng.normal(0.0, 0.5, (face.shape[0], 2)))
+            largest[config.sideways_sparsity].append(fit.expression[sideways].max())
+    # (At the default 0.02 / 0.08; paying as the others do, 0.20 / 0.27.)
+    assert np.percentile(largest[FitConfig().sideways_sparsity], 90) <= 0.15
+    assert np.median(largest[1.0]) >= 0.1
+
+
 def test_a_sideways_jaw_or_mouth_pays_more_than_other_blendshapes_and_the_eyes_nothing(sparse_model):
     from stream_cari.fitting.design import ModeDesigns
 
@@ -407,7 +431,8 @@ def test_points_at_the_networks_relief_are_not_read_as_a_jaw_moved_with_the_turn
 
 @pytest.mark.parametrize("name, weight, least_share", [
     ("jawOpen", 0.5, 0.6), ("eyeBlink_L", 1.0, 0.6), ("mouthSmile_R", 0.7, 0.6),
-    # A sideways mouth or jaw pays more (it could be a turn of the head): read, but less fully.
+    # A sideways mouth or jaw pays more (it could be a turn of the head), and is read less fully: mouthLeft
+    # 0.6 shares 0.91 of its motion (0.98 paying as the others do), jawRight 0.8 0.54 (0.64).
     ("mouthLeft", 0.6, 0.8), ("jawRight", 0.8, 0.4)])
 def test_talking_blinking_and_smiling_still_come_through(sparse_model, name, weight, least_share):
     rng = np.random.default_rng(13)

@@ -99,7 +99,8 @@ def test_a_strong_caricature_keeps_neighbouring_points_apart_and_does_not_fold_t
         move = stage.exaggerated_sparse(fit) - fit.sparse60
     finally:
         stage.params = CaricatureParams()
-    # (67 of 236 with the packaged norm.)
+    # (67 of 236 with the packaged norm; 45 of 219 with the norm of the fits before the sideways jaw and
+    # mouth paid twice: the count is sensitive to the norm.)
     assert folded[0.0] > 100 and folded[KEPT_GAP] < folded[0.0] / 3, folded
     pairs = neighbour_pairs(norm)
     separation = person[pairs[:, 1], :2] - person[pairs[:, 0], :2]
