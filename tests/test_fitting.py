@@ -363,9 +363,9 @@ def test_a_neutral_face_turning_its_head_fits_to_near_zero_expressions(sparse_mo
                                                                                np.percentile(largest, 90))
 
 
-def test_points_turning_as_the_networks_do_are_not_read_as_a_sideways_jaw_by_default(sparse_model):
-    """The network's points turn as points of its own relief: fitted at ICT's surface (the default), the
-    difference was read as a jaw and a mouth moved sideways with the turn until they paid twice."""
+def sideways_on_a_turn_at_the_relief(sparse_model, config):
+    """A face whose points sit at the network's relief turning ±35°, fitted as a video with ``config``:
+    each frame's largest sideways jaw or mouth weight."""
     from stream_cari.model.mesh_depth import MeshDepth
 
     relief = sparse_model.with_mesh_relief(MeshDepth.load().offset_cm)
@@ -374,17 +374,22 @@ def test_points_turning_as_the_networks_do_are_not_read_as_a_sideways_jaw_by_def
     rng = np.random.default_rng(3)
     identity = rng.standard_normal(sparse_model.identity_count)
     face = relief.mean[relief.mesh_rows] + np.einsum("k,kia->ia", identity, relief.identity[:, relief.mesh_rows])
-    largest = {}
-    for config in (FitConfig(), FitConfig(sideways_sparsity=1.0)):
-        fitter = MorphableFitter(sparse_model, config)
-        largest[config.sideways_sparsity] = []
-        for frame in range(90):
-            pose = Pose(rotation_from_euler(35.0 * np.sin(frame / 10.0), 0.0, 0.0), np.array([320.0, 240.0]), 20.0)
-            fit = fitter.fit(pose.project(face) + rng.normal(0.0, 0.5, (face.shape[0], 2)))
-            largest[config.sideways_sparsity].append(fit.expression[sideways].max())
+    fitter = MorphableFitter(sparse_model, config)
+    largest = []
+    for frame in range(90):
+        pose = Pose(rotation_from_euler(35.0 * np.sin(frame / 10.0), 0.0, 0.0), np.array([320.0, 240.0]), 20.0)
+        fit = fitter.fit(pose.project(face) + rng.normal(0.0, 0.5, (face.shape[0], 2)))
+        largest.append(fit.expression[sideways].max())
+    return np.array(largest)
+
+
+def test_points_turning_as_the_networks_do_are_not_read_as_a_sideways_jaw_by_default(sparse_model):
+    """The network's points turn as points of its own relief: fitted at ICT's surface (the default), the
+    difference was read as a jaw and a mouth moved sideways with the turn until they paid twice."""
+    default, paying_alike = (sideways_on_a_turn_at_the_relief(sparse_model, config)
+                             for config in (FitConfig(), FitConfig(sideways_sparsity=1.0)))
     # (At the default 0.02 / 0.08; paying as the others do, 0.20 / 0.27.)
-    assert np.percentile(largest[FitConfig().sideways_sparsity], 90) <= 0.15
-    assert np.median(largest[1.0]) >= 0.1
+    assert np.percentile(default, 90) <= 0.15 and np.median(paying_alike) >= 0.1
 
 
 def test_a_sideways_jaw_or_mouth_pays_more_than_other_blendshapes_and_the_eyes_nothing(sparse_model):
@@ -411,19 +416,9 @@ def test_points_at_the_networks_relief_are_not_read_as_a_jaw_moved_with_the_turn
     with pytest.raises(ValueError, match="offset_cm"):
         sparse_model.with_mesh_relief(offset[:10])
 
-    names = sparse_model.expression_names
-    sideways = [names.index(name) for name in ("jawLeft", "jawRight", "mouthLeft", "mouthRight")]
-    rng = np.random.default_rng(3)
-    identity = rng.standard_normal(sparse_model.identity_count)
-    face = relief.mean[relief.mesh_rows] + np.einsum("k,kia->ia", identity, relief.identity[:, relief.mesh_rows])
-    largest = {}
-    for matched in (True, False):
-        fitter = MorphableFitter(sparse_model, FitConfig(network_relief=matched, sideways_sparsity=1.0))
-        largest[matched] = []
-        for frame in range(90):
-            pose = Pose(rotation_from_euler(35.0 * np.sin(frame / 10.0), 0.0, 0.0), np.array([320.0, 240.0]), 20.0)
-            fit = fitter.fit(pose.project(face) + rng.normal(0.0, 0.5, (face.shape[0], 2)))
-            largest[matched].append(fit.expression[sideways].max())
+    largest = {matched: sideways_on_a_turn_at_the_relief(sparse_model, FitConfig(network_relief=matched,
+                                                                                  sideways_sparsity=1.0))
+               for matched in (True, False)}
     assert np.percentile(largest[True], 90) <= 0.05, np.percentile(largest[True], 90)
     # (0.21 and 0.27 with the packaged offsets.)
     assert np.median(largest[False]) >= 0.1, np.median(largest[False])
