@@ -50,7 +50,10 @@ because solving them in turn lets the first absorb what belongs to the other
 blendshape must pay for itself, so a trait of the person (a long chin, full
 cheeks) stays identity instead of an open jaw with a closed mouth over it or
 a puffed cheek; the eyes' blendshapes (lids and gaze) are exempt (a blink is
-the eye's state, not a shape a face could have instead). The pose starts from the
+the eye's state, not a shape a face could have instead), and the jaw's and the
+mouth's sideways ones pay ``sideways_sparsity`` times more (in the image they
+move the points as a small turn of the head does, and took what the fit missed
+of a turn). The pose starts from the
 scaled-orthographic solve of :mod:`stream_cari.fitting.camera`; then each
 Gauss–Newton round solves pose increments, α and β together (alternating pose
 and shape instead zig-zags: scale and face size pull on each other).
