@@ -58,9 +58,10 @@ from stream_cari.warp.caricature import CaricatureParams
 DEFAULT_CLIPS = ("liveportrait_d3", "liveportrait_d6", "liveportrait_d9", "liveportrait_d0")
 #: The turn's largest yaw either way, degrees (the head turn of issue 23's scan clip).
 TURN_DEG = 35.0
-#: A clip whose fitted yaw spans less than this (degrees) gives no sideways slope: over a smaller range
-#: a talking mouth's sideways moves, not the turn, make the slope.
-MIN_SIDEWAYS_YAW_RANGE_DEG = 10.0
+#: A slope against the yaw (a clip's jaw going sideways, the fit's reading of a drawn turn) is given only
+#: where the yaw spans at least this (degrees): over a smaller range a talking mouth's sideways moves, or
+#: the fit's noise, not the turn, would make it.
+MIN_YAW_RANGE_DEG = 10.0
 MOTIONS = ("follow", "turn")
 
 AVATAR = replace(RenderConfig(), mode="avatar")
@@ -85,10 +86,10 @@ def sideways_with_yaw(expressions: np.ndarray, yaws: np.ndarray, names: tuple[st
     """How far a clip's fitted jaw and mouth go sideways (right weight less left) per 10° of yaw, and
     their correlation with it: real faces turning their heads do not move their jaws with the turn, so
     what follows the yaw is the fit's. ``expressions`` (N, E), ``yaws`` (N,) degrees. The figures are
-    None where the yaw spans less than ``MIN_SIDEWAYS_YAW_RANGE_DEG`` (and a correlation where the
+    None where the yaw spans less than ``MIN_YAW_RANGE_DEG`` (and a correlation where the
     weights do not vary)."""
     result: dict = {"yaw_range_deg": [float(yaws.min()), float(yaws.max())] if yaws.size else None}
-    turned = yaws.size > 1 and float(np.ptp(yaws)) >= MIN_SIDEWAYS_YAW_RANGE_DEG
+    turned = yaws.size > 1 and float(np.ptp(yaws)) >= MIN_YAW_RANGE_DEG
     for part in ("jaw", "mouth"):
         sideways = expressions[:, names.index(f"{part}Right")] - expressions[:, names.index(f"{part}Left")]
         spread = np.std(yaws) * np.std(sideways)
@@ -145,7 +146,7 @@ def read_expressions(pipeline: Pipeline, poses: list[Pose], frame: Frame, fps: f
             most[names[int(np.argmax(fitted.expression))]] += 1
     if not largest:
         return {"frames_fitted": 0}
-    turned = float(np.ptp(drawn_yaws)) >= MIN_SIDEWAYS_YAW_RANGE_DEG
+    turned = float(np.ptp(drawn_yaws)) >= MIN_YAW_RANGE_DEG
     return {"frames_fitted": len(largest), "largest_median": float(np.median(largest)),
             "largest_p90": float(np.percentile(largest, 90)), "jaw_open_median": float(np.median(jaw_open)),
             "yaw_range_deg": [float(min(yaws)), float(max(yaws))],

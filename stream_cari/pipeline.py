@@ -23,12 +23,12 @@ from threadpoolctl import ThreadpoolController
 from stream_cari.config import FitConfig, RenderConfig, TrackingConfig
 from stream_cari.fitting.morphable import FitResult
 from stream_cari.heap import HeapTrimmer
+from stream_cari.limits import MAX_FRAME_SIDE
 from stream_cari.model.face_model import FaceModel
 from stream_cari.model.sparse import sparse_vertex_ids
 from stream_cari.render_stage import DrawJob, RenderStage
 from stream_cari.stages import CaricatureStage, FitStage, LandmarkStage
 from stream_cari.timings import FrameTimings
-from stream_cari.limits import MAX_FRAME_SIDE
 from stream_cari.types import Frame, Pose, RenderedFrame, TrackedFace, check_pose
 from stream_cari.vision.landmarks import use_one_opencv_thread
 from stream_cari.warp.caricature import CaricatureParams
